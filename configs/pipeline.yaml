@@ -1,0 +1,15 @@
+# harvest plan / simulate: how a frame becomes a pick (harvest.pipeline.PipelineConfig)
+method: auto                 # perception: auto (TPMv2, geometric fallback) | tpmv2 | geometric
+max_targets: 3               # candidate bunches tried, best first
+min_score: 0.3               # detections below this are obstacles only
+reach: 0.85                  # [m] bunches farther from the base origin are skipped
+w_ripeness: 1.0              # target ranking weights
+w_visibility: 0.5
+w_score: 0.5
+use_cloud: true              # add the frame's own point cloud as obstacles (leaves, wires, neighbours)
+cloud_voxel: 0.02            # [m]
+cloud_max_range: 1.2         # [m] depth beyond this is background
+cloud_skeleton_clearance: 0.03  # [m] cloud points this close to a detected skeleton are dropped
+stem_radius: 0.007           # [m] assumed for detected stems
+peduncle_radius: 0.004       # [m] assumed for detected peduncles
+default_fruit_radius: 0.025  # [m] when a detection has no fruit radius

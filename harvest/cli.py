@@ -1,0 +1,248 @@
+"""The `harvest` command line. A leaf: nothing imports it.
+
+Exit codes: 0 = done (a plan was made); 1 = no plan / nothing found, with the reason on one
+line; 2 = invalid input (the message names the file and field); 3 = internal error
+(set HARVEST_DEBUG=1 to see its traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import warnings
+from pathlib import Path
+
+EXIT_OK, EXIT_NO_PLAN, EXIT_INVALID, EXIT_INTERNAL = 0, 1, 2, 3
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse's own exit code 2 matches EXIT_INVALID
+        self.exit(EXIT_INVALID, f"harvest: error: {message}\n")
+
+
+def _sub(subs, name: str, help: str, example: str) -> argparse.ArgumentParser:
+    return subs.add_parser(
+        name,
+        help=help,
+        description=f"{help}\n\nexample:\n  {example}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="harvest", description="RGB-D frame of a tomato plant -> collision-free cutting trajectory.")
+    subs = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+
+    s = _sub(subs, "render", "Render synthetic frame folders with ground truth.", "harvest render --seed 0 --count 100 --out data/train --preview")
+    s.add_argument("--seed", type=int, default=0, help="first seed; frame i uses seed+i")
+    s.add_argument("--count", type=int, default=1)
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--workers", type=int, default=2)
+    s.add_argument("--preview", action="store_true", help="also write a PNG mosaic per frame")
+
+    s = _sub(subs, "detect", "Detect tomato bunches and their 11 keypoints in a frame folder.", "harvest detect data/frame_000007 --out detections.json --preview")
+    s.add_argument("frame_dir", type=Path)
+    s.add_argument("--method", choices=("auto", "tpmv2", "geometric"), default="auto")
+    s.add_argument("--out", type=Path, default=None, help="detections.json (default: print to stdout)")
+    s.add_argument("--preview", action="store_true", help="write <out>.png with boxes and skeletons")
+
+    s = _sub(subs, "plan", "Plan a collision-free cut of the best bunch in a frame.", "harvest plan data/frame_000007 --robot ur5 --out plan.json")
+    s.add_argument("frame_dir", type=Path)
+    s.add_argument("--robot", default="ur5", help="ur5 | panda | path to a robot YAML")
+    s.add_argument("--q-start", default=None, help="comma-separated joint angles [rad] (default: home)")
+    s.add_argument("--out", type=Path, default=Path("plan.json"))
+    s.add_argument("--use-labels", action="store_true", help="plan from labels.json instead of perception")
+    s.add_argument("--method", choices=("auto", "tpmv2", "geometric"), default=None)
+    s.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/pipeline.yaml)")
+
+    s = _sub(subs, "simulate", "Offline pick simulations on generated plants.", "harvest simulate --scenes 200 --seed 0 --robot ur5 --workers 2 --out runs/ur5")
+    s.add_argument("--scenes", type=int, default=10)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--robot", default="ur5")
+    s.add_argument("--workers", type=int, default=2)
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--use-labels", action="store_true")
+    s.add_argument("--method", choices=("auto", "tpmv2", "geometric"), default=None)
+    s.add_argument("--backend", choices=("local", "ray"), default="local")
+    s.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
+    s.add_argument("--parquet", action="store_true", help="also write results.parquet")
+
+    s = _sub(subs, "view", "Show a plan in meshcat (live), or write a self-contained HTML.", "harvest view plan.json --html plan.html")
+    s.add_argument("plan", type=Path)
+    s.add_argument("--html", type=Path, default=None)
+
+    s = _sub(subs, "eval", "Evaluate perception on a folder of labelled frames (TPMv2 Table 1).", "harvest eval data/heldout --method geometric --out eval/")
+    s.add_argument("dataset_dir", type=Path)
+    s.add_argument("--method", choices=("auto", "tpmv2", "geometric"), default="auto")
+    s.add_argument("--out", type=Path, default=Path("eval"))
+    s.add_argument("--limit", type=int, default=None)
+
+    s = _sub(subs, "train", "Train the TPMv2 network (needs the [train] extra).", "harvest train --config configs/train.yaml --out runs/train")
+    s.add_argument("--config", type=Path, default=None)
+    s.add_argument("--out", type=Path, default=Path("runs/train"))
+    s.add_argument("--resume", action="store_true")
+    return p
+
+
+def _q_start(text: str | None, robot):
+    import numpy as np
+
+    from harvest.errors import HarvestError
+
+    if text is None or text == "home":
+        return None
+    try:
+        q = np.array([float(x) for x in text.replace(" ", "").split(",") if x], dtype=float)
+    except ValueError:
+        raise HarvestError(f"'{text}' is not a comma-separated list of numbers", field="--q-start") from None
+    if len(q) != len(robot.joint_names):
+        raise HarvestError(
+            f"has {len(q)} values but {robot.name} has {len(robot.joint_names)} joints ({', '.join(robot.joint_names)})",
+            field="--q-start",
+        )
+    return q
+
+
+def cmd_render(a) -> int:
+    from harvest.scene.dataset import render_dataset
+
+    if a.count < 1:
+        from harvest.errors import HarvestError
+
+        raise HarvestError(f"must be >= 1, got {a.count}", field="--count")
+    paths = render_dataset(a.out, seed=a.seed, count=a.count, workers=a.workers, preview=a.preview)
+    print(f"wrote {len(paths)} frame folder(s) under {a.out}")
+    return EXIT_OK
+
+
+def cmd_detect(a) -> int:
+    import json
+
+    from harvest.io import detections_to_json, read_frame, write_json
+    from harvest.perception import detect
+
+    frame = read_frame(a.frame_dir)
+    res = detect(frame, a.method)
+    data = detections_to_json(res.detections, status=res.status.value, reason=res.reason, timings_ms=dict(res.timings_ms))
+    if a.out:
+        write_json(a.out, data)
+        print(f"{len(res.detections)} bunch(es) -> {a.out}")
+    else:
+        print(json.dumps(data, indent=1))
+    if a.preview:
+        from harvest.plots import draw_detections
+
+        png = (a.out or Path("detections.json")).with_suffix(".png")
+        draw_detections(frame, res.detections, png)
+        print(f"preview -> {png}")
+    if not res.detections:
+        print(f"no bunch: {res.reason}", file=sys.stderr)
+        return EXIT_NO_PLAN
+    return EXIT_OK
+
+
+def cmd_plan(a) -> int:
+    from dataclasses import replace
+
+    from harvest.io import read_frame
+    from harvest.pipeline import load_pipeline_config, plan_pick
+    from harvest.plan_io import write_plan
+    from harvest.robot import load_robot
+    from harvest.types import PlanStatus
+
+    cfg = load_pipeline_config(a.config)
+    if a.method:
+        cfg = replace(cfg, method=a.method)
+    robot = load_robot(a.robot)
+    q0 = _q_start(a.q_start, robot)
+    frame = read_frame(a.frame_dir)
+    plan = plan_pick(frame, robot, q0, cfg, use_labels=a.use_labels)
+    write_plan(a.out, plan, robot)
+    t = plan.timings_ms.get("total", 0.0)
+    if plan.status != PlanStatus.OK:
+        print(f"no plan: {plan.status.value}: {plan.reason} (plan.json -> {a.out})")
+        return EXIT_NO_PLAN
+    dur = plan.motion.trajectory.duration if plan.motion and plan.motion.trajectory else 0.0
+    print(f"ok: bunch {plan.target}, trajectory {dur:.2f} s, planned in {t:.0f} ms -> {a.out}")
+    return EXIT_OK
+
+
+def cmd_simulate(a) -> int:
+    from harvest.sim import SimOptions, simulate
+
+    opts = SimOptions(
+        scenes=a.scenes,
+        seed=a.seed,
+        robot=a.robot,
+        workers=a.workers,
+        out=a.out,
+        use_labels=a.use_labels,
+        method=a.method,
+        backend=a.backend,
+        address=a.address,
+        parquet=a.parquet,
+    )
+    summary = simulate(opts)
+    print(summary["table"])
+    return EXIT_OK
+
+
+def cmd_view(a) -> int:
+    from harvest.viewer import view_plan
+
+    result = view_plan(a.plan, html=a.html, live=a.html is None)
+    if a.html is not None:
+        print(f"wrote {result}")
+    return EXIT_OK
+
+
+def cmd_eval(a) -> int:
+    from harvest.evaluate import evaluate_dataset
+
+    evaluate_dataset(a.dataset_dir, a.method, a.out, limit=a.limit)
+    return EXIT_OK
+
+
+def cmd_train(a) -> int:
+    from harvest.train import train
+
+    path = train(config_path=a.config, out_dir=a.out, resume=a.resume)
+    print(f"model -> {path}")
+    return EXIT_OK
+
+
+COMMANDS = {
+    "render": cmd_render,
+    "detect": cmd_detect,
+    "plan": cmd_plan,
+    "simulate": cmd_simulate,
+    "view": cmd_view,
+    "eval": cmd_eval,
+    "train": cmd_train,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from harvest.errors import HarvestError
+
+    args = build_parser().parse_args(argv)
+    warnings.simplefilter("default")
+    warnings.formatwarning = lambda msg, cat, *_a, **_k: f"warning: {msg}\n"
+    try:
+        return COMMANDS[args.cmd](args)
+    except HarvestError as e:
+        print(f"harvest {args.cmd}: invalid input: {e}", file=sys.stderr)
+        return EXIT_INVALID
+    except KeyboardInterrupt:
+        print(f"harvest {args.cmd}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # last line of defence: one line, no traceback
+        if os.environ.get("HARVEST_DEBUG"):
+            raise
+        print(f"harvest {args.cmd}: internal error: {type(e).__name__}: {e}", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""YAML config loaded into typed, validated frozen dataclasses.
+
+``load_config(path, Cls)`` checks every key against the dataclass fields (unknown keys are
+errors that list the valid ones), coerces ints to floats, and checks types recursively for
+nested dataclasses, tuples and dicts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+from harvest.errors import ConfigError
+
+T = TypeVar("T")
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+CONFIG_DIR = PROJECT_ROOT / "configs"
+ROBOTS_DIR = PROJECT_ROOT / "robots"
+
+
+def read_yaml(path: str | Path) -> Any:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError("file not found", source=str(path)) from None
+    except OSError as e:
+        raise ConfigError(f"cannot read ({e})", source=str(path)) from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"invalid YAML ({e})", source=str(path)) from None
+
+
+def load_config(path: str | Path, cls: type[T]) -> T:
+    """Read a YAML file into dataclass ``cls``."""
+    data = read_yaml(path)
+    return from_mapping(cls, data if data is not None else {}, str(path))
+
+
+def from_mapping(cls: type[T], data: Any, source: str, prefix: str = "") -> T:
+    """Build dataclass ``cls`` from a mapping, validating keys and types."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"must be a mapping, got {type(data).__name__}", source=source, field=prefix or None)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"unknown key(s) {unknown} (valid: {', '.join(fields)})",
+            source=source,
+            field=f"{prefix}{unknown[0]}",
+        )
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for name, f in fields.items():
+        key = f"{prefix}{name}"
+        if name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError("missing required key", source=source, field=key)
+            continue
+        kwargs[name] = _coerce(hints[name], data[name], source, key)
+    obj = cls(**kwargs)
+    check = getattr(obj, "validate", None)
+    if callable(check):
+        try:
+            check()
+        except ConfigError as e:
+            raise ConfigError(str(e).split(": ", 1)[-1], source=source, field=e.field) from None
+        except ValueError as e:
+            raise ConfigError(str(e), source=source, field=prefix.rstrip(".") or None) from None
+    return obj
+
+
+def _coerce(tp: Any, value: Any, source: str, key: str) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(a, value, source, key)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(f"{value!r} does not match {tp}", source=source, field=key)
+    if dataclasses.is_dataclass(tp):
+        return from_mapping(tp, value, source, f"{key}.")
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"must be a finite number, got {value!r}", source=source, field=key)
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"must be an integer, got {value!r}", source=source, field=key)
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"must be true or false, got {value!r}", source=source, field=key)
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"must be a string, got {value!r}", source=source, field=key)
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"must be a list, got {value!r}", source=source, field=key)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, source, f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"must have {len(args)} entries, got {len(value)}", source=source, field=key)
+        return tuple(_coerce(a, v, source, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+    if origin is dict or tp is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"must be a mapping, got {value!r}", source=source, field=key)
+        if args:
+            return {
+                _coerce(args[0], k, source, f"{key}"): _coerce(args[1], v, source, f"{key}.{k}")
+                for k, v in value.items()
+            }
+        return dict(value)
+    if typing.get_origin(tp) is typing.Literal:
+        if value not in args:
+            raise ConfigError(f"{value!r} is not valid (valid: {', '.join(map(str, args))})", source=source, field=key)
+        return value
+    return value

@@ -1,0 +1,49 @@
+"""Perception: frame -> bunch detections (TPMv2 network, or the geometric fallback)."""
+
+from __future__ import annotations
+
+import warnings
+
+from harvest.errors import HarvestError, ModelError
+from harvest.types import DetectionResult, Frame
+
+METHODS = ("auto", "tpmv2", "geometric")
+
+
+def detect(frame: Frame, method: str = "auto") -> DetectionResult:
+    """Detect every tomato bunch in ``frame``.
+
+    ``auto`` runs the shipped TPMv2 model and falls back to the geometric method, with a warning,
+    when the model is missing or corrupt (per-bunch and per-keypoint fallbacks live in
+    ``harvest.perception.auto``).
+    """
+    if method not in METHODS:
+        raise HarvestError(f"unknown detection method '{method}' (valid: {', '.join(METHODS)})", field="method")
+    if method == "geometric":
+        from harvest.perception.geometric import detect_geometric
+
+        return detect_geometric(frame)
+    if method == "tpmv2":
+        from harvest.perception.tpmv2 import detect_tpmv2
+
+        return detect_tpmv2(frame)
+    try:
+        from harvest.perception.auto import detect_auto
+    except ImportError:  # network not built yet: geometric only
+        detect_auto = None
+    if detect_auto is not None:
+        return detect_auto(frame)
+    from harvest.perception.geometric import detect_geometric
+
+    try:
+        from harvest.perception.tpmv2 import detect_tpmv2
+
+        return detect_tpmv2(frame)
+    except (ImportError, ModelError) as e:
+        msg = f"TPMv2 model unavailable ({e}); using the geometric fallback"
+        warnings.warn(msg, stacklevel=2)
+        res = detect_geometric(frame)
+        return DetectionResult(res.status, res.reason, res.detections, res.timings_ms, res.warnings + (msg,))
+
+
+__all__ = ["METHODS", "detect"]

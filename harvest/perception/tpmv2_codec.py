@@ -1,0 +1,141 @@
+"""TPMv2 input/target geometry shared by training (torch) and inference (numpy + onnxruntime).
+
+Everything that must match bit-for-bit between ``harvest.train`` and ``harvest.perception.tpmv2``
+lives here: the input encoding, the RPN/KPN output grids and the patch crop (ZCF unit).
+
+Coordinates: full-resolution pixels (u, v) as in ``harvest.types``. The 640x480 frame is padded
+at the bottom to 640x640 and resized to S x S, so one input pixel covers ``PAD / S`` full-res
+pixels. S = 192: on this 2-core CPU it trains ~1.7x faster than 256 px and gave clearly better
+keypoints than 128 px at equal time (LIBRARY_NOTES, PyTorch section); the KPN sees each bunch
+again at full resolution through its own 64x64 patch, so the RPN only has to find boxes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image
+
+from harvest.types import CameraIntrinsics
+
+PAD = 640
+"""Side of the padded square [full-res px]."""
+S = 192
+"""RPN input side [px]."""
+RPN_STRIDE = 4
+G = S // RPN_STRIDE
+"""RPN output grid side (48)."""
+CELL = PAD / G
+"""Full-res pixels per RPN cell."""
+P = 64
+"""KPN raw-patch side [px]."""
+PF = 16
+"""KPN feature-patch side (cropped from the RPN feature map)."""
+PG = 32
+"""KPN output grid side."""
+FEAT_C = 32
+"""Channels of the RPN feature map fed to the KPN."""
+RAW_C = 7
+"""KPN raw-patch channels: R, G, B, X-cx, Y-cy, Z-cz (zero-centred, [dm]), valid."""
+N_TYPES = 6
+"""KPN heatmap channels: S1, S2, P3, P4, P5 and one heatmap shared by all fruits."""
+MAX_FRUITS = 6
+XYZ_UNIT = 0.1
+"""[m] per unit of zero-centred coordinates and of 3D regressions."""
+WH_UNIT = 100.0
+"""[px] per unit of 2D box size."""
+Z_REF = 0.7
+"""[m] subtracted from the 3D box centre depth before regression."""
+MARGIN = 1.3
+"""Patch side = MARGIN * max(w, h) + MARGIN_PX."""
+MARGIN_PX = 16.0
+
+
+def rpn_input(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics) -> np.ndarray:
+    """(6, S, S) float32: R, G, B in [-0.5, 0.5], D [m] (0 = no data), PE_u, PE_v (/PAD)."""
+    h, w = depth.shape
+    if h > PAD or w > PAD:
+        raise ValueError(f"frame {w}x{h} is larger than the {PAD}x{PAD} pad")
+    sq = np.zeros((PAD, PAD, 3), np.uint8)
+    sq[:h, :w] = rgb
+    # antialiased bilinear for colour; nearest for depth (averaging across edges flies pixels)
+    small = np.asarray(Image.fromarray(sq).resize((S, S), Image.BILINEAR), np.float32) / 255.0 - 0.5
+    idx = ((np.arange(S) + 0.5) * PAD / S).astype(int)
+    dpad = np.zeros((PAD, PAD), np.float32)
+    dpad[:h, :w] = depth
+    d = dpad[idx[:, None], idx[None, :]]
+    centres = (np.arange(S) + 0.5) * PAD / S
+    pe_u = np.broadcast_to((centres[None, :] - cam.cx) / PAD, (S, S))
+    pe_v = np.broadcast_to((centres[:, None] - cam.cy) / PAD, (S, S))
+    return np.concatenate([small.transpose(2, 0, 1), d[None], pe_u[None], pe_v[None]]).astype(np.float32)
+
+
+def patch_square(bbox2d: np.ndarray) -> np.ndarray:
+    """(4,) 2D box (cu, cv, w, h) [px] -> (3,) crop square (cu, cv, side) [px]."""
+    side = MARGIN * max(float(bbox2d[2]), float(bbox2d[3])) + MARGIN_PX
+    return np.array([bbox2d[0], bbox2d[1], side], float)
+
+
+def square_grid(square: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sample-point centres (u (n,), v (n,)) [full-res px] of an n x n grid over the square."""
+    cu, cv, side = square
+    t = (np.arange(n) + 0.5) / n * side - side / 2
+    return cu + t, cv + t
+
+
+def raw_patch(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics, square: np.ndarray,
+              centre3d: np.ndarray) -> np.ndarray:
+    """(RAW_C, P, P) float32 ZCF patch: colour plus xyz zero-centred at the 3D box centre."""
+    us, vs = square_grid(square, P)
+    h, w = depth.shape
+    ui, vi = np.floor(us).astype(int), np.floor(vs).astype(int)
+    inside = ((ui >= 0) & (ui < w))[None, :] & ((vi >= 0) & (vi < h))[:, None]
+    uc, vc = np.clip(ui, 0, w - 1), np.clip(vi, 0, h - 1)
+    col = rgb[vc[:, None], uc[None, :]].astype(np.float32) / 255.0 - 0.5
+    z = depth[vc[:, None], uc[None, :]].astype(np.float32)
+    valid = inside & (z > 0)
+    col[~inside] = 0.0
+    x = (us[None, :] - cam.cx) / cam.fx * z
+    y = (vs[:, None] - cam.cy) / cam.fy * z
+    xyz = np.stack([x, y, z]) - np.asarray(centre3d, np.float32)[:, None, None]
+    xyz = np.where(valid[None], xyz / XYZ_UNIT, 0.0)
+    return np.concatenate([col.transpose(2, 0, 1), xyz, valid[None]]).astype(np.float32)
+
+
+def feat_patch(feat: np.ndarray, square: np.ndarray) -> np.ndarray:
+    """Bilinear crop (C, PF, PF) of an RPN feature map (C, G, G), zero outside; identical to
+    ``torch.nn.functional.grid_sample(align_corners=False, padding_mode='zeros')``."""
+    us, vs = square_grid(square, PF)
+    gx, gy = us / CELL - 0.5, vs / CELL - 0.5  # continuous cell coordinates
+    x0, y0 = np.floor(gx).astype(int), np.floor(gy).astype(int)
+    fx, fy = (gx - x0).astype(np.float32), (gy - y0).astype(np.float32)
+    c, gh, gw = feat.shape
+    out = np.zeros((c, PF, PF), np.float32)
+    for dy, wy in ((0, 1 - fy), (1, fy)):
+        yy = y0 + dy
+        oky = (yy >= 0) & (yy < gh)
+        for dx, wx in ((0, 1 - fx), (1, fx)):
+            xx = x0 + dx
+            okx = (xx >= 0) & (xx < gw)
+            wgt = (wy * oky)[:, None] * (wx * okx)[None, :]
+            vals = feat[:, np.clip(yy, 0, gh - 1)[:, None], np.clip(xx, 0, gw - 1)[None, :]]
+            out += vals * wgt[None]
+    return out
+
+
+def feat_grid(square: np.ndarray) -> np.ndarray:
+    """(PF, PF, 2) normalised grid for torch ``grid_sample`` equal to :func:`feat_patch`."""
+    us, vs = square_grid(square, PF)
+    gx = (us / CELL) * 2 / G - 1  # align_corners=False: x_norm = (2 * x_cell + 1) / W - 1
+    gy = (vs / CELL) * 2 / G - 1
+    return np.stack(np.broadcast_arrays(gx[None, :], gy[:, None]), -1).astype(np.float32)
+
+
+def patch_to_pixels(cells: np.ndarray, square: np.ndarray) -> np.ndarray:
+    """(..., 2) continuous KPN-grid coords (cell centre = k + 0.5) -> full-res pixels."""
+    cu, cv, side = square
+    return np.asarray(cells) / PG * side + np.array([cu, cv]) - side / 2
+
+
+def pixels_to_patch(uv: np.ndarray, square: np.ndarray) -> np.ndarray:
+    cu, cv, side = square
+    return (np.asarray(uv) - np.array([cu, cv]) + side / 2) / side * PG

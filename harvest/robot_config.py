@@ -1,0 +1,139 @@
+"""The robot YAML (robots/<name>.yaml) as a typed, validated frozen dataclass.
+
+Everything IK, planning and timing need lives in one file per robot: URDF/SRDF inside
+example-robot-data, joint names and locked joints, flange and TCP frames, the cutter's
+collision geometry, the home configuration and the joint limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harvest.errors import ConfigError
+
+CUTTER_KINDS: dict[str, int] = {"sphere": 1, "capsule": 2, "cylinder": 2, "box": 3}
+"""Cutter primitive kind -> number of ``size`` entries (as in harvest.types.Primitive)."""
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """A rigid transform as translation + roll/pitch/yaw (extrinsic x-y-z, as URDF)."""
+
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """[m]"""
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """[rad]"""
+
+    def matrix(self) -> np.ndarray:
+        """(4, 4) homogeneous matrix."""
+        r, p, y = self.rpy
+        cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+        T = np.eye(4)
+        T[:3, :3] = [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+        T[:3, 3] = self.xyz
+        return T
+
+
+@dataclass(frozen=True)
+class CutterPrimitive:
+    """One collision primitive of the cutter, rigidly attached to the flange.
+
+    Its pose is given in the TCP frame (x along the peduncle at the cut, y across the open
+    jaws, z along the approach), which is how cutters are drawn.
+    """
+
+    name: str
+    kind: str
+    """'sphere' (r), 'capsule' (r, length), 'cylinder' (r, length) along z, or 'box' (x, y, z)."""
+    size: tuple[float, ...]
+    """[m] full box sides; capsule/cylinder length is the straight part."""
+    pose: PoseConfig = field(default_factory=PoseConfig)
+    """T_tcp_primitive."""
+
+    def validate(self) -> None:
+        if self.kind not in CUTTER_KINDS:
+            raise ConfigError(f"unknown kind {self.kind!r} (valid: {', '.join(CUTTER_KINDS)})", field="cutter.kind")
+        n = CUTTER_KINDS[self.kind]
+        if len(self.size) != n or any(s <= 0 for s in self.size):
+            raise ConfigError(f"a {self.kind} needs {n} positive size entries, got {list(self.size)}", field="cutter.size")
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """Per-joint limits, in the order of ``joint_names``."""
+
+    lower: tuple[float, ...]
+    """[rad]"""
+    upper: tuple[float, ...]
+    """[rad]"""
+    velocity: tuple[float, ...]
+    """[rad/s]"""
+    acceleration: tuple[float, ...]
+    """[rad/s^2]"""
+    jerk: tuple[float, ...]
+    """[rad/s^3]"""
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Contents of robots/<name>.yaml."""
+
+    name: str
+    urdf: str
+    """URDF path relative to example-robot-data's ``robots/`` folder."""
+    srdf: str
+    """SRDF path (same root); its disabled pairs remove adjacent self-collision pairs."""
+    joint_names: tuple[str, ...]
+    """The actuated joints, in the model's order; q vectors follow it."""
+    flange_frame: str
+    """Frame the cutter is bolted to."""
+    tcp: PoseConfig
+    """T_flange_tcp: the cutter's closing point; z = approach, x = peduncle, y = across the jaws."""
+    q_home: tuple[float, ...]
+    """[rad] collision-free home configuration."""
+    limits: LimitsConfig
+    mount: PoseConfig = field(default_factory=PoseConfig)
+    """T_world_base: where the robot base sits in the world (cart/rail) frame."""
+    locked_joints: dict[str, float] = field(default_factory=dict)
+    """Joints removed from the model at a fixed value [rad or m] (e.g. Panda's fingers)."""
+    tool_geometries: tuple[str, ...] = ()
+    """URDF collision objects that belong to the end effector (gripper fingers); together with
+    ``cutter`` they form the tool, the only part allowed to touch the target peduncle."""
+    cutter: tuple[CutterPrimitive, ...] = ()
+    """Collision primitives of the cutter, added to the flange."""
+    cutter_link: str = ""
+    """Link whose SRDF self-collision exclusions the cutter inherits; empty = ``flange_frame``."""
+
+    def validate(self) -> None:
+        n = len(self.joint_names)
+        if n == 0:
+            raise ConfigError("needs at least one joint", field="joint_names")
+        if len(set(self.joint_names)) != n:
+            raise ConfigError(f"duplicate joint names {list(self.joint_names)}", field="joint_names")
+        lim = self.limits
+        for key in ("lower", "upper", "velocity", "acceleration", "jerk"):
+            if len(getattr(lim, key)) != n:
+                raise ConfigError(f"needs {n} entries (one per joint), got {len(getattr(lim, key))}", field=f"limits.{key}")
+        for key in ("velocity", "acceleration", "jerk"):
+            if any(v <= 0 for v in getattr(lim, key)):
+                raise ConfigError(f"must all be > 0, got {list(getattr(lim, key))}", field=f"limits.{key}")
+        if any(lo >= hi for lo, hi in zip(lim.lower, lim.upper)):
+            raise ConfigError(f"lower must be < upper, got {list(lim.lower)} / {list(lim.upper)}", field="limits.lower")
+        if len(self.q_home) != n:
+            raise ConfigError(f"needs {n} entries, got {len(self.q_home)}", field="q_home")
+        bad = [j for j, (q, lo, hi) in enumerate(zip(self.q_home, lim.lower, lim.upper)) if not lo <= q <= hi]
+        if bad:
+            raise ConfigError(f"joints {[self.joint_names[j] for j in bad]} are outside limits", field="q_home")
+        overlap = set(self.locked_joints) & set(self.joint_names)
+        if overlap:
+            raise ConfigError(f"{sorted(overlap)} are both locked and actuated", field="locked_joints")
+        names = [c.name for c in self.cutter]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"duplicate cutter primitive names {names}", field="cutter")
