@@ -6,6 +6,7 @@ reach: 0.85                  # [m] bunches farther from the base origin are skip
 w_ripeness: 1.0              # target ranking weights
 w_visibility: 0.5
 w_score: 0.5
+w_facing: 0.5               # peduncle pointing at the robot: easier approach
 use_cloud: true              # add the frame's own point cloud as obstacles (leaves, wires, neighbours)
 cloud_voxel: 0.02            # [m]
 cloud_max_range: 1.2         # [m] depth beyond this is background

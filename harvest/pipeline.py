@@ -44,6 +44,8 @@ class PipelineConfig:
     w_ripeness: float = 1.0
     w_visibility: float = 0.5
     w_score: float = 0.5
+    w_facing: float = 0.5
+    """Weight of how much the peduncle points towards the robot (front poses are easier to reach)."""
     cloud_voxel: float = 0.02
     """Voxel size of the frame point cloud added as obstacles [m]."""
     cloud_max_range: float = 1.2
@@ -91,7 +93,8 @@ class PickPlan:
     """Index into detections of the bunch planned for."""
     motion: MotionResult | None = None
     obstacles: tuple[Primitive, ...] = ()
-    """Extra obstacles handed to the planner (base frame), for the viewer."""
+    """The collision primitives planned against (base frame, margins included), for the viewer;
+    the frame's point cloud obstacles are not listed."""
     timings_ms: dict[str, float] = field(default_factory=dict)
     attempts: tuple[dict[str, Any], ...] = ()
     """One entry per target tried: index, status, reason."""
@@ -165,7 +168,16 @@ def rank_targets(dets: tuple[Detection, ...], skeletons: list[BunchSkeleton], cf
         n_vis = sum(1 for v in d.visibility.values() if v == "visible")
         visibility = n_vis / max(1, len(d.visibility))
         ripeness = 0.5 if d.ripeness is None else d.ripeness
-        value = cfg.w_ripeness * ripeness + cfg.w_visibility * visibility + cfg.w_score * d.score
+        out = sk.keypoints["P4"] - sk.keypoints["P3"]
+        to_robot = -sk.keypoints["P3"]
+        out[2] = to_robot[2] = 0.0
+        facing = float(out @ to_robot / max(np.linalg.norm(out) * np.linalg.norm(to_robot), 1e-9))
+        value = (
+            cfg.w_ripeness * ripeness
+            + cfg.w_visibility * visibility
+            + cfg.w_score * d.score
+            + cfg.w_facing * facing
+        )
         scored.append((-value, i))
     return [i for _, i in sorted(scored)]
 
@@ -226,6 +238,7 @@ def plan_pick(
     skeletons = [skeleton_of(d, frame.T_base_camera, cfg) for d in dets]
     complete = [i for i, sk in enumerate(skeletons) if is_complete(sk)]
     extra: list[Primitive] = []
+    shown: list[Primitive] = []
     for i, sk in enumerate(skeletons):
         if i not in complete:
             extra.extend(partial_primitives(sk, i))
@@ -242,6 +255,10 @@ def plan_pick(
             timings_ms=timings,
             **base,
         )
+    from harvest.collision import skeleton_primitives
+
+    for i in complete:
+        shown.extend(skeleton_primitives(skeletons[i], i, mcfg.margin, mcfg.stem_extension))
     attempts = []
     motion = None
     target = None
@@ -264,7 +281,7 @@ def plan_pick(
         detections=dets,
         target=target,
         motion=motion,
-        obstacles=tuple(extra),
+        obstacles=tuple(shown + extra),
         timings_ms=timings,
         attempts=tuple(attempts),
         **base,

@@ -9,7 +9,7 @@ import numpy as np
 
 from harvest.io import bunch_to_json, scene_to_json, write_json
 from harvest.pipeline import PickPlan
-from harvest.types import SceneGeometry
+from harvest.types import Primitive, SceneGeometry
 
 PLAN_VERSION = 1
 
@@ -17,6 +17,14 @@ PLAN_VERSION = 1
 def _r(x: Any, nd: int = 9) -> Any:
     """Round floats so that plan.json is byte-stable across platforms' last-bit noise."""
     return np.round(np.asarray(x, dtype=float), nd).tolist()
+
+
+def tool_primitives(robot: Any) -> tuple[Primitive, ...]:
+    """The cutter's collision primitives in the flange frame."""
+    return tuple(
+        Primitive(c.name, c.kind, robot.T_flange_tcp @ c.pose.matrix(), tuple(c.size), "tool")
+        for c in robot.config.cutter
+    )
 
 
 def plan_to_json(plan: PickPlan, robot: Any) -> dict[str, Any]:
@@ -29,12 +37,12 @@ def plan_to_json(plan: PickPlan, robot: Any) -> dict[str, Any]:
         "reason": plan.reason,
         "robot": robot.name,
         "urdf": robot.urdf_relpath,
-        "srdf": robot.srdf_relpath,
+        "srdf": robot.config.srdf,
         "joint_names": list(robot.joint_names),
         "locked_joints": {k: float(v) for k, v in robot.locked_joints.items()},
         "flange_frame": robot.flange_frame,
         "T_flange_tcp": _r(robot.T_flange_tcp),
-        "tcp_geometry": scene_to_json(SceneGeometry(tuple(robot.tool_primitives)))["primitives"],
+        "tcp_geometry": scene_to_json(SceneGeometry(tool_primitives(robot)))["primitives"],
         "T_world_base": _r(robot.T_world_base),
         "T_base_camera": _r(plan.T_base_camera),
         "frame_dir": None if plan.frame_dir is None else str(plan.frame_dir),

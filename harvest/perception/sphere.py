@@ -66,22 +66,33 @@ def refine_sphere(
     r_min: float,
     r_max: float,
     iterations: int = 8,
+    radius_prior: float | None = None,
+    prior_weight: float = 1.0,
 ) -> tuple[np.ndarray, float]:
-    """Gauss-Newton on the geometric residual |p - c| - r, radius clamped to [r_min, r_max]."""
+    """Gauss-Newton on the geometric residual |p - c| - r, radius clamped to [r_min, r_max].
+
+    radius_prior [m], if given, adds one residual row ``prior_weight * (r - radius_prior)``: a
+    Gaussian prior with sigma = (point noise sigma) / prior_weight. Large caps override it; small
+    caps, which cannot separate the radius from the centre depth, are held near it.
+    """
     c = np.asarray(center, dtype=float).copy()
     r = float(np.clip(radius, r_min, r_max))
+    w = prior_weight
     for _ in range(iterations):
         d = points - c
         n = np.linalg.norm(d, axis=1)
         n = np.maximum(n, 1e-9)
         res = n - r
         J = np.c_[-d / n[:, None], -np.ones(len(points))]  # d res / d (c, r)
+        if radius_prior is not None:
+            J = np.r_[J, [[0.0, 0.0, 0.0, w]]]
+            res = np.r_[res, w * (r - radius_prior)]
         step, *_ = np.linalg.lstsq(J, -res, rcond=None)
         c = c + step[:3]
         r_new = float(np.clip(r + step[3], r_min, r_max))
         if r_new != r + step[3]:
             # radius hit a bound: re-solve the centre alone with r fixed
-            J3 = J[:, :3]
+            J3 = J[: len(points), :3]
             res = np.linalg.norm(points - c, axis=1) - r_new
             step3, *_ = np.linalg.lstsq(J3, -res, rcond=None)
             c = c + step3
@@ -99,6 +110,8 @@ def fit_sphere_ransac(
     r_max: float = 0.04,
     iterations: int = 256,
     viewpoint: np.ndarray | None = None,
+    radius_prior: float | None = None,
+    radius_sigma: float = 0.003,
     rng: np.random.Generator | int | None = 0,
 ) -> SphereFit | None:
     """Fit a sphere to (N, 3) points with outliers.
@@ -106,6 +119,10 @@ def fit_sphere_ransac(
     threshold: inlier distance |d - r| [m]. r_min, r_max: radius bounds [m].
     viewpoint: (3,) camera position in the points' frame; when given, the centre must lie
     farther from it than the mean surface point (the camera sees the near cap only).
+    radius_prior: expected radius [m] (e.g. from the 2D silhouette); hypotheses more than 40 %
+    off are rejected and the refinement is pulled towards it. Small caps (< 40 degrees) cannot
+    separate the radius from the centre depth without it. radius_sigma [m]: its uncertainty
+    (the point noise is taken as threshold / 2).
     Returns None when fewer than 4 points or no hypothesis satisfies the bounds.
     """
     pts = np.asarray(points, dtype=float)
@@ -117,6 +134,8 @@ def fit_sphere_ransac(
     idx = gen.integers(0, n, size=(iterations, 4))
     centres, radii = sphere_through(pts[idx])
     ok = np.isfinite(radii) & (radii >= r_min * 0.8) & (radii <= r_max * 1.25)
+    if radius_prior is not None:
+        ok &= np.abs(radii - radius_prior) < 0.4 * radius_prior
     if viewpoint is not None:
         vp = np.asarray(viewpoint, dtype=float)
         mean_range = np.linalg.norm(pts.mean(axis=0) - vp)
@@ -128,7 +147,7 @@ def fit_sphere_ransac(
             return None
         ray = pts.mean(axis=0) - np.asarray(viewpoint, dtype=float)
         ray /= max(np.linalg.norm(ray), 1e-9)
-        r0 = 0.5 * (r_min + r_max)
+        r0 = radius_prior if radius_prior is not None else 0.5 * (r_min + r_max)
         centres, radii = (pts.mean(axis=0) + ray * r0)[None], np.array([r0])
         ok = np.array([True])
     centres, radii = centres[ok], radii[ok]
@@ -143,7 +162,15 @@ def fit_sphere_ransac(
     for _ in range(2):  # refit, re-select inliers with a slightly looser gate
         if inl.sum() < 4:
             break
-        c, r = refine_sphere(pts[inl], c, r, r_min, r_max)
+        c, r = refine_sphere(
+            pts[inl],
+            c,
+            r,
+            r_min,
+            r_max,
+            radius_prior=radius_prior,
+            prior_weight=0.5 * threshold / radius_sigma,
+        )
         inl = np.abs(np.linalg.norm(pts - c, axis=1) - r) < 1.5 * threshold
     # map the inlier mask back to the caller's (unfiltered) indexing
     full = np.zeros(len(points), dtype=bool)

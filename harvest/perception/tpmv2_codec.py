@@ -50,23 +50,35 @@ MARGIN = 1.3
 MARGIN_PX = 16.0
 
 
-def rpn_input(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics) -> np.ndarray:
-    """(6, S, S) float32: R, G, B in [-0.5, 0.5], D [m] (0 = no data), PE_u, PE_v (/PAD)."""
+def rpn_arrays(rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(S, S, 3) uint8 colour and (S, S) float32 depth [m] of the padded, resized frame."""
     h, w = depth.shape
     if h > PAD or w > PAD:
         raise ValueError(f"frame {w}x{h} is larger than the {PAD}x{PAD} pad")
-    sq = np.zeros((PAD, PAD, 3), np.uint8)
-    sq[:h, :w] = rgb
-    # antialiased bilinear for colour; nearest for depth (averaging across edges flies pixels)
-    small = np.asarray(Image.fromarray(sq).resize((S, S), Image.BILINEAR), np.float32) / 255.0 - 0.5
+    sh, sw = round(h * S / PAD), round(w * S / PAD)
+    # resizing before padding (same scale) is 3x cheaper than padding first; antialiased bilinear
+    # for colour, nearest for depth (averaging across edges creates flying pixels)
+    small = np.zeros((S, S, 3), np.uint8)
+    small[:sh, :sw] = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((sw, sh), Image.BILINEAR))
     idx = ((np.arange(S) + 0.5) * PAD / S).astype(int)
-    dpad = np.zeros((PAD, PAD), np.float32)
-    dpad[:h, :w] = depth
-    d = dpad[idx[:, None], idx[None, :]]
+    d = np.zeros((S, S), np.float32)
+    d[:sh, :sw] = depth[np.minimum(idx[:sh], h - 1)[:, None], np.minimum(idx[:sw], w - 1)[None, :]]
+    return small, d
+
+
+def pe_channels(cam: CameraIntrinsics) -> np.ndarray:
+    """(2, S, S) PE_u = (u - cx) / PAD and PE_v = (v - cy) / PAD at the input pixel centres."""
     centres = (np.arange(S) + 0.5) * PAD / S
     pe_u = np.broadcast_to((centres[None, :] - cam.cx) / PAD, (S, S))
     pe_v = np.broadcast_to((centres[:, None] - cam.cy) / PAD, (S, S))
-    return np.concatenate([small.transpose(2, 0, 1), d[None], pe_u[None], pe_v[None]]).astype(np.float32)
+    return np.stack([pe_u, pe_v]).astype(np.float32)
+
+
+def rpn_input(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics) -> np.ndarray:
+    """(6, S, S) float32: R, G, B in [-0.5, 0.5], D [m] (0 = no data), PE_u, PE_v."""
+    small, d = rpn_arrays(rgb, depth)
+    col = small.transpose(2, 0, 1).astype(np.float32) / 255.0 - 0.5
+    return np.concatenate([col, d[None], pe_channels(cam)])
 
 
 def patch_square(bbox2d: np.ndarray) -> np.ndarray:

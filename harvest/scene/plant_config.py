@@ -34,7 +34,7 @@ class PlantConfig:
     """Lean of the stem from vertical [deg], random direction."""
     stem_bend: Range = (0.0, 0.03)
     """Amplitude of the stem's slow sideways bend [m]."""
-    stem_segment: float = 0.07
+    stem_segment: float = 0.1
     """Length of one capsule of the stem tube [m]."""
     # --- bunches
     bunches: tuple[int, int] = (1, 4)

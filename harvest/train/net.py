@@ -56,6 +56,12 @@ def head(cin: int, cout: int, bias: float = 0.0) -> nn.Sequential:
     return h
 
 
+def conv1(cin: int, cout: int, bias: float = 0.0) -> nn.Conv2d:
+    c = nn.Conv2d(cin, cout, 1)
+    nn.init.constant_(c.bias, bias)
+    return c
+
+
 HM_BIAS = -2.19  # CenterNet's prior: sigmoid(-2.19) = 0.1, keeps the focal loss stable early
 
 
@@ -68,25 +74,30 @@ class RPN(nn.Module):
         super().__init__()
         w = width
         self.stem = nn.Sequential(
+            # stride 4 quickly: full-resolution residual blocks cost most of the latency budget
             nn.Conv2d(6, 32, 5, stride=2, padding=2, bias=False), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
-            Res(32, 48), nn.MaxPool2d(2), Res(48, w),
+            nn.Conv2d(32, 48, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(48), nn.ReLU(inplace=True),
+            Res(48, w),
         )
         self.hg = Hourglass((w, w + 32, w + 64, w + 64))
-        self.hm = head(w, 1, HM_BIAS)
-        self.off = head(w, 2)
-        self.wh = head(w, 2)
-        self.box3d = head(w, 6)
+        self.neck = nn.Sequential(nn.Conv2d(w, w, 3, padding=1), nn.ReLU(inplace=True))  # shared by the heads
+        self.hm = conv1(w, 1, HM_BIAS)
+        self.off = conv1(w, 2)
+        self.wh = conv1(w, 2)
+        self.box3d = conv1(w, 6)
         self.feat = nn.Sequential(nn.Conv2d(w, C.FEAT_C, 1), nn.ReLU(inplace=True))
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         f = self.hg(self.stem(x))
-        return self.hm(f), self.off(f), self.wh(f), self.box3d(f), self.feat(f)
+        n = self.neck(f)
+        return self.hm(n), self.off(n), self.wh(n), self.box3d(n), self.feat(f)
 
 
 class KPN(nn.Module):
     """Keypoint network on one ZCF patch. Outputs (at PG x PG): keypoint heatmaps (N_TYPES
     logits; fruits share the last), sub-cell offsets (2 per type), DC 3D keypoints (3 per type,
-    zero-centred, /XYZ_UNIT), DP-trust logits (1 per type), fruit radius (1, /XYZ_UNIT); and the
+    zero-centred, /XYZ_UNIT), DP-trust logits (1 per type), fruit radius (/XYZ_UNIT) and slot index (/5, which of OA..OF);
+    and the
     3D box delta (6, /XYZ_UNIT). ``kfp`` toggles keypoint-focused processing."""
 
     def __init__(self, width: int = 64, kfp: bool = True):
@@ -99,10 +110,11 @@ class KPN(nn.Module):
         )
         self.fuse = Res(48 + C.FEAT_C, w)
         self.hg = Hourglass((w, w + 32, w + 64))
-        self.hm = head(w, t, HM_BIAS)
-        self.off = head(w, 2 * t)
-        self.vis = head(w, t)
-        self.radius = head(w, 1)
+        self.neck = nn.Sequential(nn.Conv2d(w, w, 3, padding=1), nn.ReLU(inplace=True))
+        self.hm = conv1(w, t, HM_BIAS)
+        self.off = conv1(w, 2 * t)
+        self.vis = conv1(w, t)
+        self.radius = conv1(w, 2)
         self.kpt3d = head(w, 3 * t)
         self.delta = nn.Sequential(nn.Linear(2 * w, 64), nn.ReLU(inplace=True), nn.Linear(64, 6))
 
@@ -110,11 +122,12 @@ class KPN(nn.Module):
         r = self.raw(raw)
         f = F.interpolate(feat, size=r.shape[-2:], mode="bilinear", align_corners=False)
         x = self.hg(self.fuse(torch.cat([r, f], 1)))
-        hm = self.hm(x)
+        n = self.neck(x)
+        hm = self.hm(n)
         if self.kfp:  # KFP: amplify features near predicted keypoints, damp the rest
             x = x * (1.0 + torch.sigmoid(hm).amax(1, keepdim=True))
         pooled = torch.cat([x.mean((2, 3)), x.amax((2, 3))], 1)
-        return hm, self.off(x), self.kpt3d(x), self.vis(x), self.radius(x), self.delta(pooled)
+        return hm, self.off(n), self.kpt3d(x), self.vis(n), self.radius(n), self.delta(pooled)
 
 
 class RPNExport(nn.Module):

@@ -1,0 +1,34 @@
+# Motion stage: collision scene, cut pose, IK, OMPL planning, Ruckig timing, validation.
+# Units: meters, radians, seconds (the cone angle is in degrees).
+margin: 0.005                # [m] grows every obstacle (skeleton capsules/spheres, extra primitives, cloud voxels)
+stem_extension: 0.12         # [m] stem capsule continues this far beyond S1 and below P3
+workspace_radius: 1.3        # [m] obstacles/points farther from the base are dropped
+floor_z: -0.05               # [m] floor slab top in the base frame (null: none)
+points_voxel: 0.02           # [m] cloud obstacle voxel size
+points_clear_radius: 0.05    # [m] cloud points this close to the cut point are ignored (leaves get pushed aside)
+points_skeleton_clear: 0.01  # [m] cloud points on modelled skeleton geometry are ignored
+cut_distance: 0.03           # [m] from the stem (P3) along P3-P4
+cut_fraction_range: [0.2, 0.8]  # the cut stays within these fractions of |P3P4|
+cut_distance_offsets: [0.0, -0.006, 0.006, -0.012, 0.012, -0.018, 0.018]  # [m] alternative cut points when crowded
+offset_weight: 30.0          # [1/m] ranking cost of moving the cut (1 cm ~ 0.3 rad off the cone axis)
+approach_cone_deg: 85.0      # [deg] about the horizontal robot->plant direction
+approach_angles: 24          # approach directions sampled around the peduncle tangent
+approach_tilts_deg: [0.0, 15.0, 30.0]  # [deg] leans of the approach towards the tangent (both ways)
+tilt_weight: 1.0             # ranking: cost of a tilt relative to the angle off the cone axis
+backoff: 0.10                # [m] pre-cut pose back along the approach
+approach_step: 0.01          # [m] Cartesian IK step of the approach
+max_cut_candidates: 8
+retreat: true
+ik_random_seeds: 6
+ik_max_solutions: 2
+max_goals: 6
+planner: RRTConnect          # RRTConnect RRT RRTstar InformedRRTstar BITstar KPIECE1 BKPIECE1 LBKPIECE1 FMT BFMT
+planner_time: 0.5            # [s]
+simplify_time: 0.05          # [s]
+planner_range: 0.0           # [rad] 0 = OMPL default
+plan_resolution: 0.03        # [rad] OMPL motion-check step
+check_resolution: 0.01       # [rad] dense validation step
+repairs: 2
+dt: 0.004                    # [s] trajectory sample period
+blend: true
+seed: 0

@@ -1,0 +1,160 @@
+"""``harvest eval``: run a perception method over a folder of frames and score it.
+
+Prints a table shaped like TPMv2's Table 1, writes ``metrics.json`` (numbers, per-keypoint
+breakdown, latencies and the raw delta distributions) and the delta plots into ``out_dir``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from harvest.errors import HarvestError
+from harvest.io import read_frame, write_json
+from harvest.metrics import evaluate_detections, gt_fruit_axes
+
+PAPER_ROWS = (
+    # name, 2D box precision, 3D qualified, PCK2D@40, PCK3D@20 GCS, LCS, coaxiality, ms per bunch
+    (
+        "TPMv2 paper",
+        "0.9372 (0.02)",
+        "0.8700 (0.02)",
+        "0.8882 (0.01)",
+        "0.7836 (0.02)",
+        "0.7187 (0.02)",
+        "-",
+        "-",
+    ),
+    ("TPD paper", "-", "-", "-", "-", "-", "0.934", "28"),
+)
+HEADER = ("Method", "2D BBox", "3D BBox", "2D Kpt", "3D Kpt GCS", "3D Kpt LCS", "Coaxiality", "ms/bunch")
+
+
+def frame_dirs(dataset_dir: Path) -> list[Path]:
+    """Frame folders under ``dataset_dir`` (sorted); ``dataset_dir`` itself if it is one."""
+    dataset_dir = Path(dataset_dir)
+    if not dataset_dir.is_dir():
+        raise HarvestError("not a folder of frames", source=str(dataset_dir))
+    if (dataset_dir / "camera.json").exists():
+        return [dataset_dir]
+    return sorted(p for p in dataset_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
+def _cell(m: dict, key: str) -> str:
+    v, s = m.get(key, math.nan), m.get("std", {}).get(key, math.nan)
+    if v is None or not np.isfinite(v):
+        return "-"
+    return f"{v:.4f} ({s:.2f})" if np.isfinite(s) else f"{v:.4f}"
+
+
+def format_table(metrics: dict) -> str:
+    """TPMv2 Table 1 layout: means (std over 5 folds of frames), the papers' rows below."""
+    lat = metrics.get("latency_ms", {}).get("per_bunch_median", math.nan)
+    row = (
+        str(metrics.get("method", "?")),
+        _cell(metrics, "precision_2d"),
+        _cell(metrics, "qualified_3d"),
+        _cell(metrics, "pck2d_40px"),
+        _cell(metrics, "pck3d_20mm_global"),
+        _cell(metrics, "pck3d_20mm_local"),
+        _cell(metrics, "coaxiality"),
+        f"{lat:.1f}" if np.isfinite(lat) else "-",
+    )
+    rows = [HEADER, row, *PAPER_ROWS]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(HEADER))]
+    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |" for r in rows]
+    lines.insert(1, "|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    lat = metrics.get("latency_ms", {})
+    extra = [
+        f"frames {metrics.get('frames', 0)}, GT bunches {metrics.get('gt_bunches', 0)}, "
+        f"detections {metrics.get('detections', 0)} (TP {metrics.get('tp', 0)}, FP {metrics.get('fp', 0)}, "
+        f"FN {metrics.get('fn', 0)}), 2D box recall {metrics.get('recall_2d', math.nan):.4f}",
+        f"coaxiality over all GT fruits {metrics.get('coaxiality_all', math.nan):.4f}, directed "
+        f"{metrics.get('coaxiality_directed', math.nan):.4f}; d_lmk {metrics.get('d_lmk_px', math.nan):.1f} px; "
+        f"3D keypoints > 50 mm: {100 * metrics.get('outliers_50mm', math.nan):.1f} %",
+    ]
+    if lat:
+        extra.append(
+            f"latency [ms]: per frame median {lat.get('frame_median', math.nan):.1f} / p95 "
+            f"{lat.get('frame_p95', math.nan):.1f}; per bunch median {lat.get('per_bunch_median', math.nan):.1f}"
+            f" / p95 {lat.get('per_bunch_p95', math.nan):.1f}"
+        )
+    kp = metrics.get("per_keypoint", {})
+    if kp:
+        names = list(kp)
+        extra.append("per keypoint  " + " ".join(f"{k:>5}" for k in names))
+        for key, label in (
+            ("pck2d_40px", "PCK2D@40   "),
+            ("pck3d_20mm_global", "PCK3D@20 G "),
+            ("predicted", "predicted  "),
+        ):
+            extra.append(f"  {label} " + " ".join(f"{kp[k][key]:5.2f}" for k in names))
+    return "\n".join(lines + [""] + extra)
+
+
+def evaluate_dataset(dataset_dir: Path, method: str, out_dir: Path, limit: int | None = None) -> dict:
+    """Detect on every frame folder of ``dataset_dir``, score against its labels, write
+    ``out_dir/metrics.json`` and the figures, print the table; returns the metrics dict."""
+    from tqdm import tqdm
+
+    from harvest.perception import detect
+    from harvest.plots import plot_metrics
+
+    dirs = frame_dirs(Path(dataset_dir))
+    if limit is not None:
+        dirs = dirs[:limit]
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    pairs, unreadable, unlabelled = [], [], []
+    frame_ms, bunch_ms, status = [], [], {}
+    for d in tqdm(dirs, desc=f"eval {method}", unit="frame"):
+        try:
+            frame = read_frame(d)
+        except HarvestError as e:
+            unreadable.append({"frame": str(d), "error": str(e)})
+            continue
+        t0 = time.perf_counter()
+        res = detect(frame, method)
+        ms = 1000.0 * (time.perf_counter() - t0)
+        frame_ms.append(ms)
+        status[res.status.value] = status.get(res.status.value, 0) + 1
+        if res.detections:
+            bunch_ms.append(ms / len(res.detections))
+        if frame.labels is None:
+            unlabelled.append(str(d))
+            continue
+        axes = gt_fruit_axes(frame.labels, frame.scene, frame.T_base_camera) if frame.scene else None
+        pairs.append((frame.labels, res.detections, axes))
+    metrics = evaluate_detections(pairs)
+    metrics["method"] = method
+    metrics["dataset"] = str(dataset_dir)
+    metrics["status_counts"] = status
+    metrics["unreadable"] = unreadable
+    metrics["unlabelled"] = unlabelled
+    metrics["latency_ms"] = {
+        "frame_median": float(np.median(frame_ms)) if frame_ms else math.nan,
+        "frame_p95": float(np.percentile(frame_ms, 95)) if frame_ms else math.nan,
+        "per_bunch_median": float(np.median(bunch_ms)) if bunch_ms else math.nan,
+        "per_bunch_p95": float(np.percentile(bunch_ms, 95)) if bunch_ms else math.nan,
+    }
+    table = format_table(metrics)
+    print(table)
+    (out_dir / "table.md").write_text(table + "\n")
+    write_json(out_dir / "metrics.json", _jsonable(metrics))
+    if metrics["tp"]:
+        plot_metrics(metrics, out_dir, title=f"({method}, {metrics['frames']} frames)")
+    return metrics
+
+
+def _jsonable(o):
+    """NaN/inf -> None so that metrics.json is strict JSON."""
+    if isinstance(o, dict):
+        return {k: _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o

@@ -1,0 +1,176 @@
+"""Cut pose: where on the peduncle to cut and how the cutter comes in.
+
+The cut point lies on P3-P4 at ``cut_distance`` from the stem (P3), kept inside the segment.
+The TCP frame at the cut has x along the local peduncle tangent (so the blades close in the
+plane perpendicular to it), z along the approach and y across the open jaws. Approach
+directions are sampled around the tangent and kept inside a cone about the horizontal
+robot-to-plant direction (the plant faces the robot). A candidate is rejected when the tool's
+bounding box, swept from the pre-cut pose to the cut, hits a fruit, a stem or another bunch's
+peduncle; the target's own peduncle is what the cutter closes on and is exempt.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from harvest.robot import Robot
+from harvest.types import BunchSkeleton, CutPose, Primitive
+
+
+def cut_point(skel: BunchSkeleton, distance: float, fraction_range: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """(point, unit tangent) on P3->P4 at ``distance`` [m] from P3 (on the stem axis),
+    clamped to ``fraction_range`` of |P3P4|."""
+    p3, p4 = (np.asarray(skel.keypoints[n], float) for n in ("P3", "P4"))
+    seg = p4 - p3
+    length = float(np.linalg.norm(seg))
+    t = seg / max(length, 1e-9)
+    s = np.clip(distance, fraction_range[0] * length, fraction_range[1] * length)
+    return p3 + s * t, t
+
+
+def tool_boxes(robot: Robot) -> np.ndarray:
+    """(M, 2, 3) per-piece axis-aligned bounds (lo, hi) [m] of the tool geometry (cutter
+    primitives and fingers) in the TCP frame; each piece's box contains that piece."""
+    gm = robot.collision_model
+    T_joint_tcp = robot.model.frames[robot.tcp_id].placement
+    out = []
+    for i in robot.tool_geometry_ids:
+        g = gm.geometryObjects[i]
+        geom = g.geometry
+        geom.computeLocalAABB()
+        lo, hi = np.asarray(geom.aabb_local.min_), np.asarray(geom.aabb_local.max_)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        T = (T_joint_tcp.inverse() * g.placement).homogeneous
+        c = corners @ T[:3, :3].T + T[:3, 3]
+        out.append([c.min(0), c.max(0)])
+    return np.array(out)
+
+
+def _box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Distance from points (N, 3) to the box [lo, hi] (0 inside)."""
+    d = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+    return np.linalg.norm(d, axis=-1)
+
+
+def _obstacle_samples(prims: Sequence[Primitive], step: float = 0.002) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres (centres (N, 3), radii (N,)) that cover each primitive (capsules sampled along
+    their axis, radius grown by half the spacing so the cover stays conservative)."""
+    centres, radii = [], []
+    for p in prims:
+        T = p.T_base_prim
+        if p.kind == "sphere":
+            centres.append(T[:3, 3][None])
+            radii.append([p.size[0]])
+        elif p.kind in ("capsule", "cylinder"):
+            r, length = p.size
+            n = max(2, int(np.ceil(length / step)) + 1)
+            z = np.linspace(-length / 2, length / 2, n)
+            centres.append(T[:3, 3] + z[:, None] * T[:3, 2])
+            half_gap = length / (n - 1) / 2
+            radii.append(np.full(n, np.hypot(r, half_gap) if p.kind == "cylinder" else r + half_gap))
+        else:  # ellipsoid / box: a bounding sphere
+            bound = float(np.linalg.norm(p.size)) / 2 if p.kind == "box" else max(p.size)
+            radii.append([bound])
+            centres.append(T[:3, 3][None])
+    if not centres:
+        return np.zeros((0, 3)), np.zeros(0)
+    return np.concatenate(centres), np.concatenate([np.asarray(r, float) for r in radii])
+
+
+def cut_candidates(
+    robot: Robot,
+    skel: BunchSkeleton,
+    target: int,
+    prims: Sequence[Primitive],
+    *,
+    cut_distance: float,
+    fraction_range: tuple[float, float],
+    cone_deg: float,
+    n_angles: int,
+    backoff: float,
+    tilts_deg: Sequence[float] = (0.0,),
+    tilt_weight: float = 1.0,
+    distance_offsets: Sequence[float] = (0.0,),
+    offset_weight: float = 30.0,
+    max_candidates: int = 8,
+) -> tuple[list[CutPose], dict[str, int]]:
+    """Up to ``max_candidates`` free cut poses, best first, and counts of what was dropped.
+
+    ``prims`` are the (inflated) planning obstacles in the base frame. ``tilts_deg`` lean the
+    approach towards the tangent by these angles (0 = cutter exactly perpendicular). A
+    candidate's cost is its angle to the cone axis, plus ``tilt_weight`` times its tilt, plus
+    ``offset_weight`` [1/m] times how far its cut point moved from ``cut_distance`` (the cut
+    slides along P3-P4 by ``distance_offsets`` [m] when fruits or the stem crowd it).
+    Candidates are enumerated cheaply, sorted by cost, and their corridors checked in that
+    order until enough are free.
+    """
+    boxes = tool_boxes(robot)
+    swept = boxes.copy()
+    swept[:, 0, 2] -= backoff  # each tool piece swept back along the approach to the pre-cut pose
+    blockers = [q for q in prims if not (q.bunch == target and q.part == "peduncle")]
+    centres, radii = _obstacle_samples(blockers)
+    counts = {"outside_cone": 0, "corridor_blocked": 0, "unchecked": 0}
+    cos_cone = np.cos(np.radians(cone_deg))
+    tilts = np.radians(np.unique(np.concatenate([tilts_deg, np.negative(tilts_deg)])))
+    p0, _ = cut_point(skel, cut_distance, fraction_range)
+    P, A, X, C = [], [], [], []
+    seen: list[np.ndarray] = []
+    for off in distance_offsets:
+        p, t = cut_point(skel, cut_distance + off, fraction_range)
+        if any(np.linalg.norm(p - q) < 1e-4 for q in seen):
+            continue  # clamped onto a point already tried
+        seen.append(p)
+        axis = np.array([p[0], p[1], 0.0])  # from the robot base (the origin) towards the plant
+        axis /= max(np.linalg.norm(axis), 1e-9)
+        u = axis - np.dot(axis, t) * t
+        if np.linalg.norm(u) < 1e-6:  # tangent along the cone axis: any perpendicular will do
+            u = np.cross(t, [0.0, 0.0, 1.0])
+        u /= np.linalg.norm(u)
+        w = np.cross(t, u)
+        th = np.linspace(-np.pi, np.pi, n_angles, endpoint=False)
+        a_perp = np.cos(th)[:, None] * u + np.sin(th)[:, None] * w  # (n_angles, 3)
+        a = (np.cos(tilts)[None, :, None] * a_perp[:, None] + np.sin(tilts)[None, :, None] * t).reshape(-1, 3)
+        tilt = np.tile(np.abs(tilts), n_angles)
+        inside = a @ axis >= cos_cone - 1e-9
+        counts["outside_cone"] += 2 * int((~inside).sum())
+        a, tilt = a[inside], tilt[inside]
+        x0 = t - (a @ t)[:, None] * a
+        x0 /= np.linalg.norm(x0, axis=1, keepdims=True)
+        cost = offset_weight * float(np.linalg.norm(p - p0)) + np.arccos(np.clip(a @ axis, -1, 1)) + tilt_weight * tilt
+        for sign in (1.0, -1.0):  # the cutter is symmetric: x = +-tangent are both candidates
+            P += [p] * len(a)
+            A.append(a)
+            X.append(sign * x0)
+            C.append(cost)
+    if not C:
+        return [], counts
+    A_, X_, C_ = np.concatenate(A), np.concatenate(X), np.concatenate(C)
+    P_ = np.array(P)
+    out: list[CutPose] = []
+    order = np.argsort(C_, kind="stable")
+    reach = backoff + 2 * float(np.abs(boxes).max())
+    for start in range(0, len(order), 32):
+        idx = order[start : start + 32]
+        for k in idx:
+            if len(out) >= max_candidates:
+                counts["unchecked"] += 1
+                continue
+            p, a, x = P_[k], A_[k], X_[k]
+            R = np.column_stack([x, np.cross(a, x), a])
+            near = np.linalg.norm(centres - p, axis=1) < reach + radii
+            c = (centres[near] - p) @ R  # obstacle centres in the TCP frame at the cut
+            d = _box_distance(c[:, None, :], swept[None, :, 0], swept[None, :, 1])  # (N, pieces)
+            if np.any(d < radii[near][:, None]):
+                counts["corridor_blocked"] += 1
+                continue
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, p
+            Tp = T.copy()
+            Tp[:3, 3] = p - backoff * a
+            out.append(CutPose(point=p.copy(), T_base_tcp=T, T_base_precut=Tp, approach=a.copy()))
+        if len(out) >= max_candidates:
+            counts["unchecked"] += len(order) - start - len(idx)
+            break
+    return out, counts

@@ -1,0 +1,133 @@
+"""Inverse kinematics of the TCP: damped least squares on SE(3) log error, many seeds.
+
+Joint limits are not clamped inside the loop (that stalls it, see LIBRARY_NOTES); instead
+joints whose range spans 2*pi are wrapped into range after convergence, and out-of-range
+solutions are dropped and the next seed is tried.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from harvest.robot import Robot
+
+
+class IKResult(NamedTuple):
+    q: np.ndarray
+    """(nq,) [rad] last iterate (wrapped into limits where possible)."""
+    success: bool
+    """Converged within tolerance and inside the joint limits."""
+    iterations: int
+    pos_error: float
+    """[m]"""
+    rot_error: float
+    """[rad]"""
+
+
+def wrap_into_limits(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """Shift joints by multiples of 2*pi to land inside [lower, upper] where that is possible."""
+    q = np.array(q, dtype=float)
+    two_pi = 2 * np.pi
+    k = np.ceil((robot.lower - q) / two_pi - 1e-12)  # smallest shift that reaches the lower bound
+    shifted = q + k * two_pi
+    ok = shifted <= robot.upper + 1e-12
+    q[ok] = shifted[ok]
+    return q
+
+
+def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """(position [m], rotation [rad]) distance between two poses."""
+    dp = float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
+    c = (np.trace(T_a[:3, :3].T @ T_b[:3, :3]) - 1.0) / 2.0
+    return dp, float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def solve_ik(
+    robot: Robot,
+    T_target: np.ndarray,
+    q0: np.ndarray,
+    *,
+    max_iter: int = 80,
+    tol_pos: float = 1e-4,
+    tol_rot: float = 1e-3,
+    damping: float = 1e-4,
+    max_step: float = 0.5,
+) -> IKResult:
+    """One DLS solve from seed ``q0`` to the base-frame TCP pose ``T_target`` (4, 4)."""
+    model, data, fid = robot.model, robot.data, robot.tcp_id
+    target = pin.SE3(np.asarray(T_target, float))
+    q = np.array(q0, dtype=float)
+    eye6 = np.eye(6)
+    for it in range(max_iter + 1):
+        pin.forwardKinematics(model, data, q)
+        dM = pin.updateFramePlacement(model, data, fid).actInv(target)
+        err = pin.log6(dM).vector  # LOCAL-frame twist taking the TCP onto the target
+        pe, re = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+        if pe < tol_pos and re < tol_rot:
+            qw = wrap_into_limits(robot, q)
+            return IKResult(qw, robot.within_limits(qw), it, pe, re)
+        if it == max_iter:
+            break
+        J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
+        J = pin.Jlog6(dM.inverse()) @ J  # d(err)/dq = -this (pinocchio IK example)
+        lam = damping + 0.1 * (pe + 0.1 * re) ** 2  # more damping far from the goal
+        dq = J.T @ np.linalg.solve(J @ J.T + lam * eye6, err)
+        n = np.abs(dq).max()
+        if n > max_step:
+            dq *= max_step / n
+        q = q + dq
+    return IKResult(wrap_into_limits(robot, q), False, max_iter, pe, re)
+
+
+def ik_solutions(
+    robot: Robot,
+    T_target: np.ndarray,
+    seeds: Sequence[np.ndarray] | np.ndarray,
+    *,
+    valid: Callable[[np.ndarray], bool] | None = None,
+    max_solutions: int = 4,
+    distinct_tol: float = 0.1,
+    **solve_kwargs,
+) -> list[np.ndarray]:
+    """Distinct solutions (max |dq| > ``distinct_tol`` [rad] apart) that pass ``valid``
+    (e.g. a collision check), in seed order, at most ``max_solutions``."""
+    out: list[np.ndarray] = []
+    for seed in seeds:
+        res = solve_ik(robot, T_target, seed, **solve_kwargs)
+        if not res.success:
+            continue
+        if any(np.abs(res.q - s).max() < distinct_tol for s in out):
+            continue
+        if valid is not None and not valid(res.q):
+            continue
+        out.append(res.q)
+        if len(out) >= max_solutions:
+            break
+    return out
+
+
+def random_seeds(robot: Robot, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n, nq) seeds uniform within the joint limits."""
+    return rng.uniform(robot.lower, robot.upper, size=(n, robot.nq))
+
+
+def cartesian_path(
+    robot: Robot, q0: np.ndarray, T_from: np.ndarray, T_to: np.ndarray, step: float, max_joint_step: float = 0.2
+) -> np.ndarray | None:
+    """Joint waypoints (K, nq) that move the TCP on the straight line T_from -> T_to (fixed
+    orientation), each IK warm-started from the previous; None if IK fails or the arm would
+    jump (a branch switch) by more than ``max_joint_step`` [rad] between waypoints."""
+    n = max(1, int(np.ceil(np.linalg.norm(T_to[:3, 3] - T_from[:3, 3]) / step)))
+    out = [np.asarray(q0, float)]
+    for s in np.linspace(0.0, 1.0, n + 1)[1:]:
+        T = T_to.copy()
+        T[:3, 3] = (1 - s) * T_from[:3, 3] + s * T_to[:3, 3]
+        res = solve_ik(robot, T, out[-1], max_iter=30)
+        if not res.success or np.abs(res.q - out[-1]).max() > max_joint_step:
+            return None
+        out.append(res.q)
+    return np.array(out)

@@ -1,0 +1,223 @@
+"""The motion stage: skeletons + joint state -> a densely validated, jerk-limited trajectory.
+
+``plan_motion`` runs: collision scene -> cut poses -> IK (pre-cut goals, each with a straight
+Cartesian approach to the cut) -> OMPL path -> Ruckig timing -> dense validation with repair.
+The trajectory goes q_start -> pre-cut -> cut (at rest) -> back to pre-cut (the retreat).
+Expected failures are statuses; malformed input raises HarvestError.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from harvest.collision import CollisionScene, build_scene, skeleton_primitives
+from harvest.errors import HarvestError
+from harvest.grasp import cut_candidates, cut_point
+from harvest.ik import cartesian_path, ik_solutions, random_seeds
+from harvest.motion_config import MotionConfig, load_motion_config
+from harvest.planning import densify, path_first_collision, path_length, plan_path
+from harvest.robot import Robot
+from harvest.timing import TimedPath, time_path
+from harvest.types import BunchSkeleton, CutPose, MotionResult, PlanStatus, Primitive
+
+__all__ = ["MotionConfig", "load_motion_config", "plan_motion", "filter_points"]
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.ms[stage] = self.ms.get(stage, 0.0) + (now - self._t) * 1e3
+        self._t = now
+
+
+def filter_points(points: np.ndarray, cut: np.ndarray, prims: Sequence[Primitive], config: MotionConfig) -> np.ndarray:
+    """Drop cloud points near the cut point (the cutter pushes leaves aside there) and points
+    on already-modelled skeleton geometry (spheres/capsules, within ``points_skeleton_clear``)."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    keep = np.linalg.norm(pts - cut, axis=1) > config.points_clear_radius
+    for p in prims:
+        T, r = p.T_base_prim, p.size[0] + config.points_skeleton_clear
+        if p.kind == "sphere":
+            d = np.linalg.norm(pts - T[:3, 3], axis=1)
+        else:  # capsule along local z
+            z = np.clip((pts - T[:3, 3]) @ T[:3, 2], -p.size[1] / 2, p.size[1] / 2)
+            d = np.linalg.norm(pts - (T[:3, 3] + z[:, None] * T[:3, 2]), axis=1)
+        keep &= d > r
+    return pts[keep]
+
+
+def _check_input(robot: Robot, skeletons: Sequence[BunchSkeleton], target: int, q_start: np.ndarray) -> np.ndarray:
+    q = np.asarray(q_start, dtype=float)
+    if q.shape != (robot.nq,):
+        raise HarvestError(f"must have shape ({robot.nq},) for {robot.name} ({', '.join(robot.joint_names)}), got {q.shape}", field="q_start")
+    if not np.all(np.isfinite(q)):
+        raise HarvestError(f"must be finite, got {q.tolist()}", field="q_start")
+    if skeletons and not 0 <= target < len(skeletons):
+        raise HarvestError(f"must index the {len(skeletons)} skeletons, got {target}", field="target")
+    for b, s in enumerate(skeletons):
+        for name, p in s.keypoints.items():
+            if np.shape(p) != (3,) or not np.all(np.isfinite(p)):
+                raise HarvestError(f"skeleton {b} keypoint {name} must be a finite (3,) point, got {p!r}", field="skeletons")
+    return q
+
+
+def _validate(scene: CollisionScene, timed: TimedPath, modes: list[str], robot: Robot, res: float) -> tuple[int, str]:
+    """Dense check of a timed trajectory: (-1, '') or (failing segment, reason)."""
+    tr = timed.trajectory
+    tol = 1e-6
+    if np.any(tr.q < robot.lower - tol) or np.any(tr.q > robot.upper + tol):
+        k = int(np.argmax(np.any((tr.q < robot.lower - tol) | (tr.q > robot.upper + tol), axis=1)))
+        return int(timed.segment_of_sample[k]), "position limit"
+    if np.any(np.abs(tr.qd) > robot.vmax * (1 + 1e-6) + tol) or np.any(np.abs(tr.qdd) > robot.amax * (1 + 1e-6) + tol):
+        k = int(np.argmax(np.any((np.abs(tr.qd) > robot.vmax + tol) | (np.abs(tr.qdd) > robot.amax + tol), axis=1)))
+        return int(timed.segment_of_sample[k]), "velocity/acceleration limit"
+    seg = timed.segment_of_sample
+    # check sample chains mode by mode, with <= res rad between consecutive checks
+    start = 0
+    N = len(tr.q)
+    while start < N - 1:
+        end = start
+        while end + 1 < N and modes[seg[end + 1]] == modes[seg[start]]:
+            end += 1
+        end = min(end + 1, N - 1)
+        chunk = densify(tr.q[start : end + 1], res)
+        bad = scene.first_collision(chunk, modes[seg[start]])
+        if bad >= 0:
+            # map back to a sample: the densified chunk is monotone in the samples
+            steps = np.maximum(1, np.ceil(np.abs(np.diff(tr.q[start : end + 1], axis=0)).max(1) / res - 1e-9)).astype(int)
+            k = start + int(np.searchsorted(np.cumsum(steps), bad))
+            return int(seg[min(k, N - 1)]), "collision"
+        start = end
+    return -1, ""
+
+
+def plan_motion(
+    robot: Robot,
+    skeletons: Sequence[BunchSkeleton],
+    target: int,
+    q_start: np.ndarray,
+    config: MotionConfig,
+    obstacles: Sequence[Primitive] = (),
+    points: np.ndarray | None = None,
+) -> MotionResult:
+    """Plan a pick of bunch ``target`` (skeletons, obstacles and points in the robot base frame)."""
+    q0 = _check_input(robot, skeletons, target, q_start)
+    clock = _Clock()
+    info: dict[str, float | int | str] = {"planner": config.planner}
+
+    def fail(status: PlanStatus, reason: str, cut: CutPose | None = None) -> MotionResult:
+        return MotionResult(status, reason, None, cut, dict(clock.ms), info)
+
+    if not skeletons:
+        return fail(PlanStatus.NO_DETECTION, "no bunch skeleton given")
+    if not robot.within_limits(q0):
+        bad = [robot.joint_names[j] for j in np.flatnonzero((q0 < robot.lower) | (q0 > robot.upper))]
+        return fail(PlanStatus.START_INVALID, f"q_start outside the joint limits at {bad}")
+    skel = skeletons[target]
+    # --- scene ---
+    p_cut, _ = cut_point(skel, config.cut_distance, config.cut_fraction_range)
+    if points is not None:
+        prims = [p for b, s in enumerate(skeletons) for p in skeleton_primitives(s, b, 0.0, config.stem_extension)]
+        points = filter_points(points, p_cut, prims, config)
+        info["n_points"] = int(len(points))
+    scene = build_scene(robot, skeletons, target, config.margin, config.stem_extension, obstacles, points,
+                        config.points_voxel, config.floor_z, config.workspace_radius)
+    clock.lap("scene")
+    if scene.collides(q0, "transit"):
+        pairs = scene.colliding_pairs(q0, "transit")[:3]
+        return fail(PlanStatus.START_INVALID, f"q_start is in collision (with the margin): {pairs}")
+    # --- cut pose ---
+    cands, counts = cut_candidates(
+        robot, skel, target, scene.primitives, cut_distance=config.cut_distance,
+        fraction_range=config.cut_fraction_range, cone_deg=config.approach_cone_deg,
+        n_angles=config.approach_angles, backoff=config.backoff,
+        tilts_deg=config.approach_tilts_deg, tilt_weight=config.tilt_weight,
+        distance_offsets=config.cut_distance_offsets, offset_weight=config.offset_weight,
+        max_candidates=config.max_cut_candidates,
+    )
+    info["n_cut_candidates"] = len(cands)
+    clock.lap("cut_pose")
+    if not cands:
+        return fail(PlanStatus.NO_CUT_POSE, f"no approach in the cone is free: {counts}")
+    # --- IK: pre-cut goals, each with a straight approach to the cut ---
+    rng = np.random.default_rng(config.seed)
+    seeds = np.vstack([q0[None], robot.q_home[None], random_seeds(robot, config.ik_random_seeds, rng)])
+    goals: list[tuple[CutPose, np.ndarray]] = []
+    tried = 0
+    for cand in cands[: config.max_cut_candidates]:
+        tried += 1
+        sols = ik_solutions(robot, cand.T_base_precut, seeds, valid=lambda q: not scene.collides(q, "transit"),
+                            max_solutions=config.ik_max_solutions)
+        for qp in sols:
+            chain = cartesian_path(robot, qp, cand.T_base_precut, cand.T_base_tcp, config.approach_step)
+            if chain is None or path_first_collision(scene, chain, config.check_resolution, "approach") >= 0:
+                continue
+            goals.append((cand, chain))
+        if len(goals) >= config.max_goals:
+            break
+    info["n_goals"] = len(goals)
+    clock.lap("ik")
+    if not goals:
+        return fail(PlanStatus.IK_FAILED, f"no collision-free IK with a free straight approach for {tried} cut poses", cands[0])
+    # --- plan ---
+    out = plan_path(
+        scene, q0, [g[1][0] for g in goals], planner=config.planner, time_limit=config.planner_time,
+        simplify_time=config.simplify_time, plan_resolution=config.plan_resolution,
+        check_resolution=config.check_resolution, planner_range=config.planner_range, repairs=config.repairs,
+        seed=config.seed,
+    )
+    clock.ms["plan"] = out.plan_ms
+    clock.ms["simplify"] = out.simplify_ms
+    clock.lap("_plan_overhead")
+    info["repairs"] = out.repairs
+    info["plan_method"] = out.reason
+    if out.path is None:
+        return fail(PlanStatus.PLANNER_FAILED, out.reason, goals[0][0])
+    cut, chain = goals[out.goal_index]
+    # --- the full polyline and its collision modes ---
+    parts = [out.path, chain[1:]]
+    if config.retreat:
+        parts.append(chain[::-1][1:])
+    path = np.concatenate(parts)
+    n_transit = len(out.path) - 1  # segments
+    modes = ["transit"] * n_transit + ["approach"] * (len(path) - 1 - n_transit)
+    stop = np.zeros(len(path), bool)
+    stop[n_transit + len(chain) - 1] = True  # at rest at the cut
+    info["path_length"] = path_length(path)
+    info["n_waypoints"] = len(path)
+    # --- time + validate, stopping at the waypoints of failing segments until it passes ---
+    timed, why = None, ""
+    for attempt in range(4):
+        t0 = time.perf_counter()
+        if attempt == 3:
+            stop[:] = True  # stop-and-go: exactly the checked polyline
+        timed = time_path(path, robot.lower, robot.upper, robot.vmax, robot.amax, robot.jmax, config.dt,
+                          robot.joint_names, blend=config.blend, stop=stop)
+        clock.ms["time"] = clock.ms.get("time", 0.0) + (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        if timed is None:
+            why = "Ruckig rejected a segment"
+            clock._t = time.perf_counter()
+            break
+        bad, why = _validate(scene, timed, modes, robot, config.check_resolution)
+        clock.ms["validate"] = clock.ms.get("validate", 0.0) + (time.perf_counter() - t0) * 1e3
+        if bad < 0:
+            info["timing_repairs"] = attempt
+            info["duration"] = timed.trajectory.duration
+            clock._t = time.perf_counter()
+            clock.ms.pop("_plan_overhead", None)
+            return MotionResult(PlanStatus.OK, "ok", timed.trajectory, cut, dict(clock.ms), info)
+        stop[bad] = stop[bad + 1] = True
+        clock._t = time.perf_counter()
+    clock.ms.pop("_plan_overhead", None)
+    if timed is None:
+        return fail(PlanStatus.TIMING_FAILED, why, cut)
+    return fail(PlanStatus.VALIDATION_FAILED, f"timed trajectory failed the dense check ({why})", cut)

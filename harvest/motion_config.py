@@ -1,0 +1,113 @@
+"""Typed config of the motion stage (configs/motion.yaml)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from harvest.config import CONFIG_DIR, load_config
+from harvest.errors import ConfigError
+from harvest.planning import PLANNERS
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """Every knob of scene building, cut pose, IK, planning, timing and validation."""
+
+    # scene
+    margin: float = 0.01
+    """[m] safety margin added to every obstacle radius/half-size."""
+    stem_extension: float = 0.12
+    """[m] how far the stem capsule continues beyond S1 and below the junction (bunches that
+    share a stem are also joined S1 -> next P3)."""
+    workspace_radius: float = 1.3
+    """[m] obstacles and points farther than this from the base origin are dropped."""
+    floor_z: float | None = -0.05
+    """[m] top of a floor slab in the base frame (None: no floor)."""
+    points_voxel: float = 0.02
+    """[m] voxel size of the optional point-cloud obstacles."""
+    points_clear_radius: float = 0.05
+    """[m] cloud points this close to the cut point are dropped: the cutter pushes leaves aside."""
+    points_skeleton_clear: float = 0.01
+    """[m] cloud points this close to a skeleton primitive are dropped (already modelled)."""
+    # cut pose
+    cut_distance: float = 0.03
+    """[m] cut point distance from the stem (P3) along P3-P4."""
+    cut_fraction_range: tuple[float, float] = (0.2, 0.8)
+    """The cut stays within these fractions of |P3P4|."""
+    cut_distance_offsets: tuple[float, ...] = (0.0, -0.006, 0.006, -0.012, 0.012, -0.018, 0.018)
+    """[m] alternative cut points along P3-P4 when fruits or the stem crowd the preferred one."""
+    offset_weight: float = 30.0
+    """[1/m] ranking cost of moving the cut point (30: 1 cm costs like 0.3 rad off the cone axis)."""
+    approach_cone_deg: float = 85.0
+    """[deg] half-angle of the approach cone about the horizontal robot->plant direction."""
+    approach_angles: int = 24
+    """Approach directions sampled around the peduncle tangent."""
+    approach_tilts_deg: tuple[float, ...] = (0.0, 15.0, 30.0)
+    """[deg] leans of the approach towards the peduncle tangent (0 = cutter perpendicular);
+    each is tried both ways."""
+    tilt_weight: float = 1.0
+    """Cost of a tilt relative to the same angle off the cone axis when ranking cut poses."""
+    backoff: float = 0.10
+    """[m] pre-cut pose distance back along the approach."""
+    approach_step: float = 0.01
+    """[m] Cartesian step of the straight approach (IK waypoints)."""
+    max_cut_candidates: int = 8
+    """Cut poses tried with IK, best first."""
+    retreat: bool = True
+    """Back out along the approach to the pre-cut pose after the cut."""
+    # IK
+    ik_random_seeds: int = 6
+    """Random seeds per pose, after q_start and q_home."""
+    ik_max_solutions: int = 2
+    """Distinct pre-cut solutions kept per cut pose."""
+    max_goals: int = 6
+    """Stop collecting pre-cut goals when this many are valid."""
+    # planning
+    planner: str = "RRTConnect"
+    """OMPL planner, one of harvest.planning.PLANNERS."""
+    planner_time: float = 0.5
+    """[s] planner time limit."""
+    simplify_time: float = 0.05
+    """[s] OMPL path simplification budget."""
+    planner_range: float = 0.0
+    """[rad] RRT step size (0: OMPL default)."""
+    plan_resolution: float = 0.03
+    """[rad] OMPL's motion-check step."""
+    check_resolution: float = 0.01
+    """[rad] max joint step between dense validation checks."""
+    repairs: int = 2
+    """Replans with finer motion checks when a path fails the dense check."""
+    # timing
+    dt: float = 0.004
+    """[s] trajectory sample period."""
+    blend: bool = True
+    """Blend through waypoints with via-velocities (re-checked), else stop at each."""
+    seed: int = 0
+    """Seeds the IK random seeds and OMPL."""
+
+    def validate(self) -> None:
+        positive = ("margin", "points_voxel", "backoff", "approach_step", "planner_time", "check_resolution",
+                    "plan_resolution", "dt", "approach_cone_deg")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"must be > 0, got {getattr(self, name)}", field=name)
+        if self.planner not in PLANNERS:
+            raise ConfigError(f"unknown planner {self.planner!r} (valid: {', '.join(PLANNERS)})", field="planner")
+        lo, hi = self.cut_fraction_range
+        if not 0.0 <= lo <= hi <= 1.0:
+            raise ConfigError(f"needs 0 <= lo <= hi <= 1, got {self.cut_fraction_range}", field="cut_fraction_range")
+        if self.approach_cone_deg > 90:
+            raise ConfigError(f"must be <= 90 (the approach faces the robot), got {self.approach_cone_deg}", field="approach_cone_deg")
+        for name in ("approach_angles", "max_cut_candidates", "ik_max_solutions", "max_goals"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
+        if self.ik_random_seeds < 0 or self.repairs < 0:
+            raise ConfigError("must be >= 0", field="ik_random_seeds" if self.ik_random_seeds < 0 else "repairs")
+        if self.plan_resolution < self.check_resolution:
+            raise ConfigError("must be >= check_resolution", field="plan_resolution")
+
+
+def load_motion_config(path: str | Path | None = None) -> MotionConfig:
+    """configs/motion.yaml (or ``path``) -> MotionConfig. Raises ConfigError."""
+    return load_config(path if path is not None else CONFIG_DIR / "motion.yaml", MotionConfig)

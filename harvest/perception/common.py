@@ -1,0 +1,134 @@
+"""Perception helpers shared by the geometric method and the network's post-processing.
+
+All functions take plain arrays (image rows v, columns u; depth in meters, 0 = no data) and the
+frame's :class:`~harvest.types.CameraIntrinsics`, so they work on real captures as well.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from harvest.types import CameraIntrinsics
+
+
+def sanitize_depth(depth: np.ndarray, min_depth: float = 0.0, max_depth: float = np.inf) -> np.ndarray:
+    """float32 copy of ``depth`` [m] with NaN, inf, negative and out-of-range values set to 0."""
+    d = np.asarray(depth, dtype=np.float32)
+    ok = np.isfinite(d) & (d > min_depth) & (d < max_depth)
+    return np.where(ok, d, np.float32(0.0)).astype(np.float32)
+
+
+def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(..., 3) uint8 RGB -> hue [deg, 0..360), saturation [0..1], value [0..1] (float32)."""
+    x = np.asarray(rgb, dtype=np.float32) / 255.0
+    r, g, b = x[..., 0], x[..., 1], x[..., 2]
+    mx = np.max(x, axis=-1)
+    mn = np.min(x, axis=-1)
+    c = mx - mn
+    safe = np.where(c > 0, c, 1.0)
+    h = np.where(
+        mx == r, ((g - b) / safe) % 6.0, np.where(mx == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0)
+    )
+    h = np.where(c > 0, h * 60.0, 0.0).astype(np.float32)
+    s = np.where(mx > 0, c / np.where(mx > 0, mx, 1.0), 0.0).astype(np.float32)
+    return h, s, mx.astype(np.float32)
+
+
+def hue_in(h: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Hue in [lo, hi] degrees; lo may be negative to wrap around red (e.g. -20..40)."""
+    return ((h - lo) % 360.0) <= (hi - lo)
+
+
+def depth_at(
+    depth: np.ndarray, uv: np.ndarray, search_px: int = 10, mask: np.ndarray | None = None
+) -> tuple[float, str] | None:
+    """Depth [m] at continuous pixel ``uv`` and how it was found.
+
+    'dp' when the pixel itself has depth, else 'dp_search': the median depth of the nearest valid
+    pixels (Chebyshev distance) within +-``search_px`` (TPD §2.12's 10-pixel search). ``mask``
+    restricts which pixels may lend their depth (e.g. only the same organ). None if nothing valid.
+    """
+    h, w = depth.shape
+    u, v = int(np.floor(uv[0])), int(np.floor(uv[1]))
+    if not (0 <= u < w and 0 <= v < h):
+        # a keypoint outside the image can still borrow depth from the border within the window
+        if not (-search_px <= u < w + search_px and -search_px <= v < h + search_px):
+            return None
+    else:
+        z = float(depth[v, u])
+        if z > 0 and (mask is None or mask[v, u]):
+            return z, "dp"
+    u0, u1 = max(u - search_px, 0), min(u + search_px + 1, w)
+    v0, v1 = max(v - search_px, 0), min(v + search_px + 1, h)
+    if u0 >= u1 or v0 >= v1:
+        return None
+    win = depth[v0:v1, u0:u1]
+    ok = win > 0
+    if mask is not None:
+        ok &= mask[v0:v1, u0:u1]
+    if not ok.any():
+        return None
+    vv, uu = np.nonzero(ok)
+    cheb = np.maximum(np.abs(uu + u0 - u), np.abs(vv + v0 - v))
+    ring = cheb == cheb.min()
+    return float(np.median(win[vv[ring], uu[ring]])), "dp_search"
+
+
+def deproject_mask(
+    depth: np.ndarray, camera: CameraIntrinsics, mask: np.ndarray, stride: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points (N, 3) [m] and their pixels (N, 2) int (u, v) for mask & valid depth.
+
+    ``stride`` subsamples rows and columns (cheap down-sampling before the voxel grid). Pixel
+    centres are at integer + 0.5 (see harvest.types).
+    """
+    m = mask & (depth > 0)
+    if stride > 1:
+        sub = np.zeros_like(m)
+        sub[::stride, ::stride] = m[::stride, ::stride]
+        m = sub
+    v, u = np.nonzero(m)
+    z = depth[v, u].astype(float)
+    pts = camera.deproject(np.stack([u + 0.5, v + 0.5], -1), z)
+    return pts, np.stack([u, v], -1)
+
+
+def boxes_from_keypoints(
+    kpts2d: Mapping[str, np.ndarray], kpts3d: Mapping[str, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The label boxes: (cu, cv, w, h) enclosing the 2D and (cx, cy, cz, w, h, l) the 3D keypoints."""
+    p2 = np.array(list(kpts2d.values()), dtype=float).reshape(-1, 2)
+    p3 = np.array(list(kpts3d.values()), dtype=float).reshape(-1, 3)
+    lo2, hi2 = p2.min(0), p2.max(0)
+    lo3, hi3 = p3.min(0), p3.max(0)
+    return np.r_[(lo2 + hi2) / 2, hi2 - lo2], np.r_[(lo3 + hi3) / 2, hi3 - lo3]
+
+
+def up_in_camera(T_base_camera: np.ndarray) -> np.ndarray:
+    """The base frame's +z (up, against gravity) expressed in camera axes (unit (3,))."""
+    return np.asarray(T_base_camera, dtype=float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+
+
+def ripeness_from_hue(hue_deg: np.ndarray) -> float:
+    """0 (green, hue >= 75 deg) .. 1 (red, hue <= 10 deg), linear in between, from fruit-pixel hues."""
+    h = np.asarray(hue_deg, dtype=float)
+    if h.size == 0:
+        return float("nan")
+    h = np.where(h > 300.0, h - 360.0, h)  # magenta-reds wrap to negative hue
+    return float(np.clip((75.0 - np.median(h)) / 65.0, 0.0, 1.0))
+
+
+def frame_problem(rgb: np.ndarray, depth: np.ndarray, camera: CameraIntrinsics) -> str | None:
+    """A reason why a frame cannot be used at all, or None. Checks shapes, dtypes and depth."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        return f"rgb must be (H, W, 3), got {rgb.shape}"
+    if depth.shape != rgb.shape[:2]:
+        return f"depth {depth.shape} and rgb {rgb.shape[:2]} differ in size"
+    if (camera.height, camera.width) != depth.shape:
+        return f"camera says {camera.width}x{camera.height} but images are {depth.shape[1]}x{depth.shape[0]}"
+    d = np.asarray(depth)
+    if not np.any(np.isfinite(d) & (d > 0)):
+        return "no valid depth (all zero or NaN)"
+    return None

@@ -1,0 +1,226 @@
+"""Find tomato fruits as spheres in an organised RGB-D point cloud.
+
+Colour alone cannot tell a mature-green fruit from a leaf, so fruits are found by shape:
+1. **Candidates**: on a pixel grid, a small algebraic sphere is fitted to each window of the
+   organised cloud (batched normal equations). Windows on a fruit give a radius in the fruit
+   range with a small residual; leaves (flat), stems (thin cylinders) and depth edges do not.
+2. **Voting**: candidate centres that agree (within a fraction of the radius) are merged.
+3. **Refinement**: RANSAC sphere fit (harvest.perception.sphere) on the pixels of the
+   candidate's projected disc, with the voted radius as prior and the camera as viewpoint.
+4. **Free-space check**: inside the fitted sphere's image disc the camera must see either the
+   sphere's front surface or something in front of it. Depth measured *behind* the surface
+   means the ray passed where the solid fruit would be: the hypothesis is rejected. This is what
+   separates touching fruits and rejects spheres fitted through leaves.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from harvest.perception.geometric_config import GeometricConfig
+from harvest.perception.sphere import fit_sphere_ransac
+from harvest.types import CameraIntrinsics
+
+
+class Fruit(NamedTuple):
+    centre: np.ndarray
+    """(3,) camera frame [m]."""
+    radius: float
+    """[m]"""
+    uv: np.ndarray
+    """(2,) projected centre [px]."""
+    support: float
+    """Share of the disc's depth pixels on the front surface, of those on it or behind it."""
+    pixels: np.ndarray
+    """(N, 2) int (u, v) of the pixels on the fruit's front surface."""
+    rms: float
+    """[m] RMS residual of the sphere fit."""
+    coverage: float
+    """Share of the disc's depth pixels on the front surface (occluders included)."""
+
+
+def organised_cloud(depth: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
+    """(H, W, 3) float32 camera-frame points [m] of every pixel (0 where depth is 0)."""
+    H, W = depth.shape
+    u = (np.arange(W, dtype=np.float32) + 0.5 - camera.cx) / camera.fx
+    v = (np.arange(H, dtype=np.float32) + 0.5 - camera.cy) / camera.fy
+    z = depth.astype(np.float32)
+    return np.stack([u[None, :] * z, v[:, None] * z, z], axis=-1)
+
+
+def depth_tolerance(z: np.ndarray | float, cfg: GeometricConfig) -> np.ndarray | float:
+    """Depth agreement tolerance [m] at range z [m]: stereo noise grows with z^2."""
+    return cfg.depth_tol + cfg.depth_tol_z2 * np.asarray(z) ** 2
+
+
+def sphere_candidates(
+    cloud: np.ndarray, seeds_uv: np.ndarray, camera: CameraIntrinsics, cfg: GeometricConfig, frac: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Local sphere fits around seed pixels. Returns centres (K, 3), radii (K,), rms (K,) of the
+    seeds whose fit is plausible (radius in range, centre behind the surface, small residual)."""
+    H, W, _ = cloud.shape
+    n = cfg.window_samples
+    su, sv = seeds_uv[:, 0], seeds_uv[:, 1]
+    z0 = cloud[sv, su, 2]
+    # window half-size ~ half the apparent radius of a mid-size fruit
+    half = np.clip(frac * camera.fx * np.mean(cfg.fruit_radius) / np.maximum(z0, 1e-3), 3, 40)
+    g = np.linspace(-1.0, 1.0, n)
+    du = (g[None, :, None] * half[:, None, None]).round().astype(int)
+    dv = (g[None, None, :] * half[:, None, None]).round().astype(int)
+    uu = np.clip(su[:, None, None] + du + 0 * dv, 0, W - 1).reshape(len(su), -1)
+    vv = np.clip(sv[:, None, None] + dv + 0 * du, 0, H - 1).reshape(len(sv), -1)
+    P = cloud[vv, uu].astype(float)  # (K, n*n, 3)
+    p0 = cloud[sv, su].astype(float)
+    ok = (P[..., 2] > 0) & (np.abs(P[..., 2] - z0[:, None]) < cfg.window_depth_gate)
+    Q = (P - p0[:, None]) * ok[..., None]  # centred for conditioning
+    w = ok.astype(float)
+    A = np.concatenate([2 * Q, w[..., None]], axis=2)
+    b = np.sum(Q**2, axis=2)
+    AtA = np.einsum("kni,knj->kij", A, A) + 1e-12 * np.eye(4)
+    Atb = np.einsum("kni,kn->ki", A, b)
+    enough = w.sum(1) >= 0.6 * n * n
+    sol = np.full((len(su), 4), np.nan)
+    if enough.any():
+        sol[enough] = np.linalg.solve(AtA[enough], Atb[enough][..., None])[..., 0]
+    c_local = sol[:, :3]
+    r = np.sqrt(np.clip(sol[:, 3] + np.sum(c_local**2, 1), 0, None))
+    res = np.abs(np.linalg.norm(Q - c_local[:, None], axis=2) - r[:, None]) * ok
+    rms = np.sqrt(np.sum(res**2, 1) / np.maximum(w.sum(1), 1))
+    centre = c_local + p0
+    lo, hi = cfg.fruit_radius
+    good = (
+        enough
+        & np.isfinite(r)
+        & (r > 0.8 * lo)
+        & (r < 1.25 * hi)
+        & (np.linalg.norm(centre, axis=1) > np.linalg.norm(p0, axis=1))
+        & (rms < cfg.window_rms)
+    )
+    return centre[good], r[good], rms[good]
+
+
+def vote(centres: np.ndarray, radii: np.ndarray, cfg: GeometricConfig) -> list[tuple[np.ndarray, float, int]]:
+    """Greedy mean-shift-like merging of candidate centres: (centre, radius, votes)."""
+    from scipy.spatial import cKDTree
+
+    if len(centres) == 0:
+        return []
+    tree = cKDTree(centres)
+    nbrs = tree.query_ball_point(centres, r=cfg.vote_radius)
+    counts = np.array([len(x) for x in nbrs])
+    order = np.argsort(-counts)
+    used = np.zeros(len(centres), bool)
+    out = []
+    for i in order:
+        if used[i]:
+            continue
+        idx = [j for j in nbrs[i] if not used[j]]
+        if len(idx) < cfg.min_votes:
+            continue
+        used[idx] = True
+        out.append((np.median(centres[idx], axis=0), float(np.median(radii[idx])), len(idx)))
+    return out
+
+
+def disc_pixels(
+    centre: np.ndarray, radius: float, camera: CameraIntrinsics, shape: tuple[int, int], scale: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels (u, v) whose ray passes within ``scale * radius`` of ``centre``, and the
+    sphere's front-surface depth along each ray (NaN where the ray misses the sphere)."""
+    H, W = shape
+    z = centre[2]
+    uv = camera.project(centre)
+    r_px = scale * camera.fx * radius / max(z - radius * 0.5, 1e-3)
+    u0, u1 = int(max(uv[0] - r_px, 0)), int(min(uv[0] + r_px + 1, W))
+    v0, v1 = int(max(uv[1] - r_px, 0)), int(min(uv[1] + r_px + 1, H))
+    if u0 >= u1 or v0 >= v1:
+        e = np.zeros(0, int)
+        return e, e, np.zeros(0)
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    uu, vv = uu.ravel(), vv.ravel()
+    d = np.stack([(uu + 0.5 - camera.cx) / camera.fx, (vv + 0.5 - camera.cy) / camera.fy, np.ones(len(uu))], 1)
+    dn = d / np.linalg.norm(d, axis=1, keepdims=True)
+    t = dn @ centre
+    perp2 = centre @ centre - t**2
+    inside = perp2 < (scale * radius) ** 2
+    uu, vv, dn, t, perp2 = uu[inside], vv[inside], dn[inside], t[inside], perp2[inside]
+    s = np.sqrt(np.clip(radius**2 - perp2, 0, None))
+    front = np.where(perp2 < radius**2, (t - s) * dn[:, 2], np.nan)  # z of the entry point
+    return uu, vv, front
+
+
+def check_free_space(
+    depth: np.ndarray, centre: np.ndarray, radius: float, camera: CameraIntrinsics, cfg: GeometricConfig
+) -> tuple[float, np.ndarray, float]:
+    """(support, on-surface pixels (N, 2), coverage) for a sphere hypothesis: support is on /
+    (on + behind), coverage on / all disc pixels with depth."""
+    uu, vv, front = disc_pixels(centre, radius, camera, depth.shape, scale=cfg.disc_scale)
+    d = depth[vv, uu]
+    has = (d > 0) & np.isfinite(front)
+    tol = depth_tolerance(centre[2], cfg)
+    on = has & (np.abs(d - front) <= tol)
+    behind = has & (d > front + tol)
+    n_on, n_behind = int(on.sum()), int(behind.sum())
+    support = n_on / max(n_on + n_behind, 1)
+    return support, np.stack([uu[on], vv[on]], 1), n_on / max(int(has.sum()), 1)
+
+
+def find_fruits(
+    depth: np.ndarray, cloud: np.ndarray, seed_mask: np.ndarray, camera: CameraIntrinsics, cfg: GeometricConfig
+) -> list[Fruit]:
+    """All fruits in the frame whose centres lie within cfg.max_range (see module docstring)."""
+    step = cfg.seed_step
+    sm = np.zeros_like(seed_mask)
+    sm[step // 2 :: step, step // 2 :: step] = seed_mask[step // 2 :: step, step // 2 :: step]
+    sv, su = np.nonzero(sm & (depth > 0))
+    if len(su) == 0:
+        return []
+    fits = [sphere_candidates(cloud, np.stack([su, sv], 1), camera, cfg, f) for f in cfg.window_fracs]
+    cents = np.concatenate([f[0] for f in fits])
+    radii = np.concatenate([f[1] for f in fits])
+    voted = vote(cents, radii, cfg)
+    fruits: list[Fruit] = []
+    lo, hi = cfg.fruit_radius
+    rng = np.random.default_rng(0)
+    for c0, r0, _votes in voted:
+        r0 = float(np.clip(r0, lo, hi))
+        uu, vv, _ = disc_pixels(c0, r0, camera, depth.shape, scale=1.15)
+        if len(uu) < 8:
+            continue
+        pts = cloud[vv, uu].astype(float)
+        keep = (pts[:, 2] > 0) & (pts[:, 2] > c0[2] - r0 - 0.01) & (pts[:, 2] < c0[2] + 0.3 * r0)
+        pts = pts[keep]
+        if len(pts) > cfg.max_fit_points:
+            pts = pts[rng.choice(len(pts), cfg.max_fit_points, replace=False)]
+        fit = fit_sphere_ransac(
+            pts,
+            threshold=float(depth_tolerance(c0[2], cfg)),
+            r_min=lo,
+            r_max=hi,
+            iterations=cfg.ransac_iterations,
+            viewpoint=np.zeros(3),
+            radius_prior=r0,
+            rng=rng,
+        )
+        if fit is None or fit.inliers.sum() < cfg.min_fruit_pixels or fit.radius > 0.98 * hi:
+            continue  # at the upper bound: the surface is flatter than any tomato (a leaf)
+        c, r = fit.center, fit.radius
+        if c[2] > cfg.max_range:
+            continue
+        support, on_px, coverage = check_free_space(depth, c, r, camera, cfg)
+        if support < cfg.min_support or len(on_px) < cfg.min_fruit_pixels:
+            continue
+        fruits.append(Fruit(c, r, camera.project(c), support, on_px, fit.rms, coverage))
+    return _suppress(fruits)
+
+
+def _suppress(fruits: list[Fruit]) -> list[Fruit]:
+    """Solid fruits cannot interpenetrate: keep the better-supported of overlapping spheres."""
+    order = sorted(fruits, key=lambda f: -(f.support * len(f.pixels)))
+    kept: list[Fruit] = []
+    for f in order:
+        if all(np.linalg.norm(f.centre - k.centre) > 0.7 * (f.radius + k.radius) for k in kept):
+            kept.append(f)
+    return kept

@@ -1,0 +1,88 @@
+"""Typed configuration of the geometric perception method (``configs/geometric.yaml``).
+
+Thresholds are physical (meters, pixels, degrees of hue) so that they carry over to captures
+from other plants and cameras; see the comments for where each comes from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from harvest.config import CONFIG_DIR, load_config
+from harvest.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class GeometricConfig:
+    # --- range and depth noise
+    min_range: float = 0.15
+    """[m] nearer depth is ignored (a D435 reports nothing below ~0.17 m)."""
+    max_range: float = 1.0
+    """[m] farther surfaces are ignored: beyond the arm's reach (~0.85 m)."""
+    depth_tol: float = 0.003
+    """[m] constant part of the depth agreement tolerance."""
+    depth_tol_z2: float = 0.008
+    """[1/m] z^2 part of the tolerance (stereo noise grows with z^2)."""
+    # --- colour (HSV of the lightly smoothed image; hue in degrees)
+    smooth_px: float = 1.5
+    """Gaussian blur [px] before colour classification (sensor noise)."""
+    min_saturation: float = 0.18
+    """Plant organs are coloured; greys (walls, floor, sky) are not."""
+    min_value: float = 0.06
+    """Too dark to classify."""
+    red_hue: tuple[float, float] = (-30.0, 45.0)
+    """Red, orange and yellow fruit hues [deg] (wraps below 0)."""
+    green_hue: tuple[float, float] = (45.0, 170.0)
+    """Green organs (leaves, stems, peduncles, calyx, mature-green fruit) [deg]."""
+    # --- fruit finding (harvest.perception.fruits)
+    fruit_radius: tuple[float, float] = (0.012, 0.040)
+    """Physical tomato radius range [m] (cocktail to large truss tomatoes)."""
+    seed_step: int = 5
+    """Grid step of the local sphere fits [px]."""
+    window_samples: int = 7
+    """Samples per side of a local fit window."""
+    window_fracs: tuple[float, ...] = (0.3, 0.55)
+    """Window half-sizes as fractions of a mid-size fruit's apparent radius (small windows for
+    small or near fruits, large ones for a less noisy curvature)."""
+    window_depth_gate: float = 0.02
+    """[m] window pixels farther than this in depth from the seed are ignored."""
+    window_rms: float = 0.0025
+    """[m] max RMS residual of a local fit."""
+    vote_radius: float = 0.01
+    """[m] candidate centres closer than this vote together."""
+    min_votes: int = 3
+    ransac_iterations: int = 96
+    max_fit_points: int = 400
+    min_fruit_pixels: int = 40
+    """A fruit needs at least this many depth pixels on its surface."""
+    disc_scale: float = 0.9
+    """Free-space check within this fraction of the projected radius (edges are noisy)."""
+    min_support: float = 0.75
+    """Min share of disc pixels on the surface (vs. seen behind it)."""
+
+    def validate(self) -> None:
+        if not 0 < self.min_range < self.max_range:
+            raise ConfigError(
+                f"need 0 < min_range < max_range, got {self.min_range}, {self.max_range}", field="min_range"
+            )
+        lo, hi = self.fruit_radius
+        if not 0 < lo < hi:
+            raise ConfigError(f"need 0 < low < high, got {list(self.fruit_radius)}", field="fruit_radius")
+        for name in ("seed_step", "window_samples", "min_votes", "ransac_iterations", "min_fruit_pixels"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
+        if not 0 < self.min_support <= 1:
+            raise ConfigError(f"must lie in (0, 1], got {self.min_support}", field="min_support")
+
+
+DEFAULT_GEOMETRIC_YAML = CONFIG_DIR / "geometric.yaml"
+
+
+def load_geometric_config(path: str | Path | None = None) -> GeometricConfig:
+    """Load ``configs/geometric.yaml`` (or ``path``); defaults when the default file is absent."""
+    if path is None:
+        if not DEFAULT_GEOMETRIC_YAML.exists():
+            return GeometricConfig()
+        path = DEFAULT_GEOMETRIC_YAML
+    return load_config(path, GeometricConfig)

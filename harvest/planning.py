@@ -1,0 +1,164 @@
+"""Joint-space planning with OMPL (2.0.1 nanobind bindings) and dense path checks.
+
+``plan_path`` first tries the straight joint-space line to each goal (checked densely), then
+runs the configured OMPL planner towards all goals at once (``GoalStates``) and simplifies.
+OMPL's own motion checks run at ``plan_resolution``; every returned path is re-checked at
+``check_resolution`` (0.01 rad). When that dense check fails, the planner is run again with a
+finer motion resolution (the repair), and a failing path is never returned.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from harvest.collision import CollisionScene
+
+PLANNERS: tuple[str, ...] = (
+    "RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "BITstar", "KPIECE1", "BKPIECE1", "LBKPIECE1", "FMT", "BFMT",
+)
+"""OMPL planners that work with several goal states and a Python checker (PRM/PRMstar
+deadlock and AORRTC spins with GoalStates in OMPL 2.0.1, see LIBRARY_NOTES)."""
+
+ou.setLogLevel(ou.LOG_NONE)
+
+
+def densify(path: np.ndarray, resolution: float) -> np.ndarray:
+    """Configurations along the polyline ``path`` (K, n) with max |dq| <= ``resolution``
+    between neighbours (the waypoints included)."""
+    path = np.asarray(path, float)
+    out = [path[:1]]
+    for a, b in zip(path[:-1], path[1:]):
+        n = max(1, int(np.ceil(np.abs(b - a).max() / resolution - 1e-9)))
+        s = np.arange(1, n + 1)[:, None] / n
+        out.append(a + s * (b - a))
+    return np.concatenate(out)
+
+
+def path_first_collision(scene: CollisionScene, path: np.ndarray, resolution: float, mode: str = "transit") -> int:
+    """Index of the first colliding polyline segment of ``path`` at ``resolution``, or -1."""
+    path = np.asarray(path, float)
+    if scene.collides(path[0], mode):
+        return 0
+    for k, (a, b) in enumerate(zip(path[:-1], path[1:])):
+        if scene.first_collision(densify(np.stack([a, b]), resolution)[1:], mode) >= 0:
+            return k
+    return -1
+
+
+def path_length(path: np.ndarray) -> float:
+    """Sum of joint-space Euclidean segment lengths [rad]."""
+    path = np.asarray(path, float)
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) if len(path) > 1 else 0.0
+
+
+class PlanOutcome(NamedTuple):
+    path: np.ndarray | None
+    """(K, n) waypoints from q_start to one goal, densely checked; None on failure."""
+    goal_index: int
+    """Which goal was reached (-1 on failure)."""
+    reason: str
+    plan_ms: float
+    simplify_ms: float
+    repairs: int
+    """How many times a path failed the dense check and was replanned."""
+
+
+def _make_setup(scene: CollisionScene, lower: np.ndarray, upper: np.ndarray, resolution: float, planner: str, rng_range: float):
+    n = len(lower)
+    space = ob.RealVectorStateSpace(n)
+    bounds = ob.RealVectorBounds(n)
+    for i in range(n):
+        bounds.setLow(i, float(lower[i]))
+        bounds.setHigh(i, float(upper[i]))
+    space.setBounds(bounds)
+    ss = og.SimpleSetup(space)
+    buf = np.empty(n)
+
+    def valid(state) -> bool:
+        for i in range(n):
+            buf[i] = state[i]
+        return not scene.collides(buf, "transit")
+
+    ss.setStateValidityChecker(valid)
+    si = ss.getSpaceInformation()
+    si.setStateValidityCheckingResolution(resolution / space.getMaximumExtent())
+    if planner not in PLANNERS:
+        raise ValueError(f"unknown planner {planner!r} (valid: {', '.join(PLANNERS)})")
+    p = getattr(og, planner)(si)
+    if rng_range > 0 and hasattr(p, "setRange"):
+        p.setRange(rng_range)
+    ss.setPlanner(p)
+    return ss, space, si, valid
+
+
+def _state(space, q: np.ndarray):
+    s = space.allocState()
+    for i, v in enumerate(q):
+        s[i] = float(v)
+    return s
+
+
+def plan_path(
+    scene: CollisionScene,
+    q_start: np.ndarray,
+    goals: Sequence[np.ndarray],
+    *,
+    planner: str = "RRTConnect",
+    time_limit: float = 0.5,
+    simplify_time: float = 0.05,
+    plan_resolution: float = 0.03,
+    check_resolution: float = 0.01,
+    planner_range: float = 0.0,
+    repairs: int = 2,
+    seed: int = 0,
+) -> PlanOutcome:
+    """A collision-free (transit mode) joint path from ``q_start`` to one of ``goals``."""
+    robot = scene.robot
+    q_start = np.asarray(q_start, float)
+    t0 = time.perf_counter()
+    # 1) the straight line, shortest goals first
+    order = sorted(range(len(goals)), key=lambda i: float(np.abs(goals[i] - q_start).max()))
+    for i in order:
+        line = np.stack([q_start, goals[i]])
+        if path_first_collision(scene, line, check_resolution) < 0:
+            return PlanOutcome(line, i, "straight line", (time.perf_counter() - t0) * 1e3, 0.0, 0)
+    plan_ms = simplify_ms = 0.0
+    plan_ms += (time.perf_counter() - t0) * 1e3
+    resolution = plan_resolution
+    for attempt in range(repairs + 1):
+        ou.RNG.setSeed(seed + attempt + 1)  # reproducible runs
+        t0 = time.perf_counter()
+        ss, space, si, _ = _make_setup(scene, robot.lower, robot.upper, resolution, planner, planner_range)
+        ss.setStartState(_state(space, q_start))
+        goal = ob.GoalStates(si)
+        for g in goals:
+            goal.addState(_state(space, g))
+        ss.setGoal(goal)
+        solved = ss.solve(time_limit)
+        plan_ms += (time.perf_counter() - t0) * 1e3
+        if not solved or not ss.haveExactSolutionPath():
+            return PlanOutcome(None, -1, f"{planner} found no path in {time_limit:.2f} s", plan_ms, simplify_ms, attempt)
+        t0 = time.perf_counter()
+        if simplify_time > 0:
+            ss.simplifySolution(simplify_time)
+        states = ss.getSolutionPath().getStates()
+        path = np.array([[s[i] for i in range(robot.nq)] for s in states])
+        simplify_ms += (time.perf_counter() - t0) * 1e3
+        # which goal did it reach?
+        gi = int(np.argmin([np.abs(path[-1] - g).max() for g in goals]))
+        path[-1] = goals[gi]
+        path[0] = q_start
+        t0 = time.perf_counter()
+        bad = path_first_collision(scene, path, check_resolution)
+        plan_ms += (time.perf_counter() - t0) * 1e3
+        if bad < 0:
+            return PlanOutcome(path, gi, "planned", plan_ms, simplify_ms, attempt)
+        resolution = max(check_resolution, resolution / 3)  # repair: finer motion checks
+    return PlanOutcome(None, -1, f"every path failed the dense check after {repairs} repairs", plan_ms, simplify_ms, repairs)

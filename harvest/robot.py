@@ -1,0 +1,205 @@
+"""Robot models: a YAML in robots/ + a URDF/SRDF from example-robot-data -> a ``Robot``.
+
+The collision model uses convex hulls of the URDF meshes (10-15x faster than meshes in coal and
+slightly conservative), the URDF's primitive shapes as they are, and the cutter's primitives
+from the YAML. Self-collision pairs are all pairs on different joints minus the SRDF's
+disabled ones.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.metadata
+from pathlib import Path
+
+import coal
+import numpy as np
+import pinocchio as pin
+from scipy.spatial import ConvexHull
+
+from harvest.config import ROBOTS_DIR, load_config
+from harvest.errors import ConfigError
+from harvest.robot_config import CutterPrimitive, RobotConfig
+
+TCP_FRAME = "harvest_tcp"
+
+
+def erd_share() -> Path:
+    """example-robot-data's ``share`` folder (its robots are under ``example-robot-data/robots``)."""
+    root = Path(str(importlib.metadata.distribution("example-robot-data").locate_file("")))
+    return root / "cmeel.prefix" / "share"
+
+
+def erd_robots() -> Path:
+    return erd_share() / "example-robot-data" / "robots"
+
+
+def _convex_hull(geom: coal.BVHModelBase) -> coal.Convex:
+    """Convex hull of a mesh (coal here lacks qhull; scipy has it)."""
+    v = np.asarray(geom.vertices(), dtype=float)
+    hull = ConvexHull(v)
+    index = {int(k): i for i, k in enumerate(hull.vertices)}
+    pts = coal.StdVec_Vec3s()
+    for p in v[hull.vertices]:
+        pts.append(p)
+    tris = coal.StdVec_Triangle()
+    for a, b, c in hull.simplices:
+        tris.append(coal.Triangle(index[int(a)], index[int(b)], index[int(c)]))
+    return coal.Convex(pts, tris)
+
+
+def cutter_shape(prim: CutterPrimitive) -> coal.CollisionGeometry:
+    s = prim.size
+    if prim.kind == "sphere":
+        return coal.Sphere(s[0])
+    if prim.kind == "capsule":
+        return coal.Capsule(s[0], s[1])
+    if prim.kind == "cylinder":
+        return coal.Cylinder(s[0], s[1])
+    return coal.Box(s[0], s[1], s[2])
+
+
+class Robot:
+    """A loaded robot: config, reduced pinocchio model, convex collision model and TCP frame.
+
+    ``q`` vectors are ordered as ``joint_names``; the model's root is the robot base frame.
+    """
+
+    def __init__(self, config: RobotConfig, source: str = "<robot>"):
+        self.config = config
+        self.name = config.name
+        self.source = source
+        share = erd_share()
+        urdf, srdf = erd_robots() / config.urdf, erd_robots() / config.srdf
+        for key, path in (("urdf", urdf), ("srdf", srdf)):
+            if not path.is_file():
+                raise ConfigError(f"{path} does not exist in example-robot-data", source=source, field=key)
+        model, cmodel = self._build(urdf, share)
+        model, cmodel = self._lock(model, cmodel, source)
+        names = tuple(model.names[i] for i in range(1, model.njoints))
+        if names != config.joint_names or model.nq != model.nv:
+            raise ConfigError(
+                f"must list the model's joints in order: {list(names)}", source=source, field="joint_names"
+            )
+        if not model.existFrame(config.flange_frame):
+            frames = [f.name for f in model.frames]
+            raise ConfigError(f"unknown frame {config.flange_frame!r} (valid: {frames})", source=source, field="flange_frame")
+        self.model = model
+        self.flange_frame = config.flange_frame
+        self.flange_id = model.getFrameId(config.flange_frame)
+        flange = model.frames[self.flange_id]
+        self.T_flange_tcp = config.tcp.matrix()
+        self.T_world_base = config.mount.matrix()
+        tcp_placement = flange.placement * pin.SE3(self.T_flange_tcp)
+        self.tcp_id = model.addFrame(pin.Frame(TCP_FRAME, flange.parentJoint, self.flange_id, tcp_placement, pin.FrameType.OP_FRAME))
+        self.data = model.createData()
+
+        self.collision_model = self._collision_model(cmodel, tcp_placement, flange.parentJoint, srdf, source)
+        self.tool_geometry_ids = tuple(
+            i for i, g in enumerate(self.collision_model.geometryObjects)
+            if g.name in set(config.tool_geometries) | {c.name for c in config.cutter}
+        )
+        """Indices (in ``collision_model``) of the tool: cutter primitives + gripper fingers."""
+
+        self.joint_names: tuple[str, ...] = config.joint_names
+        self.locked_joints: dict[str, float] = dict(config.locked_joints)
+        self.urdf_relpath: str = config.urdf
+        lim = config.limits
+        self.lower = np.array(lim.lower)
+        self.upper = np.array(lim.upper)
+        self.vmax = np.array(lim.velocity)
+        self.amax = np.array(lim.acceleration)
+        self.jmax = np.array(lim.jerk)
+        self.q_home = np.array(config.q_home)
+        self.nq = model.nq
+
+    # --- construction -------------------------------------------------------------------
+    @staticmethod
+    def _build(urdf: Path, share: Path) -> tuple[pin.Model, pin.GeometryModel]:
+        model = pin.buildModelFromUrdf(str(urdf))
+        cmodel = pin.buildGeomFromUrdf(model, str(urdf), pin.GeometryType.COLLISION, package_dirs=[str(share)])
+        return model, cmodel
+
+    def _lock(self, model: pin.Model, cmodel: pin.GeometryModel, source: str) -> tuple[pin.Model, pin.GeometryModel]:
+        locked = self.config.locked_joints
+        if not locked:
+            return model, cmodel
+        unknown = [j for j in locked if not model.existJointName(j)]
+        if unknown:
+            valid = [model.names[i] for i in range(1, model.njoints)]
+            raise ConfigError(f"unknown joints {unknown} (valid: {valid})", source=source, field="locked_joints")
+        q_ref = pin.neutral(model)
+        ids = []
+        for j, v in locked.items():
+            jid = model.getJointId(j)
+            q_ref[model.joints[jid].idx_q] = v
+            ids.append(jid)
+        reduced, (cm,) = pin.buildReducedModel(model, [cmodel], ids, q_ref)
+        return reduced, cm
+
+    def _collision_model(
+        self, cmodel: pin.GeometryModel, tcp_placement: pin.SE3, joint: int, srdf: Path, source: str
+    ) -> pin.GeometryModel:
+        out = pin.GeometryModel()
+        for g in cmodel.geometryObjects:
+            geom = _convex_hull(g.geometry) if isinstance(g.geometry, coal.BVHModelBase) else g.geometry
+            out.addGeometryObject(pin.GeometryObject(g.name, g.parentJoint, g.parentFrame, g.placement, geom))
+        link = self.config.cutter_link or self.config.flange_frame
+        if not self.model.existFrame(link):
+            raise ConfigError(f"unknown frame {link!r}", source=source, field="cutter_link")
+        link_id = self.model.getFrameId(link)
+        for prim in self.config.cutter:
+            placement = tcp_placement * pin.SE3(prim.pose.matrix())
+            out.addGeometryObject(pin.GeometryObject(prim.name, joint, link_id, placement, cutter_shape(prim)))
+        missing = set(self.config.tool_geometries) - {g.name for g in out.geometryObjects}
+        if missing:
+            raise ConfigError(f"unknown collision objects {sorted(missing)}", source=source, field="tool_geometries")
+        out.addAllCollisionPairs()
+        pin.removeCollisionPairs(self.model, out, str(srdf))
+        return out
+
+    # --- kinematics ---------------------------------------------------------------------
+    def fk_tcp(self, q: np.ndarray) -> np.ndarray:
+        """(4, 4) T_base_tcp at configuration ``q``."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return self.data.oMf[self.tcp_id].homogeneous.copy()
+
+    def tcp_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """(6, nq) TCP Jacobian in the LOCAL frame (linear rows first), at ``q``."""
+        return pin.computeFrameJacobian(self.model, self.data, np.asarray(q, dtype=float), self.tcp_id, pin.LOCAL)
+
+    def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> bool:
+        q = np.asarray(q)
+        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
+
+    def __repr__(self) -> str:
+        return f"Robot({self.name!r}, nq={self.nq}, tcp={TCP_FRAME!r} on {self.flange_frame!r})"
+
+
+def robot_names() -> tuple[str, ...]:
+    return tuple(sorted(p.stem for p in ROBOTS_DIR.glob("*.yaml")))
+
+
+def load_robot_config(name_or_path: str) -> tuple[RobotConfig, str]:
+    """'ur5' | 'panda' | path to a YAML -> (config, source path)."""
+    path = Path(name_or_path)
+    if path.suffix not in (".yaml", ".yml"):
+        path = ROBOTS_DIR / f"{name_or_path}.yaml"
+        if not path.is_file():
+            raise ConfigError(f"unknown robot {name_or_path!r} (valid: {', '.join(robot_names())} or a YAML path)")
+    return load_config(path, RobotConfig), str(path)
+
+
+@functools.cache
+def _load_cached(key: str) -> Robot:
+    config, source = load_robot_config(key)
+    return Robot(config, source)
+
+
+def load_robot(name_or_path: str) -> Robot:
+    """Load a robot once per process ('ur5', 'panda' or a YAML path). Raises ConfigError."""
+    key = str(name_or_path)
+    path = Path(key)
+    if path.suffix in (".yaml", ".yml"):
+        key = str(path.resolve())
+    return _load_cached(key)

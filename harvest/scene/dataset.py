@@ -1,0 +1,99 @@
+"""Seeded synthetic datasets: one seed -> one plant + one frame, written as frame folders.
+
+``render_dataset`` writes ``out/frame_{seed:06d}/`` with the harvest.io frame files (rgb.png,
+depth.png, camera.json, labels.json, scene.json) plus ``instance.png`` (uint16: bunch index + 1,
+0 = none) and ``part.png`` (uint8 part ids, harvest.scene.render.PART_IDS). Folders that are
+already complete are skipped, so an interrupted run can be resumed. Same seed => same bytes.
+"""
+
+from __future__ import annotations
+
+import io as _io
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from harvest.io import write_atomic, write_frame
+from harvest.scene.camera import sample_camera_pose, sample_intrinsics
+from harvest.scene.plant import Plant, PlantConfig, generate_plant, load_plant_config
+from harvest.scene.render import RenderedFrame, render_frame
+from harvest.scene.render_config import RenderConfig, load_render_config
+
+FRAME_FILES = ("rgb.png", "depth.png", "camera.json", "labels.json", "scene.json", "instance.png", "part.png")
+"""What a complete synthetic frame folder holds."""
+
+
+def make_scene(seed: int, plant_config: PlantConfig | None = None,
+               render_config: RenderConfig | None = None) -> tuple[Plant, RenderedFrame]:
+    """One deterministic plant and one frame of it from ``seed``."""
+    pc = plant_config if plant_config is not None else load_plant_config()
+    rc = render_config if render_config is not None else load_render_config()
+    plant = generate_plant(seed, pc)
+    rng = np.random.default_rng([int(seed), 3])
+    T = sample_camera_pose(plant, rng, rc)
+    camera = sample_intrinsics(rng, rc)
+    return plant, render_frame(plant, T, camera, rc, seed)
+
+
+def frame_dir(out: Path, seed: int) -> Path:
+    return Path(out) / f"frame_{seed:06d}"
+
+
+def _png(arr: np.ndarray) -> bytes:
+    buf = _io.BytesIO()
+    Image.fromarray(arr).save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
+def write_rendered(folder: Path, rf: RenderedFrame) -> Path:
+    """Write a frame folder plus its masks (instance.png last: it marks the folder complete)."""
+    write_frame(folder, rf.frame)
+    write_atomic(folder / "part.png", _png(rf.part))
+    write_atomic(folder / "instance.png", _png(rf.instance.astype(np.uint16)))
+    return folder
+
+
+def is_complete(folder: Path) -> bool:
+    return all((folder / f).is_file() for f in FRAME_FILES)
+
+
+def _job(args: tuple[str, int, PlantConfig, RenderConfig, bool]) -> str:
+    out, seed, pc, rc, preview = args
+    folder = frame_dir(Path(out), seed)
+    if is_complete(folder) and (not preview or (folder / "preview.png").is_file()):
+        return str(folder)
+    plant, rf = make_scene(seed, pc, rc)
+    write_rendered(folder, rf)
+    if preview:
+        from harvest.scene.preview import preview_image
+
+        write_atomic(folder / "preview.png", _png(preview_image(rf)))
+    return str(folder)
+
+
+def render_dataset(out: Path, seed: int, count: int, workers: int = 2, preview: bool = False,
+                   plant_config: PlantConfig | None = None, render_config: RenderConfig | None = None) -> list[Path]:
+    """Render seeds ``seed .. seed + count - 1`` into ``out/frame_{seed:06d}/`` over ``workers``
+    processes with a progress bar; ``preview`` also writes each frame's ``preview.png`` mosaic
+    and a batch ``out/preview.png`` (first frames). Returns the folders in seed order."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    pc = plant_config if plant_config is not None else load_plant_config()
+    rc = render_config if render_config is not None else load_render_config()
+    jobs = [(str(out), s, pc, rc, preview) for s in range(seed, seed + count)]
+    workers = max(1, min(workers, count, os.cpu_count() or 1))
+    if workers == 1:
+        paths = [_job(j) for j in tqdm(jobs, desc="render", unit="frame")]
+    else:
+        with ProcessPoolExecutor(workers) as ex:
+            paths = list(tqdm(ex.map(_job, jobs, chunksize=4), total=len(jobs), desc="render", unit="frame"))
+    if preview and paths:
+        from harvest.scene.preview import batch_preview
+
+        write_atomic(out / "preview.png", _png(batch_preview([Path(p) for p in paths[:6]])))
+    return [Path(p) for p in paths]

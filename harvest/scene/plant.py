@@ -1,0 +1,323 @@
+"""Procedural greenhouse tomato plants with exact geometry and 11-keypoint ground truth.
+
+Everything is in the robot base frame: z up, the robot at the origin, the plant row along y at
+x = ``row_x`` (0.55-0.75 m) in front of it. The target plant (plant 0) stands near y = 0 with 1-4
+bunches whose junctions P3 are at z = 0.2-0.7 m; neighbours (plants 1, 2, ...) stand in the same
+row and have labelled bunches too; the row behind (plant >= 100) and the greenhouse are
+unlabelled clutter.
+
+Keypoints (TPMv2): S1, S2, P3 lie on the stem axis (S2 and S1 at fixed arc lengths above P3),
+P4 (knee) and P5 (rachis end) on the peduncle axis, OA..OF are fruit centres ordered along the
+rachis from the stem outwards; empty fruit slots are left out (letters are not re-packed).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harvest.scene import plant_parts as pp
+from harvest.scene.plant_config import PlantConfig, load_plant_config
+from harvest.scene.raycast import KIND_CODES, PrimitiveArrays
+from harvest.types import FRUIT_NAMES, BunchSkeleton, SceneGeometry
+
+__all__ = ["POSE_CLASSES", "BunchTruth", "Plant", "PlantConfig", "generate_plant", "load_plant_config", "pose_class"]
+
+POSE_CLASSES: tuple[str, ...] = ("back", "back-left", "left", "front-left", "front", "front-right", "right", "back-right")
+"""Bunch pose as seen by a camera looking along +x: the direction the bunch hangs from the stem
+(+x away from the camera = 'back', +y = image left = 'left', -x = 'front', -y = 'right')."""
+
+
+def pose_class(direction_xy: np.ndarray) -> str:
+    """The 45-degree pose sector of a horizontal direction (base frame)."""
+    ang = np.arctan2(direction_xy[1], direction_xy[0])
+    return POSE_CLASSES[int(np.round(ang / (np.pi / 4))) % 8]
+
+
+@dataclass(frozen=True)
+class BunchTruth:
+    """Ground truth of one bunch, base frame."""
+
+    keypoints: dict[str, np.ndarray]
+    """name -> (3,) [m]: S1, S2, P3 on the stem axis, P4, P5 on the peduncle axis, fruit centres."""
+    fruit_radius: dict[str, float]
+    """fruit name -> equatorial radius [m]."""
+    ripeness: float
+    """0 green .. 1 red (bunch mean)."""
+    pose_class: str
+    """One of POSE_CLASSES."""
+    stem_radius: float
+    """[m]"""
+    peduncle_radius: float
+    """[m]"""
+    plant: int = 0
+    """Plant index (0 = target plant)."""
+    azimuth: float = 0.0
+    """Direction the bunch hangs from the stem, atan2(y, x) in the base frame [rad]."""
+    owners: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    """name -> indices into Plant.scene.primitives whose surface shows that keypoint (visibility)."""
+
+
+@dataclass(frozen=True)
+class Plant:
+    """A synthetic scene: target plant, neighbours, the row behind and the greenhouse."""
+
+    scene: SceneGeometry
+    """All primitives, base frame."""
+    bunches: tuple[BunchTruth, ...]
+    """Labelled bunches: the target plant's first (by height, top first), then the neighbours'."""
+    albedo: np.ndarray
+    """(N, 3) linear-RGB albedo per primitive."""
+    seed: int
+    row_x: float
+    """x of the target row [m]."""
+    floor_z: float
+    """[m]"""
+
+    def skeletons(self) -> tuple[BunchSkeleton, ...]:
+        """Ground-truth skeletons (base frame) for the motion stage, same order as ``bunches``."""
+        return tuple(
+            BunchSkeleton({k: v.copy() for k, v in b.keypoints.items()}, dict(b.fruit_radius), b.stem_radius,
+                          b.peduncle_radius)
+            for b in self.bunches
+        )
+
+    @functools.cached_property
+    def arrays(self) -> PrimitiveArrays:
+        """The primitives stacked as arrays (base frame), for the ray caster."""
+        prims = self.scene.primitives
+        T = np.stack([p.T_base_prim for p in prims])
+        size = np.zeros((len(prims), 3))
+        for i, p in enumerate(prims):
+            size[i, : len(p.size)] = p.size
+        kind = np.array([KIND_CODES[p.kind] for p in prims], dtype=np.int64)
+        return PrimitiveArrays(kind, T[:, :3, :3].copy(), T[:, :3, 3].copy(), size)
+
+
+class _Stem:
+    """A leaning, slowly bending stem; dense samples give arc-length lookups."""
+
+    def __init__(self, rng: np.random.Generator, cfg: PlantConfig, x: float, y: float, z_ref: float):
+        lean = np.deg2rad(rng.uniform(*cfg.stem_lean_deg))
+        th = rng.uniform(-np.pi, np.pi)
+        self.lean = np.tan(lean) * np.array([np.cos(th), np.sin(th)])
+        self.amp = rng.uniform(*cfg.stem_bend)
+        b = rng.uniform(-np.pi, np.pi)
+        self.bend_dir = np.array([np.cos(b), np.sin(b)])
+        self.wave = rng.uniform(0.6, 1.4)
+        self.phase = rng.uniform(0, 2 * np.pi)
+        self.x, self.y, self.z_ref = x, y, z_ref
+        self.radius = rng.uniform(*cfg.stem_radius)
+        self.z = np.arange(cfg.stem_z[0], cfg.stem_z[1] + 1e-9, 0.002)
+        self.pts = self.at(self.z)
+        self.arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.pts, axis=0), axis=1))])
+
+    def at(self, z: np.ndarray) -> np.ndarray:
+        z = np.atleast_1d(np.asarray(z, float))
+        dz = z - self.z_ref
+        w = self.amp * (np.sin(2 * np.pi * dz / self.wave + self.phase) - np.sin(self.phase))
+        xy = np.array([self.x, self.y]) + dz[:, None] * self.lean + w[:, None] * self.bend_dir
+        return np.column_stack([xy, z])
+
+    def above(self, z: float, arc_offset: float) -> np.ndarray:
+        """The stem point ``arc_offset`` [m] along the stem above height ``z``."""
+        a = np.interp(z, self.z, self.arc) + arc_offset
+        return self.at(np.interp(a, self.arc, self.z))[0]
+
+    def segments(self, step: float) -> np.ndarray:
+        zs = np.linspace(self.z[0], self.z[-1], max(2, int(np.ceil((self.z[-1] - self.z[0]) / step)) + 1))
+        return self.at(zs)
+
+
+@dataclass
+class _BunchSpec:
+    plant: int
+    stem: _Stem
+    kp: dict[str, np.ndarray]
+    rachis: np.ndarray  # (n, 3) dense peduncle polyline P3 -> P4 -> P5
+    ped_r: float
+    ripeness: float
+    slots: list[int]
+    attach: np.ndarray  # (m, 3)
+    centre: np.ndarray  # (m, 3)
+    hang: np.ndarray  # (m,) attach -> centre distance
+    radius: np.ndarray  # (m,) equatorial
+    polar: np.ndarray  # (m,)
+
+
+def _bunch(rng: np.random.Generator, cfg: PlantConfig, stem: _Stem, z: float, plant: int) -> _BunchSpec:
+    az = rng.uniform(-np.pi, np.pi)
+    h = np.array([np.cos(az), np.sin(az), 0.0])
+    p3 = stem.at(z)[0]
+    rise = np.deg2rad(rng.uniform(*cfg.knee_rise_deg))
+    p4 = p3 + rng.uniform(*cfg.knee_length) * (np.cos(rise) * h + np.array([0, 0, np.sin(rise)]))
+    az2 = az + np.deg2rad(rng.uniform(-cfg.rachis_twist_deg, cfg.rachis_twist_deg))
+    h2 = np.array([np.cos(az2), np.sin(az2), 0.0])
+    drop = np.deg2rad(rng.uniform(*cfg.rachis_drop_deg))
+    L2 = rng.uniform(*cfg.rachis_length)
+    p5 = p4 + L2 * (np.cos(drop) * h2 - np.array([0, 0, np.sin(drop)]))
+    d1 = (p4 - p3) / np.linalg.norm(p4 - p3)
+    seg1 = pp.bezier(p3, (p3 + p4) / 2 + 0.15 * np.linalg.norm(p4 - p3) * np.array([0, 0, 1.0]), p4, 3)
+    ctrl = p4 + 0.3 * L2 * (0.5 * d1 + 0.5 * (p5 - p4) / L2)
+    seg2 = pp.bezier(p4, ctrl, p5, 6)
+    kp = {"S1": stem.above(z, cfg.s1_offset), "S2": stem.above(z, cfg.s2_offset), "P3": p3, "P4": p4, "P5": p5}
+    n_missing = int(rng.integers(cfg.missing_fruits[0], cfg.missing_fruits[1] + 1))
+    slots = sorted(rng.choice(6, size=6 - n_missing, replace=False).tolist())
+    r_mean = rng.uniform(*cfg.fruit_radius)
+    dense = pp.bezier(p4, ctrl, p5, 60)
+    attach, centre, hang, radius, polar = [], [], [], [], []
+    for k in slots:
+        s = float(np.clip(0.15 + 0.85 * k / 5 + rng.uniform(-0.04, 0.04), 0.08, 1.0))
+        i = int(np.clip(round(s * 59), 1, 59))
+        a, tan = dense[i], dense[i] - dense[i - 1]
+        tan /= np.linalg.norm(tan)
+        lat = np.cross([0.0, 0.0, 1.0], tan)
+        lat /= max(np.linalg.norm(lat), 1e-9)
+        side = 1.0 if k % 2 == 0 else -1.0
+        u = np.array([0, 0, -1.0]) + side * 0.7 * lat + 0.2 * h2 + rng.normal(0, 0.2, 3)
+        u /= np.linalg.norm(u)
+        r = r_mean * (1 + cfg.fruit_radius_spread * (0.5 - k / 5)) * (1 + rng.normal(0, 0.03))
+        r = float(np.clip(r, *cfg.fruit_radius))
+        pol = r * rng.uniform(*cfg.fruit_oblateness)
+        lsub = rng.uniform(*cfg.subpeduncle_length)
+        attach.append(a)
+        hang.append(lsub + 0.9 * pol)
+        centre.append(a + u * hang[-1])
+        radius.append(r)
+        polar.append(pol)
+    return _BunchSpec(plant, stem, kp, np.vstack([seg1, seg2[1:]]), rng.uniform(*cfg.peduncle_radius),
+                      rng.uniform(*cfg.ripeness), slots, np.array(attach), np.array(centre), np.array(hang),
+                      np.array(radius), np.array(polar))
+
+
+def _segment_push(p: np.ndarray, a: np.ndarray, b: np.ndarray, clear: np.ndarray) -> np.ndarray:
+    """Displacement (n, 3) moving points p (n, 3) out of capsules a-b (m, 3) by clearance (n, m)."""
+    ab = b - a
+    t = np.clip(np.einsum("nmk,mk->nm", p[:, None] - a[None], ab) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
+    q = a[None] + t[..., None] * ab[None]
+    d = p[:, None] - q
+    dist = np.linalg.norm(d, axis=2)
+    pen = np.clip(clear - dist, 0, None)
+    return (d / np.maximum(dist, 1e-9)[..., None] * pen[..., None]).sum(1)
+
+
+def _relax(specs: list[_BunchSpec], stems: list[_Stem], iters: int = 40) -> None:
+    """Let fruits swing on their sub-peduncles until they no longer overlap each other, stems or
+    peduncles (a cheap pendulum relaxation; gravity pulls them down)."""
+    if not specs:
+        return
+    C = np.vstack([s.centre for s in specs])
+    A = np.vstack([s.attach for s in specs])
+    hang = np.concatenate([s.hang for s in specs])
+    r = np.concatenate([s.radius for s in specs])
+    seg_a, seg_b, seg_r = [], [], []
+    for st in stems:
+        pts = st.segments(0.05)
+        seg_a.append(pts[:-1]), seg_b.append(pts[1:]), seg_r.append(np.full(len(pts) - 1, st.radius))
+    for s in specs:
+        seg_a.append(s.rachis[:-1]), seg_b.append(s.rachis[1:]), seg_r.append(np.full(len(s.rachis) - 1, s.ped_r))
+    sa, sb, sr = np.vstack(seg_a), np.vstack(seg_b), np.concatenate(seg_r)
+    clear = r[:, None] + sr[None] + 0.001
+    for _ in range(iters):
+        d = C[:, None] - C[None]
+        dist = np.linalg.norm(d, axis=2) + np.eye(len(C))
+        pen = np.clip(r[:, None] + r[None] + 0.001 - dist, 0, None)
+        np.fill_diagonal(pen, 0.0)
+        push = 0.5 * (d / dist[..., None] * pen[..., None]).sum(1)
+        C = C + push + _segment_push(C, sa, sb, clear) + np.array([0, 0, -0.001])
+        u = C - A
+        C = A + u / np.linalg.norm(u, axis=1, keepdims=True) * hang[:, None]
+    i = 0
+    for s in specs:
+        n = len(s.centre)
+        s.centre = C[i : i + n]
+        i += n
+
+
+def _build_plant_structure(sb: pp.SceneBuilder, rng, cfg: PlantConfig, stem: _Stem, plant: int) -> list[int]:
+    pts = stem.segments(cfg.stem_segment)
+    ids = sb.chain(f"plant{plant}/stem", pts, stem.radius, "stem", pp.jitter_colour(rng, pp.GREEN_STEM, 0.2),
+                   plant=plant)
+    if cfg.twine_radius > 0:
+        off = np.array([np.cos(a := rng.uniform(-np.pi, np.pi)), np.sin(a), 0.0]) * (stem.radius + cfg.twine_radius)
+        top = stem.at(cfg.stem_z[1])[0] + off
+        bot = stem.at(cfg.stem_z[0])[0] + off
+        sb.cylinder(f"plant{plant}/twine", bot, top, cfg.twine_radius, "wire", pp.TWINE, plant=plant)
+    n_leaves = int(rng.integers(cfg.leaves[0], cfg.leaves[1] + 1))
+    for j in range(n_leaves):
+        z = rng.uniform(*cfg.leaf_z)
+        pp.add_leaf(sb, rng, stem.at(z)[0], rng.uniform(-np.pi, np.pi), rng.uniform(*cfg.leaf_length),
+                    int(rng.integers(cfg.leaflets[0], cfg.leaflets[1] + 1)), cfg.leaflet_length, plant,
+                    f"plant{plant}/leaf{j}")
+    return ids
+
+
+def _build_bunch(sb: pp.SceneBuilder, rng, s: _BunchSpec, index: int, stem_ids: list[int]) -> BunchTruth:
+    tag = f"plant{s.plant}/bunch{index}"
+    ped = sb.chain(f"{tag}/peduncle", s.rachis, s.ped_r, "peduncle", pp.jitter_colour(rng, pp.GREEN_STEM * 1.1, 0.15),
+                   bunch=index, plant=s.plant)
+    kp = dict(s.kp)
+    owners: dict[str, tuple[int, ...]] = {k: tuple(stem_ids) for k in ("S1", "S2")}
+    owners["P3"] = tuple(stem_ids) + tuple(ped[:2])
+    owners["P4"] = owners["P5"] = tuple(ped)
+    radius: dict[str, float] = {}
+    for j, k in enumerate(s.slots):
+        name = FRUIT_NAMES[k]
+        c, a, r, pol = s.centre[j], s.attach[j], s.radius[j], s.polar[j]
+        u = (c - a) / np.linalg.norm(c - a)
+        top = c - u * pol * 0.92
+        R = pp.frame_from_axes(u, rng.normal(size=3))
+        ripe = float(np.clip(s.ripeness + 0.3 * (0.5 - k / 5) * min(s.ripeness, 1 - s.ripeness) * 2
+                             + rng.normal(0, 0.04), 0, 1))
+        sb.capsule(f"{tag}/subpeduncle_{name}", a, top, 0.0018, "subpeduncle", pp.GREEN_STEM, index, s.plant)
+        fid = sb.ellipsoid(f"{tag}/fruit_{name}", c, R, (r, r, pol), "fruit",
+                           pp.jitter_colour(rng, pp.ripeness_colour(ripe), 0.06), index, s.plant)
+        cid = sb.ellipsoid(f"{tag}/calyx_{name}", top + u * 0.002, R, (0.5 * r, 0.5 * r, 0.1 * r), "calyx",
+                           pp.jitter_colour(rng, pp.GREEN_CALYX, 0.15), index, s.plant)
+        kp[name] = c.copy()
+        radius[name] = float(r)
+        owners[name] = (fid, cid)
+    d = np.mean(s.centre, axis=0)[:2] - kp["P3"][:2] if len(s.centre) else kp["P5"][:2] - kp["P3"][:2]
+    return BunchTruth(kp, radius, float(s.ripeness), pose_class(d), float(s.stem.radius), float(s.ped_r),
+                      s.plant, float(np.arctan2(d[1], d[0])), owners)
+
+
+def _bunch_heights(rng, cfg: PlantConfig, n: int, lo: float, hi: float) -> np.ndarray:
+    slack = max(hi - lo - (n - 1) * cfg.bunch_spacing, 0.0)
+    return np.sort(rng.uniform(0, slack, n)) + lo + np.arange(n) * cfg.bunch_spacing
+
+
+def generate_plant(seed: int, config: PlantConfig | None = None) -> Plant:
+    """One deterministic scene (target plant, neighbours, back row, greenhouse) from ``seed``."""
+    from harvest.scene.surroundings import add_back_row, add_greenhouse
+
+    cfg = config if config is not None else load_plant_config()
+    rng = np.random.default_rng([int(seed), 1])
+    row_x = rng.uniform(*cfg.row_x)
+    floor_z = rng.uniform(*cfg.floor_z)
+    z_mid = float(np.mean(cfg.bunch_z))
+    ys = [rng.uniform(*cfg.target_y)]
+    left = right = ys[0]
+    for k in range(cfg.neighbours):
+        if k % 2 == 0:
+            right -= rng.uniform(*cfg.neighbour_spacing)
+            ys.append(right)
+        else:
+            left += rng.uniform(*cfg.neighbour_spacing)
+            ys.append(left)
+    stems = [_Stem(rng, cfg, row_x + rng.uniform(-0.03, 0.03) * (i > 0), y, z_mid) for i, y in enumerate(ys)]
+    specs: list[_BunchSpec] = []
+    for i, st in enumerate(stems):
+        lo, hi = cfg.bunches if i == 0 else cfg.neighbour_bunches
+        n = int(rng.integers(lo, hi + 1))
+        zs = _bunch_heights(rng, cfg, n, *cfg.bunch_z)[::-1]  # top first
+        specs += [_bunch(rng, cfg, st, float(z), i) for z in zs]
+    _relax(specs, stems)
+    sb = pp.SceneBuilder()
+    stem_ids = [_build_plant_structure(sb, rng, cfg, st, i) for i, st in enumerate(stems)]
+    bunches = tuple(_build_bunch(sb, rng, s, j, stem_ids[s.plant]) for j, s in enumerate(specs))
+    add_back_row(sb, rng, cfg, row_x)
+    add_greenhouse(sb, rng, cfg, row_x, floor_z)
+    return Plant(SceneGeometry(tuple(sb.prims)), bunches, np.array(sb.albedo), int(seed), float(row_x), float(floor_z))

@@ -1,0 +1,177 @@
+"""RealSense-like RGB-D rendering of a synthetic plant with TPMv2 ground truth.
+
+``render_frame`` ray casts the exact primitives (harvest.scene.raycast), shades them
+(harvest.scene.shading), runs the sensor models (harvest.scene.sensor) and derives the labels in
+camera coordinates:
+
+- kpts3d: the keypoints in the camera frame [m] (fruits: centres); kpts2d: their projections;
+- bbox2d (cu, cv, w, h) encloses all kpts2d; bbox3d (cx, cy, cz, w, h, l) encloses all kpts3d
+  (boxes are not clipped to the image);
+- visibility: 'out_of_view' (behind the camera or projecting outside the image), 'occluded'
+  (the pixel shows another surface than the keypoint's own organ), 'no_depth' (its own organ is
+  seen but the depth pixel is 0), else 'visible'.
+
+Every labelled bunch of the scene is listed (same order as Plant.bunches, so Primitive.bunch and
+the instance mask index into it); a bunch fully outside the image has every keypoint 'out_of_view'.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harvest.geometry import inv_T
+from harvest.scene.camera import sample_camera_pose, sample_intrinsics
+from harvest.scene.plant import Plant
+from harvest.scene.raycast import NEAR, cast, ray_grid, sort_by_primitive, surface_normals
+from harvest.scene.render_config import RenderConfig, load_render_config
+from harvest.scene.sensor import DepthParams, depth_sensor, rgb_sensor
+from harvest.scene.shading import PART_IDS, Lighting, shade, sun_light, wall_albedo
+from harvest.scene.shadow import sun_visibility
+from harvest.types import Bunch, CameraIntrinsics, Frame, Labels
+
+__all__ = ["PART_IDS", "RenderConfig", "RenderedFrame", "load_render_config", "render_frame", "sample_camera_pose",
+           "sample_intrinsics"]
+
+
+@dataclass(frozen=True)
+class RenderedFrame:
+    """A synthetic capture with its ground truth."""
+
+    frame: Frame
+    """rgb, measured depth, camera, T_base_camera, labels (camera frame), scene (base frame)."""
+    instance: np.ndarray
+    """(H, W) int32: index into frame.labels.bunches + 1; 0 = not a labelled bunch's organ."""
+    part: np.ndarray
+    """(H, W) uint8 part ids, see PART_IDS (0 none, 1 stem, 2 peduncle, 3 subpeduncle, 4 fruit,
+    5 calyx, 6 leaf, 7 wire, 8 background)."""
+    depth_true: np.ndarray
+    """(H, W) float32 noise-free depth along z [m]; 0 = nothing hit."""
+    primitive: np.ndarray
+    """(H, W) int32 index into scene.primitives of the visible surface; -1 = none."""
+    info: dict[str, float] = field(default_factory=dict)
+    """The sampled randomisation parameters (time_of_day, exposure, ...)."""
+
+
+def _quantise(depth: np.ndarray, scale: float) -> np.ndarray:
+    # exactly what harvest.io.read_frame returns for the written depth.png
+    raw = np.clip(np.round(depth / scale), 0, 65535).astype(np.uint16)
+    return (raw.astype(np.float32) * np.float32(scale)).astype(np.float32)
+
+
+def _labels(plant: Plant, T_camera_base: np.ndarray, camera: CameraIntrinsics, ibuf: np.ndarray,
+            depth: np.ndarray) -> Labels:
+    H, W = ibuf.shape
+    out = []
+    for b in plant.bunches:
+        names = list(b.keypoints)
+        P = np.stack([b.keypoints[k] for k in names]) @ T_camera_base[:3, :3].T + T_camera_base[:3, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = camera.project(P)
+        vis: dict[str, str] = {}
+        for k, p, (u, v) in zip(names, P, uv, strict=True):
+            if not (p[2] > NEAR and 0 <= u < W and 0 <= v < H):
+                vis[k] = "out_of_view"
+                continue
+            iu, iv = int(u), int(v)
+            if int(ibuf[iv, iu]) not in b.owners.get(k, ()):
+                vis[k] = "occluded"
+            elif depth[iv, iu] == 0:
+                vis[k] = "no_depth"
+            else:
+                vis[k] = "visible"
+        uv_ok = np.where(np.isfinite(uv), uv, 0.0)
+        lo2, hi2 = uv_ok.min(0), uv_ok.max(0)
+        lo3, hi3 = P.min(0), P.max(0)
+        out.append(Bunch(
+            bbox2d=np.concatenate([(lo2 + hi2) / 2, hi2 - lo2]),
+            bbox3d=np.concatenate([(lo3 + hi3) / 2, hi3 - lo3]),
+            kpts2d={k: uv_ok[i] for i, k in enumerate(names)},
+            kpts3d={k: P[i] for i, k in enumerate(names)},
+            visibility=vis,
+            fruit_radius=dict(b.fruit_radius),
+        ))
+    return Labels(tuple(out))
+
+
+def render_frame(plant: Plant, T_base_camera: np.ndarray, camera: CameraIntrinsics, config: RenderConfig | None = None,
+                 seed: int = 0) -> RenderedFrame:
+    """Render one RGB-D frame of ``plant`` seen from ``T_base_camera`` (deterministic in ``seed``)."""
+    cfg = config if config is not None else load_render_config()
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 2]).spawn(4)]
+    prm, r_rgb, r_depth, r_tex = rngs
+    H, W = camera.height, camera.width
+    T_cb = inv_T(np.asarray(T_base_camera, dtype=float))
+    prims = plant.arrays.transformed(T_cb)
+    zbuf, ibuf = cast(prims, camera)
+    flat, pid = sort_by_primitive(ibuf)
+    du, dv = ray_grid(camera)
+    zs = zbuf.ravel()[flat]
+    P = np.stack([du[flat % W] * zs, dv[flat // W] * zs, zs])
+    N, local = surface_normals(prims, pid, P)
+    meta = _prim_meta(plant)
+    part_of_pixel = meta["part"][pid]
+    # --- lighting and colour randomisation
+    tod = prm.uniform(*cfg.time_of_day)
+    sun_b, sun_rgb, sky_rgb = sun_light(tod, prm.uniform(*cfg.sun), prm.uniform(*cfg.ambient))
+    light = Lighting(T_cb[:3, :3] @ sun_b, T_cb[:3, :3] @ np.array([0.0, 0.0, 1.0]), sun_rgb, sky_rgb,
+                     prm.uniform(*cfg.background_brightness), prm.uniform(*cfg.texture))
+    cj = cfg.colour_jitter
+    table = (plant.albedo * (1 + prm.uniform(-cj, cj)) * (1 + prm.uniform(-cj / 2, cj / 2, 3))).astype(np.float32)
+    albedo = table[pid].T.copy()
+    wall = pid == meta["wall"]
+    if wall.any():
+        albedo[:, wall] = wall_albedo(albedo[:, wall], local[:, wall], r_tex)
+    if cfg.shadows:
+        P_base = T_base_camera[:3, :3].astype(np.float32) @ P + T_base_camera[:3, 3:].astype(np.float32)
+        shadow = sun_visibility(plant, P_base, sun_b).astype(np.float32)
+    else:
+        shadow = np.ones(len(pid), dtype=np.float32)
+    radiance, spec = shade((H, W), flat, P, N, part_of_pixel, meta["plant"][pid], albedo, light, shadow, r_tex)
+    exposure = prm.uniform(*cfg.exposure)
+    wb = 1 + prm.uniform(-cfg.white_balance, cfg.white_balance, 3)
+    rgb = rgb_sensor(radiance, r_rgb, exposure, wb, prm.uniform(*cfg.blur), prm.uniform(*cfg.rgb_noise),
+                     prm.uniform(*cfg.shot_noise), prm.uniform(*cfg.vignetting))
+    # --- depth
+    part_img = np.zeros(H * W, dtype=np.uint8)
+    part_img[flat] = part_of_pixel
+    part_img = part_img.reshape(H, W)
+    drop_table = np.zeros(len(PART_IDS), dtype=np.float32)
+    for name, p in cfg.part_dropout.items():
+        drop_table[PART_IDS[name]] = p
+    width = np.full(H * W, np.inf, dtype=np.float32)
+    thin = meta["thin_r"][pid]
+    width[flat] = 2 * thin * camera.fx / zs
+    dp = DepthParams(camera.fx, cfg.stereo_focal, cfg.baseline, prm.uniform(*cfg.disparity_noise),
+                     prm.uniform(*cfg.correlated_noise), prm.uniform(*cfg.edge_hole), prm.uniform(*cfg.flying_pixels),
+                     prm.uniform(*cfg.dropout), cfg.min_depth, cfg.max_depth, cfg.shadow_band, cfg.specular_dropout,
+                     cfg.thin_width_px)
+    depth = depth_sensor(zbuf, drop_table[part_img], width.reshape(H, W), spec * exposure, dp, r_depth)
+    depth = _quantise(depth, camera.depth_scale)
+    inst = np.zeros(H * W, dtype=np.int32)
+    inst[flat] = meta["bunch"][pid] + 1
+    frame = Frame(rgb=rgb, depth=depth, camera=camera, T_base_camera=np.asarray(T_base_camera, dtype=float).copy(),
+                  labels=_labels(plant, T_cb, camera, ibuf, depth), scene=plant.scene)
+    info = {"time_of_day": float(tod), "exposure": float(exposure), "disparity_noise": dp.disparity_noise,
+            "dropout": dp.dropout}
+    return RenderedFrame(frame, inst.reshape(H, W), part_img, np.where(np.isfinite(zbuf), zbuf, 0).astype(np.float32),
+                         ibuf, info)
+
+
+def _prim_meta(plant: Plant) -> dict[str, np.ndarray]:
+    """Per-primitive lookup tables (cached on the plant)."""
+    cached = plant.__dict__.get("_render_meta")
+    if cached is not None:
+        return cached
+    prims = plant.scene.primitives
+    bunch = np.array([p.bunch if p.part in ("fruit", "calyx", "peduncle", "subpeduncle") else -1 for p in prims])
+    meta = {
+        "part": np.array([PART_IDS[p.part] for p in prims], dtype=np.uint8),
+        "plant": np.array([p.plant for p in prims]),
+        "bunch": np.where(bunch >= 0, bunch, -1).astype(np.int32),
+        "thin_r": np.array([p.size[0] if p.kind in ("capsule", "cylinder") else np.inf for p in prims]),
+        "wall": np.array(next((i for i, p in enumerate(prims) if p.name == "greenhouse/wall"), -2)),
+    }
+    plant.__dict__["_render_meta"] = meta
+    return meta

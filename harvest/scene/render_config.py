@@ -1,0 +1,133 @@
+"""Typed configuration of the RealSense-like renderer (``configs/render.yaml``).
+
+Every ``tuple[float, float]`` is a ``(low, high)`` range sampled uniformly per frame: these are
+the domain-randomisation knobs (camera distance and jitter, intrinsics, lighting, colours,
+sensor noise, depth holes, background).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from harvest.config import CONFIG_DIR, load_config
+from harvest.errors import ConfigError
+
+Range = tuple[float, float]
+
+
+def _default_part_dropout() -> dict[str, float]:
+    return {"stem": 0.35, "peduncle": 0.6, "subpeduncle": 0.85, "calyx": 0.3, "wire": 0.95, "leaf": 0.05}
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    # --- camera placement (see harvest.scene.camera.sample_camera_pose)
+    distance: Range = (0.4, 0.6)
+    """Horizontal camera-to-target-bunch distance [m] (TPMv2 2.1)."""
+    height_offset: Range = (-0.12, 0.08)
+    """Camera height relative to the target bunch's fruits [m]."""
+    lateral_offset: Range = (-0.08, 0.08)
+    """Sideways camera offset (base y) [m]."""
+    aim_jitter: float = 0.04
+    """Std of the aim point around the bunch centre [m]."""
+    pan_deg: float = 4.0
+    """Max extra pan / tilt / roll [deg] (uniform +-)."""
+    tilt_deg: float = 4.0
+    roll_deg: float = 3.0
+    target: str = "random"
+    """Which bunch of the target plant to frame: 'random' or 'lowest'."""
+    # --- intrinsics (relative to harvest.types.D435I)
+    focal_jitter: float = 0.02
+    """Relative fx/fy jitter (uniform +-)."""
+    principal_jitter: float = 4.0
+    """Principal point jitter [px] (uniform +-)."""
+    # --- lighting and colour
+    time_of_day: Range = (0.0, 1.0)
+    """0 = early morning, 0.5 = noon, 1 = late afternoon (sun position, colour temperature)."""
+    sun: Range = (0.6, 1.4)
+    """Direct (sun) light strength."""
+    ambient: Range = (0.25, 0.5)
+    """Diffuse sky light strength."""
+    exposure: Range = (0.85, 1.25)
+    white_balance: float = 0.06
+    """Per-channel gain jitter (uniform +-)."""
+    colour_jitter: float = 0.08
+    """Per-frame hue/brightness jitter of every albedo (uniform +-)."""
+    texture: Range = (0.1, 0.25)
+    """Strength of surface texture noise."""
+    background_brightness: Range = (0.6, 1.6)
+    """Gain of the greenhouse background (walls, floor, far glass)."""
+    shadows: bool = True
+    """Cast sun shadows (low-resolution shadow map)."""
+    # --- RGB sensor
+    rgb_noise: Range = (0.006, 0.02)
+    """Read-noise std (fraction of full scale)."""
+    shot_noise: Range = (0.005, 0.02)
+    """Photon-noise std at full scale (scales with sqrt(signal))."""
+    blur: Range = (0.3, 0.8)
+    """Optical blur std [px]."""
+    vignetting: Range = (0.05, 0.25)
+    """Corner darkening."""
+    # --- depth sensor (stereo model: disparity = fb / z)
+    baseline: float = 0.050
+    """Stereo baseline [m] (D435i)."""
+    stereo_focal: float = 385.0
+    """IR focal length used for disparity [px] (D435i at 640x480)."""
+    disparity_noise: Range = (0.04, 0.1)
+    """Disparity noise std [px]; depth noise = z^2 / (f b) * this, i.e. grows with z^2."""
+    correlated_noise: Range = (0.3, 0.7)
+    """Fraction of the disparity noise that is spatially correlated (blotchy, as on a D435)."""
+    edge_hole: Range = (0.3, 0.7)
+    """Probability that a pixel at a depth edge has no depth."""
+    flying_pixels: Range = (0.1, 0.3)
+    """Probability that a pixel at a depth edge is a flying pixel (between front and back)."""
+    part_dropout: dict[str, float] = field(default_factory=_default_part_dropout)
+    """Per-part probability of missing depth (thin stems and peduncles fail stereo matching)."""
+    thin_width_px: float = 6.0
+    """Structures narrower than this in the image lose depth even more often [px]."""
+    dropout: Range = (0.0, 0.05)
+    """Fraction of the image lost in random blobs (sunlight, low texture)."""
+    specular_dropout: bool = True
+    """No depth where a specular highlight saturates the IR images."""
+    shadow_band: bool = True
+    """The stereo-occlusion band left of foreground objects."""
+    min_depth: float = 0.17
+    """[m] below this the D435 returns no data."""
+    max_depth: float = 4.0
+    """[m] beyond this, no data."""
+
+    def validate(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, tuple) and (len(v) != 2 or v[0] > v[1]):
+                raise ConfigError(f"must be [low, high] with low <= high, got {list(v)}", field=f.name)
+        if self.distance[0] <= 0.1:
+            raise ConfigError(f"must be > 0.1 m, got {list(self.distance)}", field="distance")
+        if self.target not in ("random", "lowest"):
+            raise ConfigError(f"'{self.target}' is not valid (valid: random, lowest)", field="target")
+        parts = ("stem", "peduncle", "subpeduncle", "fruit", "calyx", "leaf", "wire", "background")
+        for k, p in self.part_dropout.items():
+            if k not in parts:
+                raise ConfigError(f"unknown part '{k}' (valid: {', '.join(parts)})", field="part_dropout")
+            if not 0 <= p <= 1:
+                raise ConfigError(f"must lie in [0, 1], got {p}", field=f"part_dropout.{k}")
+        if not 0 < self.min_depth < self.max_depth:
+            raise ConfigError("need 0 < min_depth < max_depth", field="min_depth")
+        for name in ("edge_hole", "flying_pixels", "dropout", "correlated_noise", "time_of_day"):
+            lo, hi = getattr(self, name)
+            if lo < 0 or hi > 1:
+                raise ConfigError(f"must lie in [0, 1], got {[lo, hi]}", field=name)
+        if self.edge_hole[1] + self.flying_pixels[1] > 1:
+            raise ConfigError("edge_hole + flying_pixels must not exceed 1", field="flying_pixels")
+        if self.baseline <= 0 or self.stereo_focal <= 0:
+            raise ConfigError("must be > 0", field="baseline")
+
+
+DEFAULT_RENDER_YAML = CONFIG_DIR / "render.yaml"
+
+
+def load_render_config(path: str | Path | None = None) -> RenderConfig:
+    """Load ``configs/render.yaml`` (or ``path``) into a validated :class:`RenderConfig`."""
+    return load_config(DEFAULT_RENDER_YAML if path is None else path, RenderConfig)

@@ -1,0 +1,65 @@
+"""The Ray backend of `harvest simulate` (optional extra ``[ray]``).
+
+Scenes are Ray tasks running the same :func:`harvest.sim.run_scene` with the same seeds as the
+local backend, so the rows are the same. A task whose worker dies is retried once by Ray
+(``max_retries=1``), then recorded as an error row. Robot models and the ONNX session are cached
+per worker process (``load_robot`` / the perception session caches), so they load once per worker.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from harvest.errors import MissingDependencyError
+
+
+def _ray():
+    try:
+        import ray
+    except ImportError:
+        raise MissingDependencyError("ray", "ray") from None
+    return ray
+
+
+def run_ray(todo: list[int], opts: Any, done: Callable[[dict[str, Any]], None]) -> None:
+    ray = _ray()
+    started = False
+    if not ray.is_initialized():
+        kw: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False}
+        if opts.address:
+            kw["address"] = opts.address
+        else:
+            kw["num_cpus"] = opts.workers
+        ray.init(**kw)
+        started = True
+    try:
+        task = ray.remote(num_cpus=1, max_retries=1)(_scene_task)
+        pending = {task.remote(s, opts.robot, opts.use_labels, opts.method): s for s in todo}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                seed = pending.pop(ref)
+                try:
+                    row = ray.get(ref)
+                except Exception as e:  # the worker died twice (or Ray failed the task)
+                    row = {
+                        "seed": seed,
+                        "robot": opts.robot,
+                        "status": "error",
+                        "failure": "error",
+                        "reason": f"ray task failed after a retry: {type(e).__name__}",
+                    }
+                done(row)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _scene_task(seed: int, robot: str, use_labels: bool, method: str | None) -> dict[str, Any]:
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from harvest.sim import run_scene
+
+    return run_scene(seed, robot, use_labels, method)

@@ -1,0 +1,95 @@
+"""Summary table and plots of a simulation batch."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from harvest.io import write_atomic, write_json
+
+FAILURE_ORDER = ("none", "no_detection", "wrong_target", "ik", "planner", "collision", "limits", "missed_cut", "error")
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q)) if values else float("nan")
+
+
+def summarise(rows: dict[int, dict[str, Any]], out: Path) -> dict[str, Any]:
+    """Write OUT/summary.json, OUT/summary.md and the PNG plots; return the summary."""
+    n = len(rows)
+    counts = {f: 0 for f in FAILURE_ORDER}
+    for r in rows.values():
+        counts[r.get("failure", "error")] = counts.get(r.get("failure", "error"), 0) + 1
+    ok = counts["none"]
+    total_ms = [r["timings_ms"]["total"] for r in rows.values() if "timings_ms" in r and "total" in r["timings_ms"]]
+    stages = sorted({k for r in rows.values() for k in r.get("timings_ms", {})})
+    stage_stats = {
+        k: {
+            "median": _pct([r["timings_ms"][k] for r in rows.values() if k in r.get("timings_ms", {})], 50),
+            "p95": _pct([r["timings_ms"][k] for r in rows.values() if k in r.get("timings_ms", {})], 95),
+        }
+        for k in stages
+    }
+    dur = [r["duration_s"] for r in rows.values() if r.get("failure") == "none"]
+    summary: dict[str, Any] = {
+        "scenes": n,
+        "success": ok,
+        "success_rate": ok / n if n else 0.0,
+        "failures": counts,
+        "latency_ms": stage_stats,
+        "duration_s_median": _pct(dur, 50),
+        "touching_trajectories": counts["collision"],
+    }
+    lines = [
+        f"scenes {n}   success {ok}/{n} = {summary['success_rate']:.1%}",
+        "",
+        "| failure | count | share |",
+        "|---|---|---|",
+        *[f"| {f} | {c} | {c / n:.1%} |" for f, c in counts.items() if n and c],
+        "",
+        "| stage | median ms | p95 ms |",
+        "|---|---|---|",
+        *[f"| {k} | {v['median']:.1f} | {v['p95']:.1f} |" for k, v in stage_stats.items()],
+    ]
+    summary["table"] = "\n".join(lines)
+    write_json(out / "summary.json", summary)
+    write_atomic(out / "summary.md", summary["table"] + "\n")
+    _plots(rows, out, total_ms)
+    return summary
+
+
+def _plots(rows: dict[int, dict[str, Any]], out: Path, total_ms: list[float]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    poses: dict[str, list[bool]] = {}
+    for r in rows.values():
+        poses.setdefault(r.get("pose_class", "unknown"), []).append(r.get("failure") == "none")
+    names = sorted(poses)
+    axes[0].bar(names, [np.mean(poses[k]) for k in names], color="tab:green")
+    for i, k in enumerate(names):
+        axes[0].text(i, 0.02, f"n={len(poses[k])}", ha="center")
+    axes[0].set(title="success by bunch pose", ylim=(0, 1))
+    occ = [(r["occlusion"], r.get("failure") == "none") for r in rows.values() if "occlusion" in r]
+    if occ:
+        edges = np.linspace(0, 1, 6)
+        o = np.array(occ, dtype=float)
+        idx = np.clip(np.digitize(o[:, 0], edges) - 1, 0, 4)
+        rate = [o[idx == i, 1].mean() if np.any(idx == i) else 0 for i in range(5)]
+        axes[1].bar([f"{edges[i]:.1f}-{edges[i + 1]:.1f}" for i in range(5)], rate, color="tab:orange")
+    axes[1].set(title="success by occlusion (share of keypoints not visible)", ylim=(0, 1))
+    if total_ms:
+        axes[2].hist(total_ms, bins=30, color="tab:blue")
+        axes[2].axvline(np.median(total_ms), color="k", ls="--", label=f"median {np.median(total_ms):.0f} ms")
+        axes[2].legend()
+    axes[2].set(title="frame -> verified trajectory latency", xlabel="ms")
+    fig.tight_layout()
+    tmp = out / ".plots.png.tmp.png"
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    tmp.replace(out / "summary.png")

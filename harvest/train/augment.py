@@ -1,0 +1,82 @@
+"""Batch assembly with image-space domain randomisation (on top of the renderer's own).
+
+Colour: global gain, per-channel gain (white balance), gamma, contrast and sensor noise, shared
+by a frame and its patches. Depth: range-dependent noise, random pixel dropout and rectangular
+holes (IR shadows, black or shiny surfaces), drawn independently for the RPN input and patches.
+"""
+
+from __future__ import annotations
+
+from harvest.perception import tpmv2_codec as C
+
+
+def _u(torch, g, n, lo, hi):
+    return lo + (hi - lo) * torch.rand(n, generator=g)
+
+
+def _colour(torch, img, p):
+    """img (N, 3, h, w) in [0, 1]; p: per-image params (gain (N,), wb (N, 3), gamma, contrast, noise)."""
+    gain, wb, gamma, contrast, noise, g = p
+    img = img.clamp(1e-4, 1) ** gamma[:, None, None, None]
+    mean = img.mean((1, 2, 3), keepdim=True)
+    img = (img - mean) * contrast[:, None, None, None] + mean
+    img = img * gain[:, None, None, None] * wb[:, :, None, None]
+    img = img + noise[:, None, None, None] * torch.randn(img.shape, generator=g)
+    return img.clamp(0, 1)
+
+
+def _holes(torch, shape, g, strength):
+    """(N, h, w) bool keep-mask: pixel dropout + up to 3 rectangles per image."""
+    n, h, w = shape
+    keep = torch.rand(shape, generator=g) >= _u(torch, g, n, 0, 0.06 * strength)[:, None, None]
+    for _ in range(3):
+        on = torch.rand(n, generator=g) < 0.5 * strength
+        cx, cy = torch.rand(n, generator=g) * w, torch.rand(n, generator=g) * h
+        rw, rh = _u(torch, g, n, 0.02, 0.15) * w, _u(torch, g, n, 0.02, 0.15) * h
+        xs, ys = torch.arange(w)[None, None, :], torch.arange(h)[None, :, None]
+        box = ((xs - cx[:, None, None]).abs() < rw[:, None, None]) & ((ys - cy[:, None, None]).abs() < rh[:, None, None])
+        keep &= ~(box & on[:, None, None])
+    return keep
+
+
+def augment_batch(torch, t, frames, cfg, g):
+    """-> RPN input (B, 6, S, S), KPN raw patches (N, RAW_C, P, P), patch -> batch-frame index (N,),
+    patch targets (N, N_TGT), box targets (B, MAX_BOXES, 13)."""
+    b = len(frames)
+    a, ad = cfg.aug_color, cfg.aug_depth
+    pf = t["p_frame"]
+    sel = torch.nonzero(torch.isin(pf, frames)).flatten()
+    if len(sel) > cfg.max_patches:
+        sel = sel[torch.randperm(len(sel), generator=g)[: cfg.max_patches]]
+    local = torch.searchsorted(torch.sort(frames).values, pf[sel])
+    local = torch.argsort(frames)[local]  # position of each patch's frame inside ``frames``
+    params = (
+        _u(torch, g, b, 1 - 0.4 * a, 1 + 0.3 * a),
+        _u(torch, g, b * 3, 1 - 0.15 * a, 1 + 0.15 * a).reshape(b, 3),
+        torch.exp(_u(torch, g, b, -0.35 * a, 0.35 * a)),
+        _u(torch, g, b, 1 - 0.3 * a, 1 + 0.2 * a),
+        _u(torch, g, b, 0, 0.03 * a),
+        g,
+    )
+    rgb = _colour(torch, t["rgb"][frames].permute(0, 3, 1, 2).float() / 255.0, params)
+    d = t["depth"][frames].float()
+    if ad > 0:
+        d = d + torch.randn(d.shape, generator=g) * (0.001 + 0.003 * d**2) * ad
+        d = d * _holes(torch, d.shape, g, ad) * (d > 0)
+    cam = t["cam"][frames]
+    centres = (torch.arange(C.S, dtype=torch.float32) + 0.5) * C.PAD / C.S
+    pe_u = ((centres[None, None, :] - cam[:, 0, None, None]) / C.PAD).expand(b, C.S, C.S)
+    pe_v = ((centres[None, :, None] - cam[:, 1, None, None]) / C.PAD).expand(b, C.S, C.S)
+    x = torch.cat([rgb - 0.5, d[:, None], pe_u[:, None], pe_v[:, None]], 1)
+
+    pparams = tuple(p[local] for p in params[:5]) + (g,)
+    col = _colour(torch, t["p_col"][sel].float() / 255.0, pparams) - 0.5
+    xyz = t["p_xyz"][sel].float()
+    if ad > 0 and len(sel):
+        valid = xyz[:, 3] > 0
+        z_m = xyz[:, 2] * C.XYZ_UNIT + 0.7  # rough absolute range for the noise model
+        xyz[:, 2] += torch.randn(z_m.shape, generator=g) * (0.001 + 0.003 * z_m**2) * ad / C.XYZ_UNIT
+        keep = (_holes(torch, valid.shape, g, ad) & valid).float()
+        xyz = torch.cat([xyz[:, :3] * keep[:, None], keep[:, None]], 1)
+    raw = torch.cat([col, xyz], 1)
+    return x, raw, local, t["p_tgt"][sel], t["boxes"][frames]

@@ -1,0 +1,42 @@
+# Franka Panda with its hand (fingers locked open), carrying a slim scissor cutter that reaches past the fingers.
+# The TCP is 6.6 cm beyond panda_hand_tcp: z = approach, y = finger opening axis (across the jaws),
+# x = along the peduncle at the cut.
+name: panda
+urdf: panda_description/urdf/panda.urdf
+srdf: panda_description/srdf/panda.srdf
+joint_names: [panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5, panda_joint6, panda_joint7]
+locked_joints: {panda_finger_joint1: 0.025, panda_finger_joint2: 0.025}   # [m] open, clear of the blades
+mount:                      # T_world_base: base on a trolley, 0.8 m above the greenhouse floor
+  xyz: [0.0, 0.0, 0.8]
+  rpy: [0.0, 0.0, 0.0]
+flange_frame: panda_link8
+cutter_link: panda_hand     # the cutter inherits the hand's SRDF self-collision exclusions
+tcp:                        # T_flange_tcp: the cutter's jaws, 6.6 cm beyond panda_hand_tcp
+  xyz: [0.0, 0.0, 0.17]
+  rpy: [0.0, 0.0, -0.7853981633974483]
+tool_geometries: [panda_leftfinger_0, panda_leftfinger_1, panda_leftfinger_2, panda_leftfinger_3,
+                  panda_rightfinger_0, panda_rightfinger_1, panda_rightfinger_2, panda_rightfinger_3]
+cutter:                     # a slim scissor head on an arm, poses in the TCP frame [m]
+  - name: cutter_blade_a      # open jaws: 2 cm inner gap, 2.5 cm deep throat, tips 6 mm past the TCP
+    kind: box
+    size: [0.010, 0.003, 0.031]
+    pose: {xyz: [0.0, 0.0115, -0.0095]}
+  - name: cutter_blade_b
+    kind: box
+    size: [0.010, 0.003, 0.031]
+    pose: {xyz: [0.0, -0.0115, -0.0095]}
+  - name: cutter_head         # pivot and drive
+    kind: box
+    size: [0.012, 0.026, 0.012]
+    pose: {xyz: [0.0, 0.0, -0.031]}
+  - name: cutter_arm          # back to the hand
+    kind: box
+    size: [0.012, 0.016, 0.0730]
+    pose: {xyz: [0.0, 0.0, -0.07350]}
+q_home: [0.0, -0.6, 0.0, -2.4, 0.0, 1.8, 0.785398]
+limits:                     # URDF limits less 0.01 rad; the published Franka rates, acceleration
+  lower: [-2.8873, -1.7528, -2.8873, -3.0618, -2.8873, -0.0075, -2.8873]   # and jerk scaled down
+  upper: [2.8873, 1.7528, 2.8873, -0.0798, 2.8873, 3.7425, 2.8873]
+  velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
+  acceleration: [7.5, 3.75, 5.0, 6.25, 7.5, 10.0, 10.0]
+  jerk: [150.0, 75.0, 100.0, 125.0, 150.0, 200.0, 200.0]

@@ -1,0 +1,76 @@
+"""``auto``: TPMv2 with geometric fallbacks (whole frame, per bunch, per keypoint)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import harvest.perception.auto as auto
+import harvest.perception.tpmv2 as tpmv2
+import harvest.perception.tpmv2_kcu as kcu_mod
+from harvest.types import DetectStatus
+
+pytest.importorskip("harvest.perception.geometric", reason="the geometric method is the fallback")
+dataset = pytest.importorskip("harvest.scene.dataset")
+
+
+@pytest.fixture(scope="module")
+def frame():
+    return dataset.make_scene(100007)[1].frame
+
+
+def test_missing_model_falls_back_to_geometric(frame, tmp_path, monkeypatch):
+    monkeypatch.setattr(tpmv2, "DEFAULT_MODEL", tmp_path / "gone_rpn.onnx")
+    with pytest.warns(UserWarning, match="geometric"):
+        res = auto.detect_auto(frame)
+    assert any("gone_rpn.onnx" in w for w in res.warnings)
+    assert all(d.source == "geometric" for d in res.detections)
+
+
+def test_corrupt_model_falls_back_to_geometric(frame, tmp_path, monkeypatch):
+    (tmp_path / "x_rpn.onnx").write_bytes(b"\x00garbage")
+    (tmp_path / "x_kpn.onnx").write_bytes(b"\x00garbage")
+    monkeypatch.setattr(tpmv2, "DEFAULT_MODEL", tmp_path / "x_rpn.onnx")
+    with pytest.warns(UserWarning, match="unavailable"):
+        res = auto.detect_auto(frame)
+    assert any("x_rpn.onnx" in w for w in res.warnings)
+    assert all(d.source == "geometric" for d in res.detections)
+
+
+def test_low_score_bunches_go_to_geometric(frame, monkeypatch):
+    net, _ = tpmv2.run_tpmv2(frame)
+    if not net.detections:
+        pytest.skip("the network finds no bunch on this frame")
+    monkeypatch.setattr(auto, "AUTO_SCORE", 1.01)  # every bunch is now 'below threshold'
+    with pytest.warns(UserWarning, match="scored"):
+        res = auto.detect_auto(frame)
+    assert all(d.source == "geometric" for d in res.detections)
+    assert len(res.warnings) >= len(net.detections)
+    assert "geometric" in res.timings_ms
+
+
+def test_untrusted_keypoints_come_from_geometric(frame, monkeypatch):
+    monkeypatch.setattr(kcu_mod, "TRUST_DP", 2.0)  # DP never trusted ...
+    monkeypatch.setattr(kcu_mod, "TRUST_DC", 2.0)  # ... nor DC: every keypoint needs the fallback
+    monkeypatch.setattr(auto, "AUTO_SCORE", 0.0)
+    net, raws = tpmv2.run_tpmv2(frame)
+    if not raws:
+        pytest.skip("the network finds no bunch on this frame")
+    assert all(r.untrusted == frozenset(r.detection.kpts3d) for r in raws)
+    with pytest.warns(UserWarning, match="neither DP nor DC"):
+        res = auto.detect_auto(frame)
+    assert res.status == DetectStatus.OK and len(res.detections) == len(raws)
+    geo = auto._geometric(frame).detections
+    for r, d in zip(raws, res.detections):
+        match = auto._best_match(r.detection, geo)
+        for name, p in d.kpts3d.items():
+            if match is not None and name in match.kpts3d:
+                assert np.allclose(p, match.kpts3d[name]) and d.method3d[name] not in ("dc", "dp", "dp_search")
+            else:
+                assert np.allclose(p, r.detection.kpts3d[name])
+
+
+def test_confident_network_needs_no_geometric(frame):
+    res = auto.detect_auto(frame)
+    if not res.warnings:
+        assert "geometric" not in res.timings_ms and all(d.source == "tpmv2" for d in res.detections)

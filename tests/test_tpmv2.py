@@ -1,0 +1,156 @@
+"""TPMv2 inference: codec geometry, KCU, model loading errors and the shipped ONNX model.
+
+Needs onnxruntime only (no torch)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from harvest.errors import ModelError
+from harvest.perception import tpmv2_codec as C
+from harvest.perception.tpmv2 import DEFAULT_MODEL, _peaks, detect_tpmv2, run_tpmv2
+from harvest.perception.tpmv2_kcu import AGREE_M, deproject, depth_at, kcu
+from harvest.types import D435I, KEYPOINT_NAMES, DetectStatus, Frame
+
+SHIPPED = [DEFAULT_MODEL, DEFAULT_MODEL.with_name("tpmv2_kpn.onnx")]
+
+
+def plane_frame(z: float = 0.6, seed: int = 0) -> Frame:
+    rng = np.random.default_rng(seed)
+    rgb = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    return Frame(rgb, np.full((480, 640), z, np.float32), D435I, np.eye(4))
+
+
+def test_rpn_input_layout():
+    f = plane_frame(0.7)
+    x = C.rpn_input(f.rgb, f.depth, f.camera)
+    assert x.shape == (6, C.S, C.S) and x.dtype == np.float32
+    rows = int(round(480 * C.S / C.PAD))
+    assert np.all(x[3, :rows] == pytest.approx(0.7)) and np.all(x[3, rows:] == 0)  # bottom padding
+    assert np.all(x[:3] >= -0.5) and np.all(x[:3] <= 0.5)
+    # PE_u is (u - cx) / PAD at the input pixel centre
+    assert x[4, 0, 0] == pytest.approx((0.5 * C.PAD / C.S - D435I.cx) / C.PAD)
+    assert np.all(np.diff(x[4], axis=1) > 0) and np.all(np.diff(x[5], axis=0) > 0)
+
+
+def test_raw_patch_is_zero_centred():
+    f = plane_frame(0.6)
+    centre = np.array([0.01, -0.02, 0.55])
+    sq = np.array([320.0, 240.0, 100.0])
+    p = C.raw_patch(f.rgb, f.depth, f.camera, sq, centre)
+    assert p.shape == (C.RAW_C, C.P, C.P)
+    assert np.allclose(p[5], (0.6 - 0.55) / C.XYZ_UNIT, atol=1e-5)
+    assert np.all(p[6] == 1)
+    # x grows with u, and is zero-centred by the box centre
+    mid = C.P // 2
+    assert p[3, mid, mid - 1] < p[3, mid, mid] and abs(p[3, mid, mid] * C.XYZ_UNIT + 0.01) < 0.002
+    far = C.raw_patch(f.rgb, f.depth, f.camera, np.array([700.0, 240.0, 100.0]), centre)
+    assert np.all(far[6, :, -5:] == 0) and np.all(far[3:6, :, -5:] == 0)  # outside the image
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(0, 640), st.floats(0, 480), st.floats(20, 400), st.floats(-50, 700), st.floats(-50, 500))
+def test_patch_coordinates_roundtrip(cu, cv, side, u, v):
+    sq = np.array([cu, cv, side])
+    uv = np.array([u, v])
+    assert np.allclose(C.patch_to_pixels(C.pixels_to_patch(uv, sq), sq), uv, atol=1e-6)
+
+
+def test_feat_patch_bilinear():
+    g = np.arange(C.G, dtype=np.float32)
+    feat = np.stack([np.broadcast_to(g[None, :], (C.G, C.G)), np.broadcast_to(g[:, None], (C.G, C.G))])
+    sq = np.array([300.0, 200.0, 120.0])
+    out = C.feat_patch(feat, sq)
+    us, vs = C.square_grid(sq, C.PF)
+    # a linear ramp is reproduced exactly: value = continuous cell coordinate
+    assert np.allclose(out[0], (us / C.CELL - 0.5)[None, :], atol=1e-4)
+    assert np.allclose(out[1], (vs / C.CELL - 0.5)[:, None], atol=1e-4)
+
+
+def test_depth_search_and_fruit_radius():
+    depth = np.full((480, 640), 0.5, np.float32)
+    depth[231:250, 311:330] = 0.0  # a 19 px hole: valid depth 10 px from its centre
+    z, searched = depth_at(depth, np.array([320.5, 240.5]))
+    assert searched and z == pytest.approx(0.5)
+    depth[200:281, 280:361] = 0.0
+    assert depth_at(depth, np.array([320.5, 240.5])) == (0.0, True)
+    p0, m0 = deproject(np.full((480, 640), 0.5, np.float32), D435I, np.array([400.0, 100.0]))
+    p1, _ = deproject(np.full((480, 640), 0.5, np.float32), D435I, np.array([400.0, 100.0]), 0.03)
+    assert m0 == "dp" and np.linalg.norm(p1) - np.linalg.norm(p0) == pytest.approx(0.03)
+    assert np.allclose(np.cross(p0, p1), 0, atol=1e-9)  # along the viewing ray
+
+
+def test_kcu_rules():
+    dc = np.array([0.0, 0.0, 0.5])
+    near, far = dc + [0, 0, AGREE_M / 2], dc + [0, 0, AGREE_M * 2]
+    assert kcu(near, "dp", dc, 0.9, 0.9).method == "dp"
+    assert kcu(far, "dp", dc, 0.9, 0.9).method == "dc"  # DP disagrees with DC's trend
+    assert kcu(near, "dp", dc, 0.1, 0.9).method == "dc"  # the network says depth is not this point's
+    assert kcu(None, "dp_search", dc, 0.9, 0.9).method == "dc"
+    assert not kcu(None, "dp_search", dc, 0.9, 0.05).trusted  # neither source
+    assert kcu(far, "dp", dc, 0.0, 0.0, mode="dp").method == "dp"
+    assert kcu(near, "dp", dc, 1.0, 1.0, mode="dc").method == "dc"
+
+
+def test_peaks_nms():
+    hm = np.zeros((10, 10), np.float32)
+    hm[2, 2], hm[2, 3], hm[7, 7] = 0.9, 0.8, 0.5
+    assert _peaks(hm, 0.3, 5) == [(2, 2, pytest.approx(0.9)), (7, 7, pytest.approx(0.5))]
+    assert len(_peaks(hm, 0.3, 1)) == 1 and _peaks(hm, 0.95, 5) == []
+
+
+def test_missing_and_corrupt_model(tmp_path):
+    with pytest.raises(ModelError, match="nothere_rpn.onnx"):
+        detect_tpmv2(plane_frame(), tmp_path / "nothere_rpn.onnx")
+    bad = tmp_path / "bad_rpn.onnx"
+    bad.write_bytes(b"not an onnx model")
+    (tmp_path / "bad_kpn.onnx").write_bytes(b"junk")
+    with pytest.raises(ModelError, match="bad_rpn.onnx"):
+        detect_tpmv2(plane_frame(), bad)
+
+
+def test_shipped_model_is_small():
+    assert all(p.is_file() for p in SHIPPED), "run `harvest train` and copy the ONNX files to harvest/models/"
+    assert sum(p.stat().st_size for p in SHIPPED) <= 20e6
+
+
+def test_shipped_model_output_contract():
+    res, raws = run_tpmv2(plane_frame())
+    assert res.status in (DetectStatus.OK, DetectStatus.NO_BUNCH)
+    assert {"rpn", "total"} <= set(res.timings_ms)
+    for r in raws:
+        d = r.detection
+        assert set(d.kpts3d) <= set(KEYPOINT_NAMES) and set(d.kpts2d) == set(d.kpts3d)
+        assert 0 <= d.score <= 1 and d.source == "tpmv2"
+        assert all(np.all(np.isfinite(p)) for p in d.kpts3d.values())
+        assert r.untrusted <= set(d.kpts3d)
+
+
+def test_bad_frame_is_a_result():
+    f = Frame(np.zeros((700, 700, 3), np.uint8), np.zeros((700, 700), np.float32), D435I, np.eye(4))
+    assert detect_tpmv2(f).status == DetectStatus.BAD_FRAME
+
+
+@pytest.mark.slow
+def test_shipped_model_finds_bunches_on_held_out_frames():
+    """A weak accuracy floor on 3 held-out generator frames: it must find the bunches and place
+    keypoints within a few cm (the full evaluation is in the model card)."""
+    dataset = pytest.importorskip("harvest.scene.dataset")
+    from harvest.metrics import keypoint_deltas, match_detections
+
+    d3 = []
+    found = 0
+    for seed in (100001, 100002, 100003):
+        _, rendered = dataset.make_scene(seed)
+        frame = rendered.frame
+        res = detect_tpmv2(frame)
+        m = match_detections(frame.labels.bunches, res.detections)
+        found += len(m.pairs)
+        for gi, di in m.pairs:
+            kd = keypoint_deltas(frame.labels.bunches[gi], res.detections[di])
+            d3 += [v for v in kd.d3_global.values() if np.isfinite(v)]
+    assert found >= 2
+    assert np.median(d3) < 30.0  # [mm]

@@ -1,0 +1,131 @@
+"""Training: the torch network, targets/losses, ZCF consistency with inference, and a tiny
+end-to-end run (render -> train -> checkpoint/resume -> ONNX that matches torch).
+
+Everything but the dependency check skips without torch (CI installs no torch)."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from harvest.errors import MissingDependencyError
+from harvest.train import TrainConfig, train
+from harvest.types import D435I, KEYPOINT_NAMES, Bunch, Frame, Labels
+
+
+def test_missing_torch_raises(monkeypatch, tmp_path):
+    monkeypatch.setitem(sys.modules, "torch", None)
+    with pytest.raises(MissingDependencyError, match=r"\[train\]"):
+        train(TrainConfig(), tmp_path)
+
+
+torch = pytest.importorskip("torch", reason="torch is the optional [train] extra (pip install torch==2.13.0)")
+
+from harvest.perception import tpmv2_codec as C  # noqa: E402
+from harvest.train.augment import augment_batch  # noqa: E402
+from harvest.train.data import encode_frame, load_cache, save_cache  # noqa: E402
+from harvest.train.losses import kpn_loss, rpn_loss  # noqa: E402
+from harvest.train.net import KPN, RPN  # noqa: E402
+from harvest.train.train import _step, feat_grid_torch  # noqa: E402
+
+
+def toy_frame(seed: int) -> Frame:
+    rng = np.random.default_rng(seed)
+    depth = rng.uniform(0.5, 0.8, (480, 640)).astype(np.float32)
+    c = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), 0.6])
+    k3 = {n: c + rng.normal(0, 0.04, 3) for n in KEYPOINT_NAMES}
+    k2 = {n: D435I.project(p) for n, p in k3.items()}
+    p2, p3 = np.array(list(k2.values())), np.array(list(k3.values()))
+    b = Bunch(np.r_[(p2.min(0) + p2.max(0)) / 2, np.ptp(p2, 0)], np.r_[(p3.min(0) + p3.max(0)) / 2, np.ptp(p3, 0)],
+              k2, k3, {n: "visible" for n in k2}, {n: 0.02 for n in KEYPOINT_NAMES[5:]})
+    rgb = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
+    return Frame(rgb, depth, D435I, np.eye(4), Labels((b,)))
+
+
+@pytest.fixture(scope="module")
+def toy_cache(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cache") / "toy.npz"
+    save_cache(path, [encode_frame(toy_frame(s), np.random.default_rng(s)) for s in range(4)])
+    return {k: torch.from_numpy(v) for k, v in load_cache(path).items()}
+
+
+def test_network_shapes():
+    rpn, kpn = RPN(48).eval(), KPN(64).eval()
+    hm, off, wh, box3d, feat = rpn(torch.zeros(2, 6, C.S, C.S))
+    assert hm.shape == (2, 1, C.G, C.G) and box3d.shape == (2, 6, C.G, C.G) and feat.shape == (2, C.FEAT_C, C.G, C.G)
+    out = kpn(torch.zeros(3, C.RAW_C, C.P, C.P), torch.zeros(3, C.FEAT_C, C.PF, C.PF))
+    assert [tuple(o.shape[1:]) for o in out] == [(6, 32, 32), (12, 32, 32), (18, 32, 32), (6, 32, 32), (2, 32, 32), (6,)]
+
+
+def test_zcf_crop_matches_inference():
+    """The training crop (grid_sample) and the numpy crop used with onnxruntime agree."""
+    rng = np.random.default_rng(1)
+    feat = rng.random((C.FEAT_C, C.G, C.G)).astype(np.float32)
+    for sq in (np.array([320.0, 240.0, 150.0]), np.array([10.0, 470.0, 90.0])):
+        grid = feat_grid_torch(torch, torch.tensor(sq[None], dtype=torch.float32))
+        ref = torch.nn.functional.grid_sample(torch.from_numpy(feat)[None], grid, align_corners=False)[0]
+        assert np.allclose(C.feat_patch(feat, sq), ref.numpy(), atol=1e-5)
+
+
+def test_targets_encode_keypoints(toy_cache):
+    tgt = toy_cache["p_tgt"]
+    k = tgt[:, 9:9 + 8 * 11].reshape(-1, 11, 8)
+    assert len(tgt) == 4 * 2  # one bunch x JITTERS per frame
+    assert torch.all(k[..., 0] == 1)  # every keypoint inside its jittered patch
+    assert torch.all((k[..., 1:3] >= 0) & (k[..., 1:3] < C.PG))
+
+
+def test_losses_finite_and_decrease(toy_cache):
+    torch.manual_seed(0)
+    rpn, kpn = RPN(32), KPN(32)
+    opt = torch.optim.AdamW(list(rpn.parameters()) + list(kpn.parameters()), lr=3e-3)
+    cfg = TrainConfig(bf16=False, aug_color=0.0, aug_depth=0.0)
+    frames = torch.arange(4)
+    losses = []
+    for i in range(25):
+        terms = _step(torch, rpn, kpn, toy_cache, frames, cfg, torch.Generator().manual_seed(i), augment_batch,
+                      rpn_loss, kpn_loss, False)
+        assert all(torch.isfinite(v) for v in terms.values())
+        loss = sum(terms.values())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert np.mean(losses[-5:]) < 0.7 * np.mean(losses[:5])
+
+
+def test_augmentation_keeps_shapes_and_ranges(toy_cache):
+    cfg = TrainConfig()
+    x, raw, local, tgt, boxes = augment_batch(torch, toy_cache, torch.tensor([3, 1]), cfg, torch.Generator().manual_seed(0))
+    assert x.shape == (2, 6, C.S, C.S) and raw.shape[1:] == (C.RAW_C, C.P, C.P)
+    assert x[:, :3].min() >= -0.5 and x[:, :3].max() <= 0.5 and x[:, 3].min() >= 0
+    assert set(local.tolist()) <= {0, 1} and len(tgt) == len(raw) == 4
+    assert torch.all(raw[:, 6][raw[:, 6] == 0] == 0) and torch.all(raw[:, 3:6][(raw[:, 6:7] == 0).expand(-1, 3, -1, -1)] == 0)
+
+
+@pytest.mark.slow
+def test_tiny_training_run_resumes_and_exports(tmp_path):
+    pytest.importorskip("harvest.scene.dataset")
+    ort = pytest.importorskip("onnxruntime")
+    cfg = TrainConfig(train_seeds=(0, 4), val_seeds=(100000, 100002), epochs=2, phases=(0.5, 0.5), batch=2,
+                      render_workers=1, rpn_width=16, kpn_width=16)
+    out = tmp_path / "run"
+    train(cfg, out)
+    first = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert [h["phase"] for h in first["history"]] == [1, 3]
+    path = train(replace(cfg, epochs=3), out, resume=True)  # one more epoch, same cache
+    st = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert [h["epoch"] for h in st["history"]] == [1, 2, 3]
+    assert (out / "loss_curve.png").stat().st_size > 1000
+    # the exported graphs match torch
+    rpn = RPN(16)
+    rpn.load_state_dict(st["rpn"])
+    rpn.eval()
+    x = torch.randn(1, 6, C.S, C.S)
+    ref = torch.sigmoid(rpn(x)[0]).detach().numpy()
+    got = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(["hm"], {"image": x.numpy()})[0]
+    assert np.allclose(got, ref, atol=1e-4)
+    assert path.with_name("tpmv2_kpn.onnx").is_file()
