@@ -19,8 +19,8 @@ colour_jitter: 0.08  # Per-frame hue/brightness jitter of every albedo (uniform 
 texture: [0.1, 0.25]  # Strength of surface texture noise.
 background_brightness: [0.6, 1.6]  # Gain of the greenhouse background (walls, floor, far glass).
 shadows: true  # Cast sun shadows (low-resolution shadow map).
-rgb_noise: [0.006, 0.02]  # Read-noise std (fraction of full scale).
-shot_noise: [0.005, 0.02]  # Photon-noise std at full scale (scales with sqrt(signal)).
+rgb_noise: [0.003, 0.01]  # Signal-independent noise std (fraction of full scale, in the encoded image).
+shot_noise: [0.01, 0.03]  # Signal-dependent noise std at full scale (grows with sqrt(value)).
 blur: [0.3, 0.8]  # Optical blur std [px].
 vignetting: [0.05, 0.25]  # Corner darkening.
 baseline: 0.05  # Stereo baseline [m] (D435i).
@@ -30,7 +30,7 @@ correlated_noise: [0.3, 0.7]  # Fraction of the disparity noise that is spatiall
 edge_hole: [0.3, 0.7]  # Probability that a pixel at a depth edge has no depth.
 flying_pixels: [0.1, 0.3]  # Probability that a pixel at a depth edge is a flying pixel (between front and back).
 part_dropout: {calyx: 0.3, leaf: 0.05, peduncle: 0.6, stem: 0.35, subpeduncle: 0.85, wire: 0.95}  # Per-part probability of missing depth (thin stems and peduncles fail stereo matching).
-thin_width_px: 6.0  # Structures narrower than this in the image lose depth even more often [px].
+thin_width_px: 6.0  # Structures narrower than this in the image lose depth more often, below a third of it always [px].
 dropout: [0.0, 0.05]  # Fraction of the image lost in random blobs (sunlight, low texture).
 specular_dropout: true  # No depth where a specular highlight saturates the IR images.
 shadow_band: true  # The stereo-occlusion band left of foreground objects.

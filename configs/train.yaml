@@ -1,8 +1,8 @@
 # TPMv2 training (harvest train --config configs/train.yaml --out runs/tpmv2).
 # Sized for ~22 minutes on a shared 2-core CPU with bf16 autocast; see harvest/models/MODEL_CARD.md.
 seed: 0
-train_seeds: [0, 3000]        # generator seeds [low, high) rendered once into <out>/train_cache.npz
-val_seeds: [100000, 100060]   # held out (evaluation uses seeds >= 100000), generator defaults
+train_seeds: [0, 1250]        # generator seeds [low, high) rendered once into <out>/train_cache.npz
+val_seeds: [100000, 100040]   # held out (evaluation uses seeds >= 100000), generator defaults
 epochs: 12
 phases: [0.34, 0.67]          # phase ends as fractions of epochs (paper: 40/120 and 80/120)
 batch: 16

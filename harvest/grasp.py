@@ -54,29 +54,49 @@ def _box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     return np.linalg.norm(d, axis=-1)
 
 
-def _obstacle_samples(prims: Sequence[Primitive], step: float = 0.002) -> tuple[np.ndarray, np.ndarray]:
-    """Spheres (centres (N, 3), radii (N,)) that cover each primitive (capsules sampled along
-    their axis, radius grown by half the spacing so the cover stays conservative)."""
+def _axis_form(p: Primitive) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """A capsule that contains the primitive: (centre, unit axis, half-length, radius)."""
+    T, s = p.T_base_prim, p.size
+    c = T[:3, 3]
+    if p.kind == "sphere":
+        return c, T[:3, 2], 0.0, s[0]
+    if p.kind in ("capsule", "cylinder"):
+        return c, T[:3, 2], s[1] / 2, (s[0] if p.kind == "capsule" else float(np.hypot(s[0], 0.0)))
+    if p.kind == "ellipsoid":  # inside the capsule of radius b along the major axis a, |x| <= a - b
+        order = np.argsort(s)[::-1]
+        a, b = s[order[0]], s[order[1]]
+        return c, T[:3, order[0]], a - b, b
+    half = np.asarray(s) / 2  # box: a capsule along its longest side
+    order = np.argsort(half)[::-1]
+    return c, T[:3, order[0]], half[order[0]], float(np.hypot(half[order[1]], half[order[2]]))
+
+
+def _obstacle_samples(
+    prims: Sequence[Primitive], centre: np.ndarray, reach: float, step: float = 0.003
+) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres (centres (N, 3), radii (N,)) covering the parts of ``prims`` within ``reach`` [m]
+    of ``centre``: each primitive's containing capsule sampled along its axis every ``step``,
+    radius grown to hypot(r, step/2) so the spheres still cover it."""
     centres, radii = [], []
     for p in prims:
-        T = p.T_base_prim
-        if p.kind == "sphere":
-            centres.append(T[:3, 3][None])
-            radii.append([p.size[0]])
-        elif p.kind in ("capsule", "cylinder"):
-            r, length = p.size
-            n = max(2, int(np.ceil(length / step)) + 1)
-            z = np.linspace(-length / 2, length / 2, n)
-            centres.append(T[:3, 3] + z[:, None] * T[:3, 2])
-            half_gap = length / (n - 1) / 2
-            radii.append(np.full(n, np.hypot(r, half_gap) if p.kind == "cylinder" else r + half_gap))
-        else:  # ellipsoid / box: a bounding sphere
-            bound = float(np.linalg.norm(p.size)) / 2 if p.kind == "box" else max(p.size)
-            radii.append([bound])
-            centres.append(T[:3, 3][None])
+        c, d, h, r = _axis_form(p)
+        # the axis interval whose points lie within reach + r of the centre
+        w = c - centre
+        b = float(np.dot(w, d))
+        disc = b * b - (float(np.dot(w, w)) - (reach + r) ** 2)
+        if disc < 0:
+            continue
+        lo, hi = max(-h, -b - np.sqrt(disc)), min(h, -b + np.sqrt(disc))
+        if lo > hi:
+            continue
+        n = max(1, int(np.ceil((hi - lo) / step)) + 1)
+        z = np.linspace(lo, hi, n)
+        centres.append(c + z[:, None] * d)
+        gap = (hi - lo) / (n - 1) / 2 if n > 1 else 0.0
+        radii.append(np.full(n, np.hypot(r, gap)))
     if not centres:
         return np.zeros((0, 3)), np.zeros(0)
-    return np.concatenate(centres), np.concatenate([np.asarray(r, float) for r in radii])
+    return np.concatenate(centres), np.concatenate(radii)
 
 
 def cut_candidates(
@@ -109,12 +129,14 @@ def cut_candidates(
     boxes = tool_boxes(robot)
     swept = boxes.copy()
     swept[:, 0, 2] -= backoff  # each tool piece swept back along the approach to the pre-cut pose
+    p0, _ = cut_point(skel, cut_distance, fraction_range)
+    # only obstacles that can reach the swept tool matter: cull by distance before sampling
+    reach = backoff + 2 * float(np.abs(boxes).max()) + max(np.abs(distance_offsets), default=0.0)
     blockers = [q for q in prims if not (q.bunch == target and q.part == "peduncle")]
-    centres, radii = _obstacle_samples(blockers)
+    centres, radii = _obstacle_samples(blockers, p0, reach)
     counts = {"outside_cone": 0, "corridor_blocked": 0, "unchecked": 0}
     cos_cone = np.cos(np.radians(cone_deg))
     tilts = np.radians(np.unique(np.concatenate([tilts_deg, np.negative(tilts_deg)])))
-    p0, _ = cut_point(skel, cut_distance, fraction_range)
     P, A, X, C = [], [], [], []
     seen: list[np.ndarray] = []
     for off in distance_offsets:
@@ -150,7 +172,6 @@ def cut_candidates(
     P_ = np.array(P)
     out: list[CutPose] = []
     order = np.argsort(C_, kind="stable")
-    reach = backoff + 2 * float(np.abs(boxes).max())
     for start in range(0, len(order), 32):
         idx = order[start : start + 32]
         for k in idx:
@@ -159,10 +180,9 @@ def cut_candidates(
                 continue
             p, a, x = P_[k], A_[k], X_[k]
             R = np.column_stack([x, np.cross(a, x), a])
-            near = np.linalg.norm(centres - p, axis=1) < reach + radii
-            c = (centres[near] - p) @ R  # obstacle centres in the TCP frame at the cut
+            c = (centres - p) @ R  # obstacle centres in the TCP frame at the cut
             d = _box_distance(c[:, None, :], swept[None, :, 0], swept[None, :, 1])  # (N, pieces)
-            if np.any(d < radii[near][:, None]):
+            if np.any(d < radii[:, None]):
                 counts["corridor_blocked"] += 1
                 continue
             T = np.eye(4)

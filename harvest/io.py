@@ -218,6 +218,10 @@ def bunch_from_json(data: Any, src: str, fld: str, *, detection: bool = False) -
     if not isinstance(vis, Mapping):
         raise FrameError("must be an object", source=src, field=f"{fld}.visibility")
     for k, v in vis.items():
+        if k not in KEYPOINT_NAMES:
+            raise FrameError(
+                f"unknown keypoint '{k}' (valid: {', '.join(KEYPOINT_NAMES)})", source=src, field=f"{fld}.visibility"
+            )
         if v not in VISIBILITIES:
             raise FrameError(
                 f"'{v}' is not valid (valid: {', '.join(VISIBILITIES)})",
@@ -300,6 +304,21 @@ def scene_to_json(scene: SceneGeometry) -> dict[str, Any]:
 _SIZE_LEN = {"sphere": 1, "capsule": 2, "cylinder": 2, "ellipsoid": 3, "box": 3}
 
 
+PARTS = ("stem", "peduncle", "subpeduncle", "fruit", "calyx", "leaf", "wire", "background")
+
+
+def _integer(value: Any, src: str, fld: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise FrameError(f"must be an integer, got {value!r}", source=src, field=fld)
+    return value
+
+
+def _part(value: Any, src: str, fld: str) -> str:
+    if value not in PARTS:
+        raise FrameError(f"{value!r} is not valid (valid: {', '.join(PARTS)})", source=src, field=fld)
+    return value
+
+
 def scene_from_json(data: Any, src: str) -> SceneGeometry:
     if not isinstance(data, Mapping) or not isinstance(data.get("primitives"), list):
         raise FrameError("must be an object with a list 'primitives'", source=src, field="primitives")
@@ -320,9 +339,9 @@ def scene_from_json(data: Any, src: str) -> SceneGeometry:
                 kind=kind,
                 T_base_prim=rigid_transform(p.get("T_base_prim"), src, f"{fld}.T_base_prim"),
                 size=tuple(float(s) for s in size),
-                part=str(p.get("part", "background")),
-                bunch=int(p.get("bunch", -1)),
-                plant=int(p.get("plant", 0)),
+                part=_part(p.get("part", "background"), src, f"{fld}.part"),
+                bunch=_integer(p.get("bunch", -1), src, f"{fld}.bunch"),
+                plant=_integer(p.get("plant", 0), src, f"{fld}.plant"),
             )
         )
     return SceneGeometry(tuple(prims))

@@ -9,6 +9,7 @@ Definitions (boxes and keypoints in camera coordinates, like the labels):
 - Matching: detections, sorted by score, are greedily matched to the unmatched GT bunch with the
   highest 2D IoU, if that IoU > 0.5. Unmatched detections are false positives, unmatched GT
   bunches false negatives. 2D box precision = TP / (TP + FP), recall = TP / (TP + FN).
+  GT bunches with every keypoint out of view are ignored (see :func:`in_view`).
 - 3D box "qualified": share of matched bunches with 3D IoU > 0.5 and 3D error_c < 0.4.
 - delta (Eq. 7 with Ref_j = 1): per GT keypoint of a matched bunch, the distance between the
   predicted and GT keypoint with the same name, in px (2D) or mm (3D). A keypoint the detection
@@ -190,8 +191,11 @@ def frame_stats(
 ) -> FrameStats:
     dets = [d for d in dets if d.score >= min_score]
     m = match_detections(gt.bunches, dets, iou_threshold)
+    seen = [in_view(b) for b in gt.bunches]
     boxes, deltas, coax, dl, n_fruits = [], [], [], [], 0
-    for gi, di in m.pairs:
+    pairs = [(gi, di) for gi, di in m.pairs if seen[gi]]
+    fns = [gi for gi in m.false_negatives if seen[gi]]
+    for gi, di in pairs:
         g, d = gt.bunches[gi], dets[di]
         boxes.append(
             (
@@ -206,9 +210,14 @@ def frame_stats(
         if gt_axes is not None and gi < len(gt_axes):
             coax += coaxiality_pairs(g, d, gt_axes[gi])
             n_fruits += sum(1 for k in gt_axes[gi] if k in g.kpts3d)
-    return FrameStats(
-        len(m.pairs), len(m.false_positives), len(m.false_negatives), boxes, deltas, coax, n_fruits, dl
-    )
+    return FrameStats(len(pairs), len(m.false_positives), len(fns), boxes, deltas, coax, n_fruits, dl)
+
+
+def in_view(b: Bunch) -> bool:
+    """A GT bunch counts if any keypoint projects into the image. Bunches wholly out of view are
+    'ignore' regions (as in COCO): a detection matched to one is neither a TP nor an FP, and
+    missing one is no FN."""
+    return any(v != "out_of_view" for v in b.visibility.values()) if b.visibility else True
 
 
 def _ratio(a: float, b: float) -> float:
@@ -337,6 +346,7 @@ __all__ = [
     "frame_stats",
     "gt_fruit_axes",
     "in_cylinder",
+    "in_view",
     "iou_2d",
     "iou_3d",
     "keypoint_deltas",

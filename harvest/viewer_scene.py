@@ -181,7 +181,10 @@ def frame_cloud(frame: Frame, T_base_camera: np.ndarray, max_points: int, voxel:
     C = frame.rgb[v, u].astype(np.float32) / 255.0
     if len(P) == 0:
         return P.reshape(0, 3), C.reshape(0, 3)
-    _, keep = np.unique(np.floor(P / voxel).astype(np.int64), axis=0, return_index=True)
+    cell = np.floor(P / voxel).astype(np.int64)
+    cell -= cell.min(0)
+    n = cell.max(0) + 1
+    _, keep = np.unique((cell[:, 0] * n[1] + cell[:, 1]) * n[2] + cell[:, 2], return_index=True)  # one point per voxel
     keep.sort()
     if len(keep) > max_points:  # an even stride keeps the cloud's look; deterministic
         keep = keep[np.linspace(0, len(keep) - 1, max_points).astype(int)]
@@ -192,17 +195,19 @@ def cloud_object(P: np.ndarray, C: np.ndarray, size: float = 0.005) -> mg.Points
     return mg.PointCloud(P.T.astype(np.float32), C.T.astype(np.float32), size=size)
 
 
-def text_png(lines: Sequence[str], width: int = 1024) -> bytes:
-    """A PNG of a few lines of text (white on dark), for a 3D label."""
+def text_panel_object(lines: Sequence[str], width: float = 0.8, px: int = 1024) -> mg.Mesh:
+    """A thin board ``width`` [m] wide showing a few lines of text, in its local xy plane (+z faces
+    the reader, +y up)."""
     font = ImageFont.load_default(size=28)
     h = 16 + 38 * len(lines)
-    im = Image.new("RGB", (width, h), (20, 20, 30))
+    im = Image.new("RGB", (px, h), (20, 20, 30))
     d = ImageDraw.Draw(im)
     for i, line in enumerate(lines):
         d.text((16, 10 + 38 * i), line, fill=(255, 255, 255), font=font)
     buf = io.BytesIO()
     im.save(buf, format="PNG")
-    return buf.getvalue()
+    tex = mg.ImageTexture(mg.PngImage(buf.getvalue()))
+    return mg.Mesh(mg.Box([width, width * h / px, 0.001]), mg.MeshBasicMaterial(map=tex))
 
 
 def floor_grid(points_world: np.ndarray, cell: float = 0.25, margin: float = 0.5) -> np.ndarray:
@@ -224,6 +229,6 @@ def default_view(points_world: np.ndarray, toward: np.ndarray, fov_deg: float = 
     d = np.array([toward[0], toward[1], 0.0])
     d = d / np.linalg.norm(d) if np.linalg.norm(d) > 1e-6 else np.array([1.0, 0, 0])
     side = np.cross([0, 0, 1.0], d)
-    view = -0.55 * d - 0.85 * side + 0.45 * np.array([0, 0, 1.0])
-    dist = radius / np.tan(np.radians(fov_deg) / 2) * 1.3
+    view = -0.55 * d - 0.85 * side + 0.32 * np.array([0, 0, 1.0])
+    dist = radius / np.tan(np.radians(fov_deg) / 2) * 1.2
     return target, target + dist * view / np.linalg.norm(view)

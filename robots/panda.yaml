@@ -17,21 +17,21 @@ tcp:                        # T_flange_tcp: the cutter's jaws, 6.6 cm beyond pan
 tool_geometries: [panda_leftfinger_0, panda_leftfinger_1, panda_leftfinger_2, panda_leftfinger_3,
                   panda_rightfinger_0, panda_rightfinger_1, panda_rightfinger_2, panda_rightfinger_3]
 cutter:                     # a slim scissor head on an arm, poses in the TCP frame [m]
-  - name: cutter_blade_a      # open jaws: 2 cm inner gap, 2.5 cm deep throat, tips 6 mm past the TCP
-    kind: box
-    size: [0.010, 0.003, 0.031]
-    pose: {xyz: [0.0, 0.0115, -0.0095]}
+  - name: cutter_blade_a      # blade plates in the cutting plane (y-z), 3 mm thick along x; open jaws
+    kind: box                 # with a 16 mm inner gap, a 25 mm deep throat, tips 6 mm past the TCP
+    size: [0.003, 0.008, 0.031]
+    pose: {xyz: [0.0015, 0.012, -0.0095]}
   - name: cutter_blade_b
     kind: box
-    size: [0.010, 0.003, 0.031]
-    pose: {xyz: [0.0, -0.0115, -0.0095]}
+    size: [0.003, 0.008, 0.031]
+    pose: {xyz: [-0.0015, -0.012, -0.0095]}
   - name: cutter_head         # pivot and drive
     kind: box
-    size: [0.012, 0.026, 0.012]
+    size: [0.008, 0.032, 0.012]
     pose: {xyz: [0.0, 0.0, -0.031]}
   - name: cutter_arm          # back to the hand
     kind: box
-    size: [0.012, 0.016, 0.0730]
+    size: [0.010, 0.016, 0.0730]
     pose: {xyz: [0.0, 0.0, -0.07350]}
 q_home: [0.0, -0.6, 0.0, -2.4, 0.0, 1.8, 0.785398]
 limits:                     # URDF limits less 0.01 rad; the published Franka rates, acceleration

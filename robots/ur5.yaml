@@ -14,21 +14,21 @@ tcp:                        # T_flange_tcp: the cutter's jaws, 6 cm beyond the f
   rpy: [0.0, 0.0, -1.5707963267948966]   # TCP y = tool0 x (the fingers' opening axis)
 tool_geometries: [tool0_0, tool0_1, tool0_2]   # fingers and palm of the URDF gripper
 cutter:                     # a slim scissor head on an arm, poses in the TCP frame [m]
-  - name: cutter_blade_a      # open jaws: 2 cm inner gap, 2.5 cm deep throat, tips 6 mm past the TCP
-    kind: box
-    size: [0.010, 0.003, 0.031]
-    pose: {xyz: [0.0, 0.0115, -0.0095]}
+  - name: cutter_blade_a      # blade plates in the cutting plane (y-z), 3 mm thick along x; open jaws
+    kind: box                 # with a 16 mm inner gap, a 25 mm deep throat, tips 6 mm past the TCP
+    size: [0.003, 0.008, 0.031]
+    pose: {xyz: [0.0015, 0.012, -0.0095]}
   - name: cutter_blade_b
     kind: box
-    size: [0.010, 0.003, 0.031]
-    pose: {xyz: [0.0, -0.0115, -0.0095]}
+    size: [0.003, 0.008, 0.031]
+    pose: {xyz: [-0.0015, -0.012, -0.0095]}
   - name: cutter_head         # pivot and drive
     kind: box
-    size: [0.012, 0.026, 0.012]
+    size: [0.008, 0.032, 0.012]
     pose: {xyz: [0.0, 0.0, -0.031]}
   - name: cutter_arm          # back to the palm
     kind: box
-    size: [0.012, 0.016, 0.0705]
+    size: [0.010, 0.016, 0.0705]
     pose: {xyz: [0.0, 0.0, -0.07225]}
 q_home: [0.0, -2.2, 2.0, 0.2, 1.5707963267948966, 0.0]
 limits:

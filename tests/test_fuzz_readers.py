@@ -8,7 +8,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from harvest.errors import FrameError
-from harvest.io import camera_from_json, detections_from_json, labels_from_json, read_frame, scene_from_json, write_frame
+from harvest.io import (
+    camera_from_json,
+    detections_from_json,
+    labels_from_json,
+    read_frame,
+    scene_from_json,
+    write_frame,
+)
 from harvest.types import D435I, Frame
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")

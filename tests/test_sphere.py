@@ -34,7 +34,14 @@ def test_partial_noisy_sphere_with_outliers(cap_deg, prior):
         pts = np.r_[cap, outliers]
         r0 = r * rng.uniform(0.9, 1.1) if prior else None
         fit = fit_sphere_ransac(
-            pts, threshold=0.002, r_min=0.012, r_max=0.035, viewpoint=np.zeros(3), radius_prior=r0, rng=trial
+            pts,
+            threshold=0.002,
+            r_min=0.012,
+            r_max=0.035,
+            viewpoint=np.zeros(3),
+            radius_prior=r0,
+            radius_sigma=0.0015,  # the prior's +-10 % is about +-1.5 mm (1 sigma)
+            rng=trial,
         )
         assert fit is not None
         errs.append(np.linalg.norm(fit.center - c))

@@ -18,7 +18,9 @@ def detect(frame: Frame, method: str = "auto") -> DetectionResult:
     ``harvest.perception.auto``).
     """
     if method not in METHODS:
-        raise HarvestError(f"unknown detection method '{method}' (valid: {', '.join(METHODS)})", field="method")
+        raise HarvestError(
+            f"unknown detection method '{method}' (valid: {', '.join(METHODS)})", field="method"
+        )
     if method == "geometric":
         from harvest.perception.geometric import detect_geometric
 

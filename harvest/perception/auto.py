@@ -72,11 +72,17 @@ def detect_auto(frame: Frame) -> DetectionResult:
         match = _best_match(det, geo.detections)
         if det.score < AUTO_SCORE:
             if match is None:
-                _warn(msgs, f"TPMv2 bunch at {np.round(det.bbox2d[:2]).tolist()} px scored {det.score:.2f} "
-                      f"< {AUTO_SCORE}; the geometric method does not confirm it, dropped")
+                _warn(
+                    msgs,
+                    f"TPMv2 bunch at {np.round(det.bbox2d[:2]).tolist()} px scored {det.score:.2f} "
+                    f"< {AUTO_SCORE}; the geometric method does not confirm it, dropped",
+                )
             else:
-                _warn(msgs, f"TPMv2 bunch at {np.round(det.bbox2d[:2]).tolist()} px scored {det.score:.2f} "
-                      f"< {AUTO_SCORE}; replaced by the geometric detection")
+                _warn(
+                    msgs,
+                    f"TPMv2 bunch at {np.round(det.bbox2d[:2]).tolist()} px scored {det.score:.2f} "
+                    f"< {AUTO_SCORE}; replaced by the geometric detection",
+                )
                 out.append(match)
             continue
         if r.untrusted:
@@ -90,8 +96,11 @@ def detect_auto(frame: Frame) -> DetectionResult:
 def _patch_keypoints(det: Detection, names: list[str], match: Detection | None, msgs: list[str]) -> Detection:
     usable = [n for n in names if match is not None and n in match.kpts3d]
     if not usable:
-        _warn(msgs, f"TPMv2 trusts neither DP nor DC for {names} and no geometric detection covers them; "
-              "kept the network's regression")
+        _warn(
+            msgs,
+            f"TPMv2 trusts neither DP nor DC for {names} and no geometric detection covers them; "
+            "kept the network's regression",
+        )
         return det
     assert match is not None
     kp3, meth, conf = dict(det.kpts3d), dict(det.method3d), dict(det.confidence)

@@ -6,6 +6,7 @@ frame's :class:`~harvest.types.CameraIntrinsics`, so they work on real captures 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping
 
 import numpy as np
@@ -22,18 +23,37 @@ def sanitize_depth(depth: np.ndarray, min_depth: float = 0.0, max_depth: float =
 
 def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(..., 3) uint8 RGB -> hue [deg, 0..360), saturation [0..1], value [0..1] (float32)."""
-    x = np.asarray(rgb, dtype=np.float32) / 255.0
-    r, g, b = x[..., 0], x[..., 1], x[..., 2]
-    mx = np.max(x, axis=-1)
-    mn = np.min(x, axis=-1)
+    x = np.asarray(rgb)
+    r, g, b = (x[..., i].astype(np.float32) for i in range(3))
+    mx = np.maximum(np.maximum(r, g), b)
+    mn = np.minimum(np.minimum(r, g), b)
     c = mx - mn
-    safe = np.where(c > 0, c, 1.0)
-    h = np.where(
-        mx == r, ((g - b) / safe) % 6.0, np.where(mx == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0)
-    )
-    h = np.where(c > 0, h * 60.0, 0.0).astype(np.float32)
-    s = np.where(mx > 0, c / np.where(mx > 0, mx, 1.0), 0.0).astype(np.float32)
-    return h, s, mx.astype(np.float32)
+    safe = np.where(c > 0, c, np.float32(1.0))
+    h = np.where(mx == r, (g - b) / safe, np.where(mx == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0))
+    h = np.where(c > 0, (h * np.float32(60.0)) % np.float32(360.0), np.float32(0.0)).astype(np.float32)
+    s = (c / np.where(mx > 0, mx, np.float32(1.0))).astype(np.float32)
+    return h, s, (mx / np.float32(255.0)).astype(np.float32)
+
+
+@functools.cache
+def _hsv_lut() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    q = np.arange(32, dtype=np.uint16) * 8 + 4  # bin centres of 5-bit channels
+    r, g, b = np.meshgrid(q, q, q, indexing="ij")
+    h, s, v = rgb_to_hsv(np.stack([r, g, b], -1).reshape(-1, 3).astype(np.uint8))
+    return h, s, v
+
+
+def colour_index(rgb: np.ndarray) -> np.ndarray:
+    """(H, W) uint16 index of each pixel's colour quantised to 5 bits per channel; look hue,
+    saturation and value up with :func:`hsv_of_index` (10x faster than per-pixel HSV)."""
+    x = np.asarray(rgb, dtype=np.uint8) >> 3
+    return (x[..., 0].astype(np.uint16) << 10) | (x[..., 1].astype(np.uint16) << 5) | x[..., 2]
+
+
+def hsv_of_index(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Hue [deg], saturation, value of :func:`colour_index` values (any shape)."""
+    h, s, v = _hsv_lut()
+    return h[idx], s[idx], v[idx]
 
 
 def hue_in(h: np.ndarray, lo: float, hi: float) -> np.ndarray:

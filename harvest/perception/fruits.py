@@ -140,7 +140,9 @@ def disc_pixels(
         return e, e, np.zeros(0)
     vv, uu = np.mgrid[v0:v1, u0:u1]
     uu, vv = uu.ravel(), vv.ravel()
-    d = np.stack([(uu + 0.5 - camera.cx) / camera.fx, (vv + 0.5 - camera.cy) / camera.fy, np.ones(len(uu))], 1)
+    d = np.stack(
+        [(uu + 0.5 - camera.cx) / camera.fx, (vv + 0.5 - camera.cy) / camera.fy, np.ones(len(uu))], 1
+    )
     dn = d / np.linalg.norm(d, axis=1, keepdims=True)
     t = dn @ centre
     perp2 = centre @ centre - t**2
@@ -168,7 +170,11 @@ def check_free_space(
 
 
 def find_fruits(
-    depth: np.ndarray, cloud: np.ndarray, seed_mask: np.ndarray, camera: CameraIntrinsics, cfg: GeometricConfig
+    depth: np.ndarray,
+    cloud: np.ndarray,
+    seed_mask: np.ndarray,
+    camera: CameraIntrinsics,
+    cfg: GeometricConfig,
 ) -> list[Fruit]:
     """All fruits in the frame whose centres lie within cfg.max_range (see module docstring)."""
     step = cfg.seed_step

@@ -60,6 +60,51 @@ class GeometricConfig:
     """Free-space check within this fraction of the projected radius (edges are noisy)."""
     min_support: float = 0.75
     """Min share of disc pixels on the surface (vs. seen behind it)."""
+    max_rms_rel: float = 0.45
+    """Max sphere-fit RMS as a fraction of the depth tolerance at the fruit's range."""
+    green_min_support: float = 0.95
+    """Stricter support for green fruits (a green sphere could be a curled leaf)."""
+    green_max_rms_rel: float = 0.3
+    # --- bunches
+    link_gap: tuple[float, ...] = (0.05, 0.025, 0.012)
+    """[m] fruits whose surfaces are closer than this belong to one bunch; a group breaking the
+    size limits below is re-split with the next, smaller gap."""
+    max_bunch_fruits: int = 6
+    max_bunch_extent: float = 0.2
+    """[m] largest distance between two fruit centres of one truss."""
+    # --- stem and skeleton (harvest.perception.stem, .skeleton)
+    stem_search_up: float = 0.15
+    """[m] how far above the bunch's top the stem is searched."""
+    stem_search_side: float = 0.15
+    """[m] how far beside the bunch (horizontally) the stem is searched."""
+    stem_max_angle: float = 25.0
+    """[deg] max stem angle from the gravity axis in the image."""
+    stem_max_width: float = 0.02
+    """[m] thicker green structures are leaves, not stems."""
+    stem_depth_gate: float = 0.15
+    """[m] stem depth must lie this close to the bunch's depth (neighbours are farther)."""
+    stem_min_coverage: float = 0.25
+    """Min share of searched rows on which the stem line is seen."""
+    junction_above_top: float = 0.003
+    """[m] height of the junction P3 above the uppermost fruit centre."""
+    knee_rise: float = 0.02
+    """[m] the knee P4 above the junction P3."""
+    knee_reach: float = 0.038
+    """[m] the knee P4 out from the stem (horizontally, towards the fruits)."""
+    p5_up: float = 1.2
+    """Rachis end P5 above the last fruit's centre, in fruit radii."""
+    p5_back: float = 1.0
+    """Rachis end P5 back towards the knee from the last fruit's centre, in fruit radii."""
+    min_fruit_spacing: float = 0.012
+    """[m] along the rachis."""
+    gap_factor: float = 1.6
+    """A gap longer than this many spacings marks a missing fruit."""
+    s2_offset: float = 0.025
+    """[m] arc length of S2 above P3 (label definition)."""
+    s1_offset: float = 0.09
+    """[m] arc length of S1 above P3 (label definition)."""
+    depth_search_px: int = 10
+    """TPD's +-10 px search for the nearest valid depth of a keypoint."""
 
     def validate(self) -> None:
         if not 0 < self.min_range < self.max_range:

@@ -65,36 +65,40 @@ def refine_sphere(
     radius: float,
     r_min: float,
     r_max: float,
-    iterations: int = 8,
+    iterations: int = 10,
     radius_prior: float | None = None,
     prior_weight: float = 1.0,
+    scale: float | None = None,
 ) -> tuple[np.ndarray, float]:
     """Gauss-Newton on the geometric residual |p - c| - r, radius clamped to [r_min, r_max].
 
     radius_prior [m], if given, adds one residual row ``prior_weight * (r - radius_prior)``: a
     Gaussian prior with sigma = (point noise sigma) / prior_weight. Large caps override it; small
     caps, which cannot separate the radius from the centre depth, are held near it.
+    scale [m], if given, makes it iteratively reweighted with Cauchy weights 1 / (1 + (res/scale)^2),
+    so that the few outliers that pass an inlier gate cannot tilt a small cap.
     """
     c = np.asarray(center, dtype=float).copy()
     r = float(np.clip(radius, r_min, r_max))
-    w = prior_weight
     for _ in range(iterations):
         d = points - c
-        n = np.linalg.norm(d, axis=1)
-        n = np.maximum(n, 1e-9)
+        n = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
         res = n - r
         J = np.c_[-d / n[:, None], -np.ones(len(points))]  # d res / d (c, r)
+        if scale is not None:
+            sw = 1.0 / np.sqrt(1.0 + (res / scale) ** 2)  # sqrt of the Cauchy weight
+            J, res = J * sw[:, None], res * sw
         if radius_prior is not None:
-            J = np.r_[J, [[0.0, 0.0, 0.0, w]]]
-            res = np.r_[res, w * (r - radius_prior)]
+            J = np.r_[J, [[0.0, 0.0, 0.0, prior_weight]]]
+            res = np.r_[res, prior_weight * (r - radius_prior)]
         step, *_ = np.linalg.lstsq(J, -res, rcond=None)
         c = c + step[:3]
         r_new = float(np.clip(r + step[3], r_min, r_max))
         if r_new != r + step[3]:
             # radius hit a bound: re-solve the centre alone with r fixed
-            J3 = J[: len(points), :3]
-            res = np.linalg.norm(points - c, axis=1) - r_new
-            step3, *_ = np.linalg.lstsq(J3, -res, rcond=None)
+            d = points - c
+            n = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+            step3, *_ = np.linalg.lstsq(-d / n[:, None], -(n - r_new), rcond=None)
             c = c + step3
         r = r_new
         if np.linalg.norm(step) < 1e-7:
@@ -170,6 +174,7 @@ def fit_sphere_ransac(
             r_max,
             radius_prior=radius_prior,
             prior_weight=0.5 * threshold / radius_sigma,
+            scale=0.5 * threshold,
         )
         inl = np.abs(np.linalg.norm(pts - c, axis=1) - r) < 1.5 * threshold
     # map the inlier mask back to the caller's (unfiltered) indexing

@@ -48,7 +48,9 @@ def _sessions(rpn_path: str, kpn_path: str, mtimes: tuple[float, float]):
         try:
             s = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
         except Exception as e:  # noqa: BLE001 - onnxruntime raises several unrelated types
-            raise ModelError(f"cannot load ONNX model ({type(e).__name__}: {str(e)[:200]})", source=path) from None
+            raise ModelError(
+                f"cannot load ONNX model ({type(e).__name__}: {str(e)[:200]})", source=path
+            ) from None
         names = tuple(i.name for i in s.get_inputs())
         if names != inputs:
             raise ModelError(f"model inputs are {list(names)}, expected {list(inputs)}", source=path)
@@ -76,34 +78,49 @@ def _peaks(hm: np.ndarray, thr: float, k: int) -> list[tuple[int, int, float]]:
     """3x3 non-maximum suppression on (n, n): up to k (row, col, score) above thr."""
     p = np.pad(hm, 1, constant_values=-1.0)
     n = hm.shape[0]
-    mx = np.max([p[dy:dy + n, dx:dx + n] for dy in range(3) for dx in range(3)], 0)
+    mx = np.max([p[dy : dy + n, dx : dx + n] for dy in range(3) for dx in range(3)], 0)
     rr, cc = np.nonzero((hm >= mx) & (hm >= thr))
     order = np.argsort(-hm[rr, cc])[:k]
     return [(int(rr[i]), int(cc[i]), float(hm[rr[i], cc[i]])) for i in order]
 
 
-def run_tpmv2(frame: Frame, model_path: Path | None = None, mode: str = "kcu") -> tuple[DetectionResult, list[RawBunch]]:
+def run_tpmv2(
+    frame: Frame, model_path: Path | None = None, mode: str = "kcu"
+) -> tuple[DetectionResult, list[RawBunch]]:
     """Full inference. ``mode`` chooses the 3D source: 'kcu' (DP + DC fused), 'dc', 'dp'."""
     t0 = time.perf_counter()
     rpn_s, kpn_s = load_sessions(model_path)
     rgb, depth, cam = frame.rgb, np.asarray(frame.depth, np.float32), frame.camera
     if rgb.ndim != 3 or rgb.shape[:2] != depth.shape or max(depth.shape) > C.PAD:
-        return DetectionResult(DetectStatus.BAD_FRAME, f"rgb {rgb.shape} / depth {depth.shape} unusable", ()), []
+        return DetectionResult(
+            DetectStatus.BAD_FRAME, f"rgb {rgb.shape} / depth {depth.shape} unusable", ()
+        ), []
     x = C.rpn_input(rgb, depth, cam)[None]
     t1 = time.perf_counter()
     hm, off, wh, box3d, feat = rpn_s.run(None, {"image": x})
     t2 = time.perf_counter()
     props = []
     for r, c, score in _peaks(hm[0, 0], BOX_MIN_SCORE, MAX_BUNCHES):
-        bb = np.array([(c + off[0, 0, r, c]) * C.CELL, (r + off[0, 1, r, c]) * C.CELL,
-                       *(np.maximum(wh[0, :, r, c], 0.05) * C.WH_UNIT)])
+        bb = np.array(
+            [
+                (c + off[0, 0, r, c]) * C.CELL,
+                (r + off[0, 1, r, c]) * C.CELL,
+                *(np.maximum(wh[0, :, r, c], 0.05) * C.WH_UNIT),
+            ]
+        )
         puv = (np.array([c, r]) + 0.5) * C.CELL + box3d[0, :2, r, c] * C.WH_UNIT
         centre = cam.deproject(puv, np.float64(box3d[0, 2, r, c] + C.Z_REF))
         size = np.maximum(box3d[0, 3:, r, c], 0.01) * C.XYZ_UNIT
         props.append((bb, np.concatenate([centre, size]), score))
     if not props:
-        ms = {"preprocess": (t1 - t0) * 1e3, "rpn": (t2 - t1) * 1e3, "total": (time.perf_counter() - t0) * 1e3}
-        return DetectionResult(DetectStatus.NO_BUNCH, "no bunch proposal above the score threshold", (), ms), []
+        ms = {
+            "preprocess": (t1 - t0) * 1e3,
+            "rpn": (t2 - t1) * 1e3,
+            "total": (time.perf_counter() - t0) * 1e3,
+        }
+        return DetectionResult(
+            DetectStatus.NO_BUNCH, "no bunch proposal above the score threshold", (), ms
+        ), []
     squares = [C.patch_square(bb) for bb, _, _ in props]
     raw = np.stack([C.raw_patch(rgb, depth, cam, sq, p3[:3]) for sq, (_, p3, _) in zip(squares, props)])
     fp = np.stack([C.feat_patch(feat[0], sq) for sq in squares])
@@ -115,8 +132,14 @@ def run_tpmv2(frame: Frame, model_path: Path | None = None, mode: str = "kcu") -
         out = (k_hm[i], k_off[i], k_3d[i], k_vis[i], k_rad[i])
         bunches.append(_decode_bunch(out, sq, bb, p3, k_delta[i], score, depth, cam, mode))
     t5 = time.perf_counter()
-    ms = {"preprocess": (t1 - t0) * 1e3, "rpn": (t2 - t1) * 1e3, "crop": (t3 - t2) * 1e3,
-          "kpn": (t4 - t3) * 1e3, "decode": (t5 - t4) * 1e3, "total": (t5 - t0) * 1e3}
+    ms = {
+        "preprocess": (t1 - t0) * 1e3,
+        "rpn": (t2 - t1) * 1e3,
+        "crop": (t3 - t2) * 1e3,
+        "kpn": (t4 - t3) * 1e3,
+        "decode": (t5 - t4) * 1e3,
+        "total": (t5 - t0) * 1e3,
+    }
     dets = tuple(b.detection for b in bunches)
     return DetectionResult(DetectStatus.OK, f"{len(dets)} bunch(es)", dets, ms), bunches
 
@@ -138,8 +161,8 @@ def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBun
             found.append((FRUIT_NAMES[j], r, c, s, 5))
     kp2, kp3, visb, conf, meth, radius, untrusted = {}, {}, {}, {}, {}, {}, set()
     for name, r, c, s, t in found:
-        uv = C.patch_to_pixels(np.array([c, r]) + off[2 * t:2 * t + 2, r, c], sq)
-        dc = centre + k3[3 * t:3 * t + 3, r, c] * C.XYZ_UNIT
+        uv = C.patch_to_pixels(np.array([c, r]) + off[2 * t : 2 * t + 2, r, c], sq)
+        dc = centre + k3[3 * t : 3 * t + 3, r, c] * C.XYZ_UNIT
         rr = float(np.clip(rad[0, r, c] * C.XYZ_UNIT, 0.01, 0.05)) if t == 5 else 0.0
         dp, dp_m = deproject(depth, cam, uv, rr)
         fused = kcu(dp, dp_m, dc, float(vis[t, r, c]), s, mode)
@@ -152,8 +175,18 @@ def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBun
             untrusted.add(name)
     box3d = prop3d + delta * C.XYZ_UNIT
     box3d[3:] = np.maximum(box3d[3:], 0.005)
-    det = Detection(bbox2d=bb, bbox3d=box3d, kpts2d=kp2, kpts3d=kp3, visibility=visb, fruit_radius=radius,
-                    score=score, source="tpmv2", confidence=conf, method3d=meth)
+    det = Detection(
+        bbox2d=bb,
+        bbox3d=box3d,
+        kpts2d=kp2,
+        kpts3d=kp3,
+        visibility=visb,
+        fruit_radius=radius,
+        score=score,
+        source="tpmv2",
+        confidence=conf,
+        method3d=meth,
+    )
     return RawBunch(det, frozenset(untrusted))
 
 

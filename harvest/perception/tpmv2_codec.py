@@ -94,8 +94,9 @@ def square_grid(square: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     return cu + t, cv + t
 
 
-def raw_patch(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics, square: np.ndarray,
-              centre3d: np.ndarray) -> np.ndarray:
+def raw_patch(
+    rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics, square: np.ndarray, centre3d: np.ndarray
+) -> np.ndarray:
     """(RAW_C, P, P) float32 ZCF patch: colour plus xyz zero-centred at the 3D box centre."""
     us, vs = square_grid(square, P)
     h, w = depth.shape

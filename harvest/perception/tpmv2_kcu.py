@@ -44,8 +44,9 @@ def depth_at(depth: np.ndarray, uv: np.ndarray) -> tuple[float, bool]:
     return float(win[vv[i], uu[i]]), True
 
 
-def deproject(depth: np.ndarray, cam: CameraIntrinsics, uv: np.ndarray, radius: float = 0.0
-              ) -> tuple[np.ndarray | None, str]:
+def deproject(
+    depth: np.ndarray, cam: CameraIntrinsics, uv: np.ndarray, radius: float = 0.0
+) -> tuple[np.ndarray | None, str]:
     """DP of one 2D keypoint: (3,) camera point [m] or None, and 'dp' / 'dp_search'.
 
     ``radius`` > 0 (fruits) moves the surface hit that far further along the viewing ray."""
@@ -67,8 +68,9 @@ class Fused(NamedTuple):
     """False when neither DP nor DC is supported (auto may replace the keypoint)."""
 
 
-def kcu(dp: np.ndarray | None, dp_method: str, dc: np.ndarray, dp_trust: float, score: float,
-        mode: str = "kcu") -> Fused:
+def kcu(
+    dp: np.ndarray | None, dp_method: str, dc: np.ndarray, dp_trust: float, score: float, mode: str = "kcu"
+) -> Fused:
     """Choose DP or DC for one keypoint. ``mode``: 'kcu' (fuse), 'dp' (DP only, DC where no
     depth at all) or 'dc' (DC only) — the latter two for the ablation."""
     if mode == "dc" or dp is None:

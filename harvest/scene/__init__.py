@@ -6,7 +6,14 @@
 
 from harvest.scene.camera import sample_camera_pose, sample_intrinsics
 from harvest.scene.dataset import make_scene, render_dataset
-from harvest.scene.plant import POSE_CLASSES, BunchTruth, Plant, PlantConfig, generate_plant, load_plant_config
+from harvest.scene.plant import (
+    POSE_CLASSES,
+    BunchTruth,
+    Plant,
+    PlantConfig,
+    generate_plant,
+    load_plant_config,
+)
 from harvest.scene.render import PART_IDS, RenderConfig, RenderedFrame, load_render_config, render_frame
 
 __all__ = [

@@ -8,7 +8,9 @@ already complete are skipped, so an interrupted run can be resumed. Same seed =>
 
 from __future__ import annotations
 
+import dataclasses
 import io as _io
+import json
 import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -16,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from harvest.io import write_atomic, write_frame
+from harvest.io import scene_to_json, write_atomic, write_frame
 from harvest.scene.camera import sample_camera_pose, sample_intrinsics
 from harvest.scene.plant import Plant, PlantConfig, generate_plant, load_plant_config
 from harvest.scene.render import RenderedFrame, render_frame
@@ -49,8 +51,13 @@ def _png(arr: np.ndarray) -> bytes:
 
 
 def write_rendered(folder: Path, rf: RenderedFrame) -> Path:
-    """Write a frame folder plus its masks (instance.png last: it marks the folder complete)."""
-    write_frame(folder, rf.frame)
+    """Write a frame folder plus its masks (instance.png last: it marks the folder complete).
+
+    scene.json (~600 primitives) is written compact: the indented form costs ~0.1 s per frame
+    in Python's pure-Python JSON encoder."""
+    write_frame(folder, dataclasses.replace(rf.frame, scene=None))
+    if rf.frame.scene is not None:
+        write_atomic(folder / "scene.json", json.dumps(scene_to_json(rf.frame.scene), separators=(",", ":")) + "\n")
     write_atomic(folder / "part.png", _png(rf.part))
     write_atomic(folder / "instance.png", _png(rf.instance.astype(np.uint16)))
     return folder

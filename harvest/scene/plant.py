@@ -172,12 +172,12 @@ def _bunch(rng: np.random.Generator, cfg: PlantConfig, stem: _Stem, z: float, pl
         s = float(np.clip(0.15 + 0.85 * k / 5 + rng.uniform(-0.04, 0.04), 0.08, 1.0))
         i = int(np.clip(round(s * 59), 1, 59))
         a, tan = dense[i], dense[i] - dense[i - 1]
-        tan /= np.linalg.norm(tan)
-        lat = np.cross([0.0, 0.0, 1.0], tan)
-        lat /= max(np.linalg.norm(lat), 1e-9)
+        tan /= pp.norm(tan)
+        lat = pp.cross((0.0, 0.0, 1.0), tan)
+        lat /= max(pp.norm(lat), 1e-9)
         side = 1.0 if k % 2 == 0 else -1.0
         u = np.array([0, 0, -1.0]) + side * 0.7 * lat + 0.2 * h2 + rng.normal(0, 0.2, 3)
-        u /= np.linalg.norm(u)
+        u /= pp.norm(u)
         r = r_mean * (1 + cfg.fruit_radius_spread * (0.5 - k / 5)) * (1 + rng.normal(0, 0.03))
         r = float(np.clip(r, *cfg.fruit_radius))
         pol = r * rng.uniform(*cfg.fruit_oblateness)
@@ -203,7 +203,7 @@ def _segment_push(p: np.ndarray, a: np.ndarray, b: np.ndarray, clear: np.ndarray
     return (d / np.maximum(dist, 1e-9)[..., None] * pen[..., None]).sum(1)
 
 
-def _relax(specs: list[_BunchSpec], stems: list[_Stem], iters: int = 40) -> None:
+def _relax(specs: list[_BunchSpec], stems: list[_Stem], iters: int = 50) -> None:
     """Let fruits swing on their sub-peduncles until they no longer overlap each other, stems or
     peduncles (a cheap pendulum relaxation; gravity pulls them down)."""
     if not specs:
@@ -219,6 +219,9 @@ def _relax(specs: list[_BunchSpec], stems: list[_Stem], iters: int = 40) -> None
     for s in specs:
         seg_a.append(s.rachis[:-1]), seg_b.append(s.rachis[1:]), seg_r.append(np.full(len(s.rachis) - 1, s.ped_r))
     sa, sb, sr = np.vstack(seg_a), np.vstack(seg_b), np.concatenate(seg_r)
+    # only segments a fruit can reach while swinging on its sub-peduncle matter
+    reach = (np.abs((sa + sb)[None] / 2 - A[:, None]).max(2) < (hang + r)[:, None] + 0.06).any(0)
+    sa, sb, sr = sa[reach], sb[reach], sr[reach]
     clear = r[:, None] + sr[None] + 0.001
     for _ in range(iters):
         d = C[:, None] - C[None]
@@ -266,7 +269,7 @@ def _build_bunch(sb: pp.SceneBuilder, rng, s: _BunchSpec, index: int, stem_ids: 
     for j, k in enumerate(s.slots):
         name = FRUIT_NAMES[k]
         c, a, r, pol = s.centre[j], s.attach[j], s.radius[j], s.polar[j]
-        u = (c - a) / np.linalg.norm(c - a)
+        u = (c - a) / pp.norm(c - a)
         top = c - u * pol * 0.92
         R = pp.frame_from_axes(u, rng.normal(size=3))
         ripe = float(np.clip(s.ripeness + 0.3 * (0.5 - k / 5) * min(s.ripeness, 1 - s.ripeness) * 2
@@ -318,6 +321,6 @@ def generate_plant(seed: int, config: PlantConfig | None = None) -> Plant:
     sb = pp.SceneBuilder()
     stem_ids = [_build_plant_structure(sb, rng, cfg, st, i) for i, st in enumerate(stems)]
     bunches = tuple(_build_bunch(sb, rng, s, j, stem_ids[s.plant]) for j, s in enumerate(specs))
-    add_back_row(sb, rng, cfg, row_x)
-    add_greenhouse(sb, rng, cfg, row_x, floor_z)
+    back_x = add_back_row(sb, rng, cfg, row_x)
+    add_greenhouse(sb, rng, cfg, row_x, back_x, floor_z)
     return Plant(SceneGeometry(tuple(sb.prims)), bunches, np.array(sb.albedo), int(seed), float(row_x), float(floor_z))

@@ -6,9 +6,11 @@ with their albedo (linear RGB), so the renderer can colour them without a materi
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from harvest.geometry import make_T, rotation_z_to
+from harvest.geometry import make_T
 from harvest.types import Primitive
 
 # linear-RGB albedos of the organs
@@ -32,6 +34,28 @@ def ripeness_colour(r: float) -> np.ndarray:
     return np.array([np.interp(r, _RIPENESS_KEYS, _RIPENESS_RGB[:, i]) for i in range(3)])
 
 
+def cross(a, b) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~10x more for one pair)."""
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+def norm(v) -> float:
+    return math.sqrt(float(v[0]) ** 2 + float(v[1]) ** 2 + float(v[2]) ** 2)
+
+
+def rotation_z_to(axis) -> np.ndarray:
+    """A rotation whose z column is the unit vector along ``axis`` (x column arbitrary but stable),
+    as harvest.geometry.rotation_z_to, without numpy overhead."""
+    n = norm(axis)
+    z = np.asarray(axis, dtype=float) / n
+    ref = (1.0, 0.0, 0.0) if abs(z[0]) < 0.9 else (0.0, 1.0, 0.0)
+    x = cross(ref, z)
+    x /= norm(x)
+    return np.column_stack([x, cross(z, x), z])
+
+
 def bezier(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: int) -> np.ndarray:
     """(n, 3) points of the quadratic Bezier curve p0 -> p2 with control point p1."""
     s = np.linspace(0.0, 1.0, n)[:, None]
@@ -40,13 +64,13 @@ def bezier(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: int) -> np.ndarray
 
 def frame_from_axes(z: np.ndarray, x_hint: np.ndarray) -> np.ndarray:
     """Rotation with z column ``z`` and x column as close as possible to ``x_hint``."""
-    z = z / np.linalg.norm(z)
+    z = z / norm(z)
     x = x_hint - (x_hint @ z) * z
-    nx = np.linalg.norm(x)
+    nx = norm(x)
     if nx < 1e-9:
         return rotation_z_to(z)
     x = x / nx
-    return np.stack([x, np.cross(z, x), z], axis=1)
+    return np.column_stack([x, cross(z, x), z])
 
 
 class SceneBuilder:
@@ -64,7 +88,7 @@ class SceneBuilder:
     def capsule(self, name: str, a, b, r: float, part: str, colour, bunch: int = -1, plant: int = 0) -> int:
         a, b = np.asarray(a, float), np.asarray(b, float)
         d = b - a
-        length = float(np.linalg.norm(d))
+        length = norm(d)
         R = rotation_z_to(d) if length > 1e-9 else np.eye(3)
         prim = Primitive(name, "capsule", make_T(R, (a + b) / 2), (float(r), max(length, 1e-5)), part, bunch, plant)
         return self.add(prim, colour)
@@ -87,7 +111,7 @@ class SceneBuilder:
     def cylinder(self, name: str, a, b, r: float, part: str, colour, plant: int = 0) -> int:
         a, b = np.asarray(a, float), np.asarray(b, float)
         d = b - a
-        prim = Primitive(name, "cylinder", make_T(rotation_z_to(d), (a + b) / 2), (float(r), float(np.linalg.norm(d))),
+        prim = Primitive(name, "cylinder", make_T(rotation_z_to(d), (a + b) / 2), (float(r), norm(d)),
                          part, -1, plant)
         return self.add(prim, colour)
 
@@ -122,18 +146,18 @@ def add_leaf(sb: SceneBuilder, rng: np.random.Generator, origin: np.ndarray, azi
             s, side = 1.0, 0.0
         i = int(np.clip(round(s * 39), 1, 39))
         base, tan = dense[i], dense[i] - dense[i - 1]
-        tan /= np.linalg.norm(tan)
-        lat = np.cross(np.array([0.0, 0.0, 1.0]), tan)
-        lat /= max(np.linalg.norm(lat), 1e-9)
+        tan /= norm(tan)
+        lat = cross((0.0, 0.0, 1.0), tan)
+        lat /= max(norm(lat), 1e-9)
         L = rng.uniform(*leaflet_len) * (0.7 if side == 0.0 else 1.0)
         ang = np.deg2rad(rng.uniform(35, 70))
         axis = tan if side == 0.0 else np.cos(ang) * tan + side * np.sin(ang) * lat
         axis = axis + np.array([0, 0, -rng.uniform(0.0, 0.5)])  # leaflets droop
-        axis /= np.linalg.norm(axis)
+        axis /= norm(axis)
         normal = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.35, 3)
         normal -= (normal @ axis) * axis
-        normal /= np.linalg.norm(normal)
-        R = np.stack([axis, np.cross(normal, axis), normal], axis=1)
+        normal /= norm(normal)
+        R = np.column_stack([axis, cross(normal, axis), normal])
         c = base + axis * L / 2
         sb.ellipsoid(f"{name}/leaflet{j}", c, R, (L / 2, L * rng.uniform(0.2, 0.3), 0.0008), "leaf",
                      jitter_colour(rng, colour, 0.12), plant=plant)

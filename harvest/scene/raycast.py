@@ -81,9 +81,33 @@ def _screen_boxes(R: np.ndarray, c: np.ndarray, half: np.ndarray, camera: Camera
     out[:, 1] = np.clip(np.floor(camera.fy * lo_y + camera.cy - 0.5), 0, H)
     out[:, 2] = np.clip(np.ceil(camera.fx * hi_x + camera.cx + 0.5), 0, W)
     out[:, 3] = np.clip(np.ceil(camera.fy * hi_y + camera.cy + 0.5), 0, H)
-    out[crossing] = (0, 0, W, H)
+    for j in np.flatnonzero(crossing):
+        out[j] = _clipped_box(corners[j], camera)
     out[behind] = 0
     return out
+
+
+_EDGES = np.array([(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1])
+
+
+def _clipped_box(corners: np.ndarray, camera: CameraIntrinsics) -> tuple[int, int, int, int]:
+    """Pixel box of the part of an oriented box (its 8 corners, camera frame) in front of the near
+    plane: the visible corners plus where the box's edges cross the plane. The floor, passing
+    under the camera, then covers the lower image only."""
+    z = corners[:, 2]
+    pts = [corners[z > NEAR]]
+    a, b = corners[_EDGES[:, 0]], corners[_EDGES[:, 1]]
+    za, zb = a[:, 2], b[:, 2]
+    cross = (za - NEAR) * (zb - NEAR) < 0
+    if cross.any():
+        s = (NEAR * 1.001 - za[cross]) / (zb[cross] - za[cross])
+        pts.append(a[cross] + s[:, None] * (b[cross] - a[cross]))
+    q = np.vstack(pts)
+    u = camera.fx * q[:, 0] / q[:, 2] + camera.cx
+    v = camera.fy * q[:, 1] / q[:, 2] + camera.cy
+    W, H = camera.width, camera.height
+    return (int(np.clip(np.floor(u.min() - 0.5), 0, W)), int(np.clip(np.floor(v.min() - 0.5), 0, H)),
+            int(np.clip(np.ceil(u.max() + 0.5), 0, W)), int(np.clip(np.ceil(v.max() + 0.5), 0, H)))
 
 
 def _clip_tubes(R: np.ndarray, c: np.ndarray, r: np.ndarray, hl: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -153,6 +177,8 @@ def _items(p: PrimitiveArrays) -> _Items:
         e1, e2 = R[em[srt[pos]], :, 2], R[em[srt[pos + 1]], :, 2]
         keep[joints] = np.abs(np.einsum("ij,ij->i", e1, e2)) < np.cos(np.deg2rad(8.0))
     first = np.sort(first[keep])
+    add(_SPH, em[first], np.broadcast_to(np.eye(3), (len(first), 3, 3)), ends[first], np.column_stack([er[first]] * 3),
+        np.column_stack([er[first]] * 3), er[first])
     m = idx[k == 3]
     for sign in (1.0, -1.0):
         cc = c[m] + sign * R[m, :, 2] * (s[m, 1:2] / 2)
@@ -296,10 +322,9 @@ def sort_by_primitive(ibuf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return flat[order], pid[order]
 
 
-def surface_normals(prims_cam: PrimitiveArrays, pid: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Exact unit normals (3, M) camera frame and primitive-local hit coordinates (3, M) [m] at
-    the hit points ``P`` (3, M) of pixels showing primitive ``pid`` (M,), which must be sorted
-    (see :func:`sort_by_primitive`); float32.
+def surface_normals(prims_cam: PrimitiveArrays, pid: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Exact unit normals (3, M) float32, camera frame, at the hit points ``P`` (3, M) of pixels
+    showing primitive ``pid`` (M,), which must be sorted (see :func:`sort_by_primitive`).
 
     Works primitive by primitive on contiguous runs, in structure-of-arrays form with scalar
     coefficients (no per-pixel 3x3 gathers, no BLAS calls).
@@ -307,16 +332,21 @@ def surface_normals(prims_cam: PrimitiveArrays, pid: np.ndarray, P: np.ndarray) 
     counts = np.bincount(pid, minlength=len(prims_cam.kind))
     starts = np.concatenate([[0], np.cumsum(counts)]).tolist()
     N = np.empty((3, len(pid)), dtype=np.float32)
-    L = np.empty((3, len(pid)), dtype=np.float32)
     for k in np.flatnonzero(counts).tolist():
         a, b = starts[k], starts[k + 1]
         R = prims_cam.R[k].tolist()
         c = prims_cam.c[k].tolist()
-        x, y, z = P[0, a:b] - c[0], P[1, a:b] - c[1], P[2, a:b] - c[2]
-        loc = L[:, a:b]
-        for i in range(3):
-            np.add(R[0][i] * x + R[1][i] * y, R[2][i] * z, out=loc[i])
         kind, s = int(prims_cam.kind[k]), prims_cam.size[k].tolist()
+        if kind == 4:
+            o = [-(R[0][i] * c[0] + R[1][i] * c[1] + R[2][i] * c[2]) for i in range(3)]
+            faces = [i for i in range(3) if abs(o[i]) > s[i] / 2]
+            if len(faces) == 1:  # only one face looks at the camera: a constant normal
+                i = faces[0]
+                for j in range(3):
+                    N[j, a:b] = np.sign(o[i]) * R[j][i]
+                continue
+        x, y, z = P[0, a:b] - c[0], P[1, a:b] - c[1], P[2, a:b] - c[2]
+        loc = [R[0][i] * x + R[1][i] * y + R[2][i] * z for i in range(3)]
         if kind == 0:
             n = loc
         elif kind == 1:
@@ -332,5 +362,6 @@ def surface_normals(prims_cam: PrimitiveArrays, pid: np.ndarray, P: np.ndarray) 
             n = [np.where(ax == i, np.sign(loc[i]), 0).astype(np.float32) for i in range(3)]
         for i in range(3):
             np.add(R[i][0] * n[0] + R[i][1] * n[1], R[i][2] * n[2], out=N[i, a:b])
-    N /= np.maximum(np.sqrt(N[0] * N[0] + N[1] * N[1] + N[2] * N[2]), 1e-12)
-    return N, L
+        nn = np.sqrt(N[0, a:b] ** 2 + N[1, a:b] ** 2 + N[2, a:b] ** 2)
+        N[:, a:b] /= np.maximum(nn, 1e-12)
+    return N

@@ -17,6 +17,8 @@ the instance mask index into it); a bunch fully outside the image has every keyp
 
 from __future__ import annotations
 
+import functools
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,7 +29,7 @@ from harvest.scene.plant import Plant
 from harvest.scene.raycast import NEAR, cast, ray_grid, sort_by_primitive, surface_normals
 from harvest.scene.render_config import RenderConfig, load_render_config
 from harvest.scene.sensor import DepthParams, depth_sensor, rgb_sensor
-from harvest.scene.shading import PART_IDS, Lighting, shade, sun_light, wall_albedo
+from harvest.scene.shading import PART_IDS, Lighting, backdrop_albedo, shade, sun_light
 from harvest.scene.shadow import sun_visibility
 from harvest.types import Bunch, CameraIntrinsics, Frame, Labels
 
@@ -56,7 +58,7 @@ class RenderedFrame:
 
 def _quantise(depth: np.ndarray, scale: float) -> np.ndarray:
     # exactly what harvest.io.read_frame returns for the written depth.png
-    raw = np.clip(np.round(depth / scale), 0, 65535).astype(np.uint16)
+    raw = np.clip(np.rint(depth * np.float32(1.0 / scale)), 0, 65535).astype(np.uint16)
     return (raw.astype(np.float32) * np.float32(scale)).astype(np.float32)
 
 
@@ -95,68 +97,100 @@ def _labels(plant: Plant, T_camera_base: np.ndarray, camera: CameraIntrinsics, i
     return Labels(tuple(out))
 
 
+class _Stopwatch:
+    """Stage CPU times [ms] of this process for RenderedFrame.info (the benchmark prints them;
+    CPU time is what a core costs, and less disturbed than wall time on a shared machine)."""
+
+    def __init__(self) -> None:
+        self.t = time.process_time()
+        self.ms: dict[str, float] = {}
+
+    def lap(self, name: str) -> None:
+        t = time.process_time()
+        self.ms[f"ms_{name}"] = (t - self.t) * 1e3
+        self.t = t
+
+
+@functools.lru_cache(maxsize=8)
+def _pixel_rays(camera: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Flat (H*W,) x/z and y/z of every pixel's ray (float32)."""
+    du, dv = ray_grid(camera)
+    return np.tile(du, camera.height), np.repeat(dv, camera.width)
+
+
 def render_frame(plant: Plant, T_base_camera: np.ndarray, camera: CameraIntrinsics, config: RenderConfig | None = None,
                  seed: int = 0) -> RenderedFrame:
     """Render one RGB-D frame of ``plant`` seen from ``T_base_camera`` (deterministic in ``seed``)."""
     cfg = config if config is not None else load_render_config()
-    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 2]).spawn(4)]
-    prm, r_rgb, r_depth, r_tex = rngs
+    sw = _Stopwatch()
+    prm, r_rgb, r_depth, r_tex = (np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), 2]).spawn(4))
     H, W = camera.height, camera.width
-    T_cb = inv_T(np.asarray(T_base_camera, dtype=float))
+    T_bc = np.asarray(T_base_camera, dtype=float)
+    T_cb = inv_T(T_bc)
     prims = plant.arrays.transformed(T_cb)
     zbuf, ibuf = cast(prims, camera)
+    sw.lap("cast")
+    # hit pixels sorted by primitive: per-primitive work runs on contiguous slices
     flat, pid = sort_by_primitive(ibuf)
-    du, dv = ray_grid(camera)
+    dx, dy = _pixel_rays(camera)
     zs = zbuf.ravel()[flat]
-    P = np.stack([du[flat % W] * zs, dv[flat // W] * zs, zs])
-    N, local = surface_normals(prims, pid, P)
+    P = np.stack([dx[flat] * zs, dy[flat] * zs, zs])
+    N = surface_normals(prims, pid, P)
     meta = _prim_meta(plant)
-    part_of_pixel = meta["part"][pid]
-    # --- lighting and colour randomisation
+    part = meta["part"][pid]
+    sw.lap("normals")
+    # --- light, colours, shadows, shading, RGB sensor
     tod = prm.uniform(*cfg.time_of_day)
     sun_b, sun_rgb, sky_rgb = sun_light(tod, prm.uniform(*cfg.sun), prm.uniform(*cfg.ambient))
     light = Lighting(T_cb[:3, :3] @ sun_b, T_cb[:3, :3] @ np.array([0.0, 0.0, 1.0]), sun_rgb, sky_rgb,
                      prm.uniform(*cfg.background_brightness), prm.uniform(*cfg.texture))
     cj = cfg.colour_jitter
     table = (plant.albedo * (1 + prm.uniform(-cj, cj)) * (1 + prm.uniform(-cj / 2, cj / 2, 3))).astype(np.float32)
-    albedo = table[pid].T.copy()
-    wall = pid == meta["wall"]
-    if wall.any():
-        albedo[:, wall] = wall_albedo(albedo[:, wall], local[:, wall], r_tex)
+    albedo = np.stack([table[:, c][pid] for c in range(3)])
+    backdrop = meta["backdrop"][pid]
+    bd = np.flatnonzero(backdrop)
+    if len(bd):
+        albedo[:, bd] = backdrop_albedo(r_tex, (H, W), flat[bd], backdrop[bd])
     if cfg.shadows:
-        P_base = T_base_camera[:3, :3].astype(np.float32) @ P + T_base_camera[:3, 3:].astype(np.float32)
+        Rb, tb = T_bc[:3, :3].tolist(), T_bc[:3, 3].tolist()
+        P_base = np.stack([Rb[i][0] * P[0] + Rb[i][1] * P[1] + Rb[i][2] * P[2] + tb[i] for i in range(3)])
         shadow = sun_visibility(plant, P_base, sun_b).astype(np.float32)
     else:
         shadow = np.ones(len(pid), dtype=np.float32)
-    radiance, spec = shade((H, W), flat, P, N, part_of_pixel, meta["plant"][pid], albedo, light, shadow, r_tex)
+    sw.lap("shadow")
+    bg_start = int(np.searchsorted(pid, meta["bg_first"]))
+    radiance, spec = shade((H, W), flat, P, N, part, meta["plant"][pid], albedo, light, shadow, r_tex, bg_start)
+    sw.lap("shade")
     exposure = prm.uniform(*cfg.exposure)
     wb = 1 + prm.uniform(-cfg.white_balance, cfg.white_balance, 3)
     rgb = rgb_sensor(radiance, r_rgb, exposure, wb, prm.uniform(*cfg.blur), prm.uniform(*cfg.rgb_noise),
                      prm.uniform(*cfg.shot_noise), prm.uniform(*cfg.vignetting))
-    # --- depth
+    sw.lap("rgb")
+    # --- depth sensor
     part_img = np.zeros(H * W, dtype=np.uint8)
-    part_img[flat] = part_of_pixel
+    part_img[flat] = part
     part_img = part_img.reshape(H, W)
     drop_table = np.zeros(len(PART_IDS), dtype=np.float32)
     for name, p in cfg.part_dropout.items():
         drop_table[PART_IDS[name]] = p
     width = np.full(H * W, np.inf, dtype=np.float32)
-    thin = meta["thin_r"][pid]
-    width[flat] = 2 * thin * camera.fx / zs
+    width[flat] = meta["thin_r"][pid] * np.float32(2 * camera.fx) / zs
     dp = DepthParams(camera.fx, cfg.stereo_focal, cfg.baseline, prm.uniform(*cfg.disparity_noise),
                      prm.uniform(*cfg.correlated_noise), prm.uniform(*cfg.edge_hole), prm.uniform(*cfg.flying_pixels),
                      prm.uniform(*cfg.dropout), cfg.min_depth, cfg.max_depth, cfg.shadow_band, cfg.specular_dropout,
                      cfg.thin_width_px)
-    depth = depth_sensor(zbuf, drop_table[part_img], width.reshape(H, W), spec * exposure, dp, r_depth)
+    depth = depth_sensor(zbuf, drop_table[part_img], width.reshape(H, W), spec * np.float32(exposure), dp, r_depth)
     depth = _quantise(depth, camera.depth_scale)
+    sw.lap("depth")
     inst = np.zeros(H * W, dtype=np.int32)
     inst[flat] = meta["bunch"][pid] + 1
-    frame = Frame(rgb=rgb, depth=depth, camera=camera, T_base_camera=np.asarray(T_base_camera, dtype=float).copy(),
-                  labels=_labels(plant, T_cb, camera, ibuf, depth), scene=plant.scene)
+    labels = _labels(plant, T_cb, camera, ibuf, depth)
+    frame = Frame(rgb=rgb, depth=depth, camera=camera, T_base_camera=T_bc.copy(), labels=labels, scene=plant.scene)
+    depth_true = np.where(np.isfinite(zbuf), zbuf, np.float32(0.0))
+    sw.lap("labels")
     info = {"time_of_day": float(tod), "exposure": float(exposure), "disparity_noise": dp.disparity_noise,
-            "dropout": dp.dropout}
-    return RenderedFrame(frame, inst.reshape(H, W), part_img, np.where(np.isfinite(zbuf), zbuf, 0).astype(np.float32),
-                         ibuf, info)
+            "dropout": dp.dropout, **sw.ms}
+    return RenderedFrame(frame, inst.reshape(H, W), part_img, depth_true, ibuf, info)
 
 
 def _prim_meta(plant: Plant) -> dict[str, np.ndarray]:
@@ -166,12 +200,18 @@ def _prim_meta(plant: Plant) -> dict[str, np.ndarray]:
         return cached
     prims = plant.scene.primitives
     bunch = np.array([p.bunch if p.part in ("fruit", "calyx", "peduncle", "subpeduncle") else -1 for p in prims])
+    part = np.array([PART_IDS[p.part] for p in prims], dtype=np.uint8)
+    organs = np.flatnonzero(part != PART_IDS["background"])
     meta = {
-        "part": np.array([PART_IDS[p.part] for p in prims], dtype=np.uint8),
+        "part": part,
+        # primitives from here on are all background (the greenhouse is added last)
+        "bg_first": np.array(organs[-1] + 1 if len(organs) else 0),
         "plant": np.array([p.plant for p in prims]),
         "bunch": np.where(bunch >= 0, bunch, -1).astype(np.int32),
-        "thin_r": np.array([p.size[0] if p.kind in ("capsule", "cylinder") else np.inf for p in prims]),
-        "wall": np.array(next((i for i, p in enumerate(prims) if p.name == "greenhouse/wall"), -2)),
+        "thin_r": np.array([p.size[0] if p.kind in ("capsule", "cylinder") else np.inf for p in prims],
+                           dtype=np.float32),
+        "backdrop": np.array([{"greenhouse/foliage": 1, "greenhouse/wall": 2}.get(p.name, 0) for p in prims],
+                             dtype=np.uint8),
     }
     plant.__dict__["_render_meta"] = meta
     return meta

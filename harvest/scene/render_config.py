@@ -62,10 +62,10 @@ class RenderConfig:
     shadows: bool = True
     """Cast sun shadows (low-resolution shadow map)."""
     # --- RGB sensor
-    rgb_noise: Range = (0.006, 0.02)
-    """Read-noise std (fraction of full scale)."""
-    shot_noise: Range = (0.005, 0.02)
-    """Photon-noise std at full scale (scales with sqrt(signal))."""
+    rgb_noise: Range = (0.003, 0.01)
+    """Signal-independent noise std (fraction of full scale, in the encoded image)."""
+    shot_noise: Range = (0.01, 0.03)
+    """Signal-dependent noise std at full scale (grows with sqrt(value))."""
     blur: Range = (0.3, 0.8)
     """Optical blur std [px]."""
     vignetting: Range = (0.05, 0.25)
@@ -86,7 +86,7 @@ class RenderConfig:
     part_dropout: dict[str, float] = field(default_factory=_default_part_dropout)
     """Per-part probability of missing depth (thin stems and peduncles fail stereo matching)."""
     thin_width_px: float = 6.0
-    """Structures narrower than this in the image lose depth even more often [px]."""
+    """Structures narrower than this in the image lose depth more often, below a third of it always [px]."""
     dropout: Range = (0.0, 0.05)
     """Fraction of the image lost in random blobs (sunlight, low texture)."""
     specular_dropout: bool = True

@@ -11,13 +11,13 @@ Depth artefacts, as the papers describe for the RealSense (TPMv2 2.1, TPD 2.12):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
-from scipy.special import ndtr
 
-from harvest.scene.noise import smooth_field
+from harvest.scene.noise import blur3, smooth_field, white_normal, white_uniform
 
 
 @dataclass(frozen=True)
@@ -43,26 +43,30 @@ class DepthParams:
 _GAMMA_LUT = (np.power(np.linspace(0.0, 1.0, 4096), 1 / 2.2) * 255.0 + 0.5).astype(np.uint8)
 
 
+@functools.cache
+def _radius2(H: int, W: int) -> np.ndarray:
+    yy, xx = np.ogrid[:H, :W]
+    return (((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2).astype(np.float32)
+
+
 def rgb_sensor(radiance: np.ndarray, rng: np.random.Generator, exposure: float, wb: np.ndarray, blur_px: float,
                read_noise: float, shot_noise: float, vignetting: float) -> np.ndarray:
-    """Linear radiance planes (3, H, W) -> (H, W, 3) uint8 sRGB-like image (exposure, white
-    balance, vignetting, optical blur, shot + read noise, gamma, clipping)."""
+    """Linear radiance planes (3, H, W) -> (H, W, 3) uint8 image: exposure, white balance,
+    vignetting, optical blur, gamma, then signal-dependent noise ``sqrt(read^2 + shot^2 v)`` (v the
+    encoded value in [0, 1], as after a camera's ISP), clipping."""
     _, H, W = radiance.shape
-    yy, xx = np.ogrid[:H, :W]
-    r2 = ((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2
-    vig = (1.0 - vignetting * 0.5 * r2).astype(np.float32)
-    img = radiance * (vig * np.float32(exposure))[None] * wb.astype(np.float32)[:, None, None]
-    if blur_px > 0.05:
-        img = ndimage.gaussian_filter(img, (0, blur_px, blur_px), truncate=2.5)
-    sigma = np.sqrt(np.float32(read_noise**2) + np.float32(shot_noise**2) * np.clip(img, 0, 1))
-    img += sigma * rng.standard_normal(img.shape, dtype=np.float32)
-    idx = (np.clip(img, 0.0, 1.0) * 4095.0 + 0.5).astype(np.uint16)
-    return np.ascontiguousarray(_GAMMA_LUT[idx].transpose(1, 2, 0))
-
-
-def _uniform_field(rng: np.random.Generator, shape: tuple[int, int], scale: float) -> np.ndarray:
-    """Spatially correlated noise with a uniform [0, 1] marginal (thresholds give blob masks)."""
-    return ndtr(smooth_field(rng, shape, scale)).astype(np.float32)
+    gain = (1.0 - np.float32(vignetting * 0.5) * _radius2(H, W)) * np.float32(exposure * 4095.0)
+    img = blur3(radiance * gain[None] * wb.astype(np.float32)[:, None, None], blur_px)
+    np.clip(img, 0.0, 4095.0, out=img)
+    enc = _GAMMA_LUT[img.astype(np.uint16)]  # (3, H, W) uint8
+    sigma_lut = (255.0 * np.sqrt(read_noise**2 + shot_noise**2 * np.linspace(0, 1, 256))).astype(np.float32)
+    out = np.empty((H, W, 3), dtype=np.uint8)
+    for c in range(3):
+        v = enc[c]
+        noisy = v + sigma_lut[v] * white_normal(rng, (H, W)) + np.float32(0.5)
+        np.clip(noisy, 0, 255, out=noisy)
+        out[..., c] = noisy
+    return out
 
 
 def stereo_shadow(z: np.ndarray, fb_px: float) -> np.ndarray:
@@ -70,16 +74,19 @@ def stereo_shadow(z: np.ndarray, fb_px: float) -> np.ndarray:
     right (the D435's invalid band on the left of foreground objects)."""
     W = z.shape[1]
     with np.errstate(divide="ignore"):
-        disp = np.where(np.isfinite(z) & (z > 0), fb_px / z, 0.0)
-    key = np.arange(W)[None, :] - disp
+        disp = np.float32(fb_px) / z  # 0 where z is inf (nothing hit)
+    key = np.arange(W, dtype=np.float32)[None, :] - disp
     m = np.minimum.accumulate(key[:, ::-1], axis=1)[:, ::-1]
-    right_min = np.concatenate([m[:, 1:], np.full((z.shape[0], 1), np.inf)], axis=1)
+    right_min = np.empty_like(m)
+    right_min[:, :-1] = m[:, 1:]
+    right_min[:, -1] = np.inf
     return right_min < key - 1.0
 
 
 def depth_sensor(z_true: np.ndarray, part_dropout: np.ndarray, width_px: np.ndarray, specular: np.ndarray,
                  p: DepthParams, rng: np.random.Generator) -> np.ndarray:
-    """Noise-free depth (H, W) [m] (inf = nothing) -> measured depth (H, W) float64 [m], 0 = no data.
+    """Noise-free depth (H, W) float32 [m] (inf = nothing) -> measured depth (H, W) float32 [m],
+    0 = no data.
 
     ``part_dropout`` (H, W) is each pixel's base probability of missing depth (its part's),
     ``width_px`` (H, W) the apparent width of thin primitives (inf for others), ``specular`` the
@@ -87,36 +94,33 @@ def depth_sensor(z_true: np.ndarray, part_dropout: np.ndarray, width_px: np.ndar
     """
     shape = z_true.shape
     hit = np.isfinite(z_true)
-    z = np.where(hit, z_true, 0.0)
-    # disparity noise: white + blotchy part, converted to depth (sigma_z ~ z^2)
-    fb_ir = p.stereo_focal * p.baseline
+    z = np.where(hit, z_true, np.float32(0.0))
+    # disparity noise, white + blotchy, converted to depth: 1/z' = 1/z + dn/(f b), sigma_z ~ z^2
     c = p.correlated
-    dn = p.disparity_noise * (np.sqrt(1 - c * c) * rng.standard_normal(shape, dtype=np.float32)
-                              + c * smooth_field(rng, shape, 12.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        zn = np.where(hit, 1.0 / (1.0 / z + dn / fb_ir), 0.0)
+    dn = white_normal(rng, shape) * np.float32(p.disparity_noise * np.sqrt(1 - c * c))
+    dn += smooth_field(rng, shape, 12.0) * np.float32(p.disparity_noise * c)
+    zn = z / (1.0 + z * dn * np.float32(1.0 / (p.stereo_focal * p.baseline)))
     # holes and flying pixels at depth edges
-    zf = np.where(hit, z_true, 50.0).astype(np.float32)
+    zf = np.where(hit, z_true, np.float32(50.0))
     zmax = ndimage.maximum_filter(zf, 3)
     zmin = ndimage.minimum_filter(zf, 3)
     edge = (zmax - zmin) > (0.012 + 0.03 * zmin)
-    u = rng.random(shape, dtype=np.float32)
-    zn = np.where(edge & (u < p.edge_hole), 0.0, zn)
+    u = white_uniform(rng, shape)
+    missing = edge & (u < p.edge_hole)
     fly = edge & (u >= p.edge_hole) & (u < p.edge_hole + p.flying)
-    mix = rng.random(shape, dtype=np.float32)
-    zn = np.where(fly, zmin + mix * (np.minimum(zmax, p.max_depth) - zmin), zn)
+    zfly = zmin + white_uniform(rng, shape) * (np.minimum(zmax, np.float32(p.max_depth)) - zmin)
+    np.copyto(zn, zfly, where=fly)
     # thin structures: the matcher fails on them (blob-wise, not salt and pepper)
-    thin = np.clip(1.0 - width_px / p.thin_width_px, 0.0, 1.0)
-    p_miss = part_dropout + (1.0 - part_dropout) * thin
-    zn = np.where(_uniform_field(rng, shape, 4.0) < p_miss, 0.0, zn)
-    # random dropout blobs, saturated highlights, far pixels
+    thin = np.clip(1.5 - width_px * np.float32(1.5 / p.thin_width_px), 0.0, 1.0)  # always below 1/3
+    missing |= smooth_field(rng, shape, 4.0, uniform=True) < part_dropout + (1.0 - part_dropout) * thin
+    # random dropout blobs, saturated highlights, far pixels, the stereo shadow, the range
     if p.dropout > 0:
-        zn = np.where(_uniform_field(rng, shape, 40.0) < p.dropout, 0.0, zn)
+        missing |= smooth_field(rng, shape, 40.0, uniform=True) < p.dropout
     if p.specular_dropout:
-        zn = np.where(specular > 0.35, 0.0, zn)
-    far = np.clip((zn - 0.5 * p.max_depth) / p.max_depth, 0.0, 0.7)
-    zn = np.where(rng.random(shape, dtype=np.float32) < far, 0.0, zn)
+        missing |= specular > 0.35
+    missing |= white_uniform(rng, shape) < np.clip((zn - 0.5 * p.max_depth) * (1.0 / p.max_depth), 0.0, 0.7)
     if p.shadow_band:
-        zn = np.where(stereo_shadow(np.where(hit, z_true, np.inf), p.fx * p.baseline), 0.0, zn)
-    zn = np.where((zn < p.min_depth) | (zn > p.max_depth), 0.0, zn)
+        missing |= stereo_shadow(np.where(hit, z_true, np.float32(np.inf)), p.fx * p.baseline)
+    missing |= (zn < p.min_depth) | (zn > p.max_depth)
+    zn[missing] = 0.0
     return zn

@@ -73,45 +73,78 @@ def shade(
     light: Lighting,
     shadow: np.ndarray,
     rng: np.random.Generator,
+    bg_start: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Linear radiance planes (3, H, W) and specular strength (H, W) for the hit pixels ``flat``
     (M,) (flat indices) with camera-frame points ``P`` and unit normals ``N`` (3, M), part ids,
-    plant indices, ``albedo`` (3, M) and sun visibility ``shadow`` (M,) in [0, 1]; float32."""
+    plant indices, ``albedo`` (3, M) and sun visibility ``shadow`` (M,) in [0, 1]; float32.
+
+    Pixels from ``bg_start`` on are greenhouse background (matte, no highlights): they take a
+    cheaper path. That is half the image, and the arrays are sorted by primitive, so it is a slice.
+    """
     H, W = shape
-    ks, shin, tex_amp, trans = (_MATERIAL[:, i].astype(np.float32)[part] for i in range(4))
+    M = len(flat)
+    b = M if bg_start is None else int(bg_start)
     fine = smooth_field(rng, shape, 2.5).ravel()[flat]
     coarse = smooth_field(rng, shape, 24.0).ravel()[flat]
-    tex = np.clip(1.0 + light.texture * tex_amp * (0.6 * fine + 0.4 * coarse), 0.3, 2.0)
-    bgain = np.where(part == 8, np.float32(light.background_gain), np.float32(1.0))
-    far = plant >= 100  # canopy shade: the row behind gets less light
-    sun_vis = shadow * np.where(far, np.float32(0.45), np.float32(1.0))
-    sd, up = light.sun_dir.tolist(), light.up.tolist()
-    ndl = N[0] * sd[0] + N[1] * sd[1] + N[2] * sd[2]
-    diffuse = (np.maximum(ndl, 0) + trans * np.maximum(-ndl, 0)) * sun_vis
-    amb = (0.55 + 0.45 * (N[0] * up[0] + N[1] * up[1] + N[2] * up[2])) * np.where(far, np.float32(0.75), np.float32(1))
-    # Blinn-Phong highlight: half vector between the sun and the viewer
-    inv = 1.0 / np.sqrt(P[0] * P[0] + P[1] * P[1] + P[2] * P[2])
-    hx, hy, hz = sd[0] - P[0] * inv, sd[1] - P[1] * inv, sd[2] - P[2] * inv
-    hn = 1.0 / np.maximum(np.sqrt(hx * hx + hy * hy + hz * hz), 1e-6)
-    ndh = np.clip((N[0] * hx + N[1] * hy + N[2] * hz) * hn, 0, 1)
-    spec = ks * np.power(ndh, shin) * sun_vis * (ndl > 0)
+    sd, up, amp = light.sun_dir.tolist(), light.up.tolist(), np.float32(light.texture)
     out = np.zeros((3, H * W), dtype=np.float32)
-    gain = tex * bgain
-    for c in range(3):
-        out[c, flat] = albedo[c] * gain * (diffuse * light.sun[c] + amb * light.sky[c]) + spec * (0.9 * light.sun[c])
     spec_img = np.zeros(H * W, dtype=np.float32)
-    spec_img[flat] = spec
+    # plant organs: texture, sun (with leaf translucency), sky, waxy highlights
+    pt = part[:b]
+    ks, tex_amp, trans = (_MATERIAL[:, i].astype(np.float32)[pt] for i in (0, 2, 3))
+    tex = np.clip(1.0 + amp * tex_amp * (0.6 * fine[:b] + 0.4 * coarse[:b]), 0.3, 2.0)
+    far = plant[:b] >= 100  # canopy shade: the row behind gets less light
+    sun_vis = shadow[:b] * np.where(far, np.float32(0.45), np.float32(1.0))
+    n0, n1, n2 = N[0, :b], N[1, :b], N[2, :b]
+    ndl = n0 * sd[0] + n1 * sd[1] + n2 * sd[2]
+    diffuse = (np.maximum(ndl, 0) + trans * np.maximum(-ndl, 0)) * sun_vis
+    amb = (0.55 + 0.45 * (n0 * up[0] + n1 * up[1] + n2 * up[2])) * np.where(far, np.float32(0.75), np.float32(1))
+    # Blinn-Phong highlight (half vector between sun and viewer); exponent 16, fruit skin 64
+    p0, p1, p2 = P[0, :b], P[1, :b], P[2, :b]
+    inv = 1.0 / np.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+    hx, hy, hz = sd[0] - p0 * inv, sd[1] - p1 * inv, sd[2] - p2 * inv
+    ndh = np.clip((n0 * hx + n1 * hy + n2 * hz) / np.sqrt(hx * hx + hy * hy + hz * hz + 1e-12), 0, 1)
+    for _ in range(4):
+        ndh *= ndh
+    fruit = pt == 4
+    ndh[fruit] = (ndh[fruit] * ndh[fruit]) ** 2
+    spec = ks * ndh * sun_vis * (ndl > 0)
+    fl = flat[:b]
+    for c in range(3):
+        out[c, fl] = albedo[c, :b] * tex * (diffuse * np.float32(light.sun[c]) + amb * np.float32(light.sky[c])) \
+            + spec * np.float32(0.9 * light.sun[c])
+    spec_img[fl] = spec
+    if b < M:  # greenhouse background: matte, canopy-shaded
+        tex = np.clip(1.0 + amp * 1.2 * (0.6 * fine[b:] + 0.4 * coarse[b:]), 0.3, 2.0) * np.float32(light.background_gain)
+        n0, n1, n2 = N[0, b:], N[1, b:], N[2, b:]
+        diffuse = np.maximum(n0 * sd[0] + n1 * sd[1] + n2 * sd[2], 0) * (0.45 * shadow[b:])
+        amb = 0.75 * (0.55 + 0.45 * (n0 * up[0] + n1 * up[1] + n2 * up[2]))
+        fl = flat[b:]
+        for c in range(3):
+            out[c, fl] = albedo[c, b:] * tex * (diffuse * np.float32(light.sun[c]) + amb * np.float32(light.sky[c]))
     return out.reshape(3, H, W), spec_img.reshape(H, W)
 
 
-def wall_albedo(albedo: np.ndarray, local: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Far rows of plants (dark green columns) against bright glass higher up, for pixels on the
-    greenhouse's far wall: ``albedo`` (3, m), wall-local coords ``local`` (3, m) (y runs along
-    the row, z up, centred 3 m above the floor)."""
-    knots = np.arange(-16.0, 16.0, 0.25)
-    foliage = np.interp(local[1], knots, rng.uniform(0, 1, len(knots)))
-    height = np.interp(local[2], [-3.0, -1.8, -0.5, 1.0, 3.0], [0.0, 0.05, 0.3, 0.8, 1.0])
-    glass = np.clip(0.7 * height + 0.5 * (foliage - 0.5), 0, 1)
-    green = np.array([0.05, 0.13, 0.04])[:, None] * (0.6 + 0.8 * foliage)
-    gain = albedo.mean(0) / 0.23
-    return (((1 - glass) * green + glass * np.array([0.75, 0.8, 0.85])[:, None]) * gain).astype(np.float32)
+FOLIAGE_DARK = np.array([0.03, 0.075, 0.025], dtype=np.float32)
+FOLIAGE_LIGHT = np.array([0.10, 0.22, 0.06], dtype=np.float32)
+GLASS = np.array([0.75, 0.8, 0.85], dtype=np.float32)
+
+
+def backdrop_albedo(rng: np.random.Generator, shape: tuple[int, int], flat: np.ndarray, kind: np.ndarray) -> np.ndarray:
+    """(3, m) albedo of backdrop pixels (flat indices ``flat``): ``kind`` 1 = the far rows of
+    foliage (leafy blotches with a few bright gaps), 2 = the far glass wall (bright, with the
+    dark lines of the greenhouse structure)."""
+    W = shape[1]
+    leaf = smooth_field(rng, shape, 5.0, uniform=True).ravel()[flat]
+    big = smooth_field(rng, shape, 60.0, uniform=True).ravel()[flat]
+    mix = np.clip(1.4 * leaf * (0.5 + big) - 0.2, 0, 1)
+    out = FOLIAGE_DARK[:, None] + (FOLIAGE_LIGHT - FOLIAGE_DARK)[:, None] * mix
+    gap = (leaf > 0.93) & (big > 0.45)
+    out[:, gap] = GLASS[:, None] * 0.6
+    glass = kind == 2
+    if glass.any():
+        u = (flat[glass] % W).astype(np.float32)
+        bars = (np.abs(((u + rng.uniform(0, 80)) % 80.0) - 40.0) < 2.0).astype(np.float32)
+        out[:, glass] = GLASS[:, None] * (1.0 - 0.6 * bars) * (0.8 + 0.4 * big[glass])
+    return out

@@ -14,11 +14,12 @@ WALL = np.array([0.22, 0.27, 0.20])
 PIPE = np.array([0.60, 0.60, 0.62])
 
 
-def add_back_row(sb: pp.SceneBuilder, rng: np.random.Generator, cfg: PlantConfig, row_x: float) -> None:
-    """A coarser row of plants behind the target row: stems, big leaves, fruit clusters."""
-    if cfg.back_row_plants == 0:
-        return
+def add_back_row(sb: pp.SceneBuilder, rng: np.random.Generator, cfg: PlantConfig, row_x: float) -> float:
+    """A coarser row of plants behind the target row (stems, big leaves, fruit clusters); returns
+    its x [m]."""
     x = row_x + rng.uniform(*cfg.back_row_offset)
+    if cfg.back_row_plants == 0:
+        return x
     n = cfg.back_row_plants
     y = -0.5 * (n - 1) * np.mean(cfg.back_row_spacing) + rng.uniform(-0.2, 0.2)
     for i in range(n):
@@ -48,18 +49,24 @@ def add_back_row(sb: pp.SceneBuilder, rng: np.random.Generator, cfg: PlantConfig
                 c = origin + h * (0.05 + 0.045 * k) + np.array([0, 0, -0.04 - 0.02 * k]) + rng.normal(0, 0.01, 3)
                 sb.sphere(f"plant{plant}/cluster{j}_{k}", c, rf, "fruit", pp.jitter_colour(rng, colour, 0.08),
                           plant=plant)
+    return x
 
 
-def add_greenhouse(sb: pp.SceneBuilder, rng: np.random.Generator, cfg: PlantConfig, row_x: float,
+def add_greenhouse(sb: pp.SceneBuilder, rng: np.random.Generator, cfg: PlantConfig, row_x: float, back_x: float,
                    floor_z: float) -> None:
-    """Floor (white ground sheet), heating pipes along the rows and the far wall."""
+    """Floor (white ground sheet), heating pipes along the rows, the rows further back as one
+    leafy backdrop ('greenhouse/foliage') and the far glass wall ('greenhouse/wall')."""
     eye = np.eye(3)
-    far = row_x + rng.uniform(*cfg.background_distance)
+    far = max(row_x + rng.uniform(*cfg.background_distance), back_x + 1.0)
+    rows = back_x + rng.uniform(*cfg.back_row_offset)
+    if rows < far - 0.3:
+        h = rng.uniform(2.4, 3.2)
+        sb.box("greenhouse/foliage", [rows, 0.0, floor_z + h / 2], eye, (0.3, 12.0, h), "background",
+               pp.jitter_colour(rng, pp.GREEN_LEAF, 0.2), plant=-1)
     sb.box("greenhouse/floor", [(far - 1.0) / 2, 0.0, floor_z - 0.05], eye, (far + 1.0, 30.0, 0.1), "background",
            pp.jitter_colour(rng, FLOOR, 0.2), plant=-1)
     sb.box("greenhouse/wall", [far + 0.1, 0.0, floor_z + 3.0], eye, (0.2, 30.0, 6.0), "background",
            pp.jitter_colour(rng, WALL, 0.3), plant=-1)
-    back = row_x + float(np.mean(cfg.back_row_offset))
-    for k, x in enumerate((row_x - 0.3, row_x + 0.3, back - 0.3, back + 0.3)):
+    for k, x in enumerate((row_x - 0.3, row_x + 0.3, back_x - 0.3, back_x + 0.3)):
         sb.cylinder(f"greenhouse/pipe{k}", [x, -6.0, floor_z + 0.1], [x, 6.0, floor_z + 0.1], 0.026, "background",
                     PIPE, plant=-1)

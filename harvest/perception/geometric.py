@@ -1,0 +1,248 @@
+"""The geometric (TPD §2.12-style) perception fallback: RGB-D frame -> one detection per bunch.
+
+Pipeline (no learned model):
+1. Validate the frame; clip depth to the working range (NaN, inf and far pixels -> no data).
+2. Fruits: spheres found in the organised point cloud by local fits, voting, RANSAC refinement
+   and a free-space check (harvest.perception.fruits); colour decides how strict the shape test
+   is (a green sphere could be a curled leaf).
+3. Bunches: fruits whose surfaces nearly touch are linked; groups that break a truss's size
+   limits are re-split with a smaller gap.
+4. Per bunch: the stem line from thin green pixels (harvest.perception.stem), then the skeleton
+   model (harvest.perception.skeleton) gives P3-P5, S1-S2, the fruit order OA..OF and each
+   fruit's pose axis (centre -> calyx, TPD).
+5. Keypoint depth: structure keypoints take the nearest valid stem depth within +-10 px (TPD)
+   when it agrees with the model; boxes enclose the keypoints like the labels; a score.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse.csgraph import connected_components
+
+from harvest.perception.common import (
+    boxes_from_keypoints,
+    colour_index,
+    depth_at,
+    frame_problem,
+    hsv_of_index,
+    hue_in,
+    ripeness_from_hue,
+    sanitize_depth,
+    up_in_camera,
+)
+from harvest.perception.fruits import Fruit, depth_tolerance, find_fruits, organised_cloud
+from harvest.perception.geometric_config import GeometricConfig, load_geometric_config
+from harvest.perception.skeleton import build_skeleton
+from harvest.perception.stem import StemLine, find_stem_2d, lift_stem, thin_mask
+from harvest.types import KEYPOINT_NAMES, CameraIntrinsics, Detection, DetectionResult, DetectStatus, Frame
+
+
+@functools.cache
+def _default_config() -> GeometricConfig:
+    return load_geometric_config()
+
+
+def _empty(status: DetectStatus, reason: str, t0: float) -> DetectionResult:
+    return DetectionResult(status, reason, (), {"total": 1000.0 * (time.perf_counter() - t0)})
+
+
+def detect_geometric(frame: Frame, config: GeometricConfig | None = None) -> DetectionResult:
+    """Detect every tomato bunch in ``frame`` without a network (see the module docstring)."""
+    t0 = time.perf_counter()
+    cfg = config if config is not None else _default_config()
+    rgb = np.asarray(frame.rgb)
+    problem = frame_problem(rgb, np.asarray(frame.depth), frame.camera)
+    if problem is not None:
+        return _empty(DetectStatus.BAD_FRAME, problem, t0)
+    depth = sanitize_depth(frame.depth, cfg.min_range, cfg.max_range)
+    if not np.any(depth > 0):
+        return _empty(DetectStatus.BAD_FRAME, f"no depth between {cfg.min_range} and {cfg.max_range} m", t0)
+    idx = colour_index(rgb)
+    hue, sat, val = hsv_of_index(idx)
+    if np.mean(val > 0.97) > 0.9 or np.mean(val < 0.02) > 0.9:
+        return _empty(DetectStatus.BAD_FRAME, "image is saturated or black (exposure)", t0)
+    coloured = (sat > cfg.min_saturation) & (val > cfg.min_value)
+    if not np.any(coloured & (depth > 0)):
+        return _empty(DetectStatus.NO_BUNCH, "no coloured pixels with depth in range", t0)
+    timings = {}
+    t = time.perf_counter()
+    cloud = organised_cloud(depth, frame.camera)
+    fruits = [f for f in find_fruits(depth, cloud, coloured, frame.camera, cfg) if _fruit_ok(f, hue, cfg)]
+    timings["fruits"] = 1000.0 * (time.perf_counter() - t)
+    if not fruits:
+        return DetectionResult(DetectStatus.NO_BUNCH, "no fruit found", (), {**timings, "total": _ms(t0)})
+    t = time.perf_counter()
+    up = up_in_camera(frame.T_base_camera)
+    fruit_px = np.zeros(depth.shape, bool)
+    for f in fruits:
+        fruit_px[f.pixels[:, 1], f.pixels[:, 0]] = True
+    z_med = float(np.median([f.centre[2] for f in fruits]))
+    green = hue_in(hue, *cfg.green_hue) & coloured & ~fruit_px
+    # sensor noise makes dark backgrounds speckle green: keep pixels in mostly-green 3x3 patches
+    green &= ndimage.uniform_filter(green.astype(np.float32), 3) > 0.6
+    raw = np.nan_to_num(np.asarray(frame.depth, dtype=np.float32), nan=0.0, posinf=0.0)
+    green &= ~(raw > cfg.max_range)  # measured far away: the row behind, not our stem
+    thin = thin_mask(green, max(3, int(frame.camera.fx * cfg.stem_max_width / z_med)))
+    stem_depth = np.where(thin, depth, 0.0).astype(np.float32)
+    timings["masks"] = _ms(t)
+    t = time.perf_counter()
+    dets = []
+    for group in group_fruits(fruits, cfg):
+        dets.append(_bunch_detection(group, frame.camera, up, thin, stem_depth, hue, cfg))
+    timings["skeleton"] = _ms(t)
+    timings["total"] = _ms(t0)
+    dets.sort(key=lambda d: -d.score)
+    return DetectionResult(
+        DetectStatus.OK, f"{len(dets)} bunch(es), {len(fruits)} fruits", tuple(dets), timings
+    )
+
+
+def _ms(t: float) -> float:
+    return 1000.0 * (time.perf_counter() - t)
+
+
+def _fruit_hue(f: Fruit, hue: np.ndarray) -> float:
+    h = hue[f.pixels[:, 1], f.pixels[:, 0]]
+    h = np.where(h > 300.0, h - 360.0, h)
+    return float(np.median(h))
+
+
+def _fruit_ok(f: Fruit, hue: np.ndarray, cfg: GeometricConfig) -> bool:
+    """Shape test, stricter for green fruits (a sphere fitted to a curled leaf is green too)."""
+    rel = f.rms / float(depth_tolerance(f.centre[2], cfg))
+    h = _fruit_hue(f, hue)
+    if hue_in(np.array(h), *cfg.red_hue):
+        return f.support >= cfg.min_support and rel <= cfg.max_rms_rel
+    return f.support >= cfg.green_min_support and rel <= cfg.green_max_rms_rel
+
+
+def group_fruits(fruits: list[Fruit], cfg: GeometricConfig, level: int = 0) -> list[list[Fruit]]:
+    """Bunches: connected components of 'surfaces closer than link_gap', re-split with the next
+    smaller gap while a group has too many fruits or is too large for one truss."""
+    if len(fruits) <= 1:
+        return [fruits] if fruits else []
+    C = np.array([f.centre for f in fruits])
+    R = np.array([f.radius for f in fruits])
+    D = np.linalg.norm(C[:, None] - C[None], axis=2)
+    _, lab = connected_components(D < R[:, None] + R[None] + cfg.link_gap[level], directed=False)
+    out = []
+    for k in np.unique(lab):
+        g = [fruits[i] for i in np.flatnonzero(lab == k)]
+        too_big = len(g) > cfg.max_bunch_fruits or D[np.ix_(lab == k, lab == k)].max() > cfg.max_bunch_extent
+        if too_big and level + 1 < len(cfg.link_gap):
+            out += group_fruits(g, cfg, level + 1)
+        else:
+            out.append(g)
+    return out
+
+
+def _find_stem(
+    group: list[Fruit],
+    camera: CameraIntrinsics,
+    up: np.ndarray,
+    thin: np.ndarray,
+    stem_depth: np.ndarray,
+    cfg: GeometricConfig,
+) -> StemLine | None:
+    C = np.array([f.centre for f in group])
+    uv = np.array([f.uv for f in group])
+    z = float(np.median(C[:, 2]))
+    px_per_m = camera.fx / z
+    up_uv = camera.project(C.mean(0) + 0.05 * up) - camera.project(C.mean(0))
+    up_uv /= max(np.linalg.norm(up_uv), 1e-9)
+    top = float(uv[:, 1].min())
+    rows = (int(top - cfg.stem_search_up * px_per_m), int(uv[:, 1].max()))
+    cols = (
+        int(uv[:, 0].min() - cfg.stem_search_side * px_per_m),
+        int(uv[:, 0].max() + cfg.stem_search_side * px_per_m),
+    )
+    # evidence: thin green pixels with depth near the bunch count fully, those without depth
+    # (thin stems often have none) a quarter; depth elsewhere means another plant
+    v0, v1 = max(rows[0], 0), min(rows[1], thin.shape[0])
+    u0, u1 = max(cols[0], 0), min(cols[1], thin.shape[1])
+    ev = np.zeros(thin.shape, np.float32)
+    roi_t, roi_d = thin[v0:v1, u0:u1], stem_depth[v0:v1, u0:u1]
+    near = np.abs(roi_d - z) < cfg.stem_depth_gate
+    ev[v0:v1, u0:u1] = np.where(roi_t & near, 1.0, np.where(roi_t & (roi_d == 0), 0.25, 0.0))
+    line = find_stem_2d(ev, rows, cols, up_uv, cfg.stem_max_angle, band_px=2)
+    if line is None or line[2] < cfg.stem_min_coverage:
+        return None
+    return lift_stem(line, max(rows[0], 0), rows, stem_depth, thin, camera, up, z, cfg.stem_depth_gate)
+
+
+def _fallback_stem(group: list[Fruit], up: np.ndarray) -> StemLine:
+    """No stem seen: assume it rises from above the bunch's top fruit (low confidence)."""
+    top = max(group, key=lambda f: f.centre @ up)
+    return StemLine(top.centre + up * (top.radius + 0.03), up.copy(), 0.005, 0.0, 0)
+
+
+def _bunch_detection(
+    group: list[Fruit],
+    camera: CameraIntrinsics,
+    up: np.ndarray,
+    thin: np.ndarray,
+    stem_depth: np.ndarray,
+    hue: np.ndarray,
+    cfg: GeometricConfig,
+) -> Detection:
+    stem = _find_stem(group, camera, up, thin, stem_depth, cfg)
+    found = stem is not None
+    if stem is None:
+        stem = _fallback_stem(group, up)
+    sk = build_skeleton(group, stem, up, cfg)
+    kp3 = dict(sk.kpts3d)
+    method, conf = {}, {}
+    for k in ("S1", "S2", "P3"):
+        method[k], conf[k] = ("dp" if stem.depth_points else "model"), (0.7 if found else 0.2)
+        p = _snap_to_depth(kp3[k], stem, stem_depth, camera, cfg)
+        if p is not None:
+            kp3[k], method[k] = p
+    for k in ("P4", "P5"):
+        method[k], conf[k] = "model", 0.4 if found else 0.2
+    for name, i in sk.fruit_index.items():
+        method[name], conf[name] = "sphere", float(group[i].support)
+    names = [k for k in KEYPOINT_NAMES if k in kp3]
+    kp3 = {k: kp3[k] for k in names}
+    kp2 = {k: camera.project(kp3[k]) for k in names}
+    bbox2d, bbox3d = boxes_from_keypoints(kp2, kp3)
+    fruit_hues = np.concatenate([hue[f.pixels[:, 1], f.pixels[:, 0]] for f in group])
+    n = len(group)
+    score = float(np.mean([f.support for f in group])) * (1 - 0.5**n) * (1.0 if found else 0.7)
+    vis = {k: ("visible" if method[k] in ("dp", "dp_search", "sphere") else "occluded") for k in names}
+    return Detection(
+        bbox2d=bbox2d,
+        bbox3d=bbox3d,
+        kpts2d=kp2,
+        kpts3d=kp3,
+        visibility=vis,
+        fruit_radius=sk.fruit_radius,
+        score=score,
+        source="geometric",
+        confidence=conf,
+        method3d={k: method[k] for k in names},
+        ripeness=ripeness_from_hue(fruit_hues),
+        fruit_axis=sk.fruit_axis,
+    )
+
+
+def _snap_to_depth(
+    p: np.ndarray, stem: StemLine, stem_depth: np.ndarray, camera: CameraIntrinsics, cfg: GeometricConfig
+) -> tuple[np.ndarray, str] | None:
+    """TPD's keypoint index: the nearest valid stem depth within +-10 px, accepted when it agrees
+    with the fitted stem line (then the axis point one radius behind the surface)."""
+    if stem.depth_points == 0:
+        return None
+    uv = camera.project(p)
+    hit = depth_at(stem_depth, uv, cfg.depth_search_px)
+    if hit is None:
+        return None
+    z, how = hit
+    q = camera.deproject(uv, z)
+    q = q + stem.radius * q / np.linalg.norm(q)
+    if abs(q[2] - p[2]) > 2 * float(depth_tolerance(p[2], cfg)):
+        return None
+    return q, how

@@ -1,0 +1,110 @@
+"""Bunch skeleton from fitted fruits and a stem line (TPMv2's 11 keypoints, camera frame).
+
+The model, from tomato truss anatomy:
+- fruits hang below the rachis on short pedicels, so each pedicel's attachment lies about
+  ``0.9 r + pedicel`` above its fruit centre; the rachis is the line through those points;
+- fruits are ordered along the rachis from the stem outwards (OA nearest the stem), and a gap of
+  about two spacings means a missing fruit (its letter is skipped);
+- the junction P3 sits on the stem about level with the uppermost fruit centre (the peduncle
+  rises to the knee, the rachis then falls); the knee P4 lies a few cm out towards the fruits
+  and a little higher; P5 ends the rachis at the last fruit's pedicel, above and inward of it;
+- S2 and S1 lie on the stem at fixed arc lengths above P3 (the label definition);
+- each fruit's pose axis (TPD: centre -> calyx) points at its pedicel attachment.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from harvest.perception.fruits import Fruit
+from harvest.perception.geometric_config import GeometricConfig
+from harvest.perception.stem import StemLine
+from harvest.types import FRUIT_NAMES
+
+
+class Skeleton(NamedTuple):
+    kpts3d: dict[str, np.ndarray]
+    """name -> (3,) camera frame [m]."""
+    fruit_radius: dict[str, float]
+    fruit_axis: dict[str, np.ndarray]
+    fruit_index: dict[str, int]
+    """fruit name -> index into the bunch's fruit list."""
+
+
+def _closest_on_line(p: np.ndarray, a: np.ndarray, d: np.ndarray) -> np.ndarray:
+    return a + ((p - a) @ d) * d
+
+
+def _horizontal(v: np.ndarray, up: np.ndarray) -> np.ndarray:
+    return v - (v @ up) * up
+
+
+def fruit_letters(t: np.ndarray, cfg: GeometricConfig) -> list[int]:
+    """Slot index per fruit (sorted ascending t along the rachis [m]): consecutive fruits get
+    consecutive letters unless their gap exceeds ``gap_factor`` times the typical spacing."""
+    n = len(t)
+    if n <= 1:
+        return list(range(n))
+    gaps = np.diff(t)
+    spacing = max(float(np.median(gaps)), cfg.min_fruit_spacing)
+    slots = [0]
+    for g in gaps:
+        skip = int(np.clip(np.round(g / spacing) - 1, 0, 2)) if g > cfg.gap_factor * spacing else 0
+        slots.append(slots[-1] + 1 + skip)
+    # never run past OF: drop skipped letters from the end first
+    over = slots[-1] - (len(FRUIT_NAMES) - 1)
+    if over > 0:
+        slots = [s - over for s in slots]
+        slots = [max(s, i) for i, s in enumerate(slots)]
+    return slots
+
+
+def build_skeleton(
+    fruits: list[Fruit], stem: StemLine, up: np.ndarray, cfg: GeometricConfig
+) -> Skeleton:
+    """Keypoints of one bunch (see the module docstring)."""
+    C = np.array([f.centre for f in fruits])
+    R = np.array([f.radius for f in fruits])
+    # junction: on the stem, level with the uppermost fruit centre
+    h_top = float(np.max(C @ up)) + cfg.junction_above_top
+    du = float(stem.direction @ up)
+    p3 = stem.point + stem.direction * ((h_top - stem.point @ up) / (du if abs(du) > 0.3 else 1.0))
+    away = _horizontal(C.mean(0) - p3, up)
+    if np.linalg.norm(away) < 1e-6:
+        away = _horizontal(np.array([1.0, 0.0, 0.0]), up)
+    away /= np.linalg.norm(away)
+    p4 = p3 + up * cfg.knee_rise + away * cfg.knee_reach
+    # order along the rachis: projection on the knee -> farthest-fruit direction
+    far = C[np.argmax(np.linalg.norm(C - p4, axis=1))]
+    d_r = far - p4
+    d_r = d_r / np.linalg.norm(d_r) if np.linalg.norm(d_r) > 1e-6 else away
+    t = (C - p4) @ d_r
+    order = np.argsort(t)
+    slots = fruit_letters(t[order], cfg)
+    last = order[-1]
+    # rachis end: the last fruit's pedicel attachment, above and inward of the fruit
+    p5 = C[last] + R[last] * (cfg.p5_up * up - cfg.p5_back * d_r)
+    s2 = p3 + stem.direction * cfg.s2_offset
+    s1 = p3 + stem.direction * cfg.s1_offset
+    kp = {"S1": s1, "S2": s2, "P3": p3, "P4": p4, "P5": p5}
+    radius, axis, index = {}, {}, {}
+    for k, i in enumerate(order):
+        name = FRUIT_NAMES[min(slots[k], len(FRUIT_NAMES) - 1)]
+        if name in kp:
+            continue
+        kp[name] = C[i]
+        radius[name] = float(R[i])
+        index[name] = int(i)
+        # pose axis: towards the pedicel's attachment on the rachis P4 -> P5
+        ax = _closest_on_segment(C[i], p4, p5) - C[i]
+        n = np.linalg.norm(ax)
+        axis[name] = ax / n if n > 1e-6 else up.copy()
+    return Skeleton(kp, radius, axis, index)
+
+
+def _closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = b - a
+    t = float(np.clip((p - a) @ d / max(d @ d, 1e-12), 0.0, 1.0))
+    return a + t * d

@@ -1,0 +1,74 @@
+"""plan_pick: frame -> verified plan, on seeded synthetic scenes."""
+
+import numpy as np
+import pytest
+
+from harvest.errors import HarvestError
+from harvest.pipeline import labels_as_detections, load_pipeline_config, plan_pick, rank_targets, skeleton_of
+from harvest.plan_io import plan_to_json
+from harvest.robot import load_robot
+from harvest.scene.dataset import make_scene
+from harvest.types import CameraIntrinsics, Frame, PlanStatus
+from harvest.verify import verify_trajectory
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    return load_robot("ur5")
+
+
+def _first_ok(robot, seeds, use_labels=True):
+    for s in seeds:
+        plant, rf = make_scene(s)
+        plan = plan_pick(rf.frame, robot, use_labels=use_labels)
+        if plan.status == PlanStatus.OK:
+            return plant, rf, plan
+    pytest.fail(f"no scene among seeds {list(seeds)} gave a plan")
+
+
+def test_plan_from_labels_is_verified_on_ground_truth(ur5):
+    plant, rf, plan = _first_ok(ur5, range(20, 30))
+    traj = plan.motion.trajectory
+    assert np.allclose(traj.q[0], ur5.q_home)
+    det = plan.detections[plan.target]
+    # the chosen detection is a real bunch: labels are ground truth here
+    truth = plant.bunches[plan.target].keypoints
+    T = rf.frame.T_base_camera
+    assert np.linalg.norm(T[:3, :3] @ det.kpts3d["P3"] + T[:3, 3] - truth["P3"]) < 1e-6
+    # the cut point lies on the true peduncle between P3 and P4
+    a, b, c = truth["P3"], truth["P4"], plan.motion.cut.point
+    t = np.clip((c - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+    assert np.linalg.norm(a + t * (b - a) - c) < 0.005
+    rigid = type(plant.scene)(tuple(p for p in plant.scene.primitives if p.part != "leaf"))
+    rep = verify_trajectory(ur5, traj, rigid, plan.target, c, q_start=ur5.q_home)
+    assert rep.ok, rep.failures
+    js = plan_to_json(plan, ur5)
+    assert js["status"] == "ok" and len(js["trajectory"]["q"]) == len(traj.t)
+    assert js["joint_names"] == list(ur5.joint_names) and js["target"]["index"] == plan.target
+
+
+def test_empty_frame_is_no_detection(ur5):
+    cam = CameraIntrinsics(640, 480, 615.0, 615.0, 320.0, 240.0)
+    frame = Frame(np.zeros((480, 640, 3), np.uint8), np.zeros((480, 640), np.float32), cam, np.eye(4))
+    plan = plan_pick(frame, ur5, config=load_pipeline_config())
+    assert plan.status == PlanStatus.NO_DETECTION and plan.reason
+    assert plan.motion is None
+
+
+def test_use_labels_needs_labels(ur5):
+    cam = CameraIntrinsics(64, 48, 60.0, 60.0, 32.0, 24.0)
+    frame = Frame(np.zeros((48, 64, 3), np.uint8), np.zeros((48, 64), np.float32), cam, np.eye(4))
+    with pytest.raises(HarvestError, match="labels.json"):
+        plan_pick(frame, ur5, use_labels=True)
+
+
+def test_rank_targets_skips_far_and_incomplete():
+    cfg = load_pipeline_config()
+    _, rf = make_scene(3)
+    dets = labels_as_detections(rf.frame).detections
+    sks = [skeleton_of(d, rf.frame.T_base_camera, cfg) for d in dets]
+    order = rank_targets(dets, sks, cfg)
+    for i in order:
+        assert np.linalg.norm(sks[i].keypoints["P3"]) <= cfg.reach
+        assert all(k in sks[i].keypoints for k in ("S1", "S2", "P3", "P4", "P5"))
+    assert len(set(order)) == len(order)
