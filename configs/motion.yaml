@@ -1,6 +1,7 @@
 # Motion stage: collision scene, cut pose, IK, OMPL planning, Ruckig timing, validation.
 # Units: meters, radians, seconds (the cone angle is in degrees).
 margin: 0.005                # [m] grows every obstacle (skeleton capsules/spheres, extra primitives, cloud voxels)
+target_fruit_margin: 0.0     # [m] for the target's own fruits/sub-peduncles, which crowd the cut
 stem_extension: 0.12         # [m] stem capsule continues this far beyond S1 and below P3
 workspace_radius: 1.3        # [m] obstacles/points farther from the base are dropped
 floor_z: -0.05               # [m] floor slab top in the base frame (null: none)
@@ -8,12 +9,12 @@ points_voxel: 0.02           # [m] cloud obstacle voxel size
 points_clear_radius: 0.05    # [m] cloud points this close to the cut point are ignored (leaves get pushed aside)
 points_skeleton_clear: 0.01  # [m] cloud points on modelled skeleton geometry are ignored
 cut_distance: 0.03           # [m] from the stem (P3) along P3-P4
-cut_fraction_range: [0.2, 0.8]  # the cut stays within these fractions of |P3P4|
-cut_distance_offsets: [0.0, -0.006, 0.006, -0.012, 0.012, -0.018, 0.018]  # [m] alternative cut points when crowded
+cut_fraction_range: [0.15, 0.85]  # the cut stays within these fractions of |P3P4|
+cut_distance_offsets: [0.0, -0.008, 0.008, -0.016, 0.016, -0.024, 0.024]  # [m] alternative cut points when crowded
 offset_weight: 30.0          # [1/m] ranking cost of moving the cut (1 cm ~ 0.3 rad off the cone axis)
-approach_cone_deg: 85.0      # [deg] about the horizontal robot->plant direction
+approach_cone_deg: 90.0      # [deg] about the horizontal robot->plant direction (90: a hemisphere)
 approach_angles: 24          # approach directions sampled around the peduncle tangent
-approach_tilts_deg: [0.0, 15.0, 30.0]  # [deg] leans of the approach towards the tangent (both ways)
+approach_tilts_deg: [0.0, 15.0, 30.0, 45.0]  # [deg] leans of the approach towards the tangent (both ways)
 tilt_weight: 1.0             # ranking: cost of a tilt relative to the angle off the cone axis
 backoff: 0.10                # [m] pre-cut pose back along the approach
 approach_step: 0.01          # [m] Cartesian IK step of the approach

@@ -26,11 +26,11 @@ missing_fruits: [0, 2]  # How many of the 6 fruit slots OA..OF are empty (inclus
 subpeduncle_length: [0.008, 0.022]  # [m]
 subpeduncle_radius: 0.0018  # [m]
 ripeness: [0.0, 1.0]  # Bunch ripeness, 0 green .. 1 red; fruits near the stem are a little riper.
-leaves: [2, 5]  # Compound leaves per plant (inclusive range).
+leaves: [3, 6]  # Compound leaves per plant (inclusive range).
 leaf_z: [0.1, 1.0]  # Height where a leaf leaves the stem [m].
 leaflets: [5, 9]
-leaflet_length: [0.035, 0.08]  # Leaflet length [m] (width is 40-60 % of it).
-leaf_length: [0.18, 0.35]  # Length of the leaf's rachis [m].
+leaflet_length: [0.05, 0.1]  # Leaflet length [m] (width is 40-60 % of it).
+leaf_length: [0.25, 0.45]  # Length of the leaf's rachis [m].
 neighbours: 2  # Neighbour plants in the same row, alternating -y/+y.
 neighbour_spacing: [0.28, 0.45]  # Distance along the row between neighbouring stems [m].
 neighbour_bunches: [1, 3]

@@ -11,16 +11,17 @@ target: random  # Which bunch of the target plant to frame: 'random' or 'lowest'
 focal_jitter: 0.02  # Relative fx/fy jitter (uniform +-).
 principal_jitter: 4.0  # Principal point jitter [px] (uniform +-).
 time_of_day: [0.0, 1.0]  # 0 = early morning, 0.5 = noon, 1 = late afternoon (sun position, colour temperature).
-sun: [0.6, 1.4]  # Direct (sun) light strength.
-ambient: [0.25, 0.5]  # Diffuse sky light strength.
-exposure: [0.85, 1.25]
+sun: [0.5, 1.3]  # Direct (sun) light strength.
+ambient: [0.35, 0.7]  # Diffuse sky light strength.
+exposure: [0.75, 1.3]  # Exposure gain (relative to auto exposure when that is on).
+auto_exposure: true  # Scale the exposure so that the mean image level is mid-grey (as the D435's RGB does).
 white_balance: 0.06  # Per-channel gain jitter (uniform +-).
 colour_jitter: 0.08  # Per-frame hue/brightness jitter of every albedo (uniform +-).
 texture: [0.1, 0.25]  # Strength of surface texture noise.
 background_brightness: [0.6, 1.6]  # Gain of the greenhouse background (walls, floor, far glass).
 shadows: true  # Cast sun shadows (low-resolution shadow map).
-rgb_noise: [0.003, 0.01]  # Signal-independent noise std (fraction of full scale, in the encoded image).
-shot_noise: [0.01, 0.03]  # Signal-dependent noise std at full scale (grows with sqrt(value)).
+rgb_noise: [0.002, 0.006]  # Read-noise std (fraction of full scale, linear signal; the gamma amplifies it in shadows).
+shot_noise: [0.01, 0.03]  # Photon-noise std at full scale (linear signal; grows with sqrt(signal)).
 blur: [0.3, 0.8]  # Optical blur std [px].
 vignetting: [0.05, 0.25]  # Corner darkening.
 baseline: 0.05  # Stereo baseline [m] (D435i).

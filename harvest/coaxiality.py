@@ -68,8 +68,11 @@ def coaxial(
     if not np.isfinite(n) or n < 1e-9:
         return False
     tip = np.asarray(pd_centre, float) + pd_radius * a / n
-    return in_cylinder(pd_centre, gt_centre, gt_axis, gt_radius, radius) and in_cylinder(
-        tip, gt_centre, gt_axis, gt_radius, radius
+    # the cylinder runs from tail to calyx and, like the stick in TPD's Fig. 4, a little beyond:
+    # by the same tolerance as radially, so that a tip on the calyx is not a coin toss
+    half = gt_radius + radius
+    return in_cylinder(pd_centre, gt_centre, gt_axis, half, radius) and in_cylinder(
+        tip, gt_centre, gt_axis, half, radius
     )
 
 

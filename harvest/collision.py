@@ -29,6 +29,22 @@ from harvest.types import FRUIT_NAMES, BunchSkeleton, Primitive
 
 MODES = ("transit", "approach")
 SUBPEDUNCLE_RADIUS = 0.0025  # [m]
+SUBPEDUNCLE_REACH = 0.025  # [m] longest stalk the skeleton may hide (beyond the fruit radius)
+FAN_STEP = 0.006  # [m] spacing of the stalk-cover capsules along the rachis
+RACHIS_BOW = 0.005  # [m] how far the real rachis may bow off the straight P4-P5 line
+
+
+def _rachis_points_within(k: dict[str, np.ndarray], c: np.ndarray, reach: float) -> list[np.ndarray]:
+    """Points every FAN_STEP along P3-P4-P5 that lie within ``reach`` of ``c`` (at least the
+    nearest one)."""
+    pts = []
+    for a, b in ((k["P3"], k["P4"]), (k["P4"], k["P5"])):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / FAN_STEP)))
+        pts.append(a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a))
+    allp = np.unique(np.concatenate(pts), axis=0)
+    d = np.linalg.norm(allp - c, axis=1)
+    near = allp[d <= reach]
+    return list(near) if len(near) else [allp[int(np.argmin(d))]]
 
 
 def segment_pose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -61,10 +77,14 @@ def closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarra
     return a + t * ab
 
 
-def skeleton_primitives(skel: BunchSkeleton, bunch: int, margin: float, stem_extension: float) -> list[Primitive]:
+def skeleton_primitives(
+    skel: BunchSkeleton, bunch: int, margin: float, stem_extension: float, fruit_margin: float | None = None
+) -> list[Primitive]:
     """Inflated obstacles of one bunch skeleton (base frame): the stem S1-S2-P3 (P3 lies on the
     stem axis) extended by ``stem_extension`` beyond S1 and below P3, the peduncle P3-P4-P5,
-    the fruits and their sub-peduncles."""
+    the fruits (spheres of the given radius: they contain the oblate fruit) and their
+    sub-peduncles. ``fruit_margin`` (default ``margin``) inflates the fruits and sub-peduncles."""
+    fm = margin if fruit_margin is None else fruit_margin
     k = {n: np.asarray(v, float) for n, v in skel.keypoints.items()}
     missing = [n for n in ("S1", "S2", "P3", "P4", "P5") if n not in k]
     if missing:
@@ -82,13 +102,13 @@ def skeleton_primitives(skel: BunchSkeleton, bunch: int, margin: float, stem_ext
         if f not in k:
             continue
         rf = float(skel.fruit_radius.get(f, 0.025))
-        out.append(_sphere(f"b{bunch}_{f}", k[f], rf + margin, "fruit", bunch))
-        # a thin sub-peduncle from the fruit's top to the nearest rachis point
-        q = min((closest_on_segment(k[f], k[a], k[b]) for a, b in (("P3", "P4"), ("P4", "P5"))),
-                key=lambda p: float(np.linalg.norm(p - k[f])))
-        if np.linalg.norm(q - k[f]) > rf:
-            top = k[f] + (q - k[f]) / np.linalg.norm(q - k[f]) * rf
-            out.append(_capsule(f"b{bunch}_{f}_sub", top, q, SUBPEDUNCLE_RADIUS + margin, "subpeduncle", bunch))
+        out.append(_sphere(f"b{bunch}_{f}", k[f], rf + fm, "fruit", bunch))
+        # the fruit's stalk: it leaves the rachis somewhere within reach (stalk length + the
+        # fruit's polar radius) and may hang at a slant, so cover every attachment point
+        # that could be with a fan of capsules, one every ``FAN_STEP`` along the rachis
+        for q in _rachis_points_within(k, k[f], rf + SUBPEDUNCLE_REACH):
+            r_fan = FAN_STEP / 2 + RACHIS_BOW + SUBPEDUNCLE_RADIUS + fm
+            out.append(_capsule(f"b{bunch}_{f}_sub{len(out)}", k[f], q, r_fan, "subpeduncle", bunch))
     return out
 
 
@@ -166,7 +186,15 @@ def point_octree(points: np.ndarray, voxel: float, margin: float) -> coal.OcTree
 
 
 class CollisionScene:
-    """Robot + obstacles in one pinocchio GeometryModel, checked with coal's broad phase."""
+    """Robot + obstacles, checked as two coal broad-phase trees (robot vs static scene) plus
+    the robot's SRDF self-collision pairs.
+
+    Per check: forward kinematics, the robot's geometry placements, a refit of the small robot
+    tree, then one tree-vs-tree query; the static scene tree is built once. (Pinocchio's
+    BroadPhaseManager over robot + scene re-fits every static obstacle on each check, which
+    costs ~250 us with 300 obstacles against ~15 us here.) Links on the base joint are skipped:
+    they never move.
+    """
 
     def __init__(
         self,
@@ -179,81 +207,132 @@ class CollisionScene:
         self.robot = robot
         self.primitives = tuple(primitives)
         self.target = target
-        gm = robot.collision_model.clone()
-        self.n_robot = gm.ngeoms
-        obstacle_ids = []
-        for p in self.primitives:
-            obstacle_ids.append(gm.addGeometryObject(pin.GeometryObject(p.name, 0, 0, pin.SE3(p.T_base_prim), coal_shape(p))))
-        if octree is not None:
-            obstacle_ids.append(gm.addGeometryObject(pin.GeometryObject("points", 0, 0, pin.SE3.Identity(), octree)))
-        floor_id = -1
-        if floor_z is not None:
-            T = pin.SE3(np.eye(3), np.array([0.0, 0.0, floor_z - 1.0]))
-            floor_id = gm.addGeometryObject(pin.GeometryObject("floor", 0, 0, T, coal.Box(20.0, 20.0, 2.0)))
-            obstacle_ids.append(floor_id)
-        # robot-vs-scene pairs (one boolean map, set in C++); links on the base or the first
-        # joint never reach the floor
-        pair_map = np.zeros((gm.ngeoms, gm.ngeoms), bool)
-        for cp in robot.collision_model.collisionPairs:
-            pair_map[min(cp.first, cp.second), max(cp.first, cp.second)] = True
-        parents = np.array([gm.geometryObjects[i].parentJoint for i in range(self.n_robot)])
-        pair_map[np.flatnonzero(parents > 0)[:, None], np.array(obstacle_ids, int)[None, :]] = True
-        if floor_id >= 0:
-            pair_map[np.flatnonzero(parents <= 1), floor_id] = False
-        gm.setCollisionPairs(pair_map)
-        self.geom_model = gm
-        self.model = robot.model
-        self.data = robot.model.createData()
+        self._octree, self._floor_z = octree, floor_z
+        self.model, self.data = robot.model, robot.model.createData()
+        gm = robot.collision_model
+        self._gd = pin.GeometryData(gm)
+        self._self_manager = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, gm, self._gd)
+        live = self._self_manager.getCollisionObjects()  # updated in place by the manager
         tool = set(robot.tool_geometry_ids)
-        allowed = {self.n_robot + k for k, p in enumerate(self.primitives) if p.bunch == target and p.part == "peduncle"}
-        self._gdata: dict[str, pin.GeometryData] = {}
-        self._managers = {}
-        for mode in MODES:
-            gd = pin.GeometryData(gm)
-            if mode == "approach":
-                for i in tool:
-                    for j in allowed:
-                        k = gm.findCollisionPair(pin.CollisionPair(i, j))
-                        if k < len(gm.collisionPairs):
-                            gd.deactivateCollisionPair(k)
-            self._gdata[mode] = gd
-            self._managers[mode] = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, gm, gd)
+        self._movers = coal.DynamicAABBTreeCollisionManager()
+        self._arm = coal.DynamicAABBTreeCollisionManager()
+        for i in range(gm.ngeoms):
+            if gm.geometryObjects[i].parentJoint == 0:
+                continue
+            self._movers.registerObject(live[i])
+            if i not in tool:
+                self._arm.registerObject(live[i])
+        self._live = live  # keep the objects alive with the managers
+        # static trees: everything; everything but the target's peduncle; only that peduncle
+        self._objects = []
+        trees = {"all": coal.DynamicAABBTreeCollisionManager(), "soft": coal.DynamicAABBTreeCollisionManager(),
+                 "target": coal.DynamicAABBTreeCollisionManager()}
+        for p in self.primitives:
+            o = coal.CollisionObject(coal_shape(p), coal.Transform3s(p.T_base_prim[:3, :3], p.T_base_prim[:3, 3]))
+            self._objects.append(o)
+            trees["all"].registerObject(o)
+            trees["target" if (p.bunch == target and p.part == "peduncle") else "soft"].registerObject(o)
+        extra = []
+        if octree is not None:
+            extra.append(coal.CollisionObject(octree, coal.Transform3s()))
+        if floor_z is not None:
+            extra.append(coal.CollisionObject(coal.Box(20.0, 20.0, 2.0), coal.Transform3s(np.eye(3), np.array([0.0, 0.0, floor_z - 1.0]))))
+        for o in extra:
+            self._objects.append(o)
+            trees["all"].registerObject(o)
+            trees["soft"].registerObject(o)
+        for t in trees.values():
+            t.setup()
+        self._trees = trees
+        self._cb = coal.CollisionCallBackDefault()
         self.n_checks = 0
+        self._pin_scene: tuple[pin.GeometryModel, dict[str, pin.GeometryData]] | None = None
 
     def _mode(self, mode: str) -> str:
         if mode not in MODES:
             raise HarvestError(f"unknown collision mode {mode!r} (valid: {', '.join(MODES)})")
         return mode
 
+    def _hit(self, tree: coal.DynamicAABBTreeCollisionManager, robot_tree: coal.DynamicAABBTreeCollisionManager) -> bool:
+        cb = self._cb
+        cb.data.result.clear()
+        cb.data.done = False
+        tree.collide(robot_tree, cb)
+        return cb.data.result.isCollision()
+
     def collides(self, q: np.ndarray, mode: str = "transit") -> bool:
         """True if configuration ``q`` touches the (inflated) scene or itself."""
         self.n_checks += 1
-        return bool(pin.computeCollisions(self.model, self.data, self._managers[self._mode(mode)], q, True))
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q)
+        pin.updateGeometryPlacements(model, data, self.robot.collision_model, self._gd)
+        self._self_manager.update(False)
+        if pin.computeCollisions(self._self_manager, True):
+            return True
+        self._movers.update()
+        if mode == "transit":
+            return self._hit(self._trees["all"], self._movers)
+        if mode != "approach":
+            self._mode(mode)
+        if self._hit(self._trees["soft"], self._movers):
+            return True
+        self._arm.update()
+        return self._hit(self._trees["target"], self._arm)
 
     def first_collision(self, qs: np.ndarray, mode: str = "transit") -> int:
         """Index of the first colliding row of ``qs`` (N, nq), or -1 if all are free."""
-        manager = self._managers[self._mode(mode)]
+        self._mode(mode)
         for i, q in enumerate(qs):
-            self.n_checks += 1
-            if pin.computeCollisions(self.model, self.data, manager, q, True):
+            if self.collides(q, mode):
                 return i
         return -1
 
+    # --- diagnostics (slow path: one pinocchio pair per robot geometry and obstacle) ---------
+    def _pin(self) -> tuple[pin.GeometryModel, dict[str, pin.GeometryData]]:
+        if self._pin_scene is None:
+            gm = self.robot.collision_model.clone()
+            n_robot = gm.ngeoms
+            names = [p.name for p in self.primitives] + (["points"] if self._octree is not None else [])
+            shapes = [coal_shape(p) for p in self.primitives] + ([self._octree] if self._octree is not None else [])
+            poses = [pin.SE3(p.T_base_prim) for p in self.primitives] + ([pin.SE3.Identity()] if self._octree is not None else [])
+            if self._floor_z is not None:
+                names.append("floor")
+                shapes.append(coal.Box(20.0, 20.0, 2.0))
+                poses.append(pin.SE3(np.eye(3), np.array([0.0, 0.0, self._floor_z - 1.0])))
+            for n, g, M in zip(names, shapes, poses):
+                gm.addGeometryObject(pin.GeometryObject(n, 0, 0, M, g))
+            pair_map = np.zeros((gm.ngeoms, gm.ngeoms), bool)
+            for cp in self.robot.collision_model.collisionPairs:
+                pair_map[min(cp.first, cp.second), max(cp.first, cp.second)] = True
+            movers = [i for i in range(n_robot) if gm.geometryObjects[i].parentJoint > 0]
+            pair_map[np.array(movers)[:, None], np.arange(n_robot, gm.ngeoms)[None, :]] = True
+            gm.setCollisionPairs(pair_map)
+            tool = set(self.robot.tool_geometry_ids)
+            allowed = {n_robot + k for k, p in enumerate(self.primitives) if p.bunch == self.target and p.part == "peduncle"}
+            gds = {"transit": pin.GeometryData(gm), "approach": pin.GeometryData(gm)}
+            for i in tool:
+                for j in allowed:
+                    k = gm.findCollisionPair(pin.CollisionPair(i, j))
+                    if k < len(gm.collisionPairs):
+                        gds["approach"].deactivateCollisionPair(k)
+            self._pin_scene = (gm, gds)
+        return self._pin_scene
+
     def colliding_pairs(self, q: np.ndarray, mode: str = "transit") -> list[tuple[str, str]]:
-        """Names of every colliding pair at ``q`` (slow path, for diagnostics)."""
-        gd = self._gdata[self._mode(mode)]
-        gm = self.geom_model
+        """Names of every colliding pair at ``q``."""
+        gm, gds = self._pin()
+        gd = gds[self._mode(mode)]
         pin.computeCollisions(self.model, self.data, gm, gd, q, False)
-        out = []
-        for k, cp in enumerate(gm.collisionPairs):
-            if gd.activeCollisionPairs[k] and gd.collisionResults[k].isCollision():
-                out.append((gm.geometryObjects[cp.first].name, gm.geometryObjects[cp.second].name))
-        return out
+        return [
+            (gm.geometryObjects[cp.first].name, gm.geometryObjects[cp.second].name)
+            for k, cp in enumerate(gm.collisionPairs)
+            if gd.activeCollisionPairs[k] and gd.collisionResults[k].isCollision()
+        ]
 
     def min_distance(self, q: np.ndarray, mode: str = "transit") -> tuple[float, tuple[str, str]]:
         """Smallest signed distance [m] over active pairs at ``q`` (to inflated obstacles)."""
-        gd = self._gdata[self._mode(mode)]
-        gm = self.geom_model
+        gm, gds = self._pin()
+        gd = gds[self._mode(mode)]
         pin.computeDistances(self.model, self.data, gm, gd, q)
         best, names = np.inf, ("", "")
         for k, cp in enumerate(gm.collisionPairs):
@@ -275,13 +354,15 @@ def build_scene(
     voxel: float = 0.02,
     floor_z: float | None = None,
     workspace_radius: float = np.inf,
+    target_fruit_margin: float | None = None,
 ) -> CollisionScene:
     """The planning scene: all skeletons and extra primitives inflated by ``margin``, plus the
     (already filtered) point cloud as a dilated voxel octree. Primitives and points farther
-    than ``workspace_radius`` [m] from the base origin (beyond any link's reach) are dropped."""
+    than ``workspace_radius`` [m] from the base origin (beyond any link's reach) are dropped.
+    ``target_fruit_margin`` (default ``margin``) applies to the target bunch's own fruits."""
     prims: list[Primitive] = []
     for b, skel in enumerate(skeletons):
-        prims += skeleton_primitives(skel, b, margin, stem_extension)
+        prims += skeleton_primitives(skel, b, margin, stem_extension, target_fruit_margin if b == target else None)
     prims += stem_links(skeletons, margin)
     prims += [inflate(p, margin) for p in obstacles]
     prims = [p for p in prims if np.linalg.norm(p.T_base_prim[:3, 3]) - bounding_radius(p) < workspace_radius]

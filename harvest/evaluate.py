@@ -14,7 +14,7 @@ import numpy as np
 
 from harvest.errors import HarvestError
 from harvest.io import read_frame, write_json
-from harvest.metrics import evaluate_detections, gt_fruit_axes
+from harvest.metrics import HEADLINE, evaluate_detections, gt_fruit_axes
 
 PAPER_ROWS = (
     # name, 2D box precision, 3D qualified, PCK2D@40, PCK3D@20 GCS, LCS, coaxiality, ms per bunch
@@ -76,6 +76,14 @@ def format_table(metrics: dict) -> str:
         f"{metrics.get('coaxiality_directed', math.nan):.4f}; d_lmk {metrics.get('d_lmk_px', math.nan):.1f} px; "
         f"3D keypoints > 50 mm: {100 * metrics.get('outliers_50mm', math.nan):.1f} %",
     ]
+    alls = metrics.get("all_scores")
+    if alls:
+        extra.insert(
+            1,
+            f"headline at score >= {metrics.get('min_score')}; over all {alls['detections']} detections: "
+            f"2D box precision {alls['precision_2d']:.4f}, recall {alls['recall_2d']:.4f}, "
+            f"PCK3D@20 GCS {alls['pck3d_20mm_global']:.4f}",
+        )
     if lat:
         extra.append(
             f"latency [ms]: per frame median {lat.get('frame_median', math.nan):.1f} / p95 "
@@ -95,9 +103,22 @@ def format_table(metrics: dict) -> str:
     return "\n".join(lines + [""] + extra)
 
 
-def evaluate_dataset(dataset_dir: Path, method: str, out_dir: Path, limit: int | None = None) -> dict:
+PAPER_MIN_SCORE = 0.7
+"""TPMv2 Table 1 counts detections with confidence > 0.7."""
+
+
+def evaluate_dataset(
+    dataset_dir: Path,
+    method: str,
+    out_dir: Path,
+    limit: int | None = None,
+    min_score: float = PAPER_MIN_SCORE,
+) -> dict:
     """Detect on every frame folder of ``dataset_dir``, score against its labels, write
-    ``out_dir/metrics.json`` and the figures, print the table; returns the metrics dict."""
+    ``out_dir/metrics.json`` and the figures, print the table; returns the metrics dict.
+
+    Headline metrics use detections with score >= ``min_score`` (the paper's 0.7);
+    ``metrics["all_scores"]`` repeats the headline numbers over every detection."""
     from tqdm import tqdm
 
     from harvest.perception import detect
@@ -128,7 +149,10 @@ def evaluate_dataset(dataset_dir: Path, method: str, out_dir: Path, limit: int |
             continue
         axes = gt_fruit_axes(frame.labels, frame.scene, frame.T_base_camera) if frame.scene else None
         pairs.append((frame.labels, res.detections, axes))
-    metrics = evaluate_detections(pairs)
+    metrics = evaluate_detections(pairs, min_score=min_score)
+    everything = evaluate_detections(pairs, min_score=-math.inf)
+    metrics["all_scores"] = {k: everything[k] for k in (*HEADLINE, "tp", "fp", "fn", "detections")}
+    metrics["min_score"] = min_score
     metrics["method"] = method
     metrics["dataset"] = str(dataset_dir)
     metrics["status_counts"] = status

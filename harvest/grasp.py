@@ -48,10 +48,10 @@ def tool_boxes(robot: Robot) -> np.ndarray:
     return np.array(out)
 
 
-def _box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Distance from points (N, 3) to the box [lo, hi] (0 inside)."""
+def _box_distance2(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Squared distance from points (..., 3) to the boxes [lo, hi] (0 inside)."""
     d = np.maximum(np.maximum(lo - p, p - hi), 0.0)
-    return np.linalg.norm(d, axis=-1)
+    return (d * d).sum(-1)
 
 
 def _axis_form(p: Primitive) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -66,9 +66,32 @@ def _axis_form(p: Primitive) -> tuple[np.ndarray, np.ndarray, float, float]:
         order = np.argsort(s)[::-1]
         a, b = s[order[0]], s[order[1]]
         return c, T[:3, order[0]], a - b, b
-    half = np.asarray(s) / 2  # box: a capsule along its longest side
+    half = np.asarray(s) / 2  # box: a capsule along its longest side (boxes get a grid instead)
     order = np.argsort(half)[::-1]
     return c, T[:3, order[0]], half[order[0]], float(np.hypot(half[order[1]], half[order[2]]))
+
+
+def _box_samples(p: Primitive, centre: np.ndarray, reach: float, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres covering the part of a box within ``reach`` of ``centre``: a grid over its two
+    longest sides, radius covering a grid cell and the thickness."""
+    T, half = p.T_base_prim, np.asarray(p.size) / 2
+    local = T[:3, :3].T @ (centre - T[:3, 3])
+    if np.linalg.norm(np.maximum(np.abs(local) - half, 0.0)) > reach:
+        return np.zeros((0, 3)), np.zeros(0)
+    a, b, c = np.argsort(half)[::-1]
+    s = max(step, 2 * half[c])
+    axes = []
+    for k in (a, b):
+        lo, hi = max(-half[k], local[k] - reach), min(half[k], local[k] + reach)
+        n = max(1, int(np.ceil((hi - lo) / s)) + 1)
+        axes.append(np.linspace(lo, hi, n))
+    ga, gb = np.meshgrid(*axes, indexing="ij")
+    pts = np.zeros((ga.size, 3))
+    pts[:, a], pts[:, b] = ga.ravel(), gb.ravel()
+    da = (axes[0][1] - axes[0][0]) / 2 if len(axes[0]) > 1 else 0.0
+    db = (axes[1][1] - axes[1][0]) / 2 if len(axes[1]) > 1 else 0.0
+    r = float(np.sqrt(da**2 + db**2 + half[c] ** 2))
+    return pts @ T[:3, :3].T + T[:3, 3], np.full(len(pts), r)
 
 
 def _obstacle_samples(
@@ -79,6 +102,11 @@ def _obstacle_samples(
     radius grown to hypot(r, step/2) so the spheres still cover it."""
     centres, radii = [], []
     for p in prims:
+        if p.kind == "box":
+            bc, br = _box_samples(p, centre, reach, step * 3)
+            centres.append(bc)
+            radii.append(br)
+            continue
         c, d, h, r = _axis_form(p)
         # the axis interval whose points lie within reach + r of the centre
         w = c - centre
@@ -129,6 +157,10 @@ def cut_candidates(
     boxes = tool_boxes(robot)
     swept = boxes.copy()
     swept[:, 0, 2] -= backoff  # each tool piece swept back along the approach to the pre-cut pose
+    # x = +-tangent are both offered below; check the union of the tool and its half turn about z
+    turned = swept * np.array([-1.0, -1.0, 1.0])
+    turned = np.stack([np.minimum(turned[:, 0], turned[:, 1]), np.maximum(turned[:, 0], turned[:, 1])], 1)
+    swept = np.unique(np.round(np.concatenate([swept, turned]), 9), axis=0)
     p0, _ = cut_point(skel, cut_distance, fraction_range)
     # only obstacles that can reach the swept tool matter: cull by distance before sampling
     reach = backoff + 2 * float(np.abs(boxes).max()) + max(np.abs(distance_offsets), default=0.0)
@@ -161,36 +193,55 @@ def cut_candidates(
         x0 = t - (a @ t)[:, None] * a
         x0 /= np.linalg.norm(x0, axis=1, keepdims=True)
         cost = offset_weight * float(np.linalg.norm(p - p0)) + np.arccos(np.clip(a @ axis, -1, 1)) + tilt_weight * tilt
-        for sign in (1.0, -1.0):  # the cutter is symmetric: x = +-tangent are both candidates
-            P += [p] * len(a)
-            A.append(a)
-            X.append(sign * x0)
-            C.append(cost)
+        P += [p] * len(a)
+        A.append(a)
+        X.append(x0)
+        C.append(cost)
     if not C:
         return [], counts
     A_, X_, C_ = np.concatenate(A), np.concatenate(X), np.concatenate(C)
     P_ = np.array(P)
     out: list[CutPose] = []
     order = np.argsort(C_, kind="stable")
-    for start in range(0, len(order), 32):
-        idx = order[start : start + 32]
-        for k in idx:
+    # the swept tool lies inside a sphere about a point behind the cut: cull obstacles with it
+    mid_z = (swept[:, 0, 2].min() + swept[:, 1, 2].max()) / 2
+    corners = np.concatenate([swept[:, 0], swept[:, 1]])
+    bound = float(np.linalg.norm(np.maximum(np.abs(corners - [0.0, 0.0, mid_z]), 0.0), axis=1).max())
+    bound = max(bound, float(np.abs(swept[:, :, :2]).max()) * np.sqrt(2) + abs(swept[:, 0, 2].min() - mid_z))
+    sq = np.einsum("ij,ij->i", centres, centres)
+    hull = np.array([swept[:, 0].min(0), swept[:, 1].max(0)])
+    checked = 0
+    for start in range(0, len(order), 128):
+        batch = order[start : start + 128]
+        # squared distances (N, B) between obstacle samples and each candidate's bounding centre
+        m = P_[batch] + mid_z * A_[batch]
+        d2 = sq[:, None] - 2 * centres @ m.T + np.einsum("ij,ij->i", m, m)[None, :]
+        close = d2 < (bound + radii[:, None]) ** 2
+        for col, k in enumerate(batch):
             if len(out) >= max_candidates:
-                counts["unchecked"] += 1
-                continue
+                break
+            checked += 1
             p, a, x = P_[k], A_[k], X_[k]
             R = np.column_stack([x, np.cross(a, x), a])
-            c = (centres - p) @ R  # obstacle centres in the TCP frame at the cut
-            d = _box_distance(c[:, None, :], swept[None, :, 0], swept[None, :, 1])  # (N, pieces)
-            if np.any(d < radii[:, None]):
-                counts["corridor_blocked"] += 1
-                continue
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R, p
-            Tp = T.copy()
-            Tp[:3, 3] = p - backoff * a
-            out.append(CutPose(point=p.copy(), T_base_tcp=T, T_base_precut=Tp, approach=a.copy()))
+            near = np.flatnonzero(close[:, col])
+            if len(near):
+                c = (centres[near] - p) @ R  # obstacle centres in the TCP frame at the cut
+                rr = radii[near]
+                keep = _box_distance2(c, hull[0], hull[1]) < rr**2  # first the union box
+                d2 = _box_distance2(c[keep][:, None, :], swept[None, :, 0], swept[None, :, 1])  # (n, pieces)
+                if np.any(d2 < (rr[keep] ** 2)[:, None]):
+                    counts["corridor_blocked"] += 2
+                    continue
+            # the tool is symmetric under a half turn about the approach: x = +-tangent share the
+            # corridor, and both go to IK (they are different wrist configurations)
+            for sign in (1.0, -1.0):
+                T = np.eye(4)
+                T[:3, :3], T[:3, 3] = R * np.array([sign, sign, 1.0]), p
+                Tp = T.copy()
+                Tp[:3, 3] = p - backoff * a
+                out.append(CutPose(point=p.copy(), T_base_tcp=T, T_base_precut=Tp, approach=a.copy()))
         if len(out) >= max_candidates:
-            counts["unchecked"] += len(order) - start - len(idx)
             break
+    counts["unchecked"] = 2 * (len(order) - checked)
+    out = out[:max_candidates]
     return out, counts

@@ -20,8 +20,10 @@ Definitions (boxes and keypoints in camera coordinates, like the labels):
 - d_lmk (TPD Eq. 7): mean 2D distance [px] over the predicted keypoints that have a GT match.
 - Coaxiality (TPD §2.2): the true fruit pose is the segment from the tail (c - r a) to the calyx
   (c + r a) of the GT fruit (centre c, radius r, unit axis a towards the calyx); it is wrapped in
-  a cylinder of radius 15 mm. A predicted pose (segment from the predicted centre to
-  centre + r_pd a_pd) is correct if both ends lie inside that finite cylinder. Predicted fruits
+  a cylinder of radius 15 mm that extends 15 mm beyond both ends (TPD's stick pokes out of the
+  fruit; without the margin a tip exactly on the calyx would pass or fail by noise). A predicted
+  pose (segment from the predicted centre to centre + r_pd a_pd) is correct if both ends lie
+  inside that cylinder. Predicted fruits
   are assigned to GT fruits of the same bunch by minimum total centre distance (TPD scores
   single fruits, not letters). ``coaxiality`` is over matched fruits (as TPD, which scores
   detected tomatoes); ``coaxiality_all`` counts every GT fruit of a matched bunch.

@@ -18,7 +18,7 @@ from harvest.errors import HarvestError
 from harvest.grasp import cut_candidates, cut_point
 from harvest.ik import cartesian_path, ik_solutions, random_seeds
 from harvest.motion_config import MotionConfig, load_motion_config
-from harvest.planning import densify, path_first_collision, path_length, plan_path
+from harvest.planning import PlanOutcome, checkpoints, path_first_collision, path_length, plan_path
 from harvest.robot import Robot
 from harvest.timing import TimedPath, time_path
 from harvest.types import BunchSkeleton, CutPose, MotionResult, PlanStatus, Primitive
@@ -29,6 +29,9 @@ __all__ = ["MotionConfig", "load_motion_config", "plan_motion", "filter_points"]
 class _Clock:
     def __init__(self) -> None:
         self.ms: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def restart(self) -> None:
         self._t = time.perf_counter()
 
     def lap(self, stage: str) -> None:
@@ -80,21 +83,21 @@ def _validate(scene: CollisionScene, timed: TimedPath, modes: list[str], robot: 
         k = int(np.argmax(np.any((np.abs(tr.qd) > robot.vmax + tol) | (np.abs(tr.qdd) > robot.amax + tol), axis=1)))
         return int(timed.segment_of_sample[k]), "velocity/acceleration limit"
     seg = timed.segment_of_sample
-    # check sample chains mode by mode, with <= res rad between consecutive checks
-    start = 0
+    # mode by mode, check configurations no more than ``res`` apart (see planning.checkpoints)
     N = len(tr.q)
+    start = 0
     while start < N - 1:
+        mode = modes[seg[start]]
         end = start
-        while end + 1 < N and modes[seg[end + 1]] == modes[seg[start]]:
+        while end + 1 < N and modes[seg[end + 1]] == mode:
             end += 1
         end = min(end + 1, N - 1)
-        chunk = densify(tr.q[start : end + 1], res)
-        bad = scene.first_collision(chunk, modes[seg[start]])
+        chunk = checkpoints(tr.q[start : end + 1], res)
+        bad = scene.first_collision(chunk, mode)
         if bad >= 0:
-            # map back to a sample: the densified chunk is monotone in the samples
-            steps = np.maximum(1, np.ceil(np.abs(np.diff(tr.q[start : end + 1], axis=0)).max(1) / res - 1e-9)).astype(int)
-            k = start + int(np.searchsorted(np.cumsum(steps), bad))
-            return int(seg[min(k, N - 1)]), "collision"
+            # the failing checkpoint's nearest sample tells the segment
+            k = start + int(np.argmin(np.abs(tr.q[start : end + 1] - chunk[bad]).max(1)))
+            return int(seg[k]), "collision"
         start = end
     return -1, ""
 
@@ -129,7 +132,7 @@ def plan_motion(
         points = filter_points(points, p_cut, prims, config)
         info["n_points"] = int(len(points))
     scene = build_scene(robot, skeletons, target, config.margin, config.stem_extension, obstacles, points,
-                        config.points_voxel, config.floor_z, config.workspace_radius)
+                        config.points_voxel, config.floor_z, config.workspace_radius, config.target_fruit_margin)
     clock.lap("scene")
     if scene.collides(q0, "transit"):
         pairs = scene.colliding_pairs(q0, "transit")[:3]
@@ -147,11 +150,12 @@ def plan_motion(
     clock.lap("cut_pose")
     if not cands:
         return fail(PlanStatus.NO_CUT_POSE, f"no approach in the cone is free: {counts}")
-    # --- IK: pre-cut goals, each with a straight approach to the cut ---
+    # --- IK: pre-cut goals, each with a straight approach to the cut; stop at the first goal
+    # the straight joint line reaches (the common case), else collect up to max_goals ---
     rng = np.random.default_rng(config.seed)
     seeds = np.vstack([q0[None], robot.q_home[None], random_seeds(robot, config.ik_random_seeds, rng)])
     goals: list[tuple[CutPose, np.ndarray]] = []
-    tried = 0
+    tried, line_ms, direct = 0, 0.0, -1
     for cand in cands[: config.max_cut_candidates]:
         tried += 1
         sols = ik_solutions(robot, cand.T_base_precut, seeds, valid=lambda q: not scene.collides(q, "transit"),
@@ -161,22 +165,33 @@ def plan_motion(
             if chain is None or path_first_collision(scene, chain, config.check_resolution, "approach") >= 0:
                 continue
             goals.append((cand, chain))
-        if len(goals) >= config.max_goals:
+            t0 = time.perf_counter()
+            free = path_first_collision(scene, np.stack([q0, chain[0]]), config.check_resolution) < 0
+            line_ms += (time.perf_counter() - t0) * 1e3
+            if free:
+                direct = len(goals) - 1
+                break
+        if direct >= 0 or len(goals) >= config.max_goals:
             break
     info["n_goals"] = len(goals)
     clock.lap("ik")
+    clock.ms["ik"] -= line_ms
     if not goals:
         return fail(PlanStatus.IK_FAILED, f"no collision-free IK with a free straight approach for {tried} cut poses", cands[0])
     # --- plan ---
-    out = plan_path(
-        scene, q0, [g[1][0] for g in goals], planner=config.planner, time_limit=config.planner_time,
-        simplify_time=config.simplify_time, plan_resolution=config.plan_resolution,
-        check_resolution=config.check_resolution, planner_range=config.planner_range, repairs=config.repairs,
-        seed=config.seed,
-    )
+    if direct >= 0:
+        out = PlanOutcome(np.stack([q0, goals[direct][1][0]]), direct, "straight line", line_ms, 0.0, 0)
+    else:
+        out = plan_path(
+            scene, q0, [g[1][0] for g in goals], planner=config.planner, time_limit=config.planner_time,
+            simplify_time=config.simplify_time, plan_resolution=config.plan_resolution,
+            check_resolution=config.check_resolution, planner_range=config.planner_range, repairs=config.repairs,
+            seed=config.seed, try_straight=False,
+        )
+        out = out._replace(plan_ms=out.plan_ms + line_ms)
     clock.ms["plan"] = out.plan_ms
     clock.ms["simplify"] = out.simplify_ms
-    clock.lap("_plan_overhead")
+    clock.restart()
     info["repairs"] = out.repairs
     info["plan_method"] = out.reason
     if out.path is None:
@@ -196,28 +211,19 @@ def plan_motion(
     # --- time + validate, stopping at the waypoints of failing segments until it passes ---
     timed, why = None, ""
     for attempt in range(4):
-        t0 = time.perf_counter()
         if attempt == 3:
             stop[:] = True  # stop-and-go: exactly the checked polyline
         timed = time_path(path, robot.lower, robot.upper, robot.vmax, robot.amax, robot.jmax, config.dt,
                           robot.joint_names, blend=config.blend, stop=stop)
-        clock.ms["time"] = clock.ms.get("time", 0.0) + (time.perf_counter() - t0) * 1e3
-        t0 = time.perf_counter()
+        clock.lap("time")
         if timed is None:
-            why = "Ruckig rejected a segment"
-            clock._t = time.perf_counter()
-            break
+            return fail(PlanStatus.TIMING_FAILED, "Ruckig rejected a segment even at rest", cut)
         bad, why = _validate(scene, timed, modes, robot, config.check_resolution)
-        clock.ms["validate"] = clock.ms.get("validate", 0.0) + (time.perf_counter() - t0) * 1e3
+        clock.lap("validate")
         if bad < 0:
             info["timing_repairs"] = attempt
             info["duration"] = timed.trajectory.duration
-            clock._t = time.perf_counter()
-            clock.ms.pop("_plan_overhead", None)
+            info["n_collision_checks"] = scene.n_checks
             return MotionResult(PlanStatus.OK, "ok", timed.trajectory, cut, dict(clock.ms), info)
         stop[bad] = stop[bad + 1] = True
-        clock._t = time.perf_counter()
-    clock.ms.pop("_plan_overhead", None)
-    if timed is None:
-        return fail(PlanStatus.TIMING_FAILED, why, cut)
-    return fail(PlanStatus.VALIDATION_FAILED, f"timed trajectory failed the dense check ({why})", cut)
+    return fail(PlanStatus.VALIDATION_FAILED, f"the stop-and-go trajectory failed the dense check ({why})", cut)

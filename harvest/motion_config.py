@@ -15,8 +15,12 @@ class MotionConfig:
     """Every knob of scene building, cut pose, IK, planning, timing and validation."""
 
     # scene
-    margin: float = 0.01
+    margin: float = 0.005
     """[m] safety margin added to every obstacle radius/half-size."""
+    target_fruit_margin: float = 0.0
+    """[m] margin of the target bunch's own fruits and sub-peduncles, which crowd the cut: the
+    fruit spheres (equatorial radius) already contain the oblate fruits by 2-5 mm at the top,
+    and a 5 mm margin there leaves half of the bunches without a free cut (see README)."""
     stem_extension: float = 0.12
     """[m] how far the stem capsule continues beyond S1 and below the junction (bunches that
     share a stem are also joined S1 -> next P3)."""
@@ -33,17 +37,18 @@ class MotionConfig:
     # cut pose
     cut_distance: float = 0.03
     """[m] cut point distance from the stem (P3) along P3-P4."""
-    cut_fraction_range: tuple[float, float] = (0.2, 0.8)
+    cut_fraction_range: tuple[float, float] = (0.15, 0.85)
     """The cut stays within these fractions of |P3P4|."""
-    cut_distance_offsets: tuple[float, ...] = (0.0, -0.006, 0.006, -0.012, 0.012, -0.018, 0.018)
+    cut_distance_offsets: tuple[float, ...] = (0.0, -0.008, 0.008, -0.016, 0.016, -0.024, 0.024)
     """[m] alternative cut points along P3-P4 when fruits or the stem crowd the preferred one."""
     offset_weight: float = 30.0
     """[1/m] ranking cost of moving the cut point (30: 1 cm costs like 0.3 rad off the cone axis)."""
-    approach_cone_deg: float = 85.0
-    """[deg] half-angle of the approach cone about the horizontal robot->plant direction."""
+    approach_cone_deg: float = 90.0
+    """[deg] half-angle of the approach cone about the horizontal robot->plant direction
+    (90: any approach that does not come back towards the robot, from above or below too)."""
     approach_angles: int = 24
     """Approach directions sampled around the peduncle tangent."""
-    approach_tilts_deg: tuple[float, ...] = (0.0, 15.0, 30.0)
+    approach_tilts_deg: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0)
     """[deg] leans of the approach towards the peduncle tangent (0 = cutter perpendicular);
     each is tried both ways."""
     tilt_weight: float = 1.0
@@ -87,6 +92,8 @@ class MotionConfig:
     """Seeds the IK random seeds and OMPL."""
 
     def validate(self) -> None:
+        if self.target_fruit_margin < 0:
+            raise ConfigError(f"must be >= 0, got {self.target_fruit_margin}", field="target_fruit_margin")
         positive = ("margin", "points_voxel", "backoff", "approach_step", "planner_time", "check_resolution",
                     "plan_resolution", "dt", "approach_cone_deg")
         for name in positive:

@@ -17,6 +17,9 @@ from harvest.collision import segment_pose
 from harvest.types import FRUIT_NAMES, BunchSkeleton, Primitive, SceneGeometry
 
 
+BUNCH_PARTS = ("peduncle", "subpeduncle", "fruit", "calyx")
+
+
 class MotionScene(NamedTuple):
     skeletons: tuple[BunchSkeleton, ...]
     """Ground-truth skeletons, base frame."""
@@ -24,6 +27,13 @@ class MotionScene(NamedTuple):
     """Exact geometry, base frame."""
     source: str
     """'generator' or 'simple'."""
+    targets: tuple[int, ...] = ()
+    """Skeleton indices on the target plant (the pickable ones)."""
+
+    def obstacles(self) -> tuple[Primitive, ...]:
+        """The exact primitives no skeleton describes (stems, leaves, wires, background): what
+        a perception stage would hand over as extra obstacles or points."""
+        return tuple(p for p in self.scene.primitives if p.part not in BUNCH_PARTS)
 
 
 def _cyl(name: str, a: np.ndarray, b: np.ndarray, r: float, part: str, bunch: int, plant: int = 0) -> Primitive:
@@ -92,7 +102,33 @@ def simple_plant(seed: int, n_bunches: int | None = None) -> MotionScene:
         c = stem_at(rng.uniform(0.1, 0.9)) + [rng.uniform(0.08, 0.15), rng.uniform(-0.15, 0.15), 0]
         T = _at(c)
         prims.append(Primitive(f"leaf{i}", "box", T, (0.06, 0.12, 0.003), "leaf", -1))
-    return MotionScene(tuple(skels), SceneGeometry(tuple(prims)), "simple")
+    return MotionScene(tuple(skels), SceneGeometry(tuple(prims)), "simple", tuple(range(len(skels))))
+
+
+def surface_points(prims: tuple[Primitive, ...] | list[Primitive], spacing: float, rng: np.random.Generator) -> np.ndarray:
+    """Random points on the primitives' surfaces, about one per ``spacing``^2 [m^2] (base frame):
+    a stand-in for the depth points of things perception does not name."""
+    out = []
+    for p in prims:
+        T, s = p.T_base_prim, p.size
+        if p.kind in ("sphere", "ellipsoid"):
+            axes = np.array([s[0]] * 3 if p.kind == "sphere" else s)
+            area = 4 * np.pi * (np.prod(axes) ** (2 / 3))
+            u = rng.normal(size=(max(1, int(area / spacing**2)), 3))
+            local = u / np.linalg.norm(u, axis=1, keepdims=True) * axes
+        elif p.kind in ("capsule", "cylinder"):
+            r, length = s
+            n = max(1, int(2 * np.pi * r * (length + 2 * r) / spacing**2))
+            th, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-length / 2, length / 2, n)
+            local = np.column_stack([r * np.cos(th), r * np.sin(th), z])
+        else:  # box faces
+            h = np.asarray(s) / 2
+            n = max(1, int(2 * (s[0] * s[1] + s[1] * s[2] + s[0] * s[2]) / spacing**2))
+            local = rng.uniform(-h, h, (n, 3))
+            face = rng.integers(0, 3, n)
+            local[np.arange(n), face] = np.sign(rng.uniform(-1, 1, n)) * h[face]
+        out.append(local @ T[:3, :3].T + T[:3, 3])
+    return np.concatenate(out) if out else np.zeros((0, 3))
 
 
 def motion_scene(seed: int) -> MotionScene:
@@ -102,4 +138,5 @@ def motion_scene(seed: int) -> MotionScene:
     except ImportError:
         return simple_plant(seed)
     plant = generate_plant(seed)
-    return MotionScene(tuple(plant.skeletons()), plant.scene, "generator")
+    targets = tuple(i for i, b in enumerate(plant.bunches) if b.plant == 0)
+    return MotionScene(tuple(plant.skeletons()), plant.scene, "generator", targets)

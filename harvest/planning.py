@@ -41,6 +41,33 @@ def densify(path: np.ndarray, resolution: float) -> np.ndarray:
     return np.concatenate(out)
 
 
+def checkpoints(qs: np.ndarray, resolution: float) -> np.ndarray:
+    """Configurations to collision-check along a finely sampled motion ``qs`` (N, n): a
+    subsequence (first and last included) in which every skipped sample lies within
+    ``resolution`` (max |dq|) of the last kept one, plus linear fill-ins where two samples are
+    farther apart than that. Near rest, most samples are skipped."""
+    qs = np.asarray(qs, float)
+    out = [qs[0]]
+    last = qs[0]
+    prev = None
+    for q in qs[1:]:
+        if np.abs(q - last).max() <= resolution:
+            prev = q
+            continue
+        if prev is not None:  # keep the farthest sample still within reach, then move on
+            out.append(prev)
+            last, prev = prev, None
+        if np.abs(q - last).max() > resolution:
+            seg = densify(np.stack([last, q]), resolution)[1:]
+            out.extend(seg)
+            last = q
+        else:
+            prev = q
+    if prev is not None:
+        out.append(prev)
+    return np.array(out)
+
+
 def path_first_collision(scene: CollisionScene, path: np.ndarray, resolution: float, mode: str = "transit") -> int:
     """Index of the first colliding polyline segment of ``path`` at ``resolution``, or -1."""
     path = np.asarray(path, float)
@@ -118,6 +145,7 @@ def plan_path(
     planner_range: float = 0.0,
     repairs: int = 2,
     seed: int = 0,
+    try_straight: bool = True,
 ) -> PlanOutcome:
     """A collision-free (transit mode) joint path from ``q_start`` to one of ``goals``."""
     robot = scene.robot
@@ -125,7 +153,7 @@ def plan_path(
     t0 = time.perf_counter()
     # 1) the straight line, shortest goals first
     order = sorted(range(len(goals)), key=lambda i: float(np.abs(goals[i] - q_start).max()))
-    for i in order:
+    for i in order if try_straight else ():
         line = np.stack([q_start, goals[i]])
         if path_first_collision(scene, line, check_resolution) < 0:
             return PlanOutcome(line, i, "straight line", (time.perf_counter() - t0) * 1e3, 0.0, 0)

@@ -170,7 +170,7 @@ class Frame:
     """Folder it was read from, if any."""
 
 
-class DetectStatus(str, enum.Enum):
+class DetectStatus(enum.StrEnum):
     OK = "ok"
     NO_BUNCH = "no_bunch"
     BAD_FRAME = "bad_frame"
@@ -201,7 +201,7 @@ class BunchSkeleton:
     """[m]"""
 
 
-class PlanStatus(str, enum.Enum):
+class PlanStatus(enum.StrEnum):
     OK = "ok"
     NO_DETECTION = "no_detection"
     NO_CUT_POSE = "no_cut_pose"

@@ -103,9 +103,7 @@ def verify_trajectory(
     gm, (n_self, n_robot) = _scene_model(robot, scene, margin)
     model, data = robot.model, robot.model.createData()
     tool = set(robot.tool_geometry_ids)
-    allowed = {
-        n_robot + k for k, p in enumerate(scene.primitives) if p.bunch == target_bunch and p.part == "peduncle" and p.plant == 0
-    }
+    allowed = {n_robot + k for k, p in enumerate(scene.primitives) if p.bunch == target_bunch and p.part == "peduncle"}
     strict, lenient = pin.GeometryData(gm), pin.GeometryData(gm)
     for k, cp in enumerate(gm.collisionPairs):
         if (cp.first in tool and cp.second in allowed) or (cp.second in tool and cp.first in allowed):

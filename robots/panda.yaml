@@ -33,7 +33,7 @@ cutter:                     # a slim scissor head on an arm, poses in the TCP fr
     kind: box
     size: [0.010, 0.016, 0.0730]
     pose: {xyz: [0.0, 0.0, -0.07350]}
-q_home: [0.0, -0.6, 0.0, -2.4, 0.0, 1.8, 0.785398]
+q_home: [0.0, -1.3, 0.0, -2.9, 0.0, 1.6, 0.785398]   # tucked: leaves reach 30 cm into the aisle
 limits:                     # URDF limits less 0.01 rad; the published Franka rates, acceleration
   lower: [-2.8873, -1.7528, -2.8873, -3.0618, -2.8873, -0.0075, -2.8873]   # and jerk scaled down
   upper: [2.8873, 1.7528, 2.8873, -0.0798, 2.8873, 3.7425, 2.8873]

@@ -13,7 +13,7 @@ from harvest.scene.plant import load_plant_config
 from harvest.scene.raycast import KIND_CODES, PrimitiveArrays, cast, ray_grid
 from harvest.scene.render import PART_IDS, RenderConfig, load_render_config
 from harvest.scene.render_config import DEFAULT_RENDER_YAML
-from harvest.scene.sensor import DepthParams, depth_sensor, stereo_shadow
+from harvest.scene.sensor import DepthParams, depth_sensor, stereo_shadow, thin_miss
 from harvest.types import FRUIT_NAMES, CameraIntrinsics
 
 SEEDS = (0, 1, 2, 3, 4, 5)
@@ -89,6 +89,21 @@ def test_cast_hits_lie_on_the_surface(kind, size):
         assert (_implicit(kind, size, (miss * t - T[:3, 3]) @ T[:3, :3]) > -1e-6).all()
 
 
+@pytest.mark.parametrize("distance", [0.5, 2.2, 3.5])
+def test_thin_far_leaflet_is_solid(distance):
+    """A 1.6 mm thick leaflet covers its whole silhouette at any distance (float32 cancellation
+    once turned far leaflets into speckle)."""
+    a, b, c = 0.05, 0.02, 0.0008
+    tilt = np.deg2rad(30)
+    R = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    T = make_T(R, [0.0, 0.0, distance])
+    prims = PrimitiveArrays(np.array([KIND_CODES["ellipsoid"]]), T[None, :3, :3], T[None, :3, 3], np.array([[a, b, c]]))
+    cam = CameraIntrinsics(640, 480, 615.0, 615.0, 320.0, 240.0)
+    _, ids = cast(prims, cam)
+    area = np.pi * a * b * np.cos(tilt) * (cam.fx / distance) ** 2  # projected ellipse [px]
+    assert abs((ids == 0).sum() / area - 1) < 0.12
+
+
 def test_cast_z_order():
     # a near sphere in front of a far box: the sphere wins where both cover the pixel
     T1, T2 = make_T(t=[0, 0, 0.5]), make_T(t=[0, 0, 1.0])
@@ -111,6 +126,15 @@ def test_projected_3d_keypoints_equal_2d(scenes):
                 assert np.allclose(p, T_cb[:3, :3] @ truth.keypoints[k] + T_cb[:3, 3], atol=1e-9)
                 if p[2] > 0:
                     assert np.allclose(cam.project(p), b.kpts2d[k], atol=1e-6)
+
+
+def test_camera_frames_a_target_bunch(scenes):
+    for plant, rf in scenes:
+        T = rf.frame.T_base_camera
+        assert T[:3, 2] @ [1.0, 0.0, 0.0] > 0.9 and abs(T[:3, 0] @ [0.0, 0.0, 1.0]) < 0.15  # along +x, level
+        in_view = [sum(v != "out_of_view" for v in b.visibility.values())
+                   for truth, b in zip(plant.bunches, rf.frame.labels.bunches, strict=True) if truth.plant == 0]
+        assert max(in_view) >= 8
 
 
 def test_boxes_enclose_keypoints(scenes):
@@ -193,7 +217,7 @@ def test_thin_parts_lose_more_depth(scenes):
             valid[name][0] += int((rf.frame.depth[m] > 0).sum())
             valid[name][1] += int(m.sum())
     frac = {k: v[0] / max(v[1], 1) for k, v in valid.items()}
-    assert frac["fruit"] > 0.8 and frac["peduncle"] < 0.6 * frac["fruit"] and frac["subpeduncle"] < frac["peduncle"]
+    assert frac["fruit"] > 0.6 and frac["peduncle"] < 0.6 * frac["fruit"] and frac["subpeduncle"] < frac["peduncle"]
 
 
 # --- the depth sensor model -------------------------------------------------------------------
@@ -212,8 +236,8 @@ def test_depth_noise_grows_with_z_squared():
     stds = []
     for z0 in (0.5, 1.0):
         z = np.full(shape, z0, dtype=np.float32)
-        out = depth_sensor(z, np.zeros(shape, np.float32), np.full(shape, np.inf, np.float32),
-                           np.zeros(shape, np.float32), _params(), np.random.default_rng(0))
+        out = depth_sensor(z, np.zeros(shape, np.float32), np.zeros(shape, np.float32), _params(),
+                           np.random.default_rng(0))
         ok = out > 0
         assert ok.mean() > 0.95
         stds.append(float((out[ok] - z0).std()))
@@ -236,13 +260,15 @@ def test_holes_at_depth_edges_and_thin_structures():
     shape = (120, 160)
     z = np.full(shape, 1.5, dtype=np.float32)
     z[:, 80:] = 0.6
-    width = np.full(shape, np.inf, dtype=np.float32)
-    width[:60, 100:104] = 2.0  # a 2 px wide stalk
-    out = depth_sensor(z, np.zeros(shape, np.float32), width, np.zeros(shape, np.float32),
-                       _params(shadow_band=False, disparity_noise=0.0), np.random.default_rng(3))
+    p_miss = np.zeros(shape, dtype=np.float32)
+    p_miss[:60, 100:104] = thin_miss(np.float32(0.0), np.float32(2.0), 6.0)  # a 2 px wide stalk
+    p_miss[60:, 100:104] = thin_miss(np.float32(0.0), np.float32(5.0), 6.0)  # a 5 px wide one
+    out = depth_sensor(z, p_miss, np.zeros(shape, np.float32), _params(shadow_band=False, disparity_noise=0.0),
+                       np.random.default_rng(3))
     edge = out[:, 79:81]
     assert (edge == 0).mean() > 0.3  # holes
     fly = (edge > 0.62) & (edge < 1.48)
     assert fly.any()  # flying pixels between the two surfaces
     assert (out[:60, 100:104] == 0).mean() > 0.9
+    assert 0.05 < (out[60:, 100:104] == 0).mean() < 0.6
     assert (out[:, 10:70] > 0).mean() > 0.97

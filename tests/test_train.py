@@ -70,6 +70,19 @@ def test_zcf_crop_matches_inference():
         assert np.allclose(C.feat_patch(feat, sq), ref.numpy(), atol=1e-5)
 
 
+def test_reference_depth_matches_inference():
+    from harvest.train.losses import ref_depths
+
+    rng = np.random.default_rng(2)
+    d = rng.uniform(0.3, 2.0, (1, C.S, C.S)).astype(np.float32)
+    d[rng.random(d.shape) < 0.3] = 0
+    d[0, :40, :40] = 0  # a cell with no depth nearby falls back to Z_REF
+    cells = torch.tensor([[[0, 0], [10, 20], [47, 47], [3, 30]]], dtype=torch.float32)
+    got = ref_depths(torch.from_numpy(d), cells, torch.ones(1, 4))
+    ref = [C.ref_depth(d[0], int(r), int(c)) for c, r in cells[0].tolist()]
+    assert np.allclose(got[0].numpy(), ref) and ref[0] == C.Z_REF
+
+
 def test_targets_encode_keypoints(toy_cache):
     tgt = toy_cache["p_tgt"]
     k = tgt[:, 9:9 + 8 * 11].reshape(-1, 11, 8)

@@ -312,7 +312,7 @@ def test_chromium_renders_robot_and_plant(pages, tmp_path, robot, times):
         q = np.array([np.interp(t, plan.trajectory.t, plan.trajectory.q[:, j]) for j in range(len(plan.joint_names))])
         mask = robot_pixels(img)
         hits = [patch(mask, uv) > 0.3 for uv in project(cmds, plan, link_centres(plan, q))]
-        assert sum(hits) >= max(2, 0.5 * len(hits)), f"robot links at t={t}: {hits}"
+        assert sum(hits) >= max(3, 0.4 * len(hits)), f"robot links at t={t}: {hits}"  # small wrists may be dark
         fruit = plan.T_base_camera[:3, :3] @ np.array(plan.detections[plan.target_index].kpts3d["OA"]) + plan.T_base_camera[:3, 3]
         red = (img[..., 0] > 120) & (img[..., 0] > 1.5 * img[..., 1])
         assert patch(red, project(cmds, plan, fruit[None])[0], 12) > 0.05, "target fruit not drawn"

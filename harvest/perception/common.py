@@ -126,6 +126,26 @@ def boxes_from_keypoints(
     return np.r_[(lo2 + hi2) / 2, hi2 - lo2], np.r_[(lo3 + hi3) / 2, hi3 - lo3]
 
 
+def half_resolution(
+    rgb: np.ndarray, depth: np.ndarray, camera: CameraIntrinsics
+) -> tuple[np.ndarray, np.ndarray, CameraIntrinsics]:
+    """2x2-binned RGB (mean: halves the sensor noise), depth (nearest valid of each block, so
+    thin foreground structures keep their depth) and the matching intrinsics."""
+    import dataclasses
+
+    H, W = depth.shape
+    H2, W2 = H // 2, W // 2
+    x = np.asarray(rgb)[: 2 * H2, : 2 * W2].astype(np.uint16)
+    rgb2 = ((x[0::2, 0::2] + x[1::2, 0::2] + x[0::2, 1::2] + x[1::2, 1::2]) >> 2).astype(np.uint8)
+    d = np.where(depth[: 2 * H2, : 2 * W2] > 0, depth[: 2 * H2, : 2 * W2], np.inf)
+    d2 = np.minimum(np.minimum(d[0::2, 0::2], d[1::2, 0::2]), np.minimum(d[0::2, 1::2], d[1::2, 1::2]))
+    d2 = np.where(np.isfinite(d2), d2, 0.0).astype(np.float32)
+    cam2 = dataclasses.replace(
+        camera, width=W2, height=H2, fx=camera.fx / 2, fy=camera.fy / 2, cx=camera.cx / 2, cy=camera.cy / 2
+    )
+    return rgb2, d2, cam2
+
+
 def up_in_camera(T_base_camera: np.ndarray) -> np.ndarray:
     """The base frame's +z (up, against gravity) expressed in camera axes (unit (3,))."""
     return np.asarray(T_base_camera, dtype=float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])

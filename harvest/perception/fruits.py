@@ -39,6 +39,8 @@ class Fruit(NamedTuple):
     """[m] RMS residual of the sphere fit."""
     coverage: float
     """Share of the disc's depth pixels on the front surface (occluders included)."""
+    embedded: float
+    """How far the disc's rim lies in front of the sphere, in depth tolerances (check_free_space)."""
 
 
 def organised_cloud(depth: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
@@ -126,9 +128,10 @@ def vote(centres: np.ndarray, radii: np.ndarray, cfg: GeometricConfig) -> list[t
 
 def disc_pixels(
     centre: np.ndarray, radius: float, camera: CameraIntrinsics, shape: tuple[int, int], scale: float = 1.0
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixels (u, v) whose ray passes within ``scale * radius`` of ``centre``, and the
-    sphere's front-surface depth along each ray (NaN where the ray misses the sphere)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels (u, v) whose ray passes within ``scale * radius`` of ``centre``, the sphere's
+    front-surface depth along each ray (NaN where the ray misses the sphere) and each ray's
+    distance from the centre [m]."""
     H, W = shape
     z = centre[2]
     uv = camera.project(centre)
@@ -137,7 +140,7 @@ def disc_pixels(
     v0, v1 = int(max(uv[1] - r_px, 0)), int(min(uv[1] + r_px + 1, H))
     if u0 >= u1 or v0 >= v1:
         e = np.zeros(0, int)
-        return e, e, np.zeros(0)
+        return e, e, np.zeros(0), np.zeros(0)
     vv, uu = np.mgrid[v0:v1, u0:u1]
     uu, vv = uu.ravel(), vv.ravel()
     d = np.stack(
@@ -150,15 +153,17 @@ def disc_pixels(
     uu, vv, dn, t, perp2 = uu[inside], vv[inside], dn[inside], t[inside], perp2[inside]
     s = np.sqrt(np.clip(radius**2 - perp2, 0, None))
     front = np.where(perp2 < radius**2, (t - s) * dn[:, 2], np.nan)  # z of the entry point
-    return uu, vv, front
+    return uu, vv, front, np.sqrt(np.clip(perp2, 0, None))
 
 
 def check_free_space(
     depth: np.ndarray, centre: np.ndarray, radius: float, camera: CameraIntrinsics, cfg: GeometricConfig
 ) -> tuple[float, np.ndarray, float]:
-    """(support, on-surface pixels (N, 2), coverage) for a sphere hypothesis: support is on /
-    (on + behind), coverage on / all disc pixels with depth."""
-    uu, vv, front = disc_pixels(centre, radius, camera, depth.shape, scale=cfg.disc_scale)
+    """(support, on-surface pixels (N, 2), coverage, embedded) for a sphere hypothesis: support
+    is on / (on + behind), coverage on / all disc pixels with depth, and embedded the median
+    depth by which the disc's rim (0.55-0.9 r) lies in front of the sphere, in tolerances: high
+    when a small sphere hides under a larger, flatter surface (a wall, a bigger curved leaf)."""
+    uu, vv, front, rho = disc_pixels(centre, radius, camera, depth.shape, scale=cfg.disc_scale)
     d = depth[vv, uu]
     has = (d > 0) & np.isfinite(front)
     tol = depth_tolerance(centre[2], cfg)
@@ -166,7 +171,11 @@ def check_free_space(
     behind = has & (d > front + tol)
     n_on, n_behind = int(on.sum()), int(behind.sum())
     support = n_on / max(n_on + n_behind, 1)
-    return support, np.stack([uu[on], vv[on]], 1), n_on / max(int(has.sum()), 1)
+    # rim pixels near the sphere's surface (not far in front: real occluders; not behind): on a
+    # fruit they scatter around it, under a flatter surface they lie systematically in front
+    rim = has & (rho > 0.55 * radius) & (front - d > -tol) & (front - d < 0.5 * radius)
+    embedded = float(np.median(front[rim] - d[rim]) / tol) if rim.sum() >= 10 else 0.0
+    return support, np.stack([uu[on], vv[on]], 1), n_on / max(int(has.sum()), 1), embedded
 
 
 def find_fruits(
@@ -192,7 +201,9 @@ def find_fruits(
     rng = np.random.default_rng(0)
     for c0, r0, _votes in voted:
         r0 = float(np.clip(r0, lo, hi))
-        uu, vv, _ = disc_pixels(c0, r0, camera, depth.shape, scale=1.15)
+        if any(np.linalg.norm(c0 - f.centre) < 0.5 * f.radius for f in fruits):
+            continue  # the same fruit again (clusters come in order of votes)
+        uu, vv, _, _ = disc_pixels(c0, r0, camera, depth.shape, scale=1.15)
         if len(uu) < 8:
             continue
         pts = cloud[vv, uu].astype(float)
@@ -208,6 +219,7 @@ def find_fruits(
             iterations=cfg.ransac_iterations,
             viewpoint=np.zeros(3),
             radius_prior=r0,
+            initial=(c0, r0),
             rng=rng,
         )
         if fit is None or fit.inliers.sum() < cfg.min_fruit_pixels or fit.radius > 0.98 * hi:
@@ -215,10 +227,10 @@ def find_fruits(
         c, r = fit.center, fit.radius
         if c[2] > cfg.max_range:
             continue
-        support, on_px, coverage = check_free_space(depth, c, r, camera, cfg)
-        if support < cfg.min_support or len(on_px) < cfg.min_fruit_pixels:
+        support, on_px, coverage, embedded = check_free_space(depth, c, r, camera, cfg)
+        if support < cfg.min_support or len(on_px) < cfg.min_fruit_pixels or embedded > cfg.max_embedded:
             continue
-        fruits.append(Fruit(c, r, camera.project(c), support, on_px, fit.rms, coverage))
+        fruits.append(Fruit(c, r, camera.project(c), support, on_px, fit.rms, coverage, embedded))
     return _suppress(fruits)
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import time
+from typing import NamedTuple
 
 import numpy as np
 from scipy import ndimage
@@ -28,6 +29,7 @@ from harvest.perception.common import (
     colour_index,
     depth_at,
     frame_problem,
+    half_resolution,
     hsv_of_index,
     hue_in,
     ripeness_from_hue,
@@ -81,18 +83,12 @@ def detect_geometric(frame: Frame, config: GeometricConfig | None = None) -> Det
     for f in fruits:
         fruit_px[f.pixels[:, 1], f.pixels[:, 0]] = True
     z_med = float(np.median([f.centre[2] for f in fruits]))
-    green = hue_in(hue, *cfg.green_hue) & coloured & ~fruit_px
-    # sensor noise makes dark backgrounds speckle green: keep pixels in mostly-green 3x3 patches
-    green &= ndimage.uniform_filter(green.astype(np.float32), 3) > 0.6
-    raw = np.nan_to_num(np.asarray(frame.depth, dtype=np.float32), nan=0.0, posinf=0.0)
-    green &= ~(raw > cfg.max_range)  # measured far away: the row behind, not our stem
-    thin = thin_mask(green, max(3, int(frame.camera.fx * cfg.stem_max_width / z_med)))
-    stem_depth = np.where(thin, depth, 0.0).astype(np.float32)
+    maps = structure_maps(rgb, depth, frame.camera, fruits, z_med, cfg)
     timings["masks"] = _ms(t)
     t = time.perf_counter()
     dets = []
     for group in group_fruits(fruits, cfg):
-        dets.append(_bunch_detection(group, frame.camera, up, thin, stem_depth, hue, cfg))
+        dets.append(_bunch_detection(group, frame.camera, up, maps, hue, cfg))
     timings["skeleton"] = _ms(t)
     timings["total"] = _ms(t0)
     dets.sort(key=lambda d: -d.score)
@@ -140,22 +136,52 @@ def group_fruits(fruits: list[Fruit], cfg: GeometricConfig, level: int = 0) -> l
     return out
 
 
-def _find_stem(
-    group: list[Fruit],
+class StructureMaps(NamedTuple):
+    """Half-resolution maps for the thin green structures (stems, peduncles)."""
+
+    thin: np.ndarray
+    """(H/2, W/2) bool: thin green pixels."""
+    depth: np.ndarray
+    """(H/2, W/2) float32 [m]: depth of the thin pixels, 0 elsewhere."""
+    camera: CameraIntrinsics
+    """Intrinsics of the half-resolution maps."""
+
+
+def structure_maps(
+    rgb: np.ndarray,
+    depth: np.ndarray,
     camera: CameraIntrinsics,
-    up: np.ndarray,
-    thin: np.ndarray,
-    stem_depth: np.ndarray,
+    fruits: list[Fruit],
+    z_med: float,
     cfg: GeometricConfig,
+) -> StructureMaps:
+    """Thin green structures at half resolution: 2x2 binning and a 3x3 box filter average the
+    sensor noise out of dark greens before the hue test."""
+    rgb2, depth2, cam2 = half_resolution(rgb, depth, camera)
+    rgb2 = ndimage.uniform_filter(rgb2, (3, 3, 1))
+    hue, sat, val = hsv_of_index(colour_index(rgb2))
+    green = hue_in(hue, *cfg.green_hue) & (sat > cfg.min_saturation) & (val > cfg.min_value)
+    for f in fruits:  # fruit surfaces are not stems
+        green[f.pixels[:, 1] // 2, f.pixels[:, 0] // 2] = False
+    # a green far background (no depth) must not merge with stems into "wide" regions: keep green
+    # pixels with depth in range and those close to them (stereo drops blobs of thin stems)
+    green &= ndimage.binary_dilation(green & (depth2 > 0), iterations=cfg.depth_gap_px)
+    thin = thin_mask(green, max(3, int(cam2.fx * cfg.stem_max_width / z_med)))
+    return StructureMaps(thin, np.where(thin, depth2, 0.0).astype(np.float32), cam2)
+
+
+def _find_stem(
+    group: list[Fruit], up: np.ndarray, maps: StructureMaps, cfg: GeometricConfig
 ) -> StemLine | None:
+    camera, thin, stem_depth = maps.camera, maps.thin, maps.depth
     C = np.array([f.centre for f in group])
-    uv = np.array([f.uv for f in group])
+    uv = camera.project(C)
     z = float(np.median(C[:, 2]))
     px_per_m = camera.fx / z
     up_uv = camera.project(C.mean(0) + 0.05 * up) - camera.project(C.mean(0))
     up_uv /= max(np.linalg.norm(up_uv), 1e-9)
     top = float(uv[:, 1].min())
-    rows = (int(top - cfg.stem_search_up * px_per_m), int(uv[:, 1].max()))
+    rows = (int(top - cfg.stem_search_up * px_per_m), int(uv[:, 1].max() + cfg.stem_search_down * px_per_m))
     cols = (
         int(uv[:, 0].min() - cfg.stem_search_side * px_per_m),
         int(uv[:, 0].max() + cfg.stem_search_side * px_per_m),
@@ -167,8 +193,8 @@ def _find_stem(
     ev = np.zeros(thin.shape, np.float32)
     roi_t, roi_d = thin[v0:v1, u0:u1], stem_depth[v0:v1, u0:u1]
     near = np.abs(roi_d - z) < cfg.stem_depth_gate
-    ev[v0:v1, u0:u1] = np.where(roi_t & near, 1.0, np.where(roi_t & (roi_d == 0), 0.25, 0.0))
-    line = find_stem_2d(ev, rows, cols, up_uv, cfg.stem_max_angle, band_px=2)
+    ev[v0:v1, u0:u1] = np.where(roi_t & near, 1.0, np.where(roi_t & (roi_d == 0), cfg.no_depth_evidence, 0.0))
+    line = find_stem_2d(ev, rows, cols, up_uv, cfg.stem_max_angle, band_px=1)
     if line is None or line[2] < cfg.stem_min_coverage:
         return None
     return lift_stem(line, max(rows[0], 0), rows, stem_depth, thin, camera, up, z, cfg.stem_depth_gate)
@@ -184,12 +210,11 @@ def _bunch_detection(
     group: list[Fruit],
     camera: CameraIntrinsics,
     up: np.ndarray,
-    thin: np.ndarray,
-    stem_depth: np.ndarray,
+    maps: StructureMaps,
     hue: np.ndarray,
     cfg: GeometricConfig,
 ) -> Detection:
-    stem = _find_stem(group, camera, up, thin, stem_depth, cfg)
+    stem = _find_stem(group, up, maps, cfg)
     found = stem is not None
     if stem is None:
         stem = _fallback_stem(group, up)
@@ -198,7 +223,7 @@ def _bunch_detection(
     method, conf = {}, {}
     for k in ("S1", "S2", "P3"):
         method[k], conf[k] = ("dp" if stem.depth_points else "model"), (0.7 if found else 0.2)
-        p = _snap_to_depth(kp3[k], stem, stem_depth, camera, cfg)
+        p = _snap_to_depth(kp3[k], stem, maps, cfg)
         if p is not None:
             kp3[k], method[k] = p
     for k in ("P4", "P5"):
@@ -210,8 +235,7 @@ def _bunch_detection(
     kp2 = {k: camera.project(kp3[k]) for k in names}
     bbox2d, bbox3d = boxes_from_keypoints(kp2, kp3)
     fruit_hues = np.concatenate([hue[f.pixels[:, 1], f.pixels[:, 0]] for f in group])
-    n = len(group)
-    score = float(np.mean([f.support for f in group])) * (1 - 0.5**n) * (1.0 if found else 0.7)
+    score = _score(group, found, kp2, camera, cfg)
     vis = {k: ("visible" if method[k] in ("dp", "dp_search", "sphere") else "occluded") for k in names}
     return Detection(
         bbox2d=bbox2d,
@@ -229,19 +253,42 @@ def _bunch_detection(
     )
 
 
+def _score(
+    group: list[Fruit],
+    stem_found: bool,
+    kp2: dict[str, np.ndarray],
+    camera: CameraIntrinsics,
+    cfg: GeometricConfig,
+) -> float:
+    """Bunch confidence in [0, 1]: how complete the bunch looks (a lone fruit is rarely a whole
+    truss: its box cannot match), whether its stem was seen, whether it is cut by the image
+    border, and how well its fruits fit."""
+    n = len(group)
+    complete = 0.05 + 0.95 * (1.0 - np.exp(-(n - 1) / cfg.score_fruit_scale))
+    margin = 2.0
+    uv = np.array([f.uv for f in group])
+    r_px = np.array([camera.fx * f.radius / f.centre[2] for f in group])
+    cut = np.any(uv[:, 0] - r_px < margin) or np.any(uv[:, 0] + r_px > camera.width - margin)
+    cut |= np.any(uv[:, 1] - r_px < margin) or np.any(uv[:, 1] + r_px > camera.height - margin)
+    support = float(np.mean([f.support for f in group]))
+    return float(
+        complete * (1.0 if stem_found else cfg.score_no_stem) * (cfg.score_cut if cut else 1.0) * support
+    )
+
+
 def _snap_to_depth(
-    p: np.ndarray, stem: StemLine, stem_depth: np.ndarray, camera: CameraIntrinsics, cfg: GeometricConfig
+    p: np.ndarray, stem: StemLine, maps: StructureMaps, cfg: GeometricConfig
 ) -> tuple[np.ndarray, str] | None:
-    """TPD's keypoint index: the nearest valid stem depth within +-10 px, accepted when it agrees
-    with the fitted stem line (then the axis point one radius behind the surface)."""
+    """TPD's keypoint index: the nearest valid stem depth within +-10 px (full resolution), accepted
+    when it agrees with the fitted stem line (then the axis point one radius behind the surface)."""
     if stem.depth_points == 0:
         return None
-    uv = camera.project(p)
-    hit = depth_at(stem_depth, uv, cfg.depth_search_px)
+    uv = maps.camera.project(p)
+    hit = depth_at(maps.depth, uv, max(1, cfg.depth_search_px // 2))
     if hit is None:
         return None
     z, how = hit
-    q = camera.deproject(uv, z)
+    q = maps.camera.deproject(uv, z)
     q = q + stem.radius * q / np.linalg.norm(q)
     if abs(q[2] - p[2]) > 2 * float(depth_tolerance(p[2], cfg)):
         return None

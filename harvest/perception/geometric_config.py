@@ -24,16 +24,15 @@ class GeometricConfig:
     """[m] constant part of the depth agreement tolerance."""
     depth_tol_z2: float = 0.008
     """[1/m] z^2 part of the tolerance (stereo noise grows with z^2)."""
-    # --- colour (HSV of the lightly smoothed image; hue in degrees)
-    smooth_px: float = 1.5
-    """Gaussian blur [px] before colour classification (sensor noise)."""
+    # --- colour (HSV, hue in degrees; thin structures are classified on a 2x2-binned, 3x3-box
+    # filtered image to average the sensor noise out)
     min_saturation: float = 0.18
     """Plant organs are coloured; greys (walls, floor, sky) are not."""
     min_value: float = 0.06
     """Too dark to classify."""
     red_hue: tuple[float, float] = (-30.0, 45.0)
     """Red, orange and yellow fruit hues [deg] (wraps below 0)."""
-    green_hue: tuple[float, float] = (45.0, 170.0)
+    green_hue: tuple[float, float] = (40.0, 125.0)
     """Green organs (leaves, stems, peduncles, calyx, mature-green fruit) [deg]."""
     # --- fruit finding (harvest.perception.fruits)
     fruit_radius: tuple[float, float] = (0.012, 0.040)
@@ -52,15 +51,18 @@ class GeometricConfig:
     vote_radius: float = 0.01
     """[m] candidate centres closer than this vote together."""
     min_votes: int = 3
-    ransac_iterations: int = 96
-    max_fit_points: int = 400
+    ransac_iterations: int = 32
+    max_fit_points: int = 300
     min_fruit_pixels: int = 40
     """A fruit needs at least this many depth pixels on its surface."""
     disc_scale: float = 0.9
     """Free-space check within this fraction of the projected radius (edges are noisy)."""
     min_support: float = 0.75
     """Min share of disc pixels on the surface (vs. seen behind it)."""
-    max_rms_rel: float = 0.45
+    max_embedded: float = 0.2
+    """Max median depth [tolerances] by which the disc's rim lies in front of the sphere (a
+    larger, flatter surface around a sphere hypothesis: a wall or a big leaf, not a fruit)."""
+    max_rms_rel: float = 0.35
     """Max sphere-fit RMS as a fraction of the depth tolerance at the fruit's range."""
     green_min_support: float = 0.95
     """Stricter support for green fruits (a green sphere could be a curled leaf)."""
@@ -75,14 +77,21 @@ class GeometricConfig:
     # --- stem and skeleton (harvest.perception.stem, .skeleton)
     stem_search_up: float = 0.15
     """[m] how far above the bunch's top the stem is searched."""
+    stem_search_down: float = 0.05
+    """[m] how far below the bunch's lowest fruit centre the stem is searched."""
     stem_search_side: float = 0.15
     """[m] how far beside the bunch (horizontally) the stem is searched."""
     stem_max_angle: float = 25.0
     """[deg] max stem angle from the gravity axis in the image."""
-    stem_max_width: float = 0.02
+    stem_max_width: float = 0.03
     """[m] thicker green structures are leaves, not stems."""
     stem_depth_gate: float = 0.15
     """[m] stem depth must lie this close to the bunch's depth (neighbours are farther)."""
+    depth_gap_px: int = 3
+    """Green pixels without depth count as structure within this many half-resolution pixels of
+    green pixels with depth (stereo loses blobs of depth on thin stems)."""
+    no_depth_evidence: float = 0.25
+    """Weight of a thin green pixel without depth as stem evidence (1 with depth near the bunch)."""
     stem_min_coverage: float = 0.25
     """Min share of searched rows on which the stem line is seen."""
     junction_above_top: float = 0.003
@@ -95,14 +104,22 @@ class GeometricConfig:
     """Rachis end P5 above the last fruit's centre, in fruit radii."""
     p5_back: float = 1.0
     """Rachis end P5 back towards the knee from the last fruit's centre, in fruit radii."""
-    min_fruit_spacing: float = 0.012
-    """[m] along the rachis."""
-    gap_factor: float = 1.6
-    """A gap longer than this many spacings marks a missing fruit."""
+    fruit_spacing: tuple[float, float] = (0.011, 0.026)
+    """[m] range of the flower spacing along the rachis."""
+    first_slot: float = 0.9
+    """Distance of the first flower from the knee, in spacings."""
+    side_weight: float = 2.0
+    """Cost of a fruit on the 'wrong' side of the rachis vs. a squared spacing of misplacement."""
     s2_offset: float = 0.025
     """[m] arc length of S2 above P3 (label definition)."""
     s1_offset: float = 0.09
     """[m] arc length of S1 above P3 (label definition)."""
+    score_fruit_scale: float = 1.2
+    """Bunch score completeness 1 - exp(-(n - 1) / this) for n fruits."""
+    score_no_stem: float = 0.5
+    """Score factor when no stem was seen."""
+    score_cut: float = 0.85
+    """Score factor when a fruit touches the image border."""
     depth_search_px: int = 10
     """TPD's +-10 px search for the nearest valid depth of a keypoint."""
 

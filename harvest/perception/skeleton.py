@@ -3,8 +3,9 @@
 The model, from tomato truss anatomy:
 - fruits hang below the rachis on short pedicels, so each pedicel's attachment lies about
   ``0.9 r + pedicel`` above its fruit centre; the rachis is the line through those points;
-- fruits are ordered along the rachis from the stem outwards (OA nearest the stem), and a gap of
-  about two spacings means a missing fruit (its letter is skipped);
+- fruits are ordered along the rachis from the stem outwards (OA nearest the stem); flowers sit
+  at nearly regular spacing, alternating sides, so gaps and same-side neighbours reveal missing
+  fruits, whose letters are skipped (see :func:`fruit_slots`);
 - the junction P3 sits on the stem about level with the uppermost fruit centre (the peduncle
   rises to the knee, the rachis then falls); the knee P4 lies a few cm out towards the fruits
   and a little higher; P5 ends the rachis at the last fruit's pedicel, above and inward of it;
@@ -14,6 +15,8 @@ The model, from tomato truss anatomy:
 
 from __future__ import annotations
 
+import functools
+import itertools
 from typing import NamedTuple
 
 import numpy as np
@@ -41,33 +44,40 @@ def _horizontal(v: np.ndarray, up: np.ndarray) -> np.ndarray:
     return v - (v @ up) * up
 
 
-def fruit_letters(t: np.ndarray, cfg: GeometricConfig) -> list[int]:
-    """Slot index per fruit (sorted ascending t along the rachis [m]): consecutive fruits get
-    consecutive letters unless their gap exceeds ``gap_factor`` times the typical spacing."""
+def fruit_slots(t: np.ndarray, side: np.ndarray, cfg: GeometricConfig) -> tuple[list[int], float]:
+    """Slot (letter) index of each fruit, given its distance ``t`` [m] from the knee along the
+    rachis (ascending) and its side (+-1) of the rachis.
+
+    Truss flowers sit at nearly regular spacing ``s`` along the rachis, the first about one
+    spacing from the knee, alternating sides. A missing fruit leaves a gap; two neighbours on
+    the same side also betray one. This picks the increasing slots and the spacing (within the
+    physical range) that explain positions and sides best; returns (slots, spacing [m]).
+    """
     n = len(t)
-    if n <= 1:
-        return list(range(n))
-    gaps = np.diff(t)
-    spacing = max(float(np.median(gaps)), cfg.min_fruit_spacing)
-    slots = [0]
-    for g in gaps:
-        skip = int(np.clip(np.round(g / spacing) - 1, 0, 2)) if g > cfg.gap_factor * spacing else 0
-        slots.append(slots[-1] + 1 + skip)
-    # never run past OF: drop skipped letters from the end first
-    over = slots[-1] - (len(FRUIT_NAMES) - 1)
-    if over > 0:
-        slots = [s - over for s in slots]
-        slots = [max(s, i) for i, s in enumerate(slots)]
-    return slots
+    n_slots = len(FRUIT_NAMES)
+    best = list(range(n))
+    if n == 0 or n >= n_slots:
+        return best, float(np.mean(cfg.fruit_spacing))
+    combos = _combos(n_slots, n)  # (M, n) increasing slot tuples
+    sp = np.linspace(*cfg.fruit_spacing, 12)[:, None, None]  # (S, 1, 1)
+    pos = ((t[None, None, :] - sp * (cfg.first_slot + combos[None])) ** 2).sum(-1) / sp[..., 0] ** 2  # (S, M)
+    par = np.where(combos % 2 == 0, 1.0, -1.0)
+    # relative parity: which side the first slot is on is not known
+    mism = np.minimum((par != side).sum(1), (par != -side).sum(1))  # (M,)
+    cost = pos + cfg.side_weight * mism[None]
+    i, j = np.unravel_index(int(np.argmin(cost)), cost.shape)
+    return combos[j].tolist(), float(sp[i, 0, 0])
 
 
-def build_skeleton(
-    fruits: list[Fruit], stem: StemLine, up: np.ndarray, cfg: GeometricConfig
-) -> Skeleton:
-    """Keypoints of one bunch (see the module docstring)."""
+@functools.cache
+def _combos(n_slots: int, n: int) -> np.ndarray:
+    return np.array(list(itertools.combinations(range(n_slots), n)))
+
+
+def junction_prior(fruits: list[Fruit], stem: StemLine, up: np.ndarray, cfg: GeometricConfig):
+    """(P3, P4, away): the junction on the stem level with the uppermost fruit centre, the knee
+    out towards the fruits and up, and that horizontal unit direction."""
     C = np.array([f.centre for f in fruits])
-    R = np.array([f.radius for f in fruits])
-    # junction: on the stem, level with the uppermost fruit centre
     h_top = float(np.max(C @ up)) + cfg.junction_above_top
     du = float(stem.direction @ up)
     p3 = stem.point + stem.direction * ((h_top - stem.point @ up) / (du if abs(du) > 0.3 else 1.0))
@@ -75,14 +85,28 @@ def build_skeleton(
     if np.linalg.norm(away) < 1e-6:
         away = _horizontal(np.array([1.0, 0.0, 0.0]), up)
     away /= np.linalg.norm(away)
-    p4 = p3 + up * cfg.knee_rise + away * cfg.knee_reach
+    return p3, p3 + up * cfg.knee_rise + away * cfg.knee_reach, away
+
+
+def build_skeleton(
+    fruits: list[Fruit],
+    stem: StemLine,
+    up: np.ndarray,
+    cfg: GeometricConfig,
+) -> Skeleton:
+    """Keypoints of one bunch (see the module docstring)."""
+    C = np.array([f.centre for f in fruits])
+    R = np.array([f.radius for f in fruits])
+    p3, p4, away = junction_prior(fruits, stem, up, cfg)
     # order along the rachis: projection on the knee -> farthest-fruit direction
     far = C[np.argmax(np.linalg.norm(C - p4, axis=1))]
     d_r = far - p4
     d_r = d_r / np.linalg.norm(d_r) if np.linalg.norm(d_r) > 1e-6 else away
     t = (C - p4) @ d_r
     order = np.argsort(t)
-    slots = fruit_letters(t[order], cfg)
+    lateral = np.cross(up, d_r)
+    side = np.sign((C[order] - p4) @ lateral)
+    slots, _ = fruit_slots(t[order], side, cfg)
     last = order[-1]
     # rachis end: the last fruit's pedicel attachment, above and inward of the fruit
     p5 = C[last] + R[last] * (cfg.p5_up * up - cfg.p5_back * d_r)

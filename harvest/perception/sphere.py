@@ -65,7 +65,7 @@ def refine_sphere(
     radius: float,
     r_min: float,
     r_max: float,
-    iterations: int = 10,
+    iterations: int = 6,
     radius_prior: float | None = None,
     prior_weight: float = 1.0,
     scale: float | None = None,
@@ -88,20 +88,24 @@ def refine_sphere(
         if scale is not None:
             sw = 1.0 / np.sqrt(1.0 + (res / scale) ** 2)  # sqrt of the Cauchy weight
             J, res = J * sw[:, None], res * sw
+        JtJ, Jtr = J.T @ J, J.T @ res  # normal equations: 4x4, much cheaper than lstsq on (N, 4)
         if radius_prior is not None:
-            J = np.r_[J, [[0.0, 0.0, 0.0, prior_weight]]]
-            res = np.r_[res, prior_weight * (r - radius_prior)]
-        step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+            JtJ[3, 3] += prior_weight**2
+            Jtr[3] += prior_weight**2 * (r - radius_prior)
+        try:
+            step = np.linalg.solve(JtJ + 1e-12 * np.eye(4), -Jtr)
+        except np.linalg.LinAlgError:
+            break
         c = c + step[:3]
         r_new = float(np.clip(r + step[3], r_min, r_max))
         if r_new != r + step[3]:
             # radius hit a bound: re-solve the centre alone with r fixed
             d = points - c
             n = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
-            step3, *_ = np.linalg.lstsq(-d / n[:, None], -(n - r_new), rcond=None)
-            c = c + step3
+            J3 = -d / n[:, None]
+            c = c + np.linalg.solve(J3.T @ J3 + 1e-12 * np.eye(3), -J3.T @ (n - r_new))
         r = r_new
-        if np.linalg.norm(step) < 1e-7:
+        if np.linalg.norm(step) < 1e-6:  # [m] converged
             break
     return c, r
 
@@ -116,6 +120,7 @@ def fit_sphere_ransac(
     viewpoint: np.ndarray | None = None,
     radius_prior: float | None = None,
     radius_sigma: float = 0.003,
+    initial: tuple[np.ndarray, float] | None = None,
     rng: np.random.Generator | int | None = 0,
 ) -> SphereFit | None:
     """Fit a sphere to (N, 3) points with outliers.
@@ -126,7 +131,7 @@ def fit_sphere_ransac(
     radius_prior: expected radius [m] (e.g. from the 2D silhouette); hypotheses more than 40 %
     off are rejected and the refinement is pulled towards it. Small caps (< 40 degrees) cannot
     separate the radius from the centre depth without it. radius_sigma [m]: its uncertainty
-    (the point noise is taken as threshold / 2).
+    (the point noise is taken as threshold / 2). initial: an extra (centre, radius) hypothesis.
     Returns None when fewer than 4 points or no hypothesis satisfies the bounds.
     """
     pts = np.asarray(points, dtype=float)
@@ -137,6 +142,9 @@ def fit_sphere_ransac(
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     idx = gen.integers(0, n, size=(iterations, 4))
     centres, radii = sphere_through(pts[idx])
+    if initial is not None:  # a known good guess competes with the random hypotheses
+        centres = np.r_[np.asarray(initial[0], float)[None], centres]
+        radii = np.r_[float(initial[1]), radii]
     ok = np.isfinite(radii) & (radii >= r_min * 0.8) & (radii <= r_max * 1.25)
     if radius_prior is not None:
         ok &= np.abs(radii - radius_prior) < 0.4 * radius_prior

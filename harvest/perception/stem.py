@@ -46,12 +46,15 @@ def find_stem_2d(
     up_uv: np.ndarray,
     max_angle_deg: float,
     band_px: int,
+    prior=None,
+    v_ref: float = 0.0,
 ) -> tuple[float, float, float, int] | None:
     """Best near-vertical line through ``evidence`` (per-pixel stem evidence in [0, 1]) within
     the row and column window.
 
-    up_uv: image direction of gravity-up (unit (2,), v negative when up is up). Returns
-    (u at row rows[0], du/dv slope, coverage, mean width px) or None.
+    up_uv: image direction of gravity-up (unit (2,), v negative when up is up). ``prior``, if
+    given, maps the lines' u at row ``v_ref`` (array) to weights in (0, 1] that multiply their
+    coverage. Returns (u at row rows[0], du/dv slope, coverage, mean width px) or None.
     """
     H, W = evidence.shape
     v0, v1 = max(rows[0], 0), min(rows[1], H)
@@ -62,20 +65,36 @@ def find_stem_2d(
     band = ndimage.maximum_filter1d(evidence[v0:v1].astype(np.float32), size=2 * band_px + 1, axis=1)
     vs = np.arange(v0, v1)
     best = None
-    for ang in np.deg2rad(np.arange(-max_angle_deg, max_angle_deg + 1e-9, 2.0)):
+    rows_idx = np.arange(len(vs))[:, None]
+
+    def score(ang: float) -> tuple[float, float, float]:
         a = np.tan(np.arctan(base) + ang)
         shift = np.round(a * (vs - v0)).astype(int)  # u offset of the line at each row
         cols_idx = np.arange(u0, u1)[None, :] + shift[:, None]
         ok = (cols_idx >= 0) & (cols_idx < W)
-        vals = np.where(ok, band[np.arange(len(vs))[:, None], np.clip(cols_idx, 0, W - 1)], 0)
-        cov = vals.mean(axis=0)
-        j = int(np.argmax(cov))
-        if best is None or cov[j] > best[2]:
-            best = (float(u0 + j), float(a), float(cov[j]))
+        cov = np.where(ok, band[rows_idx, np.clip(cols_idx, 0, W - 1)], 0).mean(axis=0)
+        weighted = cov * prior(np.arange(u0, u1) + a * (v_ref - v0)) if prior is not None else cov
+        j = int(np.argmax(weighted))
+        return float(u0 + j), float(a), float(cov[j]), float(weighted[j])
+
+    # coarse-to-fine over the angle: 6-degree steps, then 2 degrees around the best
+    coarse = np.deg2rad(np.arange(-max_angle_deg, max_angle_deg + 1e-9, 6.0))
+    scores = [score(a) for a in coarse]
+    k = int(np.argmax([s[3] for s in scores]))
+    best = scores[k]
+    for a in (
+        coarse[k] - np.deg2rad(2.0),
+        coarse[k] + np.deg2rad(2.0),
+        coarse[k] - np.deg2rad(4.0),
+        coarse[k] + np.deg2rad(4.0),
+    ):
+        s = score(a)
+        if s[3] > best[3]:
+            best = s
     if best is None:
         return None
     # apparent width: thin-pixel run lengths across the line on covered rows
-    uc, a, cov = best
+    uc, a, cov, _ = best
     widths = []
     for i in range(0, len(vs), 4):
         u = int(round(uc + a * i))
@@ -106,18 +125,17 @@ def lift_stem(
     H, W = depth.shape
     vs = np.arange(max(rows[0], 0), min(rows[1], H))
     us = np.round(uc + a * (vs - v_start)).astype(int)
-    pts_v, pts_z = [], []
     half = max(width // 2, 1) + 1
-    for v, u in zip(vs, us):
-        lo, hi = max(u - half, 0), min(u + half + 1, W)
-        if lo >= hi:
-            continue
-        seg = depth[v, lo:hi]
-        m = (seg > 0) & thin[v, lo:hi] & (np.abs(seg - z_guess) < z_gate)
-        if m.any():
-            pts_v.append(v)
-            pts_z.append(float(np.median(seg[m])))
-    v_arr, z_arr = np.array(pts_v, float), np.array(pts_z)
+    # depth samples across the line on every row, NaN where invalid; one median per row
+    cols = us[:, None] + np.arange(-half, half + 1)[None, :]
+    inside = (cols >= 0) & (cols < W)
+    cols = np.clip(cols, 0, W - 1)
+    seg = depth[vs[:, None], cols]
+    ok = inside & (seg > 0) & thin[vs[:, None], cols] & (np.abs(seg - z_guess) < z_gate)
+    has = ok.any(axis=1)
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(np.where(ok[has], seg[has], np.nan), axis=1) if has.any() else np.zeros(0)
+    v_arr, z_arr = vs[has].astype(float), med
     coef = np.array([0.0, z_guess])
     n_in = 0
     if len(v_arr) >= 8:

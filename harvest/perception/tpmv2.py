@@ -109,7 +109,8 @@ def run_tpmv2(
             ]
         )
         puv = (np.array([c, r]) + 0.5) * C.CELL + box3d[0, :2, r, c] * C.WH_UNIT
-        centre = cam.deproject(puv, np.float64(box3d[0, 2, r, c] + C.Z_REF))
+        z = C.ref_depth(x[0, 3], r, c) + box3d[0, 2, r, c] * C.XYZ_UNIT
+        centre = cam.deproject(puv, np.float64(z))
         size = np.maximum(box3d[0, 3:, r, c], 0.01) * C.XYZ_UNIT
         props.append((bb, np.concatenate([centre, size]), score))
     if not props:

@@ -44,7 +44,12 @@ XYZ_UNIT = 0.1
 WH_UNIT = 100.0
 """[px] per unit of 2D box size."""
 Z_REF = 0.7
-"""[m] subtracted from the 3D box centre depth before regression."""
+"""[m] reference depth where a cell has no measured depth nearby."""
+REF_WIN = 32
+REF_Q = 0.3
+"""Window side [input px] around an RPN cell, and the quantile of its valid depths, giving the
+reference for the cell's 3D-box-centre depth: regressing depth relative to the measured depth is
+much easier than absolute depth (LIBRARY_NOTES)."""
 MARGIN = 1.3
 """Patch side = MARGIN * max(w, h) + MARGIN_PX."""
 MARGIN_PX = 16.0
@@ -79,6 +84,17 @@ def rpn_input(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics) -> np.n
     small, d = rpn_arrays(rgb, depth)
     col = small.transpose(2, 0, 1).astype(np.float32) / 255.0 - 0.5
     return np.concatenate([col, d[None], pe_channels(cam)])
+
+
+def ref_depth(d_small: np.ndarray, row: int, col: int) -> float:
+    """Reference depth [m] of RPN cell (row, col): the REF_Q quantile (rounded down) of the valid
+    depths of the (S, S) input depth in a REF_WIN window centred on the cell, or Z_REF if there are none. A low
+    quantile in a wide window rarely lands on the background seen through the bunch."""
+    c0 = col * RPN_STRIDE + RPN_STRIDE // 2 - REF_WIN // 2
+    r0 = row * RPN_STRIDE + RPN_STRIDE // 2 - REF_WIN // 2
+    win = d_small[max(r0, 0):max(r0 + REF_WIN, 0), max(c0, 0):max(c0 + REF_WIN, 0)]
+    v = np.sort(win[win > 0])
+    return float(v[int((len(v) - 1) * REF_Q)]) if len(v) else Z_REF
 
 
 def patch_square(bbox2d: np.ndarray) -> np.ndarray:

@@ -11,8 +11,10 @@ from harvest.scene.plant import Plant
 from harvest.scene.render_config import RenderConfig
 from harvest.types import D435I, CameraIntrinsics
 
+UP = np.array([0.0, 0.0, 1.0])
 
-def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+
+def look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray = UP) -> np.ndarray:
     """T_base_camera of an OpenCV camera (x right, y down, z forward) at ``position`` looking at
     ``target`` with image-up along ``up``."""
     f = np.asarray(target, float) - np.asarray(position, float)

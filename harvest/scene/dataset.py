@@ -97,8 +97,9 @@ def render_dataset(out: Path, seed: int, count: int, workers: int = 2, preview: 
     if workers == 1:
         paths = [_job(j) for j in tqdm(jobs, desc="render", unit="frame")]
     else:
+        chunk = max(1, min(4, len(jobs) // (4 * workers)))  # small batches keep every worker busy
         with ProcessPoolExecutor(workers) as ex:
-            paths = list(tqdm(ex.map(_job, jobs, chunksize=4), total=len(jobs), desc="render", unit="frame"))
+            paths = list(tqdm(ex.map(_job, jobs, chunksize=chunk), total=len(jobs), desc="render", unit="frame"))
     if preview and paths:
         from harvest.scene.preview import batch_preview
 

@@ -93,48 +93,14 @@ class Plant:
         for i, p in enumerate(prims):
             size[i, : len(p.size)] = p.size
         kind = np.array([KIND_CODES[p.kind] for p in prims], dtype=np.int64)
-        return PrimitiveArrays(kind, T[:, :3, :3].copy(), T[:, :3, 3].copy(), size)
-
-
-class _Stem:
-    """A leaning, slowly bending stem; dense samples give arc-length lookups."""
-
-    def __init__(self, rng: np.random.Generator, cfg: PlantConfig, x: float, y: float, z_ref: float):
-        lean = np.deg2rad(rng.uniform(*cfg.stem_lean_deg))
-        th = rng.uniform(-np.pi, np.pi)
-        self.lean = np.tan(lean) * np.array([np.cos(th), np.sin(th)])
-        self.amp = rng.uniform(*cfg.stem_bend)
-        b = rng.uniform(-np.pi, np.pi)
-        self.bend_dir = np.array([np.cos(b), np.sin(b)])
-        self.wave = rng.uniform(0.6, 1.4)
-        self.phase = rng.uniform(0, 2 * np.pi)
-        self.x, self.y, self.z_ref = x, y, z_ref
-        self.radius = rng.uniform(*cfg.stem_radius)
-        self.z = np.arange(cfg.stem_z[0], cfg.stem_z[1] + 1e-9, 0.002)
-        self.pts = self.at(self.z)
-        self.arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.pts, axis=0), axis=1))])
-
-    def at(self, z: np.ndarray) -> np.ndarray:
-        z = np.atleast_1d(np.asarray(z, float))
-        dz = z - self.z_ref
-        w = self.amp * (np.sin(2 * np.pi * dz / self.wave + self.phase) - np.sin(self.phase))
-        xy = np.array([self.x, self.y]) + dz[:, None] * self.lean + w[:, None] * self.bend_dir
-        return np.column_stack([xy, z])
-
-    def above(self, z: float, arc_offset: float) -> np.ndarray:
-        """The stem point ``arc_offset`` [m] along the stem above height ``z``."""
-        a = np.interp(z, self.z, self.arc) + arc_offset
-        return self.at(np.interp(a, self.arc, self.z))[0]
-
-    def segments(self, step: float) -> np.ndarray:
-        zs = np.linspace(self.z[0], self.z[-1], max(2, int(np.ceil((self.z[-1] - self.z[0]) / step)) + 1))
-        return self.at(zs)
+        hidden = np.array([p.part == "subpeduncle" for p in prims])
+        return PrimitiveArrays(kind, T[:, :3, :3].copy(), T[:, :3, 3].copy(), size, hidden)
 
 
 @dataclass
 class _BunchSpec:
     plant: int
-    stem: _Stem
+    stem: pp.Stem
     kp: dict[str, np.ndarray]
     rachis: np.ndarray  # (n, 3) dense peduncle polyline P3 -> P4 -> P5
     ped_r: float
@@ -147,7 +113,7 @@ class _BunchSpec:
     polar: np.ndarray  # (m,)
 
 
-def _bunch(rng: np.random.Generator, cfg: PlantConfig, stem: _Stem, z: float, plant: int) -> _BunchSpec:
+def _bunch(rng: np.random.Generator, cfg: PlantConfig, stem: pp.Stem, z: float, plant: int) -> _BunchSpec:
     az = rng.uniform(-np.pi, np.pi)
     h = np.array([np.cos(az), np.sin(az), 0.0])
     p3 = stem.at(z)[0]
@@ -169,8 +135,8 @@ def _bunch(rng: np.random.Generator, cfg: PlantConfig, stem: _Stem, z: float, pl
     dense = pp.bezier(p4, ctrl, p5, 60)
     attach, centre, hang, radius, polar = [], [], [], [], []
     for k in slots:
-        s = float(np.clip(0.15 + 0.85 * k / 5 + rng.uniform(-0.04, 0.04), 0.08, 1.0))
-        i = int(np.clip(round(s * 59), 1, 59))
+        s = min(max(0.15 + 0.85 * k / 5 + rng.uniform(-0.04, 0.04), 0.08), 1.0)
+        i = min(max(round(s * 59), 1), 59)
         a, tan = dense[i], dense[i] - dense[i - 1]
         tan /= pp.norm(tan)
         lat = pp.cross((0.0, 0.0, 1.0), tan)
@@ -179,7 +145,7 @@ def _bunch(rng: np.random.Generator, cfg: PlantConfig, stem: _Stem, z: float, pl
         u = np.array([0, 0, -1.0]) + side * 0.7 * lat + 0.2 * h2 + rng.normal(0, 0.2, 3)
         u /= pp.norm(u)
         r = r_mean * (1 + cfg.fruit_radius_spread * (0.5 - k / 5)) * (1 + rng.normal(0, 0.03))
-        r = float(np.clip(r, *cfg.fruit_radius))
+        r = min(max(float(r), cfg.fruit_radius[0]), cfg.fruit_radius[1])
         pol = r * rng.uniform(*cfg.fruit_oblateness)
         lsub = rng.uniform(*cfg.subpeduncle_length)
         attach.append(a)
@@ -192,18 +158,7 @@ def _bunch(rng: np.random.Generator, cfg: PlantConfig, stem: _Stem, z: float, pl
                       np.array(radius), np.array(polar))
 
 
-def _segment_push(p: np.ndarray, a: np.ndarray, b: np.ndarray, clear: np.ndarray) -> np.ndarray:
-    """Displacement (n, 3) moving points p (n, 3) out of capsules a-b (m, 3) by clearance (n, m)."""
-    ab = b - a
-    t = np.clip(np.einsum("nmk,mk->nm", p[:, None] - a[None], ab) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
-    q = a[None] + t[..., None] * ab[None]
-    d = p[:, None] - q
-    dist = np.linalg.norm(d, axis=2)
-    pen = np.clip(clear - dist, 0, None)
-    return (d / np.maximum(dist, 1e-9)[..., None] * pen[..., None]).sum(1)
-
-
-def _relax(specs: list[_BunchSpec], stems: list[_Stem], iters: int = 50) -> None:
+def _relax(specs: list[_BunchSpec], stems: list[pp.Stem], iters: int = 50) -> None:
     """Let fruits swing on their sub-peduncles until they no longer overlap each other, stems or
     peduncles (a cheap pendulum relaxation; gravity pulls them down)."""
     if not specs:
@@ -229,7 +184,7 @@ def _relax(specs: list[_BunchSpec], stems: list[_Stem], iters: int = 50) -> None
         pen = np.clip(r[:, None] + r[None] + 0.001 - dist, 0, None)
         np.fill_diagonal(pen, 0.0)
         push = 0.5 * (d / dist[..., None] * pen[..., None]).sum(1)
-        C = C + push + _segment_push(C, sa, sb, clear) + np.array([0, 0, -0.001])
+        C = C + push + pp.segment_push(C, sa, sb, clear) + np.array([0, 0, -0.001])
         u = C - A
         C = A + u / np.linalg.norm(u, axis=1, keepdims=True) * hang[:, None]
     i = 0
@@ -239,7 +194,7 @@ def _relax(specs: list[_BunchSpec], stems: list[_Stem], iters: int = 50) -> None
         i += n
 
 
-def _build_plant_structure(sb: pp.SceneBuilder, rng, cfg: PlantConfig, stem: _Stem, plant: int) -> list[int]:
+def _build_plant_structure(sb: pp.SceneBuilder, rng, cfg: PlantConfig, stem: pp.Stem, plant: int) -> list[int]:
     pts = stem.segments(cfg.stem_segment)
     ids = sb.chain(f"plant{plant}/stem", pts, stem.radius, "stem", pp.jitter_colour(rng, pp.GREEN_STEM, 0.2),
                    plant=plant)
@@ -310,7 +265,7 @@ def generate_plant(seed: int, config: PlantConfig | None = None) -> Plant:
         else:
             left += rng.uniform(*cfg.neighbour_spacing)
             ys.append(left)
-    stems = [_Stem(rng, cfg, row_x + rng.uniform(-0.03, 0.03) * (i > 0), y, z_mid) for i, y in enumerate(ys)]
+    stems = [pp.Stem(rng, cfg, row_x + rng.uniform(-0.03, 0.03) * (i > 0), y, z_mid) for i, y in enumerate(ys)]
     specs: list[_BunchSpec] = []
     for i, st in enumerate(stems):
         lo, hi = cfg.bunches if i == 0 else cfg.neighbour_bunches

@@ -74,14 +74,14 @@ class PlantConfig:
     ripeness: Range = (0.0, 1.0)
     """Bunch ripeness, 0 green .. 1 red; fruits near the stem are a little riper."""
     # --- leaves (occluders)
-    leaves: tuple[int, int] = (2, 5)
+    leaves: tuple[int, int] = (3, 6)
     """Compound leaves per plant (inclusive range)."""
     leaf_z: Range = (0.1, 1.0)
     """Height where a leaf leaves the stem [m]."""
     leaflets: tuple[int, int] = (5, 9)
-    leaflet_length: Range = (0.035, 0.08)
+    leaflet_length: Range = (0.05, 0.1)
     """Leaflet length [m] (width is 40-60 % of it)."""
-    leaf_length: Range = (0.18, 0.35)
+    leaf_length: Range = (0.25, 0.45)
     """Length of the leaf's rachis [m]."""
     # --- surroundings
     neighbours: int = 2

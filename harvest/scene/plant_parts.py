@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from harvest.geometry import make_T
+from harvest.scene.plant_config import PlantConfig
 from harvest.types import Primitive
 
 # linear-RGB albedos of the organs
@@ -30,7 +31,7 @@ _RIPENESS_RGB = np.array([
 
 def ripeness_colour(r: float) -> np.ndarray:
     """Linear-RGB fruit albedo for ripeness ``r`` (0 green .. 1 red)."""
-    r = float(np.clip(r, 0.0, 1.0))
+    r = min(max(float(r), 0.0), 1.0)
     return np.array([np.interp(r, _RIPENESS_KEYS, _RIPENESS_RGB[:, i]) for i in range(3)])
 
 
@@ -53,7 +54,7 @@ def rotation_z_to(axis) -> np.ndarray:
     ref = (1.0, 0.0, 0.0) if abs(z[0]) < 0.9 else (0.0, 1.0, 0.0)
     x = cross(ref, z)
     x /= norm(x)
-    return np.column_stack([x, cross(z, x), z])
+    return np.array([x, cross(z, x), z]).T
 
 
 def bezier(p0: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: int) -> np.ndarray:
@@ -70,7 +71,7 @@ def frame_from_axes(z: np.ndarray, x_hint: np.ndarray) -> np.ndarray:
     if nx < 1e-9:
         return rotation_z_to(z)
     x = x / nx
-    return np.column_stack([x, cross(z, x), z])
+    return np.array([x, cross(z, x), z]).T
 
 
 class SceneBuilder:
@@ -120,12 +121,12 @@ def jitter_colour(rng: np.random.Generator, colour: np.ndarray, amount: float) -
     """Multiplicative brightness and per-channel jitter (keeps it a plausible colour)."""
     gain = 1.0 + amount * rng.uniform(-1.0, 1.0)
     tint = 1.0 + 0.5 * amount * rng.uniform(-1.0, 1.0, 3)
-    return np.clip(colour * gain * tint, 0.0, 1.0)
+    return np.minimum(np.maximum(colour * gain * tint, 0.0), 1.0)
 
 
 def add_leaf(sb: SceneBuilder, rng: np.random.Generator, origin: np.ndarray, azimuth: float, length: float,
              n_leaflets: int, leaflet_len: tuple[float, float], plant: int, name: str,
-             petiole_r: float = 0.0025, n_rachis: int = 5) -> None:
+             petiole_r: float = 0.0025, n_rachis: int = 5, rachis: bool = True) -> None:
     """A compound leaf: a drooping rachis with pairs of flat leaflets and a terminal leaflet."""
     h = np.array([np.cos(azimuth), np.sin(azimuth), 0.0])
     rise = np.deg2rad(rng.uniform(15, 45))
@@ -135,7 +136,8 @@ def add_leaf(sb: SceneBuilder, rng: np.random.Generator, origin: np.ndarray, azi
     p1 = origin + length * 0.5 * (np.cos(rise) * h) + np.array([0, 0, length * np.sin(rise)])
     pts = bezier(p0, p1, p2, n_rachis)
     colour = jitter_colour(rng, GREEN_LEAF, 0.25)
-    sb.chain(f"{name}/rachis", pts, petiole_r, "leaf", colour * 1.3, plant=plant)
+    if rachis:  # (far leaves skip it: 1-2 px wide there, and it costs a ray-cast item per segment)
+        sb.chain(f"{name}/rachis", pts, petiole_r, "leaf", colour * 1.3, plant=plant)
     dense = bezier(p0, p1, p2, 40)
     pairs = max(1, (n_leaflets - 1) // 2)
     for j in range(pairs * 2 + 1):
@@ -144,7 +146,7 @@ def add_leaf(sb: SceneBuilder, rng: np.random.Generator, origin: np.ndarray, azi
             side = 1.0 if j % 2 == 0 else -1.0
         else:
             s, side = 1.0, 0.0
-        i = int(np.clip(round(s * 39), 1, 39))
+        i = min(max(round(s * 39), 1), 39)
         base, tan = dense[i], dense[i] - dense[i - 1]
         tan /= norm(tan)
         lat = cross((0.0, 0.0, 1.0), tan)
@@ -157,7 +159,53 @@ def add_leaf(sb: SceneBuilder, rng: np.random.Generator, origin: np.ndarray, azi
         normal = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.35, 3)
         normal -= (normal @ axis) * axis
         normal /= norm(normal)
-        R = np.column_stack([axis, cross(normal, axis), normal])
+        R = np.array([axis, cross(normal, axis), normal]).T
         c = base + axis * L / 2
         sb.ellipsoid(f"{name}/leaflet{j}", c, R, (L / 2, L * rng.uniform(0.2, 0.3), 0.0008), "leaf",
                      jitter_colour(rng, colour, 0.12), plant=plant)
+
+
+class Stem:
+    """A leaning, slowly bending stem; dense samples give arc-length lookups."""
+
+    def __init__(self, rng: np.random.Generator, cfg: PlantConfig, x: float, y: float, z_ref: float):
+        lean = np.deg2rad(rng.uniform(*cfg.stem_lean_deg))
+        th = rng.uniform(-np.pi, np.pi)
+        self.lean = np.tan(lean) * np.array([np.cos(th), np.sin(th)])
+        self.amp = rng.uniform(*cfg.stem_bend)
+        b = rng.uniform(-np.pi, np.pi)
+        self.bend_dir = np.array([np.cos(b), np.sin(b)])
+        self.wave = rng.uniform(0.6, 1.4)
+        self.phase = rng.uniform(0, 2 * np.pi)
+        self.x, self.y, self.z_ref = x, y, z_ref
+        self.radius = rng.uniform(*cfg.stem_radius)
+        self.z = np.arange(cfg.stem_z[0], cfg.stem_z[1] + 1e-9, 0.002)
+        self.pts = self.at(self.z)
+        self.arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.pts, axis=0), axis=1))])
+
+    def at(self, z: np.ndarray) -> np.ndarray:
+        z = np.atleast_1d(np.asarray(z, float))
+        dz = z - self.z_ref
+        w = self.amp * (np.sin(2 * np.pi * dz / self.wave + self.phase) - np.sin(self.phase))
+        xy = np.array([self.x, self.y]) + dz[:, None] * self.lean + w[:, None] * self.bend_dir
+        return np.column_stack([xy, z])
+
+    def above(self, z: float, arc_offset: float) -> np.ndarray:
+        """The stem point ``arc_offset`` [m] along the stem above height ``z``."""
+        a = np.interp(z, self.z, self.arc) + arc_offset
+        return self.at(np.interp(a, self.arc, self.z))[0]
+
+    def segments(self, step: float) -> np.ndarray:
+        zs = np.linspace(self.z[0], self.z[-1], max(2, int(np.ceil((self.z[-1] - self.z[0]) / step)) + 1))
+        return self.at(zs)
+
+
+def segment_push(p: np.ndarray, a: np.ndarray, b: np.ndarray, clear: np.ndarray) -> np.ndarray:
+    """Displacement (n, 3) moving points p (n, 3) out of capsules a-b (m, 3) by clearance (n, m)."""
+    ab = b - a
+    t = np.clip(np.einsum("nmk,mk->nm", p[:, None] - a[None], ab) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
+    q = a[None] + t[..., None] * ab[None]
+    d = p[:, None] - q
+    dist = np.linalg.norm(d, axis=2)
+    pen = np.clip(clear - dist, 0, None)
+    return (d / np.maximum(dist, 1e-9)[..., None] * pen[..., None]).sum(1)

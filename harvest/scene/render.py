@@ -28,7 +28,7 @@ from harvest.scene.camera import sample_camera_pose, sample_intrinsics
 from harvest.scene.plant import Plant
 from harvest.scene.raycast import NEAR, cast, ray_grid, sort_by_primitive, surface_normals
 from harvest.scene.render_config import RenderConfig, load_render_config
-from harvest.scene.sensor import DepthParams, depth_sensor, rgb_sensor
+from harvest.scene.sensor import DepthParams, depth_sensor, rgb_sensor, thin_miss
 from harvest.scene.shading import PART_IDS, Lighting, backdrop_albedo, shade, sun_light
 from harvest.scene.shadow import sun_visibility
 from harvest.types import Bunch, CameraIntrinsics, Frame, Labels
@@ -147,21 +147,24 @@ def render_frame(plant: Plant, T_base_camera: np.ndarray, camera: CameraIntrinsi
     cj = cfg.colour_jitter
     table = (plant.albedo * (1 + prm.uniform(-cj, cj)) * (1 + prm.uniform(-cj / 2, cj / 2, 3))).astype(np.float32)
     albedo = np.stack([table[:, c][pid] for c in range(3)])
-    backdrop = meta["backdrop"][pid]
-    bd = np.flatnonzero(backdrop)
-    if len(bd):
-        albedo[:, bd] = backdrop_albedo(r_tex, (H, W), flat[bd], backdrop[bd])
-    if cfg.shadows:
+    for k, kind in meta["backdrops"]:  # pixels are sorted by primitive: each backdrop is a slice
+        a, b = np.searchsorted(pid, [k, k + 1])
+        if b > a:
+            albedo[:, a:b] = backdrop_albedo(r_tex, (H, W), flat[a:b], kind)
+    sw.lap("albedo")
+    bg_start = int(np.searchsorted(pid, meta["bg_first"]))  # pixels from here on are background
+    shadow = np.ones(len(pid), dtype=np.float32)
+    if cfg.shadows:  # on plant organs (the greenhouse lies in the canopy's shade anyway)
         Rb, tb = T_bc[:3, :3].tolist(), T_bc[:3, 3].tolist()
-        P_base = np.stack([Rb[i][0] * P[0] + Rb[i][1] * P[1] + Rb[i][2] * P[2] + tb[i] for i in range(3)])
-        shadow = sun_visibility(plant, P_base, sun_b).astype(np.float32)
-    else:
-        shadow = np.ones(len(pid), dtype=np.float32)
+        Po = P[:, :bg_start]
+        P_base = np.stack([Rb[i][0] * Po[0] + Rb[i][1] * Po[1] + Rb[i][2] * Po[2] + tb[i] for i in range(3)])
+        shadow[:bg_start] = sun_visibility(plant, P_base, sun_b)
     sw.lap("shadow")
-    bg_start = int(np.searchsorted(pid, meta["bg_first"]))
     radiance, spec = shade((H, W), flat, P, N, part, meta["plant"][pid], albedo, light, shadow, r_tex, bg_start)
     sw.lap("shade")
     exposure = prm.uniform(*cfg.exposure)
+    if cfg.auto_exposure:  # mean linear level 0.2 (~120 of 255 after gamma) before the bias
+        exposure *= 0.2 / max(float(radiance[:, ::8, ::8].mean()), 1e-4)
     wb = 1 + prm.uniform(-cfg.white_balance, cfg.white_balance, 3)
     rgb = rgb_sensor(radiance, r_rgb, exposure, wb, prm.uniform(*cfg.blur), prm.uniform(*cfg.rgb_noise),
                      prm.uniform(*cfg.shot_noise), prm.uniform(*cfg.vignetting))
@@ -173,13 +176,15 @@ def render_frame(plant: Plant, T_base_camera: np.ndarray, camera: CameraIntrinsi
     drop_table = np.zeros(len(PART_IDS), dtype=np.float32)
     for name, p in cfg.part_dropout.items():
         drop_table[PART_IDS[name]] = p
-    width = np.full(H * W, np.inf, dtype=np.float32)
-    width[flat] = meta["thin_r"][pid] * np.float32(2 * camera.fx) / zs
+    p_miss = drop_table[part_img]
+    thin = np.flatnonzero(meta["thin"][pid])  # capsule and cylinder pixels
+    width = meta["radius"][pid[thin]] * np.float32(2 * camera.fx) / zs[thin]
+    p_miss.ravel()[flat[thin]] = thin_miss(p_miss.ravel()[flat[thin]], width, cfg.thin_width_px)
     dp = DepthParams(camera.fx, cfg.stereo_focal, cfg.baseline, prm.uniform(*cfg.disparity_noise),
                      prm.uniform(*cfg.correlated_noise), prm.uniform(*cfg.edge_hole), prm.uniform(*cfg.flying_pixels),
                      prm.uniform(*cfg.dropout), cfg.min_depth, cfg.max_depth, cfg.shadow_band, cfg.specular_dropout,
                      cfg.thin_width_px)
-    depth = depth_sensor(zbuf, drop_table[part_img], width.reshape(H, W), spec * np.float32(exposure), dp, r_depth)
+    depth = depth_sensor(zbuf, p_miss, spec, dp, r_depth)  # IR saturation: the highlight, not the RGB exposure
     depth = _quantise(depth, camera.depth_scale)
     sw.lap("depth")
     inst = np.zeros(H * W, dtype=np.int32)
@@ -208,10 +213,10 @@ def _prim_meta(plant: Plant) -> dict[str, np.ndarray]:
         "bg_first": np.array(organs[-1] + 1 if len(organs) else 0),
         "plant": np.array([p.plant for p in prims]),
         "bunch": np.where(bunch >= 0, bunch, -1).astype(np.int32),
-        "thin_r": np.array([p.size[0] if p.kind in ("capsule", "cylinder") else np.inf for p in prims],
-                           dtype=np.float32),
-        "backdrop": np.array([{"greenhouse/foliage": 1, "greenhouse/wall": 2}.get(p.name, 0) for p in prims],
-                             dtype=np.uint8),
+        "thin": np.array([p.kind in ("capsule", "cylinder") for p in prims]),
+        "radius": np.array([p.size[0] for p in prims], dtype=np.float32),
+        "backdrops": [(i, {"greenhouse/foliage": 1, "greenhouse/wall": 2}[p.name]) for i, p in enumerate(prims)
+                      if p.name in ("greenhouse/foliage", "greenhouse/wall")],
     }
     plant.__dict__["_render_meta"] = meta
     return meta

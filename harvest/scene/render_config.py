@@ -46,11 +46,14 @@ class RenderConfig:
     # --- lighting and colour
     time_of_day: Range = (0.0, 1.0)
     """0 = early morning, 0.5 = noon, 1 = late afternoon (sun position, colour temperature)."""
-    sun: Range = (0.6, 1.4)
+    sun: Range = (0.5, 1.3)
     """Direct (sun) light strength."""
-    ambient: Range = (0.25, 0.5)
+    ambient: Range = (0.35, 0.7)
     """Diffuse sky light strength."""
-    exposure: Range = (0.85, 1.25)
+    exposure: Range = (0.75, 1.3)
+    """Exposure gain (relative to auto exposure when that is on)."""
+    auto_exposure: bool = True
+    """Scale the exposure so that the mean image level is mid-grey (as the D435's RGB does)."""
     white_balance: float = 0.06
     """Per-channel gain jitter (uniform +-)."""
     colour_jitter: float = 0.08
@@ -62,10 +65,10 @@ class RenderConfig:
     shadows: bool = True
     """Cast sun shadows (low-resolution shadow map)."""
     # --- RGB sensor
-    rgb_noise: Range = (0.003, 0.01)
-    """Signal-independent noise std (fraction of full scale, in the encoded image)."""
+    rgb_noise: Range = (0.002, 0.006)
+    """Read-noise std (fraction of full scale, linear signal; the gamma amplifies it in shadows)."""
     shot_noise: Range = (0.01, 0.03)
-    """Signal-dependent noise std at full scale (grows with sqrt(value))."""
+    """Photon-noise std at full scale (linear signal; grows with sqrt(signal))."""
     blur: Range = (0.3, 0.8)
     """Optical blur std [px]."""
     vignetting: Range = (0.05, 0.25)

@@ -126,25 +126,24 @@ def shade(
     return out.reshape(3, H, W), spec_img.reshape(H, W)
 
 
-FOLIAGE_DARK = np.array([0.03, 0.075, 0.025], dtype=np.float32)
-FOLIAGE_LIGHT = np.array([0.10, 0.22, 0.06], dtype=np.float32)
+FOLIAGE_DARK = np.array([0.035, 0.08, 0.03], dtype=np.float32)
+FOLIAGE_LIGHT = np.array([0.15, 0.28, 0.08], dtype=np.float32)
 GLASS = np.array([0.75, 0.8, 0.85], dtype=np.float32)
 
 
-def backdrop_albedo(rng: np.random.Generator, shape: tuple[int, int], flat: np.ndarray, kind: np.ndarray) -> np.ndarray:
-    """(3, m) albedo of backdrop pixels (flat indices ``flat``): ``kind`` 1 = the far rows of
-    foliage (leafy blotches with a few bright gaps), 2 = the far glass wall (bright, with the
-    dark lines of the greenhouse structure)."""
-    W = shape[1]
-    leaf = smooth_field(rng, shape, 5.0, uniform=True).ravel()[flat]
+def backdrop_albedo(rng: np.random.Generator, shape: tuple[int, int], flat: np.ndarray, kind: int) -> np.ndarray:
+    """(3, m) albedo of one backdrop's pixels (flat indices ``flat``): ``kind`` 1 = the far rows
+    of foliage (leafy blotches with a few bright gaps), 2 = the far glass wall (bright, with the
+    dark bars of the greenhouse structure)."""
     big = smooth_field(rng, shape, 60.0, uniform=True).ravel()[flat]
-    mix = np.clip(1.4 * leaf * (0.5 + big) - 0.2, 0, 1)
-    out = FOLIAGE_DARK[:, None] + (FOLIAGE_LIGHT - FOLIAGE_DARK)[:, None] * mix
-    gap = (leaf > 0.93) & (big > 0.45)
-    out[:, gap] = GLASS[:, None] * 0.6
-    glass = kind == 2
-    if glass.any():
-        u = (flat[glass] % W).astype(np.float32)
+    if kind == 2:
+        u = (flat % shape[1]).astype(np.float32)
         bars = (np.abs(((u + rng.uniform(0, 80)) % 80.0) - 40.0) < 2.0).astype(np.float32)
-        out[:, glass] = GLASS[:, None] * (1.0 - 0.6 * bars) * (0.8 + 0.4 * big[glass])
+        return GLASS[:, None] * ((1.0 - 0.6 * bars) * (0.8 + 0.4 * big))
+    leaf = smooth_field(rng, shape, 9.0, uniform=True).ravel()[flat]
+    mid = smooth_field(rng, shape, 16.0, uniform=True).ravel()[flat]
+    mix = np.clip(1.3 * leaf * (0.4 + 1.2 * big) - 0.25, 0, 1)
+    out = FOLIAGE_DARK[:, None] + (FOLIAGE_LIGHT - FOLIAGE_DARK)[:, None] * mix
+    gap = np.flatnonzero((mid > 0.965) & (big > 0.3))  # glimpses of the bright greenhouse beyond
+    out[:, gap] = GLASS[:, None] * (0.4 + 0.4 * big[gap])
     return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from harvest.geometry import inv_T
 from harvest.scene.camera import look_at
 from harvest.scene.plant import Plant
 from harvest.scene.raycast import cast
@@ -15,43 +16,35 @@ _BIAS = 0.012  # [m] against self-shadowing on the map's ~5-10 mm texels
 
 
 def sun_visibility(plant: Plant, points: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
-    """(M,) fraction of the sun visible (0 shadowed .. 1 lit) at base-frame ``points`` (3, M).
-
-    Only plant organs cast shadows (the greenhouse boxes do not); the map covers the points
-    within 0.6 m of the target row (the row behind is in canopy shade anyway) and everything else counts as lit.
-    """
-    vis = np.ones(points.shape[1])
-    near = np.abs(points[0] - plant.row_x) < 0.6
-    if not near.any() or sun_dir[2] <= 0.02:
-        return vis
+    """(M,) float32 fraction of the sun visible (0 shadowed .. 1 lit) at base-frame ``points``
+    (3, M) of plant organs. Only the target row's organs cast shadows (cached on the plant)."""
+    M = points.shape[1]
+    if M == 0 or sun_dir[2] <= 0.02:
+        return np.ones(M, dtype=np.float32)
     occ = plant.__dict__.get("_shadow_casters")
-    if occ is None:  # organs of the target row only (cached on the plant)
+    if occ is None:
         # only organs that throw a visible shadow on the map's ~5 mm texels: no thin parts
         keep = np.array([p.part in ("stem", "fruit", "leaf", "peduncle") and (p.kind not in ("capsule", "cylinder")
                          or p.size[0] >= 0.0035) for p in plant.scene.primitives])
         keep &= np.abs(plant.arrays.c[:, 0] - plant.row_x) < 0.8
         occ = plant.__dict__["_shadow_casters"] = plant.arrays.subset(keep)
-    pts = points[:, near].T.astype(float)
-    centre = 0.5 * (pts.min(0) + pts.max(0))
-    T_base_sun = look_at(centre + sun_dir * _DIST, centre, up=np.array([1.0, 0.0, 0.0]) if abs(sun_dir[2]) > 0.95
-                         else np.array([0.0, 0.0, 1.0]))
+    lo = np.array([float(points[i].min()) for i in range(3)])
+    hi = np.array([float(points[i].max()) for i in range(3)])
+    centre = 0.5 * (lo + hi)
+    up = np.array([1.0, 0.0, 0.0]) if abs(sun_dir[2]) > 0.95 else np.array([0.0, 0.0, 1.0])
+    T_base_sun = look_at(centre + sun_dir * _DIST, centre, up=up)
     R, t = T_base_sun[:3, :3], T_base_sun[:3, 3]
-    ps = (pts - t) @ R  # sun-camera coordinates
-    extent = float(np.max(np.abs(ps[:, :2]))) * 1.02 + 0.01
+    # the map must cover the points' box, seen from the sun
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    extent = float(np.abs((corners - t) @ R[:, :2]).max()) * 1.02 + 0.01
     f = _DIST * (_RES / 2) / extent
     cam = CameraIntrinsics(_RES, _RES, f, f, _RES / 2, _RES / 2)
-    T_sun_base = np.eye(4)
-    T_sun_base[:3, :3], T_sun_base[:3, 3] = R.T, -R.T @ t
-    zmap, _ = cast(occ.transformed(T_sun_base), cam)
-    u = ps[:, 0] / ps[:, 2] * f + _RES / 2 - 0.5
-    v = ps[:, 1] / ps[:, 2] * f + _RES / 2 - 0.5
-    lit = np.zeros(len(ps))
-    # 2x2 percentage-closer filtering: soft edges, fewer map artefacts
-    for du in (0, 1):
-        for dv in (0, 1):
-            iu = np.clip(np.floor(u).astype(int) + du, 0, _RES - 1)
-            iv = np.clip(np.floor(v).astype(int) + dv, 0, _RES - 1)
-            w = (1 - np.abs(u - iu)) * (1 - np.abs(v - iv))
-            lit += np.clip(w, 0, 1) * (zmap[iv, iu] >= ps[:, 2] - _BIAS)
-    vis[near] = lit
-    return vis
+    zmap, _ = cast(occ.transformed(inv_T(T_base_sun)), cam)
+    Rl, tl = R.tolist(), t.tolist()
+    d = [points[j] - np.float32(tl[j]) for j in range(3)]
+    ps = [Rl[0][i] * d[0] + Rl[1][i] * d[1] + Rl[2][i] * d[2] for i in range(3)]  # sun-camera coordinates
+    inv = np.float32(f) / ps[2]
+    iu = np.clip((ps[0] * inv + np.float32(_RES / 2)).astype(np.int32), 0, _RES - 1)
+    iv = np.clip((ps[1] * inv + np.float32(_RES / 2)).astype(np.int32), 0, _RES - 1)
+    # soft test: fully lit when the map is deeper than the point, fading over a second bias
+    return np.clip((zmap[iv, iu] - ps[2]) * np.float32(1.0 / _BIAS) + np.float32(2.0), 0.0, 1.0)

@@ -31,24 +31,29 @@ def add_back_row(sb: pp.SceneBuilder, rng: np.random.Generator, cfg: PlantConfig
         pts = pp.bezier(base, mid, top, 6)
         r = rng.uniform(*cfg.stem_radius)
         sb.chain(f"plant{plant}/stem", pts, r, "stem", pp.jitter_colour(rng, pp.GREEN_STEM, 0.2), plant=plant)
-        for j in range(int(rng.integers(2, 5))):
+        for j in range(int(rng.integers(3, 6))):
             z = rng.uniform(*cfg.leaf_z)
             s = (z - base[2]) / (top[2] - base[2])
             origin = (1 - s) ** 2 * base + 2 * (1 - s) * s * mid + s**2 * top
-            pp.add_leaf(sb, rng, origin, rng.uniform(-np.pi, np.pi), rng.uniform(0.3, 0.45), 5, (0.08, 0.13),
-                        plant, f"plant{plant}/leaf{j}", n_rachis=4)
+            pp.add_leaf(sb, rng, origin, rng.uniform(-np.pi, np.pi), rng.uniform(0.35, 0.5), 5, (0.1, 0.16),
+                        plant, f"plant{plant}/leaf{j}", rachis=False)
         for j in range(int(rng.integers(1, 3))):
             z = rng.uniform(*cfg.bunch_z)
             s = (z - base[2]) / (top[2] - base[2])
             origin = (1 - s) ** 2 * base + 2 * (1 - s) * s * mid + s**2 * top
             az = rng.uniform(-np.pi, np.pi)
             h = np.array([np.cos(az), np.sin(az), 0.0])
-            colour = pp.ripeness_colour(rng.uniform(*cfg.ripeness))
+            ripe = rng.uniform(*cfg.ripeness)
             rf = rng.uniform(*cfg.fruit_radius)
-            for k in range(int(rng.integers(3, 6))):
-                c = origin + h * (0.05 + 0.045 * k) + np.array([0, 0, -0.04 - 0.02 * k]) + rng.normal(0, 0.01, 3)
-                sb.sphere(f"plant{plant}/cluster{j}_{k}", c, rf, "fruit", pp.jitter_colour(rng, colour, 0.08),
-                          plant=plant)
+            lat = np.array([-h[1], h[0], 0.0])
+            drop = rng.uniform(0.3, 1.0)
+            for k in range(int(rng.integers(4, 7))):
+                side = 1.0 if k % 2 == 0 else -1.0
+                c = origin + h * (0.04 + 0.03 * k) + side * lat * rf * 0.9 \
+                    + np.array([0, 0, -0.03 - drop * 0.025 * k]) + rng.normal(0, 0.004, 3)
+                colour = pp.ripeness_colour(ripe + 0.1 * (2 - k) * min(ripe, 1 - ripe) * 2)
+                sb.sphere(f"plant{plant}/cluster{j}_{k}", c, rf * rng.uniform(0.85, 1.05), "fruit",
+                          pp.jitter_colour(rng, colour, 0.08), plant=plant)
     return x
 
 

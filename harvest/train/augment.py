@@ -78,5 +78,15 @@ def augment_batch(torch, t, frames, cfg, g):
         xyz[:, 2] += torch.randn(z_m.shape, generator=g) * (0.001 + 0.003 * z_m**2) * ad / C.XYZ_UNIT
         keep = (_holes(torch, valid.shape, g, ad) & valid).float()
         xyz = torch.cat([xyz[:, :3] * keep[:, None], keep[:, None]], 1)
+    tgt = t["p_tgt"][sel].clone()
+    if ad > 0 and len(sel):
+        # the RPN's 3D centre is off by ~1-2 cm at inference: re-centre the patch on a shifted
+        # centre, shifting the input xyz and every zero-centred target alike
+        shift = torch.randn(len(sel), 3, generator=g) * torch.tensor([0.01, 0.01, 0.02]) * ad / C.XYZ_UNIT
+        xyz[:, :3] -= shift[:, :, None, None] * xyz[:, 3:4]
+        k = tgt[:, 9:9 + 8 * 11].reshape(len(sel), 11, 8)
+        k[..., 3:6] -= shift[:, None, :]
+        tgt[:, 9:9 + 8 * 11] = k.reshape(len(sel), -1)
+        tgt[:, -6:-3] -= shift
     raw = torch.cat([col, xyz], 1)
-    return x, raw, local, t["p_tgt"][sel], t["boxes"][frames]
+    return x, raw, local, tgt, t["boxes"][frames]

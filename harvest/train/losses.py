@@ -41,8 +41,24 @@ def gather(pred: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return flat.gather(2, idx[:, None, :].expand(b, c, idx.shape[1])).transpose(1, 2)
 
 
-def rpn_loss(out: tuple[torch.Tensor, ...], boxes: torch.Tensor) -> dict[str, torch.Tensor]:
-    """``boxes`` (B, MAX_BOXES, 13): mask, bbox2d (4), projected 3D centre (2), bbox3d (6)."""
+def ref_depths(d: torch.Tensor, cell: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(B, S, S) input depth, (B, K, 2) integer cells -> (B, K) reference depths; the torch twin
+    of ``tpmv2_codec.ref_depth`` (REF_Q quantile of the valid depths in the window)."""
+    out = torch.full(mask.shape, C.Z_REF)
+    half, s = C.REF_WIN // 2, C.RPN_STRIDE
+    for b, k in torch.nonzero(mask > 0).tolist():
+        c0 = int(cell[b, k, 0]) * s + s // 2 - half
+        r0 = int(cell[b, k, 1]) * s + s // 2 - half
+        win = d[b, max(r0, 0):max(r0 + C.REF_WIN, 0), max(c0, 0):max(c0 + C.REF_WIN, 0)]
+        v = torch.sort(win[win > 0]).values
+        if len(v):
+            out[b, k] = v[int((len(v) - 1) * C.REF_Q)]
+    return out
+
+
+def rpn_loss(out: tuple[torch.Tensor, ...], boxes: torch.Tensor, depth: torch.Tensor) -> dict[str, torch.Tensor]:
+    """``boxes`` (B, MAX_BOXES, 13): mask, bbox2d (4), projected 3D centre (2), bbox3d (6);
+    ``depth`` (B, S, S) the (augmented) input depth [m]."""
     hm, off, wh, box3d = out[:4]
     mask = boxes[..., 0]
     c = boxes[..., 1:3] / C.CELL
@@ -53,7 +69,9 @@ def rpn_loss(out: tuple[torch.Tensor, ...], boxes: torch.Tensor) -> dict[str, to
     m = mask[..., None]
     n = mask.sum().clamp(min=1)
     centre_px = (cell + 0.5) * C.CELL
-    t_box3d = torch.cat([(boxes[..., 5:7] - centre_px) / C.WH_UNIT, boxes[..., 9:10] - C.Z_REF,
+    # centre depth relative to the measured depth around the cell, in XYZ_UNIT like the sizes
+    dz = (boxes[..., 9] - ref_depths(depth, cell, mask)) / C.XYZ_UNIT
+    t_box3d = torch.cat([(boxes[..., 5:7] - centre_px) / C.WH_UNIT, dz[..., None],
                          boxes[..., 10:13] / C.XYZ_UNIT], -1)
     return {
         "hm_box": focal(hm[:, 0], target),

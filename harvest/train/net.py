@@ -68,7 +68,8 @@ HM_BIAS = -2.19  # CenterNet's prior: sigmoid(-2.19) = 0.1, keeps the focal loss
 class RPN(nn.Module):
     """Region proposal network. Outputs (all at G x G): box-centre heatmap (1, logits),
     centre sub-cell offset (2), 2D box size (2, /WH_UNIT), 3D box (6: projected-centre pixel
-    offset /WH_UNIT (2), centre z - Z_REF [m], size /XYZ_UNIT (3)) and the ZCF feature map."""
+    offset /WH_UNIT (2), centre z minus the cell's reference depth
+    (``tpmv2_codec.ref_depth``) /XYZ_UNIT, size /XYZ_UNIT (3)) and the ZCF feature map."""
 
     def __init__(self, width: int = 64):
         super().__init__()

@@ -128,7 +128,7 @@ def _step(torch, rpn, kpn, t, frames, cfg, g, augment_batch, rpn_loss, kpn_loss,
         feat = torch.nn.functional.grid_sample(r_out[4].float()[sel_frame], grid, mode="bilinear",
                                                padding_mode="zeros", align_corners=False)
         k_out = kpn(raw, feat)
-    terms = rpn_loss(r_out, boxes)
+    terms = rpn_loss(r_out, boxes, x[:, 3].float())
     terms.update(kpn_loss(k_out, tgt))
     return terms
 

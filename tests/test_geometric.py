@@ -1,0 +1,193 @@
+"""The geometric perception fallback: analytic scenes, rendered frames, degenerate frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from harvest.io import detections_from_json, detections_to_json
+from harvest.perception import detect
+from harvest.perception.common import boxes_from_keypoints, depth_at
+from harvest.perception.geometric import detect_geometric
+from harvest.perception.geometric_config import GeometricConfig, load_geometric_config
+from harvest.types import D435I, FRUIT_NAMES, KEYPOINT_NAMES, DetectStatus, Frame
+
+
+def _sphere_frame(centres, radii, colour=(200, 40, 30), seed=0) -> Frame:
+    """Analytic RGB-D frame: red spheres in front of a grey wall at 2 m, 1 mm depth noise."""
+    rng = np.random.default_rng(seed)
+    cam = D435I
+    v, u = np.mgrid[0 : cam.height, 0 : cam.width]
+    d = np.stack([(u + 0.5 - cam.cx) / cam.fx, (v + 0.5 - cam.cy) / cam.fy, np.ones(u.shape)], -1)
+    dn = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    z = np.full(u.shape, 2.0)
+    rgb = np.full(u.shape + (3,), 128, np.uint8)
+    for c, r in zip(centres, radii):
+        c = np.asarray(c, float)
+        t = dn @ c
+        perp2 = c @ c - t**2
+        hit = perp2 < r**2
+        zs = (t - np.sqrt(np.clip(r**2 - perp2, 0, None))) * dn[..., 2]
+        front = hit & (zs < z)
+        z = np.where(front, zs, z)
+        rgb[front] = colour
+    depth = (z + rng.normal(0, 0.001, z.shape)).astype(np.float32)
+    rgb = np.clip(rgb + rng.normal(0, 3, rgb.shape), 0, 255).astype(np.uint8)
+    T = np.eye(4)
+    T[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]  # camera looks along base +x, image up = base +z
+    return Frame(rgb=rgb, depth=depth, camera=cam, T_base_camera=T)
+
+
+def test_analytic_spheres_give_centres_and_one_bunch():
+    centres = [(0.0, 0.02, 0.5), (0.045, 0.035, 0.51), (0.02, 0.075, 0.5)]
+    radii = [0.022, 0.02, 0.024]
+    res = detect_geometric(_sphere_frame(centres, radii))
+    assert res.status is DetectStatus.OK, res.reason
+    assert len(res.detections) == 1
+    det = res.detections[0]
+    found = np.array([det.kpts3d[k] for k in FRUIT_NAMES if k in det.kpts3d])
+    assert len(found) == 3
+    for c, r in zip(centres, radii):
+        err = np.linalg.norm(found - c, axis=1).min()
+        assert err < 0.004, err
+        name = min((k for k in det.fruit_radius), key=lambda k: np.linalg.norm(det.kpts3d[k] - c))
+        assert abs(det.fruit_radius[name] - r) < 0.004
+    _check_detection_invariants(det)
+
+
+def _check_detection_invariants(det):
+    assert set(det.kpts3d) <= set(KEYPOINT_NAMES) and set(det.kpts3d) == set(det.kpts2d)
+    assert {"S1", "S2", "P3", "P4", "P5"} <= set(det.kpts3d)
+    for k, p in det.kpts3d.items():
+        np.testing.assert_allclose(det.kpts2d[k], D435I.project(p) if det.kpts2d else None, atol=1e-6)
+        assert det.method3d[k] in ("dp", "dp_search", "sphere", "model")
+        assert 0.0 <= det.confidence[k] <= 1.0
+    b2, b3 = boxes_from_keypoints(det.kpts2d, det.kpts3d)
+    np.testing.assert_allclose(det.bbox2d, b2)
+    np.testing.assert_allclose(det.bbox3d, b3)
+    assert 0.0 <= det.score <= 1.0 and det.source == "geometric"
+    for k, a in det.fruit_axis.items():
+        assert k in det.kpts3d and np.linalg.norm(a) == pytest.approx(1.0)
+
+
+def test_detections_json_round_trip():
+    res = detect(_sphere_frame([(0.0, 0.02, 0.5), (0.045, 0.035, 0.5)], [0.022, 0.022]), "geometric")
+    back = detections_from_json(detections_to_json(res.detections), "mem")
+    assert len(back) == len(res.detections)
+    for a, b in zip(res.detections, back):
+        assert a.method3d == b.method3d and a.source == b.source
+        for k in a.kpts3d:
+            np.testing.assert_allclose(a.kpts3d[k], b.kpts3d[k])
+        for k in a.fruit_axis:
+            np.testing.assert_allclose(a.fruit_axis[k], b.fruit_axis[k])
+
+
+def _cylinder_frame(radius: float, z_axis: float, colour) -> Frame:
+    """A horizontal cylinder (axis along camera x) at depth z_axis: a curled leaf or a stem."""
+    f = _sphere_frame([], [])
+    cam = f.camera
+    v, u = np.mgrid[0 : cam.height, 0 : cam.width]
+    ry = (v + 0.5 - cam.cy) / cam.fy
+    # ray (x, ry z, z) hits y^2 + (z - z_axis)^2 = radius^2 (axis along x through (0, 0, z_axis))
+    a, b, c = ry**2 + 1, -2 * z_axis, z_axis**2 - radius**2
+    disc = b * b - 4 * a * c
+    hit = disc > 0
+    z = np.where(hit, (-b - np.sqrt(np.clip(disc, 0, None))) / (2 * a), 2.0)
+    rgb = f.rgb.copy()
+    rgb[hit] = colour
+    return Frame(
+        rgb, (z + np.random.default_rng(1).normal(0, 0.001, z.shape)).astype(np.float32), cam, f.T_base_camera
+    )
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        pytest.param(lambda: _cylinder_frame(0.04, 0.5, (40, 110, 30)), id="green_curled_leaf"),
+        pytest.param(lambda: _cylinder_frame(0.006, 0.45, (50, 100, 30)), id="green_stem"),
+        pytest.param(lambda: _cylinder_frame(0.3, 0.9, (190, 40, 30)), id="red_flat_wall"),
+    ],
+)
+def test_leaves_stems_and_walls_are_not_fruits(frame):
+    res = detect_geometric(frame())
+    assert res.status is DetectStatus.NO_BUNCH and not res.detections, res.reason
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["no_fruit_pixels", "zero_depth", "nan_depth", "saturated", "black", "far_only", "size_mismatch"],
+)
+def test_degenerate_frames_give_a_reason_not_an_exception(case):
+    f = _sphere_frame([(0.0, 0.0, 0.5)], [0.025])
+    rgb, depth = f.rgb.copy(), f.depth.copy()
+    if case == "no_fruit_pixels":
+        rgb[:] = 128
+    elif case == "zero_depth":
+        depth[:] = 0
+    elif case == "nan_depth":
+        depth[:] = np.nan
+    elif case == "saturated":
+        rgb[:] = 255
+    elif case == "black":
+        rgb[:] = 0
+    elif case == "far_only":
+        depth[:] = 5.0
+    elif case == "size_mismatch":
+        depth = depth[:100]
+    res = detect_geometric(Frame(rgb, depth, f.camera, f.T_base_camera))
+    assert res.status in (DetectStatus.BAD_FRAME, DetectStatus.NO_BUNCH)
+    assert res.detections == () and res.reason
+
+
+def test_partly_nan_depth_still_works():
+    f = _sphere_frame([(0.0, 0.02, 0.5), (0.045, 0.035, 0.5)], [0.022, 0.022])
+    depth = f.depth.copy()
+    depth[::7] = np.nan  # every 7th row lost
+    depth[:, ::11] = np.inf
+    res = detect_geometric(Frame(f.rgb, depth, f.camera, f.T_base_camera))
+    assert res.status is DetectStatus.OK and len(res.detections) == 1
+
+
+def test_depth_search_finds_nearest_valid_pixel():
+    d = np.zeros((50, 50), np.float32)
+    d[20, 30] = 0.5
+    d[25, 25] = 0.7
+    assert depth_at(d, np.array([25.2, 25.7])) == (pytest.approx(0.7), "dp")
+    z, how = depth_at(d, np.array([28.5, 21.5]))
+    assert how == "dp_search" and z == pytest.approx(0.5)
+    assert depth_at(d, np.array([5.0, 5.0])) is None  # nothing within +-10 px
+
+
+def test_config_file_matches_defaults():
+    assert load_geometric_config() == GeometricConfig()
+
+
+@pytest.mark.slow
+def test_rendered_frames_give_back_fruit_centres():
+    """On generator frames, clearly visible fruits are found within a few mm of the truth."""
+    from harvest.scene.dataset import make_scene
+
+    errs, found, n_vis = [], 0, 0
+    for seed in (11, 12):
+        _, rf = make_scene(seed)
+        f = rf.frame
+        res = detect_geometric(f)
+        assert res.status is DetectStatus.OK
+        pred = np.array([d.kpts3d[k] for d in res.detections for k in d.kpts3d if k.startswith("O")])
+        for b in f.labels.bunches:
+            for k, c in b.kpts3d.items():
+                if k.startswith("O") and b.visibility[k] == "visible" and c[2] < 0.9:
+                    n_vis += 1
+                    e = np.linalg.norm(pred - c, axis=1).min() if len(pred) else np.inf
+                    found += e < 0.01
+                    errs.append(e)
+        for d in res.detections:
+            _check_detection_invariants_cam(d, f.camera)
+    assert n_vis >= 8
+    assert found / n_vis >= 0.85
+    assert np.median([e for e in errs if e < 0.01]) < 0.004
+
+
+def _check_detection_invariants_cam(det, cam):
+    for k, p in det.kpts3d.items():
+        np.testing.assert_allclose(det.kpts2d[k], cam.project(p), atol=1e-6)

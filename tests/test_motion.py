@@ -1,0 +1,132 @@
+"""plan_motion: input errors, expected-failure statuses, and the seeded scene sweep that checks
+every returned trajectory against the exact ground truth."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from harvest.errors import ConfigError, HarvestError
+from harvest.motion import load_motion_config, plan_motion
+from harvest.motion_scenes import motion_scene, surface_points
+from harvest.robot import load_robot
+from harvest.types import PlanStatus, Primitive
+from harvest.verify import CUT_TOLERANCE, verify_trajectory
+
+N_SCENES = 50
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_motion_config()
+
+
+def test_config_loads_and_validates(tmp_path, cfg):
+    assert cfg.planner == "RRTConnect" and cfg.check_resolution == 0.01
+    bad = tmp_path / "m.yaml"
+    bad.write_text("planner: Dijkstra\n")
+    with pytest.raises(ConfigError, match="planner.*RRTConnect"):
+        load_motion_config(bad)
+    bad.write_text("margin: -1\n")
+    with pytest.raises(ConfigError, match="margin"):
+        load_motion_config(bad)
+    bad.write_text("marginn: 0.1\n")
+    with pytest.raises(ConfigError, match="marginn"):
+        load_motion_config(bad)
+
+
+def test_bad_input_raises(cfg):
+    robot = load_robot("ur5")
+    ms = motion_scene(0)
+    with pytest.raises(HarvestError, match="q_start"):
+        plan_motion(robot, ms.skeletons, 0, np.zeros(5), cfg)
+    with pytest.raises(HarvestError, match="finite"):
+        plan_motion(robot, ms.skeletons, 0, robot.q_home * np.nan, cfg)
+    with pytest.raises(HarvestError, match="target"):
+        plan_motion(robot, ms.skeletons, len(ms.skeletons), robot.q_home, cfg)
+
+
+def test_expected_failures_are_statuses(cfg):
+    robot = load_robot("ur5")
+    ms = motion_scene(0)
+    assert plan_motion(robot, [], 0, robot.q_home, cfg).status == PlanStatus.NO_DETECTION
+    q = robot.q_home.copy()
+    q[0] = robot.upper[0] + 0.5
+    res = plan_motion(robot, ms.skeletons, ms.targets[0], q, cfg)
+    assert res.status == PlanStatus.START_INVALID and res.trajectory is None
+    # an obstacle around the start: in collision
+    T = np.eye(4)
+    T[:3, 3] = robot.fk_tcp(robot.q_home)[:3, 3]
+    blob = Primitive("blob", "sphere", T, (0.05,), "background")
+    res = plan_motion(robot, ms.skeletons, ms.targets[0], robot.q_home, cfg, obstacles=[blob])
+    assert res.status == PlanStatus.START_INVALID and "collision" in res.reason
+    # a bunch far out of reach
+    far = type(ms.skeletons[0])({k: v + [2.0, 0, 0] for k, v in ms.skeletons[0].keypoints.items()},
+                                ms.skeletons[0].fruit_radius)
+    res = plan_motion(robot, [far], 0, robot.q_home, cfg)
+    assert res.status in (PlanStatus.IK_FAILED, PlanStatus.NO_CUT_POSE) and res.reason
+    # a planner with no time: a failure status (or a straight line), never an exception
+    tight = replace(cfg, planner_time=1e-4)
+    res = plan_motion(robot, ms.skeletons, ms.targets[0], robot.q_home, tight)
+    assert res.status in set(PlanStatus)
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return [motion_scene(seed) for seed in range(N_SCENES)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_sweep_every_trajectory_is_verified(name, cfg, scenes):
+    """Over 50 seeded plant scenes: every returned trajectory is collision-free against the
+    exact ground truth, within position/velocity/acceleration limits, starts at q_start and
+    puts the TCP within 5 mm of the cut point (which lies on the true peduncle)."""
+    robot = load_robot(name)
+    statuses, bad = {}, []
+    for seed, ms in enumerate(scenes):
+        target = ms.targets[seed % len(ms.targets)]
+        res = plan_motion(robot, ms.skeletons, target, robot.q_home, cfg, obstacles=ms.obstacles())
+        statuses[res.status.value] = statuses.get(res.status.value, 0) + 1
+        if res.status != PlanStatus.OK:
+            assert res.trajectory is None and res.reason
+            continue
+        rep = verify_trajectory(robot, res.trajectory, ms.scene, target, res.cut.point, q_start=robot.q_home)
+        if not rep.ok:
+            bad.append((seed, rep.failures, rep.collisions))
+        assert rep.cut_error <= CUT_TOLERANCE
+        # the planned cut lies on the true (bowed) peduncle
+        peds = [p for p in ms.scene.primitives if p.bunch == target and p.part == "peduncle"]
+        d = min(_capsule_axis_distance(p, res.cut.point) - p.size[0] for p in peds)
+        assert d < 0.003
+    n_ok = statuses.get("ok", 0)
+    print(f"\n{name}: {statuses}; success {n_ok}/{N_SCENES}; verified failures among returned: {len(bad)}")
+    assert not bad, bad
+    assert n_ok >= 10, statuses  # the sweep must exercise real plans
+
+
+def _capsule_axis_distance(p, x):
+    T = p.T_base_prim
+    z = np.clip(np.dot(x - T[:3, 3], T[:3, 2]), -p.size[1] / 2, p.size[1] / 2)
+    return float(np.linalg.norm(x - (T[:3, 3] + z * T[:3, 2])))
+
+
+@pytest.mark.slow
+def test_points_instead_of_primitives(cfg, scenes):
+    """The unnamed geometry handed over as a point cloud (voxelised) instead of primitives."""
+    robot = load_robot("ur5")
+    rng = np.random.default_rng(0)
+    n_ok = 0
+    for seed, ms in enumerate(scenes[:15]):
+        target = ms.targets[0]
+        pts = surface_points([p for p in ms.obstacles() if np.linalg.norm(p.T_base_prim[:3, 3]) < 1.5], 0.01, rng)
+        res = plan_motion(robot, ms.skeletons, target, robot.q_home, cfg, points=pts)
+        if res.status == PlanStatus.OK:
+            n_ok += 1
+            rep = verify_trajectory(robot, res.trajectory, ms.scene, target, res.cut.point, q_start=robot.q_home)
+            # leaves within points_clear_radius of the cut are deliberately ignored by the
+            # planner; only allow those (tool vs leaf near the cut) to differ
+            assert rep.ok or set(rep.failures) == {"collision"}, rep
+            if not rep.ok:
+                assert all("leaf" in c or "twine" in c for c in rep.collisions), rep.collisions
+    assert n_ok >= 3

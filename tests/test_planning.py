@@ -1,0 +1,72 @@
+"""OMPL planning: straight line when free, a planner when blocked, dense checks, repair."""
+
+import numpy as np
+import pytest
+
+from harvest.collision import build_scene
+from harvest.planning import PLANNERS, checkpoints, densify, path_first_collision, path_length, plan_path
+from harvest.robot import load_robot
+from harvest.types import Primitive
+
+
+def test_densify_steps():
+    rng = np.random.default_rng(0)
+    path = rng.uniform(-2, 2, (5, 6))
+    d = densify(path, 0.01)
+    assert np.abs(np.diff(d, axis=0)).max() <= 0.01 + 1e-12
+    for w in path:
+        assert np.min(np.abs(d - w).max(1)) < 1e-12
+
+
+def test_checkpoints_cover_every_sample():
+    rng = np.random.default_rng(1)
+    qs = np.cumsum(rng.normal(0, 0.004, (500, 6)), axis=0)
+    qs[200:260] = qs[200]  # a rest
+    cp = checkpoints(qs, 0.01)
+    assert len(cp) < len(qs)
+    np.testing.assert_allclose(cp[0], qs[0])
+    np.testing.assert_allclose(cp[-1], qs[-1])
+    assert np.abs(np.diff(cp, axis=0)).max() <= 0.01 + 1e-12
+    for q in qs:  # every sample lies within 0.01 rad of a checked configuration
+        assert np.abs(cp - q).max(1).min() <= 0.01 + 1e-12
+
+
+def _blocked_problem(robot):
+    """Home, a goal 1.2 rad away, and a ball on the straight joint line between them."""
+    goal = robot.q_home + np.array([0.9, 0.3, -0.4, 0.3, 0.4, 0.2])[: robot.nq]
+    mid = robot.fk_tcp((robot.q_home + goal) / 2)[:3, 3]
+    T = np.eye(4)
+    T[:3, 3] = mid
+    ball = Primitive("ball", "sphere", T, (0.06,), "background")
+    sc = build_scene(robot, [], -1, 0.0, obstacles=[ball], floor_z=-0.05)
+    assert not sc.collides(robot.q_home) and not sc.collides(goal)
+    return sc, [goal]
+
+
+@pytest.mark.parametrize("planner", ["RRTConnect", "BKPIECE1"])
+def test_plans_around_a_wall(planner):
+    robot = load_robot("ur5")
+    sc, goals = _blocked_problem(robot)
+    assert all(path_first_collision(sc, np.stack([robot.q_home, g]), 0.01) >= 0 for g in goals), "line must be blocked"
+    out = plan_path(sc, robot.q_home, goals, planner=planner, time_limit=2.0, seed=1)
+    assert out.path is not None, out.reason
+    np.testing.assert_allclose(out.path[0], robot.q_home)
+    np.testing.assert_allclose(out.path[-1], goals[out.goal_index])
+    assert path_first_collision(sc, out.path, 0.01) < 0
+    assert path_length(out.path) > np.linalg.norm(goals[out.goal_index] - robot.q_home) - 1e-9
+
+
+def test_straight_line_when_free():
+    robot = load_robot("ur5")
+    sc = build_scene(robot, [], -1, 0.0)
+    goal = robot.q_home + 0.2
+    out = plan_path(sc, robot.q_home, [goal])
+    assert out.reason == "straight line" and len(out.path) == 2
+
+
+def test_unknown_planner():
+    robot = load_robot("ur5")
+    sc, goals = _blocked_problem(robot)
+    with pytest.raises(ValueError, match="RRTConnect"):
+        plan_path(sc, robot.q_home, goals, planner="Dijkstra")
+    assert "RRTConnect" in PLANNERS
