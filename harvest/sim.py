@@ -37,6 +37,10 @@ _STATUS_FAILURE = {
 }
 SOFT_PARTS = ("leaf",)
 """Parts the arm may push aside: contact is recorded (``leaf_contact``) but is no failure."""
+CUT_CAPTURE = 0.010
+"""The cutter closes on the true peduncle when its TCP at the cut is within this of the true
+P3-P4 segment: the open jaws (30 mm apart, 40 mm deep) capture a 4 mm peduncle that far off
+centre. From frames, perception error decides this; from labels the planner's 5 mm holds [m]."""
 WRONG_TARGET_DIST = 0.04
 """A chosen detection whose P3 is farther than this from every true P3 names no real bunch [m]."""
 
@@ -148,13 +152,17 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None)
         path_length_rad=round(float(np.abs(np.diff(traj.q, axis=0)).sum()), 4),
         cut_error_mm=round(float(rep.cut_error) * 1e3, 3),
         min_distance_mm=round(float(rep.min_distance) * 1e3, 3),
-        verify_failures=list(rep.failures),
     )
-    if rep.ok:
+    failures = [f for f in rep.failures if f != "missed_cut"]
+    if rep.cut_error > CUT_CAPTURE:
+        failures.append("missed_cut")
+    row["verify_failures"] = failures
+    if not failures:
         row["failure"] = "none"
     else:
-        order = ("collision", "limits", "missed_cut")
-        row["failure"] = next((f for f in order if f in rep.failures), rep.failures[0] if rep.failures else "collision")
+        order = ("collision", "self_collision", "limits", "velocity", "acceleration", "missed_cut")
+        first = next((f for f in order if f in failures), failures[0])
+        row["failure"] = {"self_collision": "collision", "velocity": "limits", "acceleration": "limits"}.get(first, first)
     return row
 
 
