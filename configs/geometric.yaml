@@ -19,6 +19,7 @@ fruit_radius: [0.012, 0.04]  # Physical tomato radius range [m] (cocktail to lar
 seed_step: 5  # Grid step of the local sphere fits [px].
 window_samples: 7  # Samples per side of a local fit window.
 window_fracs: [0.3, 0.55]  # Window half-sizes as fractions of a mid-size fruit's apparent radius (small windows for small or near fruits, large ones for a less noisy curvature).
+window_min_valid: 0.4  # Min share of a window's samples with depth near the seed's for a local fit.
 window_depth_gate: 0.02  # [m] window pixels farther than this in depth from the seed are ignored.
 window_rms: 0.0025  # [m] max RMS residual of a local fit.
 vote_radius: 0.01  # [m] candidate centres closer than this vote together.
@@ -41,24 +42,27 @@ max_bunch_extent: 0.2  # [m] largest distance between two fruit centres of one t
 # stem and skeleton (harvest.perception.stem, .skeleton)
 stem_search_up: 0.15  # [m] how far above the bunch's top the stem is searched.
 stem_search_down: 0.05  # [m] how far below the bunch's lowest fruit centre the stem is searched.
-stem_search_side: 0.15  # [m] how far beside the bunch (horizontally) the stem is searched.
+stem_search_side: 0.1  # [m] how far beside the bunch (horizontally) the stem is searched.
 stem_max_angle: 25.0  # [deg] max stem angle from the gravity axis in the image.
 stem_max_width: 0.03  # [m] thicker green structures are leaves, not stems.
 stem_depth_gate: 0.15  # [m] stem depth must lie this close to the bunch's depth (neighbours are farther).
 depth_gap_px: 3  # Green pixels without depth count as structure within this many half-resolution pixels of green pixels with depth (stereo loses blobs of depth on thin stems).
 no_depth_evidence: 0.25  # Weight of a thin green pixel without depth as stem evidence (1 with depth near the bunch).
-stem_min_coverage: 0.25  # Min share of searched rows on which the stem line is seen.
+stem_min_coverage: 0.25  # Min share of searched rows on which the stem line is seen to use it.
+stem_sure_coverage: 0.45  # Below this coverage the stem is used but the bunch scores as if no stem was seen (a faintly seen line is often another plant's stem or a leaf stalk).
 junction_above_top: 0.003  # [m] height of the junction P3 above the uppermost fruit centre.
 knee_rise: 0.02  # [m] the knee P4 above the junction P3.
 knee_reach: 0.038  # [m] the knee P4 out from the stem (horizontally, towards the fruits).
 p5_up: 1.2  # Rachis end P5 above the last fruit's centre, in fruit radii.
-p5_back: 1.0  # Rachis end P5 back towards the knee from the last fruit's centre, in fruit radii.
+p5_back: 1.0
+p5_extend: 0.5  # How many spacings P5 runs on per empty slot after the last fruit.
 fruit_spacing: [0.011, 0.026]  # [m] range of the flower spacing along the rachis.
-first_slot: 0.9  # Distance of the first flower from the knee, in spacings.
-side_weight: 2.0  # Cost of a fruit on the 'wrong' side of the rachis vs. a squared spacing of misplacement.
+first_slot: 0.2  # Where the first fruit's centre projects on the rachis direction, in spacings beyond the knee (it hangs back towards the stem from its pedicel, so this is less than one).
+side_weight: 0.5  # Cost of a fruit on the 'wrong' side of the rachis vs. a squared spacing of misplacement.
+axis_up_blend: 0.3  # Weight of gravity-up added to the fruit -> pedicel direction for the fruit pose axis.
 s2_offset: 0.025  # [m] arc length of S2 above P3 (label definition).
 s1_offset: 0.09  # [m] arc length of S1 above P3 (label definition).
-score_fruit_scale: 1.2  # Bunch score completeness 1 - exp(-(n - 1) / this) for n fruits.
+score_fruit_scale: 1.5  # Bunch score completeness 1 - exp(-(n - 1) / this) for n fruits.
 score_no_stem: 0.5  # Score factor when no stem was seen.
 score_cut: 0.85  # Score factor when a fruit touches the image border.
 depth_search_px: 10  # TPD's +-10 px search for the nearest valid depth of a keypoint.

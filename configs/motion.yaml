@@ -13,11 +13,12 @@ cut_fraction_range: [0.15, 0.85]  # the cut stays within these fractions of |P3P
 cut_distance_offsets: [0.0, -0.008, 0.008, -0.016, 0.016, -0.024, 0.024]  # [m] alternative cut points when crowded
 offset_weight: 30.0          # [1/m] ranking cost of moving the cut (1 cm ~ 0.3 rad off the cone axis)
 approach_cone_deg: 90.0      # [deg] about the horizontal robot->plant direction (90: a hemisphere)
-approach_angles: 24          # approach directions sampled around the peduncle tangent
-approach_tilts_deg: [0.0, 15.0, 30.0, 45.0]  # [deg] leans of the approach towards the tangent (both ways)
+approach_angles: 16          # approach directions sampled around the peduncle tangent
+approach_tilts_deg: [0.0, 20.0, 40.0]  # [deg] leans of the approach towards the tangent (both ways)
 tilt_weight: 1.0             # ranking: cost of a tilt relative to the angle off the cone axis
 backoff: 0.10                # [m] pre-cut pose back along the approach
 approach_step: 0.01          # [m] Cartesian IK step of the approach
+approach_tolerance: 0.001    # [m] TCP deviation from the straight approach line allowed when merging IK steps
 max_cut_candidates: 8
 retreat: true
 ik_random_seeds: 6
@@ -31,5 +32,7 @@ plan_resolution: 0.03        # [rad] OMPL motion-check step
 check_resolution: 0.01       # [rad] dense validation step
 repairs: 2
 dt: 0.004                    # [s] trajectory sample period
-blend: true
+blend: true                  # via-velocities through waypoints (re-checked), else stop-and-go
+margin_repair: 0.003         # [m] replan once with this much more margin if even stop-and-go fails the check
+timing_repairs: 5            # re-timings after a failed dense check; the last is stop-and-go
 seed: 0

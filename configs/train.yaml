@@ -3,7 +3,7 @@
 seed: 0
 train_seeds: [0, 1250]        # generator seeds [low, high) rendered once into <out>/train_cache.npz
 val_seeds: [100000, 100040]   # held out (evaluation uses seeds >= 100000), generator defaults
-epochs: 13
+epochs: 10
 phases: [0.34, 0.67]          # phase ends as fractions of epochs (paper: 40/120 and 80/120)
 batch: 16
 max_patches: 32

@@ -46,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=("auto", "tpmv2", "geometric"), default="auto")
     s.add_argument("--out", type=Path, default=None, help="detections.json (default: print to stdout)")
     s.add_argument("--preview", action="store_true", help="write <out>.png with boxes and skeletons")
+    s.add_argument("--model", type=Path, default=None, help="TPMv2 RPN .onnx (default: the shipped model)")
 
     s = _sub(subs, "plan", "Plan a collision-free cut of the best bunch in a frame.", "harvest plan data/frame_000007 --robot ur5 --out plan.json")
     s.add_argument("frame_dir", type=Path)
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--use-labels", action="store_true", help="plan from labels.json instead of perception")
     s.add_argument("--method", choices=("auto", "tpmv2", "geometric"), default=None)
     s.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/pipeline.yaml)")
+    s.add_argument("--model", type=Path, default=None, help="TPMv2 RPN .onnx (default: the shipped model)")
 
     s = _sub(subs, "simulate", "Offline pick simulations on generated plants.", "harvest simulate --scenes 200 --seed 0 --robot ur5 --workers 2 --out runs/ur5")
     s.add_argument("--scenes", type=int, default=10)
@@ -229,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     warnings.simplefilter("default")
     warnings.formatwarning = lambda msg, cat, *_a, **_k: f"warning: {msg}\n"
+    if getattr(args, "model", None) is not None:
+        # read by harvest.perception.tpmv2 wherever the model is loaded (also in worker processes)
+        os.environ["HARVEST_TPMV2_MODEL"] = str(args.model)
     try:
         return COMMANDS[args.cmd](args)
     except HarvestError as e:

@@ -84,6 +84,12 @@ def format_table(metrics: dict) -> str:
             f"2D box precision {alls['precision_2d']:.4f}, recall {alls['recall_2d']:.4f}, "
             f"PCK3D@20 GCS {alls['pck3d_20mm_global']:.4f}",
         )
+    pr = metrics.get("pr_curve")
+    if pr:
+        extra.append(
+            "score threshold -> 2D box precision / recall: "
+            + ", ".join(f"{p['min_score']:.1f}: {p['precision_2d']:.3f}/{p['recall_2d']:.3f}" for p in pr)
+        )
     if lat:
         extra.append(
             f"latency [ms]: per frame median {lat.get('frame_median', math.nan):.1f} / p95 "
@@ -103,6 +109,8 @@ def format_table(metrics: dict) -> str:
     return "\n".join(lines + [""] + extra)
 
 
+PR_THRESHOLDS = (0.0, 0.3, 0.5, 0.6, 0.7, 0.8, 0.9)
+PR_KEYS = ("precision_2d", "recall_2d", "tp", "fp", "fn")
 PAPER_MIN_SCORE = 0.7
 """TPMv2 Table 1 counts detections with confidence > 0.7."""
 
@@ -152,6 +160,14 @@ def evaluate_dataset(
     metrics = evaluate_detections(pairs, min_score=min_score)
     everything = evaluate_detections(pairs, min_score=-math.inf)
     metrics["all_scores"] = {k: everything[k] for k in (*HEADLINE, "tp", "fp", "fn", "detections")}
+    # the precision-recall trade-off of the score (TPMv2 Fig. 9)
+    metrics["pr_curve"] = [
+        {
+            "min_score": t,
+            **{k: v for k, v in evaluate_detections(pairs, min_score=t, folds=1).items() if k in PR_KEYS},
+        }
+        for t in PR_THRESHOLDS
+    ]
     metrics["min_score"] = min_score
     metrics["method"] = method
     metrics["dataset"] = str(dataset_dir)

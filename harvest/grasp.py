@@ -98,8 +98,9 @@ def _obstacle_samples(
     prims: Sequence[Primitive], centre: np.ndarray, reach: float, step: float = 0.003
 ) -> tuple[np.ndarray, np.ndarray]:
     """Spheres (centres (N, 3), radii (N,)) covering the parts of ``prims`` within ``reach`` [m]
-    of ``centre``: each primitive's containing capsule sampled along its axis every ``step``,
-    radius grown to hypot(r, step/2) so the spheres still cover it."""
+    of ``centre``: each primitive's containing capsule (radius r) sampled along its axis every
+    max(``step``, r/2), radius grown to hypot(r, spacing/2) (<= 3 % more) so the spheres still
+    cover it."""
     centres, radii = [], []
     for p in prims:
         if p.kind == "box":
@@ -117,7 +118,7 @@ def _obstacle_samples(
         lo, hi = max(-h, -b - np.sqrt(disc)), min(h, -b + np.sqrt(disc))
         if lo > hi:
             continue
-        n = max(1, int(np.ceil((hi - lo) / step)) + 1)
+        n = max(1, int(np.ceil((hi - lo) / max(step, r / 2))) + 1)
         z = np.linspace(lo, hi, n)
         centres.append(c + z[:, None] * d)
         gap = (hi - lo) / (n - 1) / 2 if n > 1 else 0.0
@@ -125,6 +126,29 @@ def _obstacle_samples(
     if not centres:
         return np.zeros((0, 3)), np.zeros(0)
     return np.concatenate(centres), np.concatenate(radii)
+
+
+def _free_mask(p, A, X, Y, centres, radii, swept, hull, reach) -> np.ndarray:
+    """(B,) True where the swept tool of candidate b (TCP axes X[b], Y[b], A[b] at the cut p)
+    clears every covering sphere: a union-box test for all, then per piece for the touching."""
+    near = np.einsum("ij,ij->i", centres - p, centres - p) < (reach + radii) ** 2
+    c0, r = centres[near] - p, radii[near]
+    B = len(A)
+    if not len(r):
+        return np.ones(B, bool)
+    # obstacle centres in every candidate's TCP frame, one (N, B) matrix per axis (BLAS)
+    x, y, z = c0 @ X.T, c0 @ Y.T, c0 @ A.T
+    lo, hi = hull
+    d2 = (np.maximum(np.maximum(lo[0] - x, x - hi[0]), 0.0) ** 2 + np.maximum(np.maximum(lo[1] - y, y - hi[1]), 0.0) ** 2
+          + np.maximum(np.maximum(lo[2] - z, z - hi[2]), 0.0) ** 2)
+    n, b = np.nonzero(d2 < (r**2)[:, None])  # touching the union box
+    if not len(b):
+        return np.ones(B, bool)
+    c = np.stack([x[n, b], y[n, b], z[n, b]], axis=1)
+    hit = np.any(_box_distance2(c[:, None, :], swept[None, :, 0], swept[None, :, 1]) < (r[n] ** 2)[:, None], axis=1)
+    blocked = np.zeros(B, bool)
+    blocked[b[hit]] = True
+    return ~blocked
 
 
 def cut_candidates(
@@ -151,8 +175,9 @@ def cut_candidates(
     candidate's cost is its angle to the cone axis, plus ``tilt_weight`` times its tilt, plus
     ``offset_weight`` [1/m] times how far its cut point moved from ``cut_distance`` (the cut
     slides along P3-P4 by ``distance_offsets`` [m] when fruits or the stem crowd it).
-    Candidates are enumerated cheaply, sorted by cost, and their corridors checked in that
-    order until enough are free.
+    Cut points are taken in order of their offset cost, and all approaches at one cut point
+    are checked at once (vectorised); later cut points are skipped once they cannot beat the
+    candidates already found.
     """
     boxes = tool_boxes(robot)
     swept = boxes.copy()
@@ -161,15 +186,17 @@ def cut_candidates(
     turned = swept * np.array([-1.0, -1.0, 1.0])
     turned = np.stack([np.minimum(turned[:, 0], turned[:, 1]), np.maximum(turned[:, 0], turned[:, 1])], 1)
     swept = np.unique(np.round(np.concatenate([swept, turned]), 9), axis=0)
+    hull = np.array([swept[:, 0].min(0), swept[:, 1].max(0)])
     p0, _ = cut_point(skel, cut_distance, fraction_range)
     # only obstacles that can reach the swept tool matter: cull by distance before sampling
-    reach = backoff + 2 * float(np.abs(boxes).max()) + max(np.abs(distance_offsets), default=0.0)
+    tool_reach = float(np.linalg.norm(np.maximum(np.abs(swept[:, 0]), np.abs(swept[:, 1])), axis=1).max())
+    reach = tool_reach + max(np.abs(distance_offsets), default=0.0)
     blockers = [q for q in prims if not (q.bunch == target and q.part == "peduncle")]
     centres, radii = _obstacle_samples(blockers, p0, reach)
     counts = {"outside_cone": 0, "corridor_blocked": 0, "unchecked": 0}
     cos_cone = np.cos(np.radians(cone_deg))
     tilts = np.radians(np.unique(np.concatenate([tilts_deg, np.negative(tilts_deg)])))
-    P, A, X, C = [], [], [], []
+    groups = []
     seen: list[np.ndarray] = []
     for off in distance_offsets:
         p, t = cut_point(skel, cut_distance + off, fraction_range)
@@ -190,58 +217,34 @@ def cut_candidates(
         inside = a @ axis >= cos_cone - 1e-9
         counts["outside_cone"] += 2 * int((~inside).sum())
         a, tilt = a[inside], tilt[inside]
-        x0 = t - (a @ t)[:, None] * a
-        x0 /= np.linalg.norm(x0, axis=1, keepdims=True)
-        cost = offset_weight * float(np.linalg.norm(p - p0)) + np.arccos(np.clip(a @ axis, -1, 1)) + tilt_weight * tilt
-        P += [p] * len(a)
-        A.append(a)
-        X.append(x0)
-        C.append(cost)
-    if not C:
-        return [], counts
-    A_, X_, C_ = np.concatenate(A), np.concatenate(X), np.concatenate(C)
-    P_ = np.array(P)
-    out: list[CutPose] = []
-    order = np.argsort(C_, kind="stable")
-    # the swept tool lies inside a sphere about a point behind the cut: cull obstacles with it
-    mid_z = (swept[:, 0, 2].min() + swept[:, 1, 2].max()) / 2
-    corners = np.concatenate([swept[:, 0], swept[:, 1]])
-    bound = float(np.linalg.norm(np.maximum(np.abs(corners - [0.0, 0.0, mid_z]), 0.0), axis=1).max())
-    bound = max(bound, float(np.abs(swept[:, :, :2]).max()) * np.sqrt(2) + abs(swept[:, 0, 2].min() - mid_z))
-    sq = np.einsum("ij,ij->i", centres, centres)
-    hull = np.array([swept[:, 0].min(0), swept[:, 1].max(0)])
-    checked = 0
-    for start in range(0, len(order), 128):
-        batch = order[start : start + 128]
-        # squared distances (N, B) between obstacle samples and each candidate's bounding centre
-        m = P_[batch] + mid_z * A_[batch]
-        d2 = sq[:, None] - 2 * centres @ m.T + np.einsum("ij,ij->i", m, m)[None, :]
-        close = d2 < (bound + radii[:, None]) ** 2
-        for col, k in enumerate(batch):
-            if len(out) >= max_candidates:
-                break
-            checked += 1
-            p, a, x = P_[k], A_[k], X_[k]
-            R = np.column_stack([x, np.cross(a, x), a])
-            near = np.flatnonzero(close[:, col])
-            if len(near):
-                c = (centres[near] - p) @ R  # obstacle centres in the TCP frame at the cut
-                rr = radii[near]
-                keep = _box_distance2(c, hull[0], hull[1]) < rr**2  # first the union box
-                d2 = _box_distance2(c[keep][:, None, :], swept[None, :, 0], swept[None, :, 1])  # (n, pieces)
-                if np.any(d2 < (rr[keep] ** 2)[:, None]):
-                    counts["corridor_blocked"] += 2
-                    continue
-            # the tool is symmetric under a half turn about the approach: x = +-tangent share the
-            # corridor, and both go to IK (they are different wrist configurations)
-            for sign in (1.0, -1.0):
-                T = np.eye(4)
-                T[:3, :3], T[:3, 3] = R * np.array([sign, sign, 1.0]), p
-                Tp = T.copy()
-                Tp[:3, 3] = p - backoff * a
-                out.append(CutPose(point=p.copy(), T_base_tcp=T, T_base_precut=Tp, approach=a.copy()))
-        if len(out) >= max_candidates:
+        x = t - (a @ t)[:, None] * a
+        x /= np.linalg.norm(x, axis=1, keepdims=True)
+        base = offset_weight * float(np.linalg.norm(p - p0))
+        cost = base + np.arccos(np.clip(a @ axis, -1, 1)) + tilt_weight * tilt
+        groups.append((base, p, a, x, cost))
+    groups.sort(key=lambda g: g[0])
+    found: list[tuple[float, int, np.ndarray, np.ndarray, np.ndarray]] = []
+    need = (max_candidates + 1) // 2  # each free approach gives two poses
+    for gi, (base, p, a, x, cost) in enumerate(groups):
+        if len(found) >= need and base >= found[need - 1][0]:
+            counts["unchecked"] += 2 * sum(len(g[2]) for g in groups[gi:])
             break
-    counts["unchecked"] = 2 * (len(order) - checked)
-    out = out[:max_candidates]
-    return out, counts
+        if not len(a):
+            continue
+        y = np.cross(a, x)
+        free = _free_mask(p, a, x, y, centres, radii, swept, hull, tool_reach)
+        counts["corridor_blocked"] += 2 * int((~free).sum())
+        for k in np.flatnonzero(free):
+            found.append((float(cost[k]), len(found), p, a[k], np.column_stack([x[k], y[k], a[k]])))
+        found.sort(key=lambda f: f[:2])
+    out: list[CutPose] = []
+    for _, _, p, a, R in found:
+        # the tool is symmetric under a half turn about the approach (checked as a union above):
+        # x = +-tangent share the corridor, and both go to IK (different wrist configurations)
+        for sign in (1.0, -1.0):
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R * np.array([sign, sign, 1.0]), p
+            Tp = T.copy()
+            Tp[:3, 3] = p - backoff * a
+            out.append(CutPose(point=p.copy(), T_base_tcp=T, T_base_precut=Tp, approach=a.copy()))
+    return out[:max_candidates], counts

@@ -121,7 +121,7 @@ def cartesian_path(
     """Joint waypoints (K, nq) that move the TCP on the straight line T_from -> T_to (fixed
     orientation), each IK warm-started from the previous; None if IK fails or the arm would
     jump (a branch switch) by more than ``max_joint_step`` [rad] between waypoints."""
-    n = max(1, int(np.ceil(np.linalg.norm(T_to[:3, 3] - T_from[:3, 3]) / step)))
+    n = max(1, int(np.ceil(np.linalg.norm(T_to[:3, 3] - T_from[:3, 3]) / step - 1e-9)))
     out = [np.asarray(q0, float)]
     for s in np.linspace(0.0, 1.0, n + 1)[1:]:
         T = T_to.copy()
@@ -131,3 +131,39 @@ def cartesian_path(
             return None
         out.append(res.q)
     return np.array(out)
+
+
+def line_error(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p1: np.ndarray, R: np.ndarray, n: int = 6) -> tuple[float, float]:
+    """Worst (distance [m] from the segment p0-p1, rotation [rad] from R) of the TCP along the
+    joint-space line q_a -> q_b, sampled at ``n`` inner points."""
+    d = p1 - p0
+    L2 = max(float(d @ d), 1e-12)
+    worst_p = worst_r = 0.0
+    for s in np.linspace(0.0, 1.0, n + 2)[1:-1]:
+        T = robot.fk_tcp(q_a + s * (q_b - q_a))
+        p = T[:3, 3]
+        t = np.clip((p - p0) @ d / L2, 0.0, 1.0)
+        worst_p = max(worst_p, float(np.linalg.norm(p - (p0 + t * d))))
+        worst_r = max(worst_r, pose_error(T, np.block([[R, p[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]))[1])
+    return worst_p, worst_r
+
+
+def simplify_chain(
+    robot: Robot, chain: np.ndarray, T_from: np.ndarray, T_to: np.ndarray, tol: float = 0.001, tol_rot: float = 0.01
+) -> np.ndarray:
+    """Fewest waypoints of a Cartesian chain such that the joint-space lines between them keep
+    the TCP within ``tol`` [m] of the straight line and ``tol_rot`` [rad] of the orientation
+    (greedy, farthest reach first). Fewer, longer segments time much better."""
+    p0, p1, R = T_from[:3, 3], T_to[:3, 3], T_to[:3, :3]
+    keep = [0]
+    i = 0
+    while i < len(chain) - 1:
+        j = len(chain) - 1
+        while j > i + 1:
+            pe, re = line_error(robot, chain[i], chain[j], p0, p1, R)
+            if pe <= tol and re <= tol_rot:
+                break
+            j -= 1
+        keep.append(j)
+        i = j
+    return chain[keep]

@@ -10,20 +10,22 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 
 from harvest.collision import CollisionScene, build_scene, skeleton_primitives
 from harvest.errors import HarvestError
 from harvest.grasp import cut_candidates, cut_point
-from harvest.ik import cartesian_path, ik_solutions, random_seeds
+from harvest.ik import cartesian_path, ik_solutions, random_seeds, simplify_chain
 from harvest.motion_config import MotionConfig, load_motion_config
 from harvest.planning import PlanOutcome, checkpoints, path_first_collision, path_length, plan_path
 from harvest.robot import Robot
 from harvest.timing import TimedPath, time_path
 from harvest.types import BunchSkeleton, CutPose, MotionResult, PlanStatus, Primitive
 
-__all__ = ["MotionConfig", "load_motion_config", "plan_motion", "filter_points"]
+__all__ = ["MotionConfig", "load_motion_config", "plan_motion", "plan_geometric", "GeometricPlan", "filter_points"]
 
 
 class _Clock:
@@ -102,7 +104,24 @@ def _validate(scene: CollisionScene, timed: TimedPath, modes: list[str], robot: 
     return -1, ""
 
 
-def plan_motion(
+class GeometricPlan(NamedTuple):
+    """Everything before timing: the checked polyline and how to check it again."""
+
+    scene: CollisionScene
+    path: np.ndarray
+    """(K, n) waypoints q_start -> pre-cut -> cut -> pre-cut, densely checked [rad]."""
+    modes: list[str]
+    """Collision mode of each of the K-1 segments."""
+    stop: np.ndarray
+    """(K,) waypoints where the robot must be at rest (the cut)."""
+    cut: CutPose
+    goals: list[np.ndarray]
+    """The pre-cut IK solutions that were planned towards."""
+    clock: _Clock
+    info: dict[str, float | int | str]
+
+
+def plan_geometric(
     robot: Robot,
     skeletons: Sequence[BunchSkeleton],
     target: int,
@@ -110,8 +129,8 @@ def plan_motion(
     config: MotionConfig,
     obstacles: Sequence[Primitive] = (),
     points: np.ndarray | None = None,
-) -> MotionResult:
-    """Plan a pick of bunch ``target`` (skeletons, obstacles and points in the robot base frame)."""
+) -> GeometricPlan | MotionResult:
+    """Scene, cut pose, IK and path of ``plan_motion``: a GeometricPlan, or the failure."""
     q0 = _check_input(robot, skeletons, target, q_start)
     clock = _Clock()
     info: dict[str, float | int | str] = {"planner": config.planner}
@@ -156,13 +175,18 @@ def plan_motion(
     seeds = np.vstack([q0[None], robot.q_home[None], random_seeds(robot, config.ik_random_seeds, rng)])
     goals: list[tuple[CutPose, np.ndarray]] = []
     tried, line_ms, direct = 0, 0.0, -1
+    found: list[np.ndarray] = []  # earlier solutions seed the next, nearby cut poses first
     for cand in cands[: config.max_cut_candidates]:
         tried += 1
-        sols = ik_solutions(robot, cand.T_base_precut, seeds, valid=lambda q: not scene.collides(q, "transit"),
-                            max_solutions=config.ik_max_solutions)
+        sols = ik_solutions(robot, cand.T_base_precut, np.vstack([*found[-2:], seeds]) if found else seeds,
+                            valid=lambda q: not scene.collides(q, "transit"), max_solutions=config.ik_max_solutions)
+        found += sols
         for qp in sols:
             chain = cartesian_path(robot, qp, cand.T_base_precut, cand.T_base_tcp, config.approach_step)
-            if chain is None or path_first_collision(scene, chain, config.check_resolution, "approach") >= 0:
+            if chain is None:
+                continue
+            chain = simplify_chain(robot, chain, cand.T_base_precut, cand.T_base_tcp, config.approach_tolerance)
+            if path_first_collision(scene, chain, config.check_resolution, "approach") >= 0:
                 continue
             goals.append((cand, chain))
             t0 = time.perf_counter()
@@ -208,13 +232,62 @@ def plan_motion(
     stop[n_transit + len(chain) - 1] = True  # at rest at the cut
     info["path_length"] = path_length(path)
     info["n_waypoints"] = len(path)
+    return GeometricPlan(scene, path, modes, stop, cut, [g[1][0] for g in goals], clock, info)
+
+
+def plan_motion(
+    robot: Robot,
+    skeletons: Sequence[BunchSkeleton],
+    target: int,
+    q_start: np.ndarray,
+    config: MotionConfig,
+    obstacles: Sequence[Primitive] = (),
+    points: np.ndarray | None = None,
+) -> MotionResult:
+    """Plan a pick of bunch ``target`` (skeletons, obstacles and points in the robot base frame):
+    the trajectory q_start -> pre-cut -> cut (at rest) -> pre-cut, densely validated, or a
+    status saying why not. Raises HarvestError for malformed input only."""
+    res = _plan_and_time(robot, skeletons, target, q_start, config, obstacles, points)
+    if res.status == PlanStatus.VALIDATION_FAILED and config.margin_repair > 0:
+        # repair: the checked polyline grazes something between its 0.01 rad check points;
+        # plan again with every obstacle grown a little (the failing path is never returned)
+        grown = replace(config, margin=config.margin + config.margin_repair)
+        again = _plan_and_time(robot, skeletons, target, q_start, grown, obstacles, points)
+        info = {**again.info, "margin_repair": config.margin_repair}
+        ms = {k: res.timings_ms.get(k, 0.0) + again.timings_ms.get(k, 0.0) for k in {*res.timings_ms, *again.timings_ms}}
+        return replace(again, info=info, timings_ms=ms)
+    return res
+
+
+def _plan_and_time(
+    robot: Robot,
+    skeletons: Sequence[BunchSkeleton],
+    target: int,
+    q_start: np.ndarray,
+    config: MotionConfig,
+    obstacles: Sequence[Primitive],
+    points: np.ndarray | None,
+) -> MotionResult:
+    geo = plan_geometric(robot, skeletons, target, q_start, config, obstacles, points)
+    if isinstance(geo, MotionResult):
+        return geo
+    scene, path, modes, stop, cut, _, clock, info = geo
+    stop = stop.copy()
+
+    def fail(status: PlanStatus, reason: str, cut: CutPose | None = None) -> MotionResult:
+        return MotionResult(status, reason, None, cut, dict(clock.ms), info)
+
+    clock.restart()
     # --- time + validate, stopping at the waypoints of failing segments until it passes ---
     timed, why = None, ""
-    for attempt in range(4):
-        if attempt == 3:
-            stop[:] = True  # stop-and-go: exactly the checked polyline
+    # a failing segment first gets half the via-speed at its ends, then rest there; the last
+    # try is stop-and-go, which stays exactly on the checked polyline
+    scale = np.ones(len(path))
+    for attempt in range(config.timing_repairs + 1):
+        if attempt == config.timing_repairs:
+            stop[:] = True
         timed = time_path(path, robot.lower, robot.upper, robot.vmax, robot.amax, robot.jmax, config.dt,
-                          robot.joint_names, blend=config.blend, stop=stop)
+                          robot.joint_names, blend=config.blend, stop=stop, scale=scale)
         clock.lap("time")
         if timed is None:
             return fail(PlanStatus.TIMING_FAILED, "Ruckig rejected a segment even at rest", cut)
@@ -225,5 +298,9 @@ def plan_motion(
             info["duration"] = timed.trajectory.duration
             info["n_collision_checks"] = scene.n_checks
             return MotionResult(PlanStatus.OK, "ok", timed.trajectory, cut, dict(clock.ms), info)
-        stop[bad] = stop[bad + 1] = True
+        for w in (bad, bad + 1):
+            if scale[w] > 0.5:
+                scale[w] = 0.5
+            else:
+                stop[w] = True
     return fail(PlanStatus.VALIDATION_FAILED, f"the stop-and-go trajectory failed the dense check ({why})", cut)

@@ -46,9 +46,9 @@ class MotionConfig:
     approach_cone_deg: float = 90.0
     """[deg] half-angle of the approach cone about the horizontal robot->plant direction
     (90: any approach that does not come back towards the robot, from above or below too)."""
-    approach_angles: int = 24
+    approach_angles: int = 16
     """Approach directions sampled around the peduncle tangent."""
-    approach_tilts_deg: tuple[float, ...] = (0.0, 15.0, 30.0, 45.0)
+    approach_tilts_deg: tuple[float, ...] = (0.0, 20.0, 40.0)
     """[deg] leans of the approach towards the peduncle tangent (0 = cutter perpendicular);
     each is tried both ways."""
     tilt_weight: float = 1.0
@@ -57,6 +57,9 @@ class MotionConfig:
     """[m] pre-cut pose distance back along the approach."""
     approach_step: float = 0.01
     """[m] Cartesian step of the straight approach (IK waypoints)."""
+    approach_tolerance: float = 0.001
+    """[m] the approach's joint-space segments keep the TCP this close to the straight line
+    (IK waypoints are merged while they do; 0.01 rad of orientation)."""
     max_cut_candidates: int = 8
     """Cut poses tried with IK, best first."""
     retreat: bool = True
@@ -88,10 +91,18 @@ class MotionConfig:
     """[s] trajectory sample period."""
     blend: bool = True
     """Blend through waypoints with via-velocities (re-checked), else stop at each."""
+    margin_repair: float = 0.003
+    """[m] when even the stop-and-go trajectory fails the dense check (the path grazes an
+    obstacle between check points), plan once more with the margin grown by this (0: off)."""
+    timing_repairs: int = 5
+    """Re-timings after a failed dense check (halve, then zero the via-speeds at the failing
+    segment's ends); the last one is stop-and-go."""
     seed: int = 0
     """Seeds the IK random seeds and OMPL."""
 
     def validate(self) -> None:
+        if self.margin_repair < 0:
+            raise ConfigError(f"must be >= 0, got {self.margin_repair}", field="margin_repair")
         if self.target_fruit_margin < 0:
             raise ConfigError(f"must be >= 0, got {self.target_fruit_margin}", field="target_fruit_margin")
         positive = ("margin", "points_voxel", "backoff", "approach_step", "planner_time", "check_resolution",
@@ -109,8 +120,9 @@ class MotionConfig:
         for name in ("approach_angles", "max_cut_candidates", "ik_max_solutions", "max_goals"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
-        if self.ik_random_seeds < 0 or self.repairs < 0:
-            raise ConfigError("must be >= 0", field="ik_random_seeds" if self.ik_random_seeds < 0 else "repairs")
+        for name in ("ik_random_seeds", "repairs", "timing_repairs"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"must be >= 0, got {getattr(self, name)}", field=name)
         if self.plan_resolution < self.check_resolution:
             raise ConfigError("must be >= check_resolution", field="plan_resolution")
 

@@ -16,7 +16,6 @@ import numpy as np
 from harvest.collision import segment_pose
 from harvest.types import FRUIT_NAMES, BunchSkeleton, Primitive, SceneGeometry
 
-
 BUNCH_PARTS = ("peduncle", "subpeduncle", "fruit", "calyx")
 
 

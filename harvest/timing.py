@@ -1,8 +1,8 @@
 """Jerk-limited timing of a joint polyline with Ruckig (community 0.19, no offline waypoints).
 
 Each polyline segment is one Ruckig trajectory from (p_i, v_i, 0) to (p_{i+1}, v_{i+1}, 0).
-With zero via-velocities and ``Synchronization.Phase`` a segment stays exactly on its straight
-line (stop-and-go; safe but slow). Blending gives interior waypoints a via-velocity along the
+With zero via-velocities a segment is timed as a single path parameter along the line, so it
+stays exactly on it (stop-and-go; safe but slow). Blending gives interior waypoints a via-velocity along the
 bisector of the adjacent segments, scaled down at sharp corners; the segment then bends a
 little off the polyline, so the caller re-checks the sampled trajectory and calls
 ``time_path`` again with ``stop`` set at the waypoints whose segments failed.
@@ -30,39 +30,78 @@ class TimedPath(NamedTuple):
     """(K, n) [rad/s] used at the waypoints."""
 
 
-def via_velocities(path: np.ndarray, vmax: np.ndarray, amax: np.ndarray, stop: np.ndarray, scale: float = 1.0) -> np.ndarray:
+def via_velocities(
+    path: np.ndarray, vmax: np.ndarray, amax: np.ndarray, stop: np.ndarray, scale: float | np.ndarray = 1.0,
+    accel_share: float = 0.5,
+) -> np.ndarray:
     """(K, n) via-velocities: zero at the ends and where ``stop`` (K,) is set; elsewhere along
-    the bisector of the adjacent segment directions, at a speed that (a) respects vmax,
-    (b) could be reached or shed within half of the shorter adjacent segment at amax, and
-    (c) falls to zero as the corner angle reaches 90 degrees."""
+    the bisector of the adjacent segment directions. The speed respects vmax, falls to zero as
+    the corner angle reaches 90 degrees, and a forward-backward pass keeps every waypoint's
+    speed reachable from its neighbours' within the segment between them, using
+    ``accel_share`` of the acceleration available along it (the rest goes to jerk ramps and
+    to turning the velocity at corners). ``scale`` (scalar or (K,)) shrinks the speeds."""
     K, n = path.shape
-    v = np.zeros((K, n))
+    speed = np.zeros(K)
+    dirs = np.zeros((K, n))
+    scale = np.broadcast_to(np.asarray(scale, float), (K,))
+    seg = np.diff(path, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    units = seg / np.maximum(lengths, 1e-12)[:, None]
+    with np.errstate(divide="ignore"):
+        a_path = np.array([np.min(amax / np.abs(u)) for u in units]) * accel_share  # along each segment
     for i in range(1, K - 1):
-        if stop[i]:
+        if stop[i] or lengths[i - 1] < 1e-9 or lengths[i] < 1e-9:
             continue
-        d_in, d_out = path[i] - path[i - 1], path[i + 1] - path[i]
-        l_in, l_out = np.linalg.norm(d_in), np.linalg.norm(d_out)
-        if l_in < 1e-9 or l_out < 1e-9:
-            continue
-        u_in, u_out = d_in / l_in, d_out / l_out
-        cos = float(np.dot(u_in, u_out))
+        cos = float(np.dot(units[i - 1], units[i]))
         if cos <= 0.0:
             continue
-        b = u_in + u_out
+        b = units[i - 1] + units[i]
         b /= np.linalg.norm(b)
-        # speed s along b: s * |b_j| <= vmax_j and (s b_j)^2 <= amax_j * |dq_j| over half a segment
-        L = min(l_in, l_out) / 2
+        dirs[i] = b
         with np.errstate(divide="ignore"):
-            s_v = np.min(vmax / np.abs(b))
-            s_a = np.min(np.sqrt(amax * L * np.abs(b)) / np.abs(b))
-        v[i] = scale * cos * min(s_v, s_a) * b
-    return v
+            speed[i] = scale[i] * cos * float(np.min(vmax / np.abs(b)))
+    for i in range(1, K):  # forward: reachable from the previous waypoint
+        speed[i] = min(speed[i], np.sqrt(speed[i - 1] ** 2 + 2 * a_path[i - 1] * lengths[i - 1]))
+    for i in range(K - 2, -1, -1):  # backward: able to slow down for the next one
+        speed[i] = min(speed[i], np.sqrt(speed[i + 1] ** 2 + 2 * a_path[i] * lengths[i]))
+    return speed[:, None] * dirs
 
 
-def _segment(otg: Ruckig, inp: InputParameter, p0, v0, p1, v1, exact: bool) -> RuckigTrajectory | None:
+class _LineSegment:
+    """A rest-to-rest straight joint segment timed as one path parameter s in [0, 1] with the
+    tightest per-joint limits mapped onto s: exactly on the line, every joint within its own
+    limits. (Ruckig's multi-DOF Phase synchronisation silently falls back to Time
+    synchronisation when the joints' limit ratios differ, and then leaves the line.)"""
+
+    def __init__(self, traj: RuckigTrajectory, a: np.ndarray, b: np.ndarray):
+        self._traj, self._a, self._d = traj, a, b - a
+        self.duration = traj.duration
+
+    def at_time(self, t: float):
+        s, sd, sdd = (x[0] for x in self._traj.at_time(t))
+        return self._a + s * self._d, sd * self._d, sdd * self._d
+
+
+def _line(p0: np.ndarray, p1: np.ndarray, vmax: np.ndarray, amax: np.ndarray, jmax: np.ndarray) -> _LineSegment | None:
+    d = np.abs(p1 - p0)
+    if d.max() < 1e-12:
+        d = np.full_like(d, 1e-12)
+    with np.errstate(divide="ignore"):
+        lim = [float(np.min(x / d)) for x in (vmax, amax, jmax)]
+    otg, inp = Ruckig(1), InputParameter(1)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = [0.0], [0.0], [0.0]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [1.0], [0.0], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [lim[0]], [lim[1]], [lim[2]]
+    traj = RuckigTrajectory(1)
+    return _LineSegment(traj, p0, p1) if otg.calculate(inp, traj) == Result.Working else None
+
+
+def _segment(otg: Ruckig, inp: InputParameter, p0, v0, p1, v1, exact: bool):
+    if exact:  # at rest at both ends: exactly on the line
+        return _line(p0, p1, inp.max_velocity, inp.max_acceleration, inp.max_jerk)
     inp.current_position, inp.current_velocity, inp.current_acceleration = p0, v0, np.zeros(len(p0))
     inp.target_position, inp.target_velocity, inp.target_acceleration = p1, v1, np.zeros(len(p0))
-    inp.synchronization = Synchronization.Phase if exact else Synchronization.Time
+    inp.synchronization = Synchronization.Time
     traj = RuckigTrajectory(len(p0))
     res = otg.calculate(inp, traj)
     return traj if res == Result.Working else None
@@ -80,9 +119,10 @@ def time_path(
     *,
     blend: bool = True,
     stop: np.ndarray | None = None,
-    scale: float = 1.0,
+    scale: float | np.ndarray = 1.0,
 ) -> TimedPath | None:
-    """Time the polyline ``path`` (K, n); ``stop`` (K,) forces rest at those waypoints.
+    """Time the polyline ``path`` (K, n); ``stop`` (K,) forces rest at those waypoints and
+    ``scale`` (scalar or (K,)) shrinks the via-velocities.
     Returns None if Ruckig rejects a segment even at rest."""
     path = np.asarray(path, float)
     K, n = path.shape

@@ -34,9 +34,9 @@ cutter:                     # a slim scissor head on an arm, poses in the TCP fr
     size: [0.010, 0.016, 0.0730]
     pose: {xyz: [0.0, 0.0, -0.07350]}
 q_home: [0.0, -1.3, 0.0, -2.9, 0.0, 1.6, 0.785398]   # tucked: leaves reach 30 cm into the aisle
-limits:                     # URDF limits less 0.01 rad; the published Franka rates, acceleration
-  lower: [-2.8873, -1.7528, -2.8873, -3.0618, -2.8873, -0.0075, -2.8873]   # and jerk scaled down
+limits:                     # URDF limits less 0.01 rad; the published Franka velocities,
+  lower: [-2.8873, -1.7528, -2.8873, -3.0618, -2.8873, -0.0075, -2.8873]   # half its accelerations
   upper: [2.8873, 1.7528, 2.8873, -0.0798, 2.8873, 3.7425, 2.8873]
   velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
   acceleration: [7.5, 3.75, 5.0, 6.25, 7.5, 10.0, 10.0]
-  jerk: [150.0, 75.0, 100.0, 125.0, 150.0, 200.0, 200.0]
+  jerk: [750.0, 375.0, 500.0, 625.0, 750.0, 1000.0, 1000.0]   # 10 % of the published 7500-10000

@@ -4,7 +4,16 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from harvest.ik import cartesian_path, ik_solutions, pose_error, random_seeds, solve_ik, wrap_into_limits
+from harvest.ik import (
+    cartesian_path,
+    ik_solutions,
+    line_error,
+    pose_error,
+    random_seeds,
+    simplify_chain,
+    solve_ik,
+    wrap_into_limits,
+)
 from harvest.robot import load_robot
 
 
@@ -73,11 +82,15 @@ def test_unreachable_fails(robot):
     assert not solve_ik(robot, T, robot.q_home).success
 
 
+WORK = {"ur5": [0.0, -2.2, 2.0, 0.2, 1.5708, 0.0], "panda": [0.0, -0.6, 0.0, -2.4, 0.0, 1.8, 0.785]}
+
+
 def test_cartesian_path_is_straight(robot):
-    T0 = robot.fk_tcp(robot.q_home)
+    q0 = np.array(WORK[robot.name])
+    T0 = robot.fk_tcp(q0)
     T1 = T0.copy()
     T1[:3, 3] += T0[:3, 2] * 0.1  # 10 cm along the approach (TCP z)
-    chain = cartesian_path(robot, robot.q_home, T0, T1, step=0.01)
+    chain = cartesian_path(robot, q0, T0, T1, step=0.01)
     assert chain is not None and len(chain) == 11
     a, b = T0[:3, 3], T1[:3, 3]
     for q in chain:
@@ -87,3 +100,11 @@ def test_cartesian_path_is_straight(robot):
         assert off_line < 1e-3
         assert pose_error(T, T1)[1] < np.radians(1.0)
     np.testing.assert_allclose(robot.fk_tcp(chain[-1])[:3, 3], b, atol=1e-3)
+    # merged into fewer joint-space segments that still keep the TCP on the line
+    short = simplify_chain(robot, chain, T0, T1, tol=0.001)
+    assert 2 <= len(short) < len(chain)
+    np.testing.assert_allclose(short[0], chain[0])
+    np.testing.assert_allclose(short[-1], chain[-1])
+    for qa, qb in zip(short[:-1], short[1:]):
+        pe, re = line_error(robot, qa, qb, a, b, T1[:3, :3], n=20)
+        assert pe <= 0.0012 and re <= 0.012

@@ -56,6 +56,17 @@ def test_stop_and_go_stays_on_segments():
         assert np.abs(tr.q[i] - path[k]).max() < 1e-3
 
 
+def test_rest_to_rest_is_exact_where_phase_sync_falls_back():
+    """Ruckig's 7-DOF Phase synchronisation leaves this line by 0.08 rad; ours must not."""
+    robot = load_robot("panda")
+    a = np.array([0.0, -1.3, 0.0, -2.9, 0.0, 1.6, 0.785])
+    b = np.array([2.29, 0.313, -2.19, -2.472, -2.481, 2.332, -1.329])
+    tr = _time(robot, np.stack([a, b]), blend=False).trajectory
+    s = np.clip((tr.q - a) @ (b - a) / np.dot(b - a, b - a), 0, 1)
+    assert np.abs(tr.q - (a + s[:, None] * (b - a))).max() < 1e-9
+    assert np.all(np.abs(tr.qd) <= robot.vmax * (1 + 1e-9)) and np.all(np.abs(tr.qdd) <= robot.amax * (1 + 1e-9))
+
+
 def test_blending_is_faster_and_hits_forced_stops():
     robot = load_robot("ur5")
     rng = np.random.default_rng(7)

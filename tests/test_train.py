@@ -35,6 +35,7 @@ from harvest.train.train import _step, feat_grid_torch  # noqa: E402
 def toy_frame(seed: int) -> Frame:
     rng = np.random.default_rng(seed)
     depth = rng.uniform(0.5, 0.8, (480, 640)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.2] = 0.0  # sensor holes
     c = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), 0.6])
     k3 = {n: c + rng.normal(0, 0.04, 3) for n in KEYPOINT_NAMES}
     k2 = {n: D435I.project(p) for n, p in k3.items()}
@@ -115,6 +116,9 @@ def test_augmentation_keeps_shapes_and_ranges(toy_cache):
     x, raw, local, tgt, boxes = augment_batch(torch, toy_cache, torch.tensor([3, 1]), cfg, torch.Generator().manual_seed(0))
     assert x.shape == (2, 6, C.S, C.S) and raw.shape[1:] == (C.RAW_C, C.P, C.P)
     assert x[:, :3].min() >= -0.5 and x[:, :3].max() <= 0.5 and x[:, 3].min() >= 0
+    # depth noise never turns a hole into a (tiny) valid depth
+    clean = toy_cache["depth"][torch.tensor([3, 1])].float()
+    assert torch.all(x[:, 3][clean == 0] == 0) and x[:, 3][x[:, 3] > 0].min() > 0.3
     assert set(local.tolist()) <= {0, 1} and len(tgt) == len(raw) == 4
     assert torch.all(raw[:, 6][raw[:, 6] == 0] == 0) and torch.all(raw[:, 3:6][(raw[:, 6:7] == 0).expand(-1, 3, -1, -1)] == 0)
 

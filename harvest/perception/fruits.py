@@ -73,19 +73,26 @@ def sphere_candidates(
     dv = (g[None, None, :] * half[:, None, None]).round().astype(int)
     uu = np.clip(su[:, None, None] + du + 0 * dv, 0, W - 1).reshape(len(su), -1)
     vv = np.clip(sv[:, None, None] + dv + 0 * du, 0, H - 1).reshape(len(sv), -1)
-    P = cloud[vv, uu].astype(float)  # (K, n*n, 3)
-    p0 = cloud[sv, su].astype(float)
+    P = cloud[vv, uu]  # (K, n*n, 3) float32
+    p0 = cloud[sv, su]
     ok = (P[..., 2] > 0) & (np.abs(P[..., 2] - z0[:, None]) < cfg.window_depth_gate)
-    Q = (P - p0[:, None]) * ok[..., None]  # centred for conditioning
-    w = ok.astype(float)
-    A = np.concatenate([2 * Q, w[..., None]], axis=2)
-    b = np.sum(Q**2, axis=2)
-    AtA = np.einsum("kni,knj->kij", A, A) + 1e-12 * np.eye(4)
-    Atb = np.einsum("kni,kn->ki", A, b)
-    enough = w.sum(1) >= 0.6 * n * n
+    enough = ok.sum(1) >= cfg.window_min_valid * n * n
+    # solve only where the window is usable: |q|^2 = 2 c.q + d, q centred on the seed point
+    Q = ((P[enough] - p0[enough, None]) * ok[enough, ..., None]).astype(np.float64)
+    w = ok[enough].astype(np.float64)
+    b = np.einsum("kni,kni->kn", Q, Q)
+    AtA = np.empty((len(Q), 4, 4))
+    AtA[:, :3, :3] = 4.0 * np.einsum("kni,knj->kij", Q, Q)
+    AtA[:, :3, 3] = AtA[:, 3, :3] = 2.0 * Q.sum(1)
+    AtA[:, 3, 3] = w.sum(1)
+    Atb = np.concatenate([2.0 * np.einsum("kni,kn->ki", Q, b), b.sum(1, keepdims=True)], axis=1)
     sol = np.full((len(su), 4), np.nan)
-    if enough.any():
-        sol[enough] = np.linalg.solve(AtA[enough], Atb[enough][..., None])[..., 0]
+    if len(Q):
+        sol[enough] = np.linalg.solve(AtA + 1e-12 * np.eye(4), Atb[..., None])[..., 0]
+    p0 = p0.astype(np.float64)
+    Q_all = np.zeros(P.shape)
+    Q_all[enough] = Q
+    Q, w = Q_all, ok.astype(np.float64)
     c_local = sol[:, :3]
     r = np.sqrt(np.clip(sol[:, 3] + np.sum(c_local**2, 1), 0, None))
     res = np.abs(np.linalg.norm(Q - c_local[:, None], axis=2) - r[:, None]) * ok
@@ -110,15 +117,16 @@ def vote(centres: np.ndarray, radii: np.ndarray, cfg: GeometricConfig) -> list[t
     if len(centres) == 0:
         return []
     tree = cKDTree(centres)
-    nbrs = tree.query_ball_point(centres, r=cfg.vote_radius)
-    counts = np.array([len(x) for x in nbrs])
-    order = np.argsort(-counts)
+    counts = tree.query_ball_point(centres, r=cfg.vote_radius, return_length=True)
+    order = np.argsort(-counts, kind="stable")
+    order = order[counts[order] >= cfg.min_votes]
     used = np.zeros(len(centres), bool)
     out = []
     for i in order:
         if used[i]:
             continue
-        idx = [j for j in nbrs[i] if not used[j]]
+        idx = np.asarray(tree.query_ball_point(centres[i], r=cfg.vote_radius), dtype=int)
+        idx = idx[~used[idx]]
         if len(idx) < cfg.min_votes:
             continue
         used[idx] = True
@@ -141,18 +149,17 @@ def disc_pixels(
     if u0 >= u1 or v0 >= v1:
         e = np.zeros(0, int)
         return e, e, np.zeros(0), np.zeros(0)
-    vv, uu = np.mgrid[v0:v1, u0:u1]
-    uu, vv = uu.ravel(), vv.ravel()
-    d = np.stack(
-        [(uu + 0.5 - camera.cx) / camera.fx, (vv + 0.5 - camera.cy) / camera.fy, np.ones(len(uu))], 1
-    )
-    dn = d / np.linalg.norm(d, axis=1, keepdims=True)
-    t = dn @ centre
+    x = (np.arange(u0, u1) + 0.5 - camera.cx) / camera.fx  # ray (x, y, 1) / |.| per pixel
+    y = (np.arange(v0, v1) + 0.5 - camera.cy) / camera.fy
+    inv = 1.0 / np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + 1.0)  # (h, w) = unit ray's z
+    t = (x[None, :] * centre[0] + y[:, None] * centre[1] + centre[2]) * inv
     perp2 = centre @ centre - t**2
     inside = perp2 < (scale * radius) ** 2
-    uu, vv, dn, t, perp2 = uu[inside], vv[inside], dn[inside], t[inside], perp2[inside]
+    vv, uu = np.nonzero(inside)
+    t, perp2, dz = t[inside], perp2[inside], inv[inside]
+    uu, vv = uu + u0, vv + v0
     s = np.sqrt(np.clip(radius**2 - perp2, 0, None))
-    front = np.where(perp2 < radius**2, (t - s) * dn[:, 2], np.nan)  # z of the entry point
+    front = np.where(perp2 < radius**2, (t - s) * dz, np.nan)  # z of the entry point
     return uu, vv, front, np.sqrt(np.clip(perp2, 0, None))
 
 

@@ -222,7 +222,10 @@ def _bunch_detection(
     kp3 = dict(sk.kpts3d)
     method, conf = {}, {}
     for k in ("S1", "S2", "P3"):
-        method[k], conf[k] = ("dp" if stem.depth_points else "model"), (0.7 if found else 0.2)
+        method[k], conf[k] = (
+            ("dp" if stem.depth_points else "model"),
+            (min(1.0, 0.3 + stem.coverage) if found else 0.2),
+        )
         p = _snap_to_depth(kp3[k], stem, maps, cfg)
         if p is not None:
             kp3[k], method[k] = p
@@ -235,7 +238,7 @@ def _bunch_detection(
     kp2 = {k: camera.project(kp3[k]) for k in names}
     bbox2d, bbox3d = boxes_from_keypoints(kp2, kp3)
     fruit_hues = np.concatenate([hue[f.pixels[:, 1], f.pixels[:, 0]] for f in group])
-    score = _score(group, found, kp2, camera, cfg)
+    score = _score(group, found and stem.coverage >= cfg.stem_sure_coverage, kp2, camera, cfg)
     vis = {k: ("visible" if method[k] in ("dp", "dp_search", "sphere") else "occluded") for k in names}
     return Detection(
         bbox2d=bbox2d,

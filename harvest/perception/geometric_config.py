@@ -44,6 +44,8 @@ class GeometricConfig:
     window_fracs: tuple[float, ...] = (0.3, 0.55)
     """Window half-sizes as fractions of a mid-size fruit's apparent radius (small windows for
     small or near fruits, large ones for a less noisy curvature)."""
+    window_min_valid: float = 0.4
+    """Min share of a window's samples with depth near the seed's for a local fit."""
     window_depth_gate: float = 0.02
     """[m] window pixels farther than this in depth from the seed are ignored."""
     window_rms: float = 0.0025
@@ -79,7 +81,7 @@ class GeometricConfig:
     """[m] how far above the bunch's top the stem is searched."""
     stem_search_down: float = 0.05
     """[m] how far below the bunch's lowest fruit centre the stem is searched."""
-    stem_search_side: float = 0.15
+    stem_search_side: float = 0.1
     """[m] how far beside the bunch (horizontally) the stem is searched."""
     stem_max_angle: float = 25.0
     """[deg] max stem angle from the gravity axis in the image."""
@@ -93,7 +95,10 @@ class GeometricConfig:
     no_depth_evidence: float = 0.25
     """Weight of a thin green pixel without depth as stem evidence (1 with depth near the bunch)."""
     stem_min_coverage: float = 0.25
-    """Min share of searched rows on which the stem line is seen."""
+    """Min share of searched rows on which the stem line is seen to use it."""
+    stem_sure_coverage: float = 0.45
+    """Below this coverage the stem is used but the bunch scores as if no stem was seen (a
+    faintly seen line is often another plant's stem or a leaf stalk)."""
     junction_above_top: float = 0.003
     """[m] height of the junction P3 above the uppermost fruit centre."""
     knee_rise: float = 0.02
@@ -103,18 +108,23 @@ class GeometricConfig:
     p5_up: float = 1.2
     """Rachis end P5 above the last fruit's centre, in fruit radii."""
     p5_back: float = 1.0
+    p5_extend: float = 0.5
+    """How many spacings P5 runs on per empty slot after the last fruit."""
     """Rachis end P5 back towards the knee from the last fruit's centre, in fruit radii."""
     fruit_spacing: tuple[float, float] = (0.011, 0.026)
     """[m] range of the flower spacing along the rachis."""
-    first_slot: float = 0.9
-    """Distance of the first flower from the knee, in spacings."""
-    side_weight: float = 2.0
+    first_slot: float = 0.2
+    """Where the first fruit's centre projects on the rachis direction, in spacings beyond the
+    knee (it hangs back towards the stem from its pedicel, so this is less than one)."""
+    side_weight: float = 0.5
     """Cost of a fruit on the 'wrong' side of the rachis vs. a squared spacing of misplacement."""
+    axis_up_blend: float = 0.3
+    """Weight of gravity-up added to the fruit -> pedicel direction for the fruit pose axis."""
     s2_offset: float = 0.025
     """[m] arc length of S2 above P3 (label definition)."""
     s1_offset: float = 0.09
     """[m] arc length of S1 above P3 (label definition)."""
-    score_fruit_scale: float = 1.2
+    score_fruit_scale: float = 1.5
     """Bunch score completeness 1 - exp(-(n - 1) / this) for n fruits."""
     score_no_stem: float = 0.5
     """Score factor when no stem was seen."""

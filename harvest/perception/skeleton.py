@@ -105,11 +105,12 @@ def build_skeleton(
     t = (C - p4) @ d_r
     order = np.argsort(t)
     lateral = np.cross(up, d_r)
-    side = np.sign((C[order] - p4) @ lateral)
-    slots, _ = fruit_slots(t[order], side, cfg)
+    side = np.sign((C[order] - C.mean(0)) @ lateral)  # fruits alternate around the rachis
+    slots, spacing = fruit_slots(t[order], side, cfg)
     last = order[-1]
     # rachis end: the last fruit's pedicel attachment, above and inward of the fruit
     p5 = C[last] + R[last] * (cfg.p5_up * up - cfg.p5_back * d_r)
+    p5 = p5 + d_r * spacing * cfg.p5_extend * max(len(FRUIT_NAMES) - 1 - slots[-1], 0)
     s2 = p3 + stem.direction * cfg.s2_offset
     s1 = p3 + stem.direction * cfg.s1_offset
     kp = {"S1": s1, "S2": s2, "P3": p3, "P4": p4, "P5": p5}
@@ -124,7 +125,10 @@ def build_skeleton(
         # pose axis: towards the pedicel's attachment on the rachis P4 -> P5
         ax = _closest_on_segment(C[i], p4, p5) - C[i]
         n = np.linalg.norm(ax)
-        axis[name] = ax / n if n > 1e-6 else up.copy()
+        ax = ax / n if n > 1e-6 else up.copy()
+        # a hanging fruit's calyx also leans towards gravity-up: blend the two
+        ax = ax + cfg.axis_up_blend * up
+        axis[name] = ax / np.linalg.norm(ax)
     return Skeleton(kp, radius, axis, index)
 
 

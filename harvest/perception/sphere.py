@@ -80,20 +80,25 @@ def refine_sphere(
     """
     c = np.asarray(center, dtype=float).copy()
     r = float(np.clip(radius, r_min, r_max))
+    J = np.empty((len(points), 4))
+    J[:, 3] = -1.0
+    eye4 = 1e-12 * np.eye(4)
     for _ in range(iterations):
         d = points - c
-        n = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+        n = np.sqrt(np.einsum("ij,ij->i", d, d))
+        np.maximum(n, 1e-9, out=n)
         res = n - r
-        J = np.c_[-d / n[:, None], -np.ones(len(points))]  # d res / d (c, r)
+        J[:, :3] = d / -n[:, None]  # d res / d (c, r)
         if scale is not None:
-            sw = 1.0 / np.sqrt(1.0 + (res / scale) ** 2)  # sqrt of the Cauchy weight
-            J, res = J * sw[:, None], res * sw
-        JtJ, Jtr = J.T @ J, J.T @ res  # normal equations: 4x4, much cheaper than lstsq on (N, 4)
+            w = 1.0 / (1.0 + (res / scale) ** 2)  # Cauchy weights
+            JtJ, Jtr = (J.T * w) @ J, J.T @ (w * res)
+        else:
+            JtJ, Jtr = J.T @ J, J.T @ res  # normal equations: 4x4, much cheaper than lstsq
         if radius_prior is not None:
             JtJ[3, 3] += prior_weight**2
             Jtr[3] += prior_weight**2 * (r - radius_prior)
         try:
-            step = np.linalg.solve(JtJ + 1e-12 * np.eye(4), -Jtr)
+            step = np.linalg.solve(JtJ + eye4, -Jtr)
         except np.linalg.LinAlgError:
             break
         c = c + step[:3]
@@ -101,11 +106,11 @@ def refine_sphere(
         if r_new != r + step[3]:
             # radius hit a bound: re-solve the centre alone with r fixed
             d = points - c
-            n = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
-            J3 = -d / n[:, None]
+            n = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-9)
+            J3 = d / -n[:, None]
             c = c + np.linalg.solve(J3.T @ J3 + 1e-12 * np.eye(3), -J3.T @ (n - r_new))
         r = r_new
-        if np.linalg.norm(step) < 1e-6:  # [m] converged
+        if step @ step < 1e-12:  # [m^2] converged
             break
     return c, r
 

@@ -22,8 +22,9 @@ from harvest.types import FRUIT_NAMES, STRUCTURE_NAMES, Detection, DetectionResu
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 DEFAULT_MODEL = MODELS_DIR / "tpmv2_rpn.onnx"
-BOX_MIN_SCORE = 0.3
-"""RPN centre-heatmap peaks below this are not proposals."""
+BOX_MIN_SCORE = 0.4
+"""RPN centre-heatmap peaks below this are not proposals (chosen on the validation seeds
+100000-100039: precision 0.89 at recall 0.50, vs 0.71 / 0.64 at 0.3)."""
 FRUIT_MIN_SCORE = 0.3
 """Fruit heatmap peaks below this are not fruits."""
 MAX_BUNCHES = 8

@@ -92,7 +92,7 @@ def ref_depth(d_small: np.ndarray, row: int, col: int) -> float:
     quantile in a wide window rarely lands on the background seen through the bunch."""
     c0 = col * RPN_STRIDE + RPN_STRIDE // 2 - REF_WIN // 2
     r0 = row * RPN_STRIDE + RPN_STRIDE // 2 - REF_WIN // 2
-    win = d_small[max(r0, 0):max(r0 + REF_WIN, 0), max(c0, 0):max(c0 + REF_WIN, 0)]
+    win = d_small[max(r0, 0) : max(r0 + REF_WIN, 0), max(c0, 0) : max(c0 + REF_WIN, 0)]
     v = np.sort(win[win > 0])
     return float(v[int((len(v) - 1) * REF_Q)]) if len(v) else Z_REF
 

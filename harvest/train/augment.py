@@ -61,8 +61,9 @@ def augment_batch(torch, t, frames, cfg, g):
     rgb = _colour(torch, t["rgb"][frames].permute(0, 3, 1, 2).float() / 255.0, params)
     d = t["depth"][frames].float()
     if ad > 0:
+        valid = d > 0  # before the noise: holes must stay exactly 0, as the sensor gives them
         d = d + torch.randn(d.shape, generator=g) * (0.001 + 0.003 * d**2) * ad
-        d = d * _holes(torch, d.shape, g, ad) * (d > 0)
+        d = d * _holes(torch, d.shape, g, ad) * valid
     cam = t["cam"][frames]
     centres = (torch.arange(C.S, dtype=torch.float32) + 0.5) * C.PAD / C.S
     pe_u = ((centres[None, None, :] - cam[:, 0, None, None]) / C.PAD).expand(b, C.S, C.S)

@@ -1,0 +1,188 @@
+"""Obstacle primitives for planning: skeleton -> inflated capsules/spheres, margins, coal shapes.
+
+A skeleton becomes the stem S1-S2-P3 (extended), the peduncle P3-P4-P5, a sphere per fruit and
+a cover for each fruit's hidden stalk (a fan of capsules to the fruit-bearing rachis P4-P5).
+Radii grow by the margin, which is exact for spheres and capsules; other primitives are grown
+conservatively (boxes, cylinders) or per axis (ellipsoids).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import replace
+
+import coal
+import numpy as np
+
+from harvest.errors import HarvestError
+from harvest.types import FRUIT_NAMES, BunchSkeleton, Primitive
+
+SUBPEDUNCLE_RADIUS = 0.0025  # [m]
+SUBPEDUNCLE_REACH = 0.025  # [m] longest stalk the skeleton may hide (beyond the fruit radius)
+FAN_STEP = 0.006  # [m] spacing of the stalk-cover capsules along the rachis
+RACHIS_BOW = 0.005  # [m] how far the real rachis may bow off the straight P4-P5 line
+
+
+def _rachis_points_within(k: dict[str, np.ndarray], c: np.ndarray, reach: float) -> list[np.ndarray]:
+    """Points every FAN_STEP along the fruit-bearing rachis P4-P5 (fruits hang beyond the knee
+    P4, by the keypoint definition) that lie within ``reach`` of ``c``, or the nearest one."""
+    a, b = k["P4"], k["P5"]
+    n = max(1, int(np.ceil(np.linalg.norm(b - a) / FAN_STEP)))
+    allp = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+    d = np.linalg.norm(allp - c, axis=1)
+    near = allp[d <= reach]
+    return list(near) if len(near) else [allp[int(np.argmin(d))]]
+
+
+def cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~15 us of argument handling)."""
+    return np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+
+
+def segment_pose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(4, 4) pose whose z axis runs from a to b, centred at their midpoint."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    z = b - a
+    n = float(np.sqrt(z @ z))
+    z = z / n if n > 1e-12 else np.array([0.0, 0.0, 1.0])
+    x = cross3(z, np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+    x /= np.sqrt(x @ x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2] = x, cross3(z, x), z
+    T[:3, 3] = (a + b) / 2
+    return T
+
+
+def _capsule(name: str, a: np.ndarray, b: np.ndarray, r: float, part: str, bunch: int) -> Primitive:
+    return Primitive(name, "capsule", segment_pose(a, b), (r, float(np.linalg.norm(np.subtract(b, a)))), part, bunch)
+
+
+def _sphere(name: str, c: np.ndarray, r: float, part: str, bunch: int) -> Primitive:
+    T = np.eye(4)
+    T[:3, 3] = c
+    return Primitive(name, "sphere", T, (r,), part, bunch)
+
+
+def closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    t = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
+    return a + t * ab
+
+
+def skeleton_primitives(
+    skel: BunchSkeleton, bunch: int, margin: float, stem_extension: float, fruit_margin: float | None = None,
+    fine_stalks: bool = True,
+) -> list[Primitive]:
+    """Inflated obstacles of one bunch skeleton (base frame): the stem S1-S2-P3 (P3 lies on the
+    stem axis) extended by ``stem_extension`` beyond S1 and below P3, the peduncle P3-P4-P5,
+    the fruits (spheres of the given radius: they contain the oblate fruit) and their
+    sub-peduncles. ``fruit_margin`` (default ``margin``) inflates the fruits and sub-peduncles.
+    ``fine_stalks`` covers each stalk with its fan of capsules; otherwise with one capsule that
+    contains the fan (cheaper, for bunches the cutter does not enter)."""
+    fm = margin if fruit_margin is None else fruit_margin
+    k = {n: np.asarray(v, float) for n, v in skel.keypoints.items()}
+    missing = [n for n in ("S1", "S2", "P3", "P4", "P5") if n not in k]
+    if missing:
+        raise HarvestError(f"skeleton {bunch} lacks keypoints {missing}", field="keypoints")
+    out = []
+    up = k["S1"] - k["P3"]
+    up /= max(np.linalg.norm(up), 1e-9)
+    rs = skel.stem_radius + margin
+    out.append(_capsule(f"b{bunch}_stem", k["S1"] + up * stem_extension, k["S2"], rs, "stem", bunch))
+    out.append(_capsule(f"b{bunch}_stem_low", k["S2"], k["P3"] - up * stem_extension, rs, "stem", bunch))
+    r = skel.peduncle_radius + margin
+    out.append(_capsule(f"b{bunch}_ped34", k["P3"], k["P4"], r, "peduncle", bunch))
+    out.append(_capsule(f"b{bunch}_ped45", k["P4"], k["P5"], r, "peduncle", bunch))
+    for f in FRUIT_NAMES:
+        if f not in k:
+            continue
+        rf = float(skel.fruit_radius.get(f, 0.025))
+        out.append(_sphere(f"b{bunch}_{f}", k[f], rf + fm, "fruit", bunch))
+        # the fruit's stalk: it leaves the rachis somewhere within reach (stalk length + the
+        # fruit's polar radius) and may hang at a slant, so cover every attachment point
+        # that could be with a fan of capsules, one every ``FAN_STEP`` along the rachis
+        fan = _rachis_points_within(k, k[f], rf + SUBPEDUNCLE_REACH)
+        r_fan = FAN_STEP / 2 + RACHIS_BOW + SUBPEDUNCLE_RADIUS + fm
+        if fine_stalks:
+            for i, q in enumerate(fan):
+                out.append(_capsule(f"b{bunch}_{f}_sub{i}", k[f], q, r_fan, "subpeduncle", bunch))
+        else:  # one capsule to the fan's middle, wide enough to hold every fan capsule
+            mid = np.mean(fan, axis=0)
+            spread = max(float(np.linalg.norm(q - mid)) for q in fan)
+            out.append(_capsule(f"b{bunch}_{f}_sub", k[f], mid, r_fan + spread, "subpeduncle", bunch))
+    return out
+
+
+def stem_links(skeletons: Sequence[BunchSkeleton], margin: float, max_gap: float = 0.4, max_offset: float = 0.05) -> list[Primitive]:
+    """Stem capsules joining bunches that share a stem: from one bunch's S1 to the P3 of the
+    next one up, when it lies within ``max_gap`` above and ``max_offset`` sideways. Straight
+    extensions alone would leave a leaning, bending stem uncovered between bunches."""
+    order = sorted(range(len(skeletons)), key=lambda b: float(skeletons[b].keypoints["P3"][2]))
+    out = []
+    for i in order:
+        s1 = np.asarray(skeletons[i].keypoints["S1"], float)
+        best, best_d = None, np.inf
+        for j in order:
+            p3 = np.asarray(skeletons[j].keypoints["P3"], float)
+            dz, dxy = p3[2] - s1[2], float(np.linalg.norm(p3[:2] - s1[:2]))
+            if j != i and 0 < dz < max_gap and dxy < max_offset and dz < best_d:
+                best, best_d = j, dz
+        if best is not None:
+            r = max(skeletons[i].stem_radius, skeletons[best].stem_radius) + margin
+            out.append(_capsule(f"b{i}_stem_to_b{best}", s1, np.asarray(skeletons[best].keypoints["P3"], float), r, "stem", -1))
+    return out
+
+
+def inflate(p: Primitive, margin: float) -> Primitive:
+    """Grow a primitive by ``margin`` (conservative for boxes/cylinders, per axis for ellipsoids)."""
+    s = p.size
+    if p.kind in ("sphere", "capsule"):
+        return replace(p, size=(s[0] + margin, *s[1:]))
+    if p.kind == "cylinder":
+        return replace(p, size=(s[0] + margin, s[1] + 2 * margin))
+    if p.kind == "ellipsoid":
+        return replace(p, size=tuple(a + margin for a in s))
+    if p.kind == "box":
+        return replace(p, size=tuple(a + 2 * margin for a in s))
+    raise HarvestError(f"unknown primitive kind {p.kind!r}", field="kind")
+
+
+def bounding_radius(p: Primitive) -> float:
+    """Radius of a sphere about the primitive's origin that contains it [m]."""
+    s = p.size
+    if p.kind == "sphere":
+        return s[0]
+    if p.kind in ("capsule", "cylinder"):
+        return s[0] + s[1] / 2 if p.kind == "capsule" else float(np.hypot(s[0], s[1] / 2))
+    if p.kind == "box":
+        return float(np.linalg.norm(s)) / 2
+    return max(s)
+
+
+def coal_shape(p: Primitive) -> coal.CollisionGeometry:
+    s = p.size
+    shapes = {
+        "sphere": lambda: coal.Sphere(s[0]),
+        "capsule": lambda: coal.Capsule(s[0], s[1]),
+        "cylinder": lambda: coal.Cylinder(s[0], s[1]),
+        "ellipsoid": lambda: coal.Ellipsoid(s[0], s[1], s[2]),
+        "box": lambda: coal.Box(s[0], s[1], s[2]),
+    }
+    if p.kind not in shapes:
+        raise HarvestError(f"unknown primitive kind {p.kind!r} (valid: {', '.join(shapes)})", field="kind")
+    return shapes[p.kind]()
+
+
+def point_octree(points: np.ndarray, voxel: float, margin: float) -> coal.OcTree | None:
+    """Voxel octree of a point cloud, dilated by ``margin`` (conservative)."""
+    if points is None or len(points) == 0:
+        return None
+    keys = np.unique(np.floor(points / voxel).astype(np.int64), axis=0)
+    k = int(np.ceil(margin / voxel - 1e-9))
+    if k > 0:
+        r = np.arange(-k, k + 1)
+        offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+        keys = np.unique((keys[:, None, :] + offsets[None]).reshape(-1, 3), axis=0)
+    return coal.makeOctree((keys + 0.5) * voxel, voxel)
+
+
