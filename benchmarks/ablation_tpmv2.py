@@ -15,9 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
-COLS = (("precision_2d", "2D box prec."), ("qualified_3d", "3D box qual."), ("pck2d_40px", "PCK2D@40px"),
-        ("pck3d_20mm_global", "PCK3D@20mm G"), ("pck3d_20mm_local", "PCK3D@20mm L"),
-        ("outliers_50mm", "3D >50mm"), ("recall_2d", "recall"))
+COLS = (
+    ("precision_2d", "2D box prec."),
+    ("qualified_3d", "3D box qual."),
+    ("pck2d_40px", "PCK2D@40px"),
+    ("pck3d_20mm_global", "PCK3D@20mm G"),
+    ("pck3d_20mm_local", "PCK3D@20mm L"),
+    ("outliers_50mm", "3D >50mm"),
+    ("recall_2d", "recall"),
+)
 
 
 def main() -> None:
@@ -40,6 +46,7 @@ def main() -> None:
     rows = {}
     for row in args.rows.split(","):
         if row in ("dc", "dp", "kcu"):
+
             def fn(f, m=row):
                 return run_tpmv2(f, mode=m)[0]
         elif row == "auto":
@@ -60,18 +67,31 @@ def main() -> None:
         m["latency_median_ms"], m["latency_p95_ms"] = float(np.median(ms)), float(np.percentile(ms, 95))
         rows[row] = m
         print(row, {k: round(m[k], 4) for k, _ in COLS}, f"{m['latency_median_ms']:.1f} ms", flush=True)
-    names = {"dc": "TPMv2 DC only", "dp": "TPMv2 DP only (TPMv1-like)", "kcu": "TPMv2 DP+DC+KCU",
-             "auto": "auto (TPMv2 + geometric fallback)", "geometric": "geometric"}
-    lines = ["| method | " + " | ".join(c for _, c in COLS) + " | median / p95 ms |",
-             "|---" * (len(COLS) + 2) + "|"]
+    names = {
+        "dc": "TPMv2 DC only",
+        "dp": "TPMv2 DP only (TPMv1-like)",
+        "kcu": "TPMv2 DP+DC+KCU",
+        "auto": "auto (TPMv2 + geometric fallback)",
+        "geometric": "geometric",
+    }
+    lines = [
+        "| method | " + " | ".join(c for _, c in COLS) + " | median / p95 ms |",
+        "|---" * (len(COLS) + 2) + "|",
+    ]
     for r, m in rows.items():
         cells = [f"{m[k]:.4f}" for k, _ in COLS]
-        lines.append(f"| {names[r]} | " + " | ".join(cells) + f" | {m['latency_median_ms']:.1f} / {m['latency_p95_ms']:.1f} |")
+        lines.append(
+            f"| {names[r]} | "
+            + " | ".join(cells)
+            + f" | {m['latency_median_ms']:.1f} / {m['latency_p95_ms']:.1f} |"
+        )
     table = "\n".join(lines)
     print(f"\n{len(frames)} frames from {args.dataset}\n" + table)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "ablation.md").write_text(table + "\n")
-    slim = {r: {k: v for k, v in m.items() if k not in ("deltas", "errors3d", "boxes")} for r, m in rows.items()}
+    slim = {
+        r: {k: v for k, v in m.items() if k not in ("deltas", "errors3d", "boxes")} for r, m in rows.items()
+    }
     (args.out / "ablation.json").write_text(json.dumps(slim, indent=1, default=float))
 
 

@@ -26,14 +26,17 @@ def main() -> None:
     from harvest.scene.dataset import make_scene
 
     if args.threads != 2:
-        _orig = T._sessions.__wrapped__
+        import functools
 
+        @functools.lru_cache(maxsize=2)
         def _patched(rpn, kpn, mtimes):  # rebuild sessions with the requested thread count
             import onnxruntime as ort
 
             opts = ort.SessionOptions()
             opts.intra_op_num_threads = args.threads
-            return tuple(ort.InferenceSession(p, opts, providers=["CPUExecutionProvider"]) for p in (rpn, kpn))
+            return tuple(
+                ort.InferenceSession(p, opts, providers=["CPUExecutionProvider"]) for p in (rpn, kpn)
+            )
 
         T._sessions = _patched
     frames = [make_scene(100000 + i)[1].frame for i in range(args.frames)]

@@ -55,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, default=Path("plan.json"))
     s.add_argument("--use-labels", action="store_true", help="plan from labels.json instead of perception")
     s.add_argument("--method", choices=("auto", "tpmv2", "geometric"), default=None)
+    s.add_argument("--deterministic", action="store_true",
+                   help="leave wall-clock timings out of plan.json, so equal inputs give equal bytes")
     s.add_argument("--config", type=Path, default=None, help="pipeline YAML (default configs/pipeline.yaml)")
     s.add_argument("--model", type=Path, default=None, help="TPMv2 RPN .onnx (default: the shipped model)")
 
@@ -160,7 +162,7 @@ def cmd_plan(a) -> int:
     q0 = _q_start(a.q_start, robot)
     frame = read_frame(a.frame_dir)
     plan = plan_pick(frame, robot, q0, cfg, use_labels=a.use_labels)
-    write_plan(a.out, plan, robot)
+    write_plan(a.out, plan, robot, timings=not a.deterministic)
     t = plan.timings_ms.get("total", 0.0)
     if plan.status != PlanStatus.OK:
         print(f"no plan: {plan.status.value}: {plan.reason} (plan.json -> {a.out})")

@@ -76,9 +76,7 @@ def coaxial(
     )
 
 
-def coaxiality_pairs(
-    gt: Bunch, pd: Detection, gt_axes: Mapping[str, np.ndarray]
-) -> list[tuple[bool, bool]]:
+def coaxiality_pairs(gt: Bunch, pd: Detection, gt_axes: Mapping[str, np.ndarray]) -> list[tuple[bool, bool]]:
     """Per GT fruit (with a known axis) that was assigned a predicted fruit: (coaxial, coaxial and
     pointing the same way). TPD's cylinder is symmetric, so a pose pointing at the tail passes
     its test; the second flag also asks for a positive dot product with the true axis."""

@@ -174,9 +174,15 @@ def plan_path(
         if not solved or not ss.haveExactSolutionPath():
             return PlanOutcome(None, -1, f"{planner} found no path in {time_limit:.2f} s", plan_ms, simplify_ms, attempt)
         t0 = time.perf_counter()
+        sol = ss.getSolutionPath()
         if simplify_time > 0:
-            ss.simplifySolution(simplify_time)
-        states = ss.getSolutionPath().getStates()
+            # Fixed-work shortcutting, not simplifySolution(seconds): a time budget makes the
+            # result depend on machine load, and runs must repeat exactly for the same seed.
+            ps = og.PathSimplifier(si)
+            ps.reduceVertices(sol)
+            ps.collapseCloseVertices(sol)
+            ps.reduceVertices(sol)
+        states = sol.getStates()
         path = np.array([[s[i] for i in range(robot.nq)] for s in states])
         simplify_ms += (time.perf_counter() - t0) * 1e3
         # which goal did it reach?

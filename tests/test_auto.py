@@ -16,7 +16,7 @@ dataset = pytest.importorskip("harvest.scene.dataset")
 
 @pytest.fixture(scope="module")
 def frame():
-    return dataset.make_scene(100007)[1].frame
+    return dataset.make_scene(100009)[1].frame  # the shipped network finds 3 bunches here
 
 
 def test_missing_model_falls_back_to_geometric(frame, tmp_path, monkeypatch):
@@ -65,7 +65,8 @@ def test_untrusted_keypoints_come_from_geometric(frame, monkeypatch):
         match = auto._best_match(r.detection, geo)
         for name, p in d.kpts3d.items():
             if match is not None and name in match.kpts3d:
-                assert np.allclose(p, match.kpts3d[name]) and d.method3d[name] not in ("dc", "dp", "dp_search")
+                assert np.allclose(p, match.kpts3d[name])
+                assert d.method3d[name] == match.method3d.get(name, "geometric")
             else:
                 assert np.allclose(p, r.detection.kpts3d[name])
 

@@ -47,3 +47,21 @@ def test_plan_unknown_robot(tmp_path):
     r = run("plan", tmp_path, "--robot", "r2d2")
     assert r.returncode == EXIT_INVALID
     assert "r2d2" in r.stderr and "ur5" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_plan_is_deterministic_byte_for_byte(tmp_path):
+    r = run("render", "--seed", "21", "--count", "1", "--out", tmp_path)
+    assert r.returncode == 0, r.stderr
+    frame = tmp_path / "frame_000021"
+    outs = []
+    for i in range(2):
+        out = tmp_path / f"plan{i}.json"
+        r = run("plan", frame, "--robot", "ur5", "--use-labels", "--deterministic", "--out", out)
+        assert r.returncode in (0, 1), r.stderr
+        assert len(r.stdout.strip().splitlines()) == 1  # one line: ok, or the reason
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]
+    data = json.loads(outs[0])
+    for key in ("status", "reason", "robot", "urdf", "joint_names", "locked_joints", "flange_frame", "T_flange_tcp",
+                "T_world_base", "T_base_camera", "q_start", "trajectory", "cut", "target", "detections", "timings_ms"):
+        assert key in data, key

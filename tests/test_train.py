@@ -40,8 +40,14 @@ def toy_frame(seed: int) -> Frame:
     k3 = {n: c + rng.normal(0, 0.04, 3) for n in KEYPOINT_NAMES}
     k2 = {n: D435I.project(p) for n, p in k3.items()}
     p2, p3 = np.array(list(k2.values())), np.array(list(k3.values()))
-    b = Bunch(np.r_[(p2.min(0) + p2.max(0)) / 2, np.ptp(p2, 0)], np.r_[(p3.min(0) + p3.max(0)) / 2, np.ptp(p3, 0)],
-              k2, k3, {n: "visible" for n in k2}, {n: 0.02 for n in KEYPOINT_NAMES[5:]})
+    b = Bunch(
+        np.r_[(p2.min(0) + p2.max(0)) / 2, np.ptp(p2, 0)],
+        np.r_[(p3.min(0) + p3.max(0)) / 2, np.ptp(p3, 0)],
+        k2,
+        k3,
+        {n: "visible" for n in k2},
+        {n: 0.02 for n in KEYPOINT_NAMES[5:]},
+    )
     rgb = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
     return Frame(rgb, depth, D435I, np.eye(4), Labels((b,)))
 
@@ -56,9 +62,20 @@ def toy_cache(tmp_path_factory):
 def test_network_shapes():
     rpn, kpn = RPN(48).eval(), KPN(64).eval()
     hm, off, wh, box3d, feat = rpn(torch.zeros(2, 6, C.S, C.S))
-    assert hm.shape == (2, 1, C.G, C.G) and box3d.shape == (2, 6, C.G, C.G) and feat.shape == (2, C.FEAT_C, C.G, C.G)
+    assert (
+        hm.shape == (2, 1, C.G, C.G)
+        and box3d.shape == (2, 6, C.G, C.G)
+        and feat.shape == (2, C.FEAT_C, C.G, C.G)
+    )
     out = kpn(torch.zeros(3, C.RAW_C, C.P, C.P), torch.zeros(3, C.FEAT_C, C.PF, C.PF))
-    assert [tuple(o.shape[1:]) for o in out] == [(6, 32, 32), (12, 32, 32), (18, 32, 32), (6, 32, 32), (2, 32, 32), (6,)]
+    assert [tuple(o.shape[1:]) for o in out] == [
+        (6, 32, 32),
+        (12, 32, 32),
+        (18, 32, 32),
+        (6, 32, 32),
+        (2, 32, 32),
+        (6,),
+    ]
 
 
 def test_zcf_crop_matches_inference():
@@ -86,7 +103,7 @@ def test_reference_depth_matches_inference():
 
 def test_targets_encode_keypoints(toy_cache):
     tgt = toy_cache["p_tgt"]
-    k = tgt[:, 9:9 + 8 * 11].reshape(-1, 11, 8)
+    k = tgt[:, 9 : 9 + 8 * 11].reshape(-1, 11, 8)
     assert len(tgt) == 4 * 2  # one bunch x JITTERS per frame
     assert torch.all(k[..., 0] == 1)  # every keypoint inside its jittered patch
     assert torch.all((k[..., 1:3] >= 0) & (k[..., 1:3] < C.PG))
@@ -100,8 +117,19 @@ def test_losses_finite_and_decrease(toy_cache):
     frames = torch.arange(4)
     losses = []
     for i in range(25):
-        terms = _step(torch, rpn, kpn, toy_cache, frames, cfg, torch.Generator().manual_seed(i), augment_batch,
-                      rpn_loss, kpn_loss, False)
+        terms = _step(
+            torch,
+            rpn,
+            kpn,
+            toy_cache,
+            frames,
+            cfg,
+            torch.Generator().manual_seed(i),
+            augment_batch,
+            rpn_loss,
+            kpn_loss,
+            False,
+        )
         assert all(torch.isfinite(v) for v in terms.values())
         loss = sum(terms.values())
         opt.zero_grad()
@@ -113,22 +141,34 @@ def test_losses_finite_and_decrease(toy_cache):
 
 def test_augmentation_keeps_shapes_and_ranges(toy_cache):
     cfg = TrainConfig()
-    x, raw, local, tgt, boxes = augment_batch(torch, toy_cache, torch.tensor([3, 1]), cfg, torch.Generator().manual_seed(0))
+    x, raw, local, tgt, boxes = augment_batch(
+        torch, toy_cache, torch.tensor([3, 1]), cfg, torch.Generator().manual_seed(0)
+    )
     assert x.shape == (2, 6, C.S, C.S) and raw.shape[1:] == (C.RAW_C, C.P, C.P)
     assert x[:, :3].min() >= -0.5 and x[:, :3].max() <= 0.5 and x[:, 3].min() >= 0
     # depth noise never turns a hole into a (tiny) valid depth
     clean = toy_cache["depth"][torch.tensor([3, 1])].float()
     assert torch.all(x[:, 3][clean == 0] == 0) and x[:, 3][x[:, 3] > 0].min() > 0.3
     assert set(local.tolist()) <= {0, 1} and len(tgt) == len(raw) == 4
-    assert torch.all(raw[:, 6][raw[:, 6] == 0] == 0) and torch.all(raw[:, 3:6][(raw[:, 6:7] == 0).expand(-1, 3, -1, -1)] == 0)
+    assert torch.all(raw[:, 6][raw[:, 6] == 0] == 0) and torch.all(
+        raw[:, 3:6][(raw[:, 6:7] == 0).expand(-1, 3, -1, -1)] == 0
+    )
 
 
 @pytest.mark.slow
 def test_tiny_training_run_resumes_and_exports(tmp_path):
     pytest.importorskip("harvest.scene.dataset")
     ort = pytest.importorskip("onnxruntime")
-    cfg = TrainConfig(train_seeds=(0, 4), val_seeds=(100000, 100002), epochs=2, phases=(0.5, 0.5), batch=2,
-                      render_workers=1, rpn_width=16, kpn_width=16)
+    cfg = TrainConfig(
+        train_seeds=(0, 4),
+        val_seeds=(100000, 100002),
+        epochs=2,
+        phases=(0.5, 0.5),
+        batch=2,
+        render_workers=1,
+        rpn_width=16,
+        kpn_width=16,
+    )
     out = tmp_path / "run"
     train(cfg, out)
     first = torch.load(out / "checkpoint.pt", weights_only=False)
@@ -143,6 +183,8 @@ def test_tiny_training_run_resumes_and_exports(tmp_path):
     rpn.eval()
     x = torch.randn(1, 6, C.S, C.S)
     ref = torch.sigmoid(rpn(x)[0]).detach().numpy()
-    got = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(["hm"], {"image": x.numpy()})[0]
+    got = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(
+        ["hm"], {"image": x.numpy()}
+    )[0]
     assert np.allclose(got, ref, atol=1e-4)
     assert path.with_name("tpmv2_kpn.onnx").is_file()

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from harvest.perception.geometric_config import GeometricConfig
-from harvest.perception.sphere import fit_sphere_ransac
+from harvest.perception.sphere import fit_sphere_ransac, refine_sphere
 from harvest.types import CameraIntrinsics
 
 
@@ -238,7 +238,35 @@ def find_fruits(
         if support < cfg.min_support or len(on_px) < cfg.min_fruit_pixels or embedded > cfg.max_embedded:
             continue
         fruits.append(Fruit(c, r, camera.project(c), support, on_px, fit.rms, coverage, embedded))
-    return _suppress(fruits)
+    return [_final_fit(f, cloud, cfg) for f in _suppress(fruits)]
+
+
+def clean_points(points: np.ndarray, voxel: float, neighbours: int, std_ratio: float) -> np.ndarray:
+    """TPD's point-cloud clean-up with open3d: voxel down-sampling, then statistical outlier
+    removal (points whose mean neighbour distance is > std_ratio sigmas above the average)."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
+    pc = pc.voxel_down_sample(voxel)
+    if len(pc.points) > neighbours:
+        pc, _ = pc.remove_statistical_outlier(nb_neighbors=neighbours, std_ratio=std_ratio)
+    return np.asarray(pc.points)
+
+
+def _final_fit(f: Fruit, cloud: np.ndarray, cfg: GeometricConfig) -> Fruit:
+    """Refit the accepted sphere to its own surface pixels, cleaned as in TPD (voxel grid +
+    statistical outlier removal), with robust Gauss-Newton from the RANSAC solution."""
+    pts = cloud[f.pixels[:, 1], f.pixels[:, 0]].astype(float)
+    pts = clean_points(pts, cfg.voxel, cfg.outlier_neighbours, cfg.outlier_std)
+    if len(pts) < 10:
+        return f
+    lo, hi = cfg.fruit_radius
+    tol = float(depth_tolerance(f.centre[2], cfg))
+    c, r = refine_sphere(pts, f.centre, f.radius, lo, hi, radius_prior=f.radius, prior_weight=0.5, scale=0.5 * tol)
+    if not np.all(np.isfinite(c)) or np.linalg.norm(c - f.centre) > 0.5 * f.radius:
+        return f
+    res = np.linalg.norm(pts - c, axis=1) - r
+    return f._replace(centre=c, radius=float(r), uv=np.asarray(f.uv) * 0 + _project(c, cloud, f), rms=float(np.sqrt(np.mean(res**2))))
 
 
 def _suppress(fruits: list[Fruit]) -> list[Fruit]:

@@ -105,7 +105,7 @@ def build_skeleton(
     t = (C - p4) @ d_r
     order = np.argsort(t)
     lateral = np.cross(up, d_r)
-    side = np.sign((C[order] - C.mean(0)) @ lateral)  # fruits alternate around the rachis
+    side = np.sign((C[order] - p4) @ lateral)
     slots, spacing = fruit_slots(t[order], side, cfg)
     last = order[-1]
     # rachis end: the last fruit's pedicel attachment, above and inward of the fruit

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from functools import lru_cache
+import os
 from pathlib import Path
 from typing import NamedTuple
 
@@ -31,7 +32,8 @@ MAX_BUNCHES = 8
 
 
 def _paths(model_path: Path | None) -> tuple[Path, Path]:
-    p = Path(model_path) if model_path is not None else DEFAULT_MODEL
+    # HARVEST_TPMV2_MODEL (set by the CLI's --model) reaches worker processes too
+    p = Path(model_path or os.environ.get("HARVEST_TPMV2_MODEL") or DEFAULT_MODEL)
     if p.is_dir():
         return p / "tpmv2_rpn.onnx", p / "tpmv2_kpn.onnx"
     return p, p.with_name(p.name.replace("_rpn", "_kpn"))

@@ -34,7 +34,9 @@ def _holes(torch, shape, g, strength):
         cx, cy = torch.rand(n, generator=g) * w, torch.rand(n, generator=g) * h
         rw, rh = _u(torch, g, n, 0.02, 0.15) * w, _u(torch, g, n, 0.02, 0.15) * h
         xs, ys = torch.arange(w)[None, None, :], torch.arange(h)[None, :, None]
-        box = ((xs - cx[:, None, None]).abs() < rw[:, None, None]) & ((ys - cy[:, None, None]).abs() < rh[:, None, None])
+        box = ((xs - cx[:, None, None]).abs() < rw[:, None, None]) & (
+            (ys - cy[:, None, None]).abs() < rh[:, None, None]
+        )
         keep &= ~(box & on[:, None, None])
     return keep
 
@@ -85,9 +87,9 @@ def augment_batch(torch, t, frames, cfg, g):
         # centre, shifting the input xyz and every zero-centred target alike
         shift = torch.randn(len(sel), 3, generator=g) * torch.tensor([0.01, 0.01, 0.02]) * ad / C.XYZ_UNIT
         xyz[:, :3] -= shift[:, :, None, None] * xyz[:, 3:4]
-        k = tgt[:, 9:9 + 8 * 11].reshape(len(sel), 11, 8)
+        k = tgt[:, 9 : 9 + 8 * 11].reshape(len(sel), 11, 8)
         k[..., 3:6] -= shift[:, None, :]
-        tgt[:, 9:9 + 8 * 11] = k.reshape(len(sel), -1)
+        tgt[:, 9 : 9 + 8 * 11] = k.reshape(len(sel), -1)
         tgt[:, -6:-3] -= shift
     raw = torch.cat([col, xyz], 1)
     return x, raw, local, tgt, t["boxes"][frames]

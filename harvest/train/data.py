@@ -55,7 +55,9 @@ def encode_frame(frame: Frame, rng: np.random.Generator) -> dict[str, np.ndarray
     out = {"rgb": rgb, "depth": dep, "boxes": boxes, "cam": np.array([cam.cx, cam.cy], np.float32)}
     k = len(patches)
     out["p_col"] = np.stack(patches)[:, :3].astype(np.uint8) if k else np.zeros((0, 3, C.P, C.P), np.uint8)
-    out["p_xyz"] = np.stack(patches)[:, 3:].astype(np.float16) if k else np.zeros((0, 4, C.P, C.P), np.float16)
+    out["p_xyz"] = (
+        np.stack(patches)[:, 3:].astype(np.float16) if k else np.zeros((0, 4, C.P, C.P), np.float16)
+    )
     out["p_tgt"] = np.stack(targets).astype(np.float32) if k else np.zeros((0, N_TGT), np.float32)
     return out
 
@@ -91,8 +93,13 @@ def _kpt_targets(b, frame: Frame, sq: np.ndarray, prop: np.ndarray) -> np.ndarra
             r = 0.022
         dp, _ = deproject(frame.depth, frame.camera, uv, r)
         ok = dp is not None and float(np.linalg.norm(dp - p)) < DP_OK_M
-        row[9 + 8 * j: 9 + 8 * (j + 1)] = [float(inside), *cell, *((p - prop[:3]) / C.XYZ_UNIT), float(ok),
-                                           r / C.XYZ_UNIT]
+        row[9 + 8 * j : 9 + 8 * (j + 1)] = [
+            float(inside),
+            *cell,
+            *((p - prop[:3]) / C.XYZ_UNIT),
+            float(ok),
+            r / C.XYZ_UNIT,
+        ]
     row[-6:] = (np.asarray(b.bbox3d, float) - prop) / C.XYZ_UNIT
     return row
 
@@ -106,8 +113,14 @@ def _render_one(args: tuple[int, object, object]) -> dict[str, np.ndarray]:
     return encode_frame(rendered.frame, np.random.default_rng([seed, 7]))
 
 
-def build_cache(path: Path, seeds: list[int], plant_config=None, render_config=None, workers: int = 2,
-                progress: bool = True) -> Path:
+def build_cache(
+    path: Path,
+    seeds: list[int],
+    plant_config=None,
+    render_config=None,
+    workers: int = 2,
+    progress: bool = True,
+) -> Path:
     """Render ``seeds`` and save the encoded arrays to ``path`` (.npz). ``render_config`` may be a
     callable seed -> RenderConfig (domain randomisation), picklable."""
     from tqdm import tqdm
@@ -115,8 +128,14 @@ def build_cache(path: Path, seeds: list[int], plant_config=None, render_config=N
     jobs = [(s, plant_config, render_config) for s in seeds]
     if workers > 1:
         with ProcessPoolExecutor(workers) as ex:
-            frames = list(tqdm(ex.map(_render_one, jobs, chunksize=8), total=len(jobs), disable=not progress,
-                               desc="render"))
+            frames = list(
+                tqdm(
+                    ex.map(_render_one, jobs, chunksize=8),
+                    total=len(jobs),
+                    disable=not progress,
+                    desc="render",
+                )
+            )
     else:
         frames = [_render_one(j) for j in tqdm(jobs, disable=not progress, desc="render")]
     return save_cache(path, frames)

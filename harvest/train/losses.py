@@ -49,14 +49,16 @@ def ref_depths(d: torch.Tensor, cell: torch.Tensor, mask: torch.Tensor) -> torch
     for b, k in torch.nonzero(mask > 0).tolist():
         c0 = int(cell[b, k, 0]) * s + s // 2 - half
         r0 = int(cell[b, k, 1]) * s + s // 2 - half
-        win = d[b, max(r0, 0):max(r0 + C.REF_WIN, 0), max(c0, 0):max(c0 + C.REF_WIN, 0)]
+        win = d[b, max(r0, 0) : max(r0 + C.REF_WIN, 0), max(c0, 0) : max(c0 + C.REF_WIN, 0)]
         v = torch.sort(win[win > 0]).values
         if len(v):
             out[b, k] = v[int((len(v) - 1) * C.REF_Q)]
     return out
 
 
-def rpn_loss(out: tuple[torch.Tensor, ...], boxes: torch.Tensor, depth: torch.Tensor) -> dict[str, torch.Tensor]:
+def rpn_loss(
+    out: tuple[torch.Tensor, ...], boxes: torch.Tensor, depth: torch.Tensor
+) -> dict[str, torch.Tensor]:
     """``boxes`` (B, MAX_BOXES, 13): mask, bbox2d (4), projected 3D centre (2), bbox3d (6);
     ``depth`` (B, S, S) the (augmented) input depth [m]."""
     hm, off, wh, box3d = out[:4]
@@ -71,8 +73,9 @@ def rpn_loss(out: tuple[torch.Tensor, ...], boxes: torch.Tensor, depth: torch.Te
     centre_px = (cell + 0.5) * C.CELL
     # centre depth relative to the measured depth around the cell, in XYZ_UNIT like the sizes
     dz = (boxes[..., 9] - ref_depths(depth, cell, mask)) / C.XYZ_UNIT
-    t_box3d = torch.cat([(boxes[..., 5:7] - centre_px) / C.WH_UNIT, dz[..., None],
-                         boxes[..., 10:13] / C.XYZ_UNIT], -1)
+    t_box3d = torch.cat(
+        [(boxes[..., 5:7] - centre_px) / C.WH_UNIT, dz[..., None], boxes[..., 10:13] / C.XYZ_UNIT], -1
+    )
     return {
         "hm_box": focal(hm[:, 0], target),
         "off_box": ((gather(off, idx) - (c - cell)).abs() * m).sum() / n,
@@ -84,7 +87,7 @@ def rpn_loss(out: tuple[torch.Tensor, ...], boxes: torch.Tensor, depth: torch.Te
 def kpn_loss(out: tuple[torch.Tensor, ...], tgt: torch.Tensor) -> dict[str, torch.Tensor]:
     """``tgt`` (N, N_TGT) rows of ``harvest.train.data._kpt_targets``."""
     hm, off, k3, vis, rad, delta = out
-    k = tgt[:, 9:9 + 8 * N_K].reshape(-1, N_K, 8)
+    k = tgt[:, 9 : 9 + 8 * N_K].reshape(-1, N_K, 8)
     present = k[..., 0]
     c = k[..., 1:3]
     cell = c.floor().clamp(0, C.PG - 1)
@@ -108,7 +111,9 @@ def kpn_loss(out: tuple[torch.Tensor, ...], tgt: torch.Tensor) -> dict[str, torc
         "hm_kpt": focal(hm, target),
         "off_kpt": ((off_p - (c - cell)).abs().sum(-1) * present).sum() / n,
         "kpt3d": 2.0 * ((k3_p - k[..., 3:6]).abs().sum(-1) * present).sum() / n,
-        "vis": 0.5 * (F.binary_cross_entropy_with_logits(vis_p, k[..., 6], reduction="none") * present).sum() / n,
+        "vis": 0.5
+        * (F.binary_cross_entropy_with_logits(vis_p, k[..., 6], reduction="none") * present).sum()
+        / n,
         "radius": 2.0 * ((rad_p[..., 0] - k[..., 7]).abs() * fruit).sum() / nf,
         "slot": ((rad_p[..., 1] - slot).abs() * fruit).sum() / nf,
         "delta": (delta.float() - tgt[:, -6:]).abs().mean() * 6 / 2,

@@ -21,11 +21,17 @@ class Res(nn.Module):
     def __init__(self, cin: int, cout: int):
         super().__init__()
         self.body = nn.Sequential(
-            nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
-            nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout),
+            nn.Conv2d(cin, cout, 3, padding=1, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(cout, cout, 3, padding=1, bias=False),
+            nn.BatchNorm2d(cout),
         )
-        self.skip = nn.Identity() if cin == cout else nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False),
-                                                                     nn.BatchNorm2d(cout))
+        self.skip = (
+            nn.Identity()
+            if cin == cout
+            else nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout))
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return F.relu(self.body(x) + self.skip(x))
@@ -39,7 +45,11 @@ class Hourglass(nn.Module):
         c = widths[0]
         self.skip = Res(c, c)
         self.down = Res(c, widths[1]) if len(widths) > 1 else None
-        self.inner = Hourglass(widths[1:]) if len(widths) > 2 else (Res(widths[1], widths[1]) if len(widths) > 1 else None)
+        self.inner = (
+            Hourglass(widths[1:])
+            if len(widths) > 2
+            else (Res(widths[1], widths[1]) if len(widths) > 1 else None)
+        )
         self.up = Res(widths[1], c) if len(widths) > 1 else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -76,8 +86,12 @@ class RPN(nn.Module):
         w = width
         self.stem = nn.Sequential(
             # stride 4 quickly: full-resolution residual blocks cost most of the latency budget
-            nn.Conv2d(6, 32, 5, stride=2, padding=2, bias=False), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
-            nn.Conv2d(32, 48, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(48), nn.ReLU(inplace=True),
+            nn.Conv2d(6, 32, 5, stride=2, padding=2, bias=False),
+            nn.BatchNorm2d(32),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(32, 48, 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(48),
+            nn.ReLU(inplace=True),
             Res(48, w),
         )
         self.hg = Hourglass((w, w + 32, w + 64, w + 64))
@@ -106,7 +120,9 @@ class KPN(nn.Module):
         w, t = width, C.N_TYPES
         self.kfp = kfp
         self.raw = nn.Sequential(
-            nn.Conv2d(C.RAW_C, 32, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
+            nn.Conv2d(C.RAW_C, 32, 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(32),
+            nn.ReLU(inplace=True),
             Res(32, 48),
         )
         self.fuse = Res(48 + C.FEAT_C, w)

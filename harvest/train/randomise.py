@@ -8,17 +8,34 @@ import dataclasses
 
 WIDE_RENDER: dict[str, object] = {
     # distances and poses
-    "distance": (0.3, 0.8), "height_offset": (-0.18, 0.12), "lateral_offset": (-0.12, 0.12),
-    "aim_jitter": 0.06, "pan_deg": 8.0, "tilt_deg": 8.0, "roll_deg": 6.0,
-    "focal_jitter": 0.04, "principal_jitter": 8.0,
+    "distance": (0.3, 0.8),
+    "height_offset": (-0.18, 0.12),
+    "lateral_offset": (-0.12, 0.12),
+    "aim_jitter": 0.06,
+    "pan_deg": 8.0,
+    "tilt_deg": 8.0,
+    "roll_deg": 6.0,
+    "focal_jitter": 0.04,
+    "principal_jitter": 8.0,
     # lighting, colours, background
-    "sun": (0.3, 1.8), "ambient": (0.15, 0.7), "exposure": (0.6, 1.5), "white_balance": 0.12,
-    "colour_jitter": 0.15, "texture": (0.05, 0.35), "background_brightness": (0.3, 2.2),
+    "sun": (0.3, 1.8),
+    "ambient": (0.15, 0.7),
+    "exposure": (0.6, 1.5),
+    "white_balance": 0.12,
+    "colour_jitter": 0.15,
+    "texture": (0.05, 0.35),
+    "background_brightness": (0.3, 2.2),
     # RGB sensor
-    "rgb_noise": (0.004, 0.035), "shot_noise": (0.003, 0.03), "blur": (0.2, 1.2), "vignetting": (0.0, 0.4),
+    "rgb_noise": (0.004, 0.035),
+    "shot_noise": (0.003, 0.03),
+    "blur": (0.2, 1.2),
+    "vignetting": (0.0, 0.4),
     # depth noise and holes
-    "disparity_noise": (0.03, 0.18), "correlated_noise": (0.2, 0.8), "edge_hole": (0.2, 0.65),
-    "flying_pixels": (0.05, 0.3), "dropout": (0.0, 0.1),
+    "disparity_noise": (0.03, 0.18),
+    "correlated_noise": (0.2, 0.8),
+    "edge_hole": (0.2, 0.65),
+    "flying_pixels": (0.05, 0.3),
+    "dropout": (0.0, 0.1),
 }
 
 

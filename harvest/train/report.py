@@ -18,12 +18,25 @@ def export_onnx(rpn, kpn, out_dir: Path) -> Path:
     out_dir = Path(out_dir)
     rpn_path, kpn_path = out_dir / "tpmv2_rpn.onnx", out_dir / "tpmv2_kpn.onnx"
     with torch.no_grad():
-        torch.onnx.export(RPNExport(rpn), (torch.zeros(1, 6, C.S, C.S),), str(rpn_path), opset_version=17,
-                          dynamo=False, input_names=["image"], output_names=list(RPN_OUTPUTS))
-        torch.onnx.export(KPNExport(kpn), (torch.zeros(2, C.RAW_C, C.P, C.P), torch.zeros(2, C.FEAT_C, C.PF, C.PF)),
-                          str(kpn_path), opset_version=17, dynamo=False, input_names=["raw", "feat"],
-                          output_names=list(KPN_OUTPUTS),
-                          dynamic_axes={n: {0: "n"} for n in ("raw", "feat", *KPN_OUTPUTS)})
+        torch.onnx.export(
+            RPNExport(rpn),
+            (torch.zeros(1, 6, C.S, C.S),),
+            str(rpn_path),
+            opset_version=17,
+            dynamo=False,
+            input_names=["image"],
+            output_names=list(RPN_OUTPUTS),
+        )
+        torch.onnx.export(
+            KPNExport(kpn),
+            (torch.zeros(2, C.RAW_C, C.P, C.P), torch.zeros(2, C.FEAT_C, C.PF, C.PF)),
+            str(kpn_path),
+            opset_version=17,
+            dynamo=False,
+            input_names=["raw", "feat"],
+            output_names=list(KPN_OUTPUTS),
+            dynamic_axes={n: {0: "n"} for n in ("raw", "feat", *KPN_OUTPUTS)},
+        )
     return rpn_path
 
 
@@ -45,8 +58,15 @@ def plot_history(history: list[dict], path: Path) -> Path:
         xs = [h["epoch"] for h in history if h["phase"] == ph]
         if xs:
             ax.axvspan(min(xs) - 0.5, max(xs) + 0.5, color=shade, zorder=0)
-            ax.text((min(xs) + max(xs)) / 2, 0.98, f"phase {ph}", transform=ax.get_xaxis_transform(),
-                    ha="center", va="top", fontsize=8)
+            ax.text(
+                (min(xs) + max(xs)) / 2,
+                0.98,
+                f"phase {ph}",
+                transform=ax.get_xaxis_transform(),
+                ha="center",
+                va="top",
+                fontsize=8,
+            )
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
     ax.set_ylabel("loss (unweighted sums)")

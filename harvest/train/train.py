@@ -57,7 +57,9 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     n = len(data["rgb"])
     steps_per_epoch = max(n // config.batch, 1)
     total = steps_per_epoch * config.epochs
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: min(1.0, (s + 1) / 200) * 0.5 * (1 + math.cos(math.pi * min(s / total, 1.0))))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min(1.0, (s + 1) / 200) * 0.5 * (1 + math.cos(math.pi * min(s / total, 1.0)))
+    )
     ckpt = out_dir / "checkpoint.pt"
     history: list[dict] = []
     start, elapsed = 0, 0.0
@@ -79,11 +81,15 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
             p.requires_grad_(not frozen)
         order = np.random.default_rng([config.seed, epoch]).permutation(n)
         sums: dict[str, float] = {}
-        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{config.epochs} phase {phase + 1}", leave=False)
+        bar = tqdm(
+            range(steps_per_epoch), desc=f"epoch {epoch + 1}/{config.epochs} phase {phase + 1}", leave=False
+        )
         for step in bar:
             g = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch * 10_007 + step)
-            frames = torch.from_numpy(order[step * config.batch:(step + 1) * config.batch])
-            terms = _step(torch, rpn, kpn, tensors, frames, config, g, augment_batch, rpn_loss, kpn_loss, frozen)
+            frames = torch.from_numpy(order[step * config.batch : (step + 1) * config.batch])
+            terms = _step(
+                torch, rpn, kpn, tensors, frames, config, g, augment_batch, rpn_loss, kpn_loss, frozen
+            )
             box = sum(terms[k] for k in BOX_TERMS)
             kpt = sum(terms[k] for k in KPT_TERMS)
             loss = w_box * box + w_delta * terms["delta"] + w_kpt * kpt
@@ -100,11 +106,26 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
         rec["val"] = _validate(torch, rpn, kpn, vtensors, config, rpn_loss, kpn_loss)
         elapsed += rec["seconds"]
         history.append(rec)
-        print(json.dumps({k: round(v, 4) if isinstance(v, float) else v for k, v in rec.items() if k != "val"}
-                         | {"val_" + k: round(v, 4) for k, v in rec["val"].items()}), flush=True)
-        torch.save({"rpn": rpn.state_dict(), "kpn": kpn.state_dict(), "opt": opt.state_dict(),
-                    "sched": sched.state_dict(), "history": history, "epoch": epoch, "elapsed": elapsed,
-                    "config": config.__dict__}, ckpt.with_suffix(".tmp"))
+        print(
+            json.dumps(
+                {k: round(v, 4) if isinstance(v, float) else v for k, v in rec.items() if k != "val"}
+                | {"val_" + k: round(v, 4) for k, v in rec["val"].items()}
+            ),
+            flush=True,
+        )
+        torch.save(
+            {
+                "rpn": rpn.state_dict(),
+                "kpn": kpn.state_dict(),
+                "opt": opt.state_dict(),
+                "sched": sched.state_dict(),
+                "history": history,
+                "epoch": epoch,
+                "elapsed": elapsed,
+                "config": config.__dict__,
+            },
+            ckpt.with_suffix(".tmp"),
+        )
         ckpt.with_suffix(".tmp").replace(ckpt)
     (out_dir / "history.json").write_text(json.dumps({"elapsed_s": elapsed, "epochs": history}, indent=1))
     from harvest.train.report import export_onnx, plot_history
@@ -117,7 +138,10 @@ def _step(torch, rpn, kpn, t, frames, cfg, g, augment_batch, rpn_loss, kpn_loss,
     x, raw, sel_frame, tgt, boxes = augment_batch(torch, t, frames, cfg, g)
     ctx = torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16)
     if cfg.bf16:
-        x, raw = x.contiguous(memory_format=torch.channels_last), raw.contiguous(memory_format=torch.channels_last)
+        x, raw = (
+            x.contiguous(memory_format=torch.channels_last),
+            raw.contiguous(memory_format=torch.channels_last),
+        )
     with ctx:
         if frozen:
             with torch.no_grad():
@@ -125,8 +149,9 @@ def _step(torch, rpn, kpn, t, frames, cfg, g, augment_batch, rpn_loss, kpn_loss,
         else:
             r_out = rpn(x)
         grid = feat_grid_torch(torch, tgt[:, :3])
-        feat = torch.nn.functional.grid_sample(r_out[4].float()[sel_frame], grid, mode="bilinear",
-                                               padding_mode="zeros", align_corners=False)
+        feat = torch.nn.functional.grid_sample(
+            r_out[4].float()[sel_frame], grid, mode="bilinear", padding_mode="zeros", align_corners=False
+        )
         k_out = kpn(raw, feat)
     terms = rpn_loss(r_out, boxes, x[:, 3].float())
     terms.update(kpn_loss(k_out, tgt))
@@ -152,12 +177,16 @@ def _validate(torch, rpn, kpn, t, cfg, rpn_loss, kpn_loss) -> dict[str, float]:
     with torch.no_grad():
         for i in range(0, len(frames), cfg.batch):
             g = torch.Generator().manual_seed(i)
-            terms = _eval_step(torch, rpn, kpn, t, frames[i:i + cfg.batch], cfg, g)
+            terms = _eval_step(torch, rpn, kpn, t, frames[i : i + cfg.batch], cfg, g)
             for k, v in terms.items():
-                sums[k] = sums.get(k, 0.0) + float(v) * len(frames[i:i + cfg.batch])
+                sums[k] = sums.get(k, 0.0) + float(v) * len(frames[i : i + cfg.batch])
     out = {k: v / len(frames) for k, v in sums.items()}
-    return {"box": sum(out[k] for k in BOX_TERMS), "kpt": sum(out[k] for k in KPT_TERMS), "delta": out["delta"],
-            "kpt3d": out["kpt3d"]}
+    return {
+        "box": sum(out[k] for k in BOX_TERMS),
+        "kpt": sum(out[k] for k in KPT_TERMS),
+        "delta": out["delta"],
+        "kpt3d": out["kpt3d"],
+    }
 
 
 def _eval_step(torch, rpn, kpn, t, frames, cfg, g):
