@@ -7,9 +7,9 @@ folder holding both.
 
 from __future__ import annotations
 
+import os
 import time
 from functools import lru_cache
-import os
 from pathlib import Path
 from typing import NamedTuple
 
