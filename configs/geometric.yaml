@@ -33,6 +33,9 @@ max_embedded: 0.2  # Max median depth [tolerances] by which the disc's rim lies 
 max_rms_rel: 0.35  # Max sphere-fit RMS as a fraction of the depth tolerance at the fruit's range.
 green_min_support: 0.95  # Stricter support for green fruits (a green sphere could be a curled leaf).
 green_max_rms_rel: 0.3
+voxel: 0.003  # [m] voxel grid for the final per-fruit refit (TPD's down-sampling).
+outlier_neighbours: 16  # Statistical outlier removal: neighbours per point (TPD's outlier step).
+outlier_std: 2.0  # Statistical outlier removal: drop points this many sigmas beyond the mean distance.
 
 # bunches
 link_gap: [0.05, 0.025, 0.012]  # [m] fruits whose surfaces are closer than this belong to one bunch; a group breaking the size limits below is re-split with the next, smaller gap.

@@ -39,8 +39,11 @@ class PipelineConfig:
     """How many candidate bunches to try, best first, before giving up."""
     min_score: float = 0.3
     """Detections below this score are obstacles only, never targets."""
-    reach: float = 0.85
+    reach: float = 1.0
     """Distance from the base origin beyond which a bunch counts as unreachable [m]."""
+    comfort: float = 0.75
+    """Bunches farther than this from the base origin rank lower, by w_reach per meter [m]."""
+    w_reach: float = 2.0
     w_ripeness: float = 1.0
     w_visibility: float = 0.5
     w_score: float = 0.5
@@ -50,7 +53,7 @@ class PipelineConfig:
     """Voxel size of the frame point cloud added as obstacles [m]."""
     cloud_max_range: float = 1.2
     """Depth beyond which points are ignored (background rows, walls) [m]."""
-    cloud_skeleton_clearance: float = 0.03
+    cloud_skeleton_clearance: float = 0.05
     """Cloud points this close to a detected skeleton are dropped: the skeleton's own capsules
     and spheres already model them, and their noise would block the cut [m]."""
     use_cloud: bool = True
@@ -177,6 +180,7 @@ def rank_targets(dets: tuple[Detection, ...], skeletons: list[BunchSkeleton], cf
             + cfg.w_visibility * visibility
             + cfg.w_score * d.score
             + cfg.w_facing * facing
+            - cfg.w_reach * max(0.0, float(np.linalg.norm(sk.keypoints["P3"])) - cfg.comfort)
         )
         scored.append((-value, i))
     return [i for _, i in sorted(scored)]

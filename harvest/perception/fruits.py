@@ -238,7 +238,7 @@ def find_fruits(
         if support < cfg.min_support or len(on_px) < cfg.min_fruit_pixels or embedded > cfg.max_embedded:
             continue
         fruits.append(Fruit(c, r, camera.project(c), support, on_px, fit.rms, coverage, embedded))
-    return [_final_fit(f, cloud, cfg) for f in _suppress(fruits)]
+    return [_final_fit(f, cloud, camera, cfg) for f in _suppress(fruits)]
 
 
 def clean_points(points: np.ndarray, voxel: float, neighbours: int, std_ratio: float) -> np.ndarray:
@@ -253,7 +253,7 @@ def clean_points(points: np.ndarray, voxel: float, neighbours: int, std_ratio: f
     return np.asarray(pc.points)
 
 
-def _final_fit(f: Fruit, cloud: np.ndarray, cfg: GeometricConfig) -> Fruit:
+def _final_fit(f: Fruit, cloud: np.ndarray, camera: CameraIntrinsics, cfg: GeometricConfig) -> Fruit:
     """Refit the accepted sphere to its own surface pixels, cleaned as in TPD (voxel grid +
     statistical outlier removal), with robust Gauss-Newton from the RANSAC solution."""
     pts = cloud[f.pixels[:, 1], f.pixels[:, 0]].astype(float)
@@ -262,11 +262,12 @@ def _final_fit(f: Fruit, cloud: np.ndarray, cfg: GeometricConfig) -> Fruit:
         return f
     lo, hi = cfg.fruit_radius
     tol = float(depth_tolerance(f.centre[2], cfg))
-    c, r = refine_sphere(pts, f.centre, f.radius, lo, hi, radius_prior=f.radius, prior_weight=0.5, scale=0.5 * tol)
+    c, r = refine_sphere(
+        pts, f.centre, f.radius, lo, hi, radius_prior=f.radius, prior_weight=0.5, scale=0.5 * tol
+    )
     if not np.all(np.isfinite(c)) or np.linalg.norm(c - f.centre) > 0.5 * f.radius:
         return f
-    res = np.linalg.norm(pts - c, axis=1) - r
-    return f._replace(centre=c, radius=float(r), uv=np.asarray(f.uv) * 0 + _project(c, cloud, f), rms=float(np.sqrt(np.mean(res**2))))
+    return f._replace(centre=c, radius=float(r), uv=camera.project(c))
 
 
 def _suppress(fruits: list[Fruit]) -> list[Fruit]:

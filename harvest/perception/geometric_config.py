@@ -69,6 +69,12 @@ class GeometricConfig:
     green_min_support: float = 0.95
     """Stricter support for green fruits (a green sphere could be a curled leaf)."""
     green_max_rms_rel: float = 0.3
+    voxel: float = 0.003
+    """[m] voxel grid for the final per-fruit refit (TPD's down-sampling)."""
+    outlier_neighbours: int = 16
+    """Statistical outlier removal: neighbours per point (TPD's outlier step)."""
+    outlier_std: float = 2.0
+    """Statistical outlier removal: drop points this many sigmas beyond the mean distance."""
     # --- bunches
     link_gap: tuple[float, ...] = (0.05, 0.025, 0.012)
     """[m] fruits whose surfaces are closer than this belong to one bunch; a group breaking the
