@@ -26,7 +26,9 @@ Definitions (boxes and keypoints in camera coordinates, like the labels):
   inside that cylinder. Predicted fruits
   are assigned to GT fruits of the same bunch by minimum total centre distance (TPD scores
   single fruits, not letters). ``coaxiality`` is over matched fruits (as TPD, which scores
-  detected tomatoes); ``coaxiality_all`` counts every GT fruit of a matched bunch.
+  detected tomatoes); ``coaxiality_all`` counts every GT fruit of a matched bunch;
+  ``coaxiality_directed`` also requires the axis to point towards the calyx, not the tail.
+- outliers_50mm: share of GT 3D keypoints of matched bunches off by more than 50 mm (or missing).
 """
 
 from __future__ import annotations

@@ -10,7 +10,11 @@ Colour alone cannot tell a mature-green fruit from a leaf, so fruits are found b
 4. **Free-space check**: inside the fitted sphere's image disc the camera must see either the
    sphere's front surface or something in front of it. Depth measured *behind* the surface
    means the ray passed where the solid fruit would be: the hypothesis is rejected. This is what
-   separates touching fruits and rejects spheres fitted through leaves.
+   separates touching fruits and rejects spheres fitted through leaves. A sphere whose disc rim
+   lies systematically just *behind* a larger, flatter surface (a wall, a big leaf) is rejected
+   too.
+5. **Final fit** (TPD §2.12): the fruit's surface points are voxel down-sampled and cleaned of
+   statistical outliers with open3d, then the sphere is refitted (robust Gauss-Newton).
 """
 
 from __future__ import annotations

@@ -4,7 +4,8 @@ Pipeline (no learned model):
 1. Validate the frame; clip depth to the working range (NaN, inf and far pixels -> no data).
 2. Fruits: spheres found in the organised point cloud by local fits, voting, RANSAC refinement
    and a free-space check (harvest.perception.fruits); colour decides how strict the shape test
-   is (a green sphere could be a curled leaf).
+   is (a green sphere could be a curled leaf). Each accepted fruit is refitted to its own
+   surface points after TPD's open3d clean-up (voxel down-sampling, statistical outliers).
 3. Bunches: fruits whose surfaces nearly touch are linked; groups that break a truss's size
    limits are re-split with a smaller gap.
 4. Per bunch: the stem line from thin green pixels (harvest.perception.stem), then the skeleton
@@ -79,9 +80,6 @@ def detect_geometric(frame: Frame, config: GeometricConfig | None = None) -> Det
         return DetectionResult(DetectStatus.NO_BUNCH, "no fruit found", (), {**timings, "total": _ms(t0)})
     t = time.perf_counter()
     up = up_in_camera(frame.T_base_camera)
-    fruit_px = np.zeros(depth.shape, bool)
-    for f in fruits:
-        fruit_px[f.pixels[:, 1], f.pixels[:, 0]] = True
     z_med = float(np.median([f.centre[2] for f in fruits]))
     maps = structure_maps(rgb, depth, frame.camera, fruits, z_med, cfg)
     timings["masks"] = _ms(t)
