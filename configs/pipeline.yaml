@@ -10,6 +10,7 @@ w_facing: 0.5               # peduncle pointing at the robot: easier approach
 comfort: 0.75               # [m] farther bunches rank lower by w_reach per meter
 w_reach: 2.0
 use_cloud: true              # add the frame's own point cloud as obstacles (leaves, wires, neighbours)
+perception_margin: 0.01      # [m] extra motion margin when planning from perception (detections are 1-3 cm off)
 cloud_voxel: 0.02            # [m]
 cloud_max_range: 1.2         # [m] depth beyond this is background
 cloud_skeleton_clearance: 0.05  # [m] cloud points this close to a detected skeleton are dropped (detection error is 1-3 cm)

@@ -57,6 +57,10 @@ class PipelineConfig:
     """Cloud points this close to a detected skeleton are dropped: the skeleton's own capsules
     and spheres already model them, and their noise would block the cut [m]."""
     use_cloud: bool = True
+    perception_margin: float = 0.01
+    """Added to the motion margins (target fruits included) when the skeleton comes from
+    perception rather than labels: detected keypoints are 1-3 cm off, and the cutter must
+    not hit the fruit it was told is elsewhere [m]."""
     stem_radius: float = 0.007
     """Radius assumed for detected stems [m]."""
     peduncle_radius: float = 0.004
@@ -191,10 +195,13 @@ def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConf
     from harvest.geometry import voxel_downsample
 
     d = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0)
+    # every 2nd pixel: at 0.5 m that is a 1.6 mm grid, far finer than the voxel
+    d = d[::2, ::2]
     v, u = np.nonzero((d > 0.1) & (d < cfg.cloud_max_range))
+    u, v = 2 * u, 2 * v
     if len(u) == 0:
         return np.zeros((0, 3))
-    p_cam = frame.camera.deproject(np.stack([u + 0.5, v + 0.5], -1), d[v, u])
+    p_cam = frame.camera.deproject(np.stack([u + 0.5, v + 0.5], -1), d[v // 2, u // 2])
     pts = voxel_downsample(p_cam @ frame.T_base_camera[:3, :3].T + frame.T_base_camera[:3, 3], cfg.cloud_voxel)
     keep = np.ones(len(pts), dtype=bool)
     for sk in skeletons:
@@ -228,6 +235,9 @@ def plan_pick(
 
     cfg = config or load_pipeline_config()
     mcfg = motion_config or load_motion_config()
+    if not use_labels and cfg.perception_margin > 0:
+        pm = cfg.perception_margin
+        mcfg = replace(mcfg, margin=mcfg.margin + pm, target_fruit_margin=mcfg.target_fruit_margin + pm)
     q0 = np.asarray(robot.q_home if q_start is None else q_start, dtype=float)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()

@@ -157,6 +157,7 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None)
     if rep.cut_error > CUT_CAPTURE:
         failures.append("missed_cut")
     row["verify_failures"] = failures
+    row["collisions"] = list(rep.collisions)
     if not failures:
         row["failure"] = "none"
     else:
