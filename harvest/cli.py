@@ -82,9 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, default=Path("eval"))
     s.add_argument("--limit", type=int, default=None)
 
-    s = _sub(subs, "train", "Train the TPMv2 network (needs the [train] extra).", "harvest train --config configs/train.yaml --out runs/train")
+    s = _sub(subs, "train", "Train the TPMv2 network (needs the [train] extra).", "harvest train --config configs/train.yaml --out runs/tpmv2")
     s.add_argument("--config", type=Path, default=None)
-    s.add_argument("--out", type=Path, default=Path("runs/train"))
+    s.add_argument("--out", type=Path, default=Path("runs/tpmv2"))
     s.add_argument("--resume", action="store_true")
     return p
 
@@ -209,9 +209,11 @@ def cmd_eval(a) -> int:
 
 
 def cmd_train(a) -> int:
-    from harvest.train import train
+    from harvest.config import CONFIG_DIR, load_config
+    from harvest.train import TrainConfig, train
 
-    path = train(config_path=a.config, out_dir=a.out, resume=a.resume)
+    cfg = load_config(a.config or CONFIG_DIR / "train.yaml", TrainConfig)
+    path = train(cfg, a.out, resume=a.resume)
     print(f"model -> {path}")
     return EXIT_OK
 

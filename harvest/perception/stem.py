@@ -46,15 +46,12 @@ def find_stem_2d(
     up_uv: np.ndarray,
     max_angle_deg: float,
     band_px: int,
-    prior=None,
-    v_ref: float = 0.0,
 ) -> tuple[float, float, float, int] | None:
     """Best near-vertical line through ``evidence`` (per-pixel stem evidence in [0, 1]) within
     the row and column window.
 
-    up_uv: image direction of gravity-up (unit (2,), v negative when up is up). ``prior``, if
-    given, maps the lines' u at row ``v_ref`` (array) to weights in (0, 1] that multiply their
-    coverage. Returns (u at row rows[0], du/dv slope, coverage, mean width px) or None.
+    up_uv: image direction of gravity-up (unit (2,), v negative when up is up). Returns
+    (u at row rows[0], du/dv slope, coverage, median width px) or None.
     """
     H, W = evidence.shape
     v0, v1 = max(rows[0], 0), min(rows[1], H)
@@ -73,14 +70,13 @@ def find_stem_2d(
         cols_idx = np.arange(u0, u1)[None, :] + shift[:, None]
         ok = (cols_idx >= 0) & (cols_idx < W)
         cov = np.where(ok, band[rows_idx, np.clip(cols_idx, 0, W - 1)], 0).mean(axis=0)
-        weighted = cov * prior(np.arange(u0, u1) + a * (v_ref - v0)) if prior is not None else cov
-        j = int(np.argmax(weighted))
-        return float(u0 + j), float(a), float(cov[j]), float(weighted[j])
+        j = int(np.argmax(cov))
+        return float(u0 + j), float(a), float(cov[j])
 
     # coarse-to-fine over the angle: 6-degree steps, then 2 degrees around the best
     coarse = np.deg2rad(np.arange(-max_angle_deg, max_angle_deg + 1e-9, 6.0))
     scores = [score(a) for a in coarse]
-    k = int(np.argmax([s[3] for s in scores]))
+    k = int(np.argmax([s[2] for s in scores]))
     best = scores[k]
     for a in (
         coarse[k] - np.deg2rad(2.0),
@@ -89,12 +85,12 @@ def find_stem_2d(
         coarse[k] + np.deg2rad(4.0),
     ):
         s = score(a)
-        if s[3] > best[3]:
+        if s[2] > best[2]:
             best = s
     if best is None:
         return None
     # apparent width: thin-pixel run lengths across the line on covered rows
-    uc, a, cov, _ = best
+    uc, a, cov = best
     widths = []
     for i in range(0, len(vs), 4):
         u = int(round(uc + a * i))
