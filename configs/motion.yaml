@@ -2,7 +2,7 @@
 # Units: meters, radians, seconds (the cone angle is in degrees).
 margin: 0.005                # [m] grows every obstacle (skeleton capsules/spheres, extra primitives, cloud voxels)
 target_fruit_margin: 0.0     # [m] for the target's own fruits/sub-peduncles, which crowd the cut
-stem_extension: 0.12         # [m] stem capsule continues this far beyond S1 and below P3
+stem_extension: 0.6          # [m] stem capsule continues this far beyond S1 and below P3: a tomato stem runs floor to wire, and the camera rarely sees all of it
 workspace_radius: 1.3        # [m] obstacles/points farther from the base are dropped
 floor_z: -0.05               # [m] floor slab top in the base frame (null: none)
 points_voxel: 0.02           # [m] cloud obstacle voxel size

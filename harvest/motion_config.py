@@ -21,7 +21,7 @@ class MotionConfig:
     """[m] margin of the target bunch's own fruits and sub-peduncles, which crowd the cut: the
     fruit spheres (equatorial radius) already contain the oblate fruits by 2-5 mm at the top,
     and a 5 mm margin there leaves half of the bunches without a free cut (see README)."""
-    stem_extension: float = 0.12
+    stem_extension: float = 0.6
     """[m] how far the stem capsule continues beyond S1 and below the junction (bunches that
     share a stem are also joined S1 -> next P3)."""
     workspace_radius: float = 1.3

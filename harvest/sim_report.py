@@ -32,6 +32,13 @@ def summarise(rows: dict[int, dict[str, Any]], out: Path) -> dict[str, Any]:
         }
         for k in stages
     }
+    hit: dict[str, int] = {}
+    for r in rows.values():
+        if r.get("failure") == "collision" and r.get("collisions"):
+            # 'cutter_blade_a|plant1/twine@1.4s' -> 'twine'; 'plant0/bunch2/fruit_OA@..' -> 'fruit'
+            what = r["collisions"][0].split("|")[-1].split("@")[0].split("/")[-1]
+            what = what.split("_")[0].rstrip("0123456789")
+            hit[what] = hit.get(what, 0) + 1
     dur = [r["duration_s"] for r in rows.values() if r.get("failure") == "none"]
     summary: dict[str, Any] = {
         "scenes": n,
@@ -41,6 +48,7 @@ def summarise(rows: dict[int, dict[str, Any]], out: Path) -> dict[str, Any]:
         "latency_ms": stage_stats,
         "duration_s_median": _pct(dur, 50),
         "touching_trajectories": counts["collision"],
+        "collision_with": hit,
     }
     lines = [
         f"scenes {n}   success {ok}/{n} = {summary['success_rate']:.1%}",
@@ -48,6 +56,8 @@ def summarise(rows: dict[int, dict[str, Any]], out: Path) -> dict[str, Any]:
         "| failure | count | share |",
         "|---|---|---|",
         *[f"| {f} | {c} | {c / n:.1%} |" for f, c in counts.items() if n and c],
+        "",
+        f"collisions by what was hit first: {hit}" if hit else "collisions: none",
         "",
         "| stage | median ms | p95 ms |",
         "|---|---|---|",
