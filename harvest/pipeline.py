@@ -301,6 +301,3 @@ def plan_pick(
         **base,
     )
 
-
-def with_timing(plan: PickPlan, name: str, ms: float) -> PickPlan:
-    return replace(plan, timings_ms={**plan.timings_ms, name: ms})

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import warnings
-
-from harvest.errors import HarvestError, ModelError
+from harvest.errors import HarvestError
 from harvest.types import DetectionResult, Frame
 
 METHODS = ("auto", "tpmv2", "geometric")
@@ -29,23 +27,9 @@ def detect(frame: Frame, method: str = "auto") -> DetectionResult:
         from harvest.perception.tpmv2 import detect_tpmv2
 
         return detect_tpmv2(frame)
-    try:
-        from harvest.perception.auto import detect_auto
-    except ImportError:  # network not built yet: geometric only
-        detect_auto = None
-    if detect_auto is not None:
-        return detect_auto(frame)
-    from harvest.perception.geometric import detect_geometric
+    from harvest.perception.auto import detect_auto
 
-    try:
-        from harvest.perception.tpmv2 import detect_tpmv2
-
-        return detect_tpmv2(frame)
-    except (ImportError, ModelError) as e:
-        msg = f"TPMv2 model unavailable ({e}); using the geometric fallback"
-        warnings.warn(msg, stacklevel=2)
-        res = detect_geometric(frame)
-        return DetectionResult(res.status, res.reason, res.detections, res.timings_ms, res.warnings + (msg,))
+    return detect_auto(frame)
 
 
 __all__ = ["METHODS", "detect"]
