@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 
 import harvest.perception.auto as auto
+import harvest.perception.geometric  # noqa: F401  (the fallback must import)
 import harvest.perception.tpmv2 as tpmv2
 import harvest.perception.tpmv2_kcu as kcu_mod
+import harvest.scene.dataset as dataset
 from harvest.types import DetectStatus
-
-pytest.importorskip("harvest.perception.geometric", reason="the geometric method is the fallback")
-dataset = pytest.importorskip("harvest.scene.dataset")
 
 
 @pytest.fixture(scope="module")
@@ -75,3 +74,21 @@ def test_confident_network_needs_no_geometric(frame):
     res = auto.detect_auto(frame)
     if not res.warnings:
         assert "geometric" not in res.timings_ms and all(d.source == "tpmv2" for d in res.detections)
+
+
+def test_frame_size_the_network_cannot_take_falls_back_to_geometric():
+    from PIL import Image
+
+    from harvest.scene.dataset import make_scene
+    from harvest.types import CameraIntrinsics, Frame
+
+    _, rf = make_scene(7)
+    f = rf.frame
+    rgb = np.array(Image.fromarray(f.rgb).resize((1280, 960), Image.BILINEAR))
+    depth = np.array(Image.fromarray(f.depth).resize((1280, 960), Image.NEAREST))
+    c = f.camera
+    big = Frame(rgb, depth, CameraIntrinsics(1280, 960, 2 * c.fx, 2 * c.fy, 2 * c.cx, 2 * c.cy), f.T_base_camera)
+    with pytest.warns(UserWarning, match="cannot use this frame"):
+        res = auto.detect_auto(big)
+    assert res.detections and all(d.source == "geometric" for d in res.detections)
+    assert any("cannot use this frame" in w for w in res.warnings)

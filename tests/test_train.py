@@ -157,8 +157,9 @@ def test_augmentation_keeps_shapes_and_ranges(toy_cache):
 
 @pytest.mark.slow
 def test_tiny_training_run_resumes_and_exports(tmp_path):
-    pytest.importorskip("harvest.scene.dataset")
-    ort = pytest.importorskip("onnxruntime")
+    import onnxruntime as ort
+
+    import harvest.scene.dataset  # noqa: F401
     cfg = TrainConfig(
         train_seeds=(0, 4),
         val_seeds=(100000, 100002),

@@ -55,7 +55,10 @@ def detect_auto(frame: Frame) -> DetectionResult:
         geo = _geometric(frame)
         return dataclasses.replace(geo, warnings=tuple(geo.warnings) + tuple(msgs))
     if res.status == DetectStatus.BAD_FRAME:
-        return res
+        # e.g. a capture size the network was not built for: the geometric method may still cope
+        _warn(msgs, f"TPMv2 cannot use this frame ({res.reason}); using the geometric method")
+        geo = _geometric(frame)
+        return dataclasses.replace(geo, warnings=tuple(geo.warnings) + tuple(msgs))
     low = [r for r in raws if r.detection.score < AUTO_SCORE]
     shaky = [r for r in raws if r.untrusted and r.detection.score >= AUTO_SCORE]
     if res.status == DetectStatus.OK and not low and not shaky:
