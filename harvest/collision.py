@@ -23,16 +23,14 @@ import pinocchio as pin
 
 from harvest.collision_shapes import (  # noqa: F401  (re-exported: the scene's building blocks)
     bounding_radius,
-    closest_on_segment,
     coal_shape,
-    cross3,
     inflate,
     point_octree,
-    segment_pose,
     skeleton_primitives,
     stem_links,
 )
 from harvest.errors import HarvestError
+from harvest.geometry import closest_on_segment, cross3, segment_pose  # noqa: F401  (re-exported)
 from harvest.robot import Robot
 from harvest.types import BunchSkeleton, Primitive
 

@@ -15,6 +15,7 @@ import coal
 import numpy as np
 
 from harvest.errors import HarvestError
+from harvest.geometry import capsule_between, sphere_at
 from harvest.types import FRUIT_NAMES, BunchSkeleton, Primitive
 
 SUBPEDUNCLE_RADIUS = 0.0025  # [m]
@@ -32,41 +33,6 @@ def _rachis_points_within(k: dict[str, np.ndarray], c: np.ndarray, reach: float)
     d = np.linalg.norm(allp - c, axis=1)
     near = allp[d <= reach]
     return list(near) if len(near) else [allp[int(np.argmin(d))]]
-
-
-def cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Cross product of two 3-vectors (np.cross costs ~15 us of argument handling)."""
-    return np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
-
-
-def segment_pose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(4, 4) pose whose z axis runs from a to b, centred at their midpoint."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    z = b - a
-    n = float(np.sqrt(z @ z))
-    z = z / n if n > 1e-12 else np.array([0.0, 0.0, 1.0])
-    x = cross3(z, np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
-    x /= np.sqrt(x @ x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2] = x, cross3(z, x), z
-    T[:3, 3] = (a + b) / 2
-    return T
-
-
-def _capsule(name: str, a: np.ndarray, b: np.ndarray, r: float, part: str, bunch: int) -> Primitive:
-    return Primitive(name, "capsule", segment_pose(a, b), (r, float(np.linalg.norm(np.subtract(b, a)))), part, bunch)
-
-
-def _sphere(name: str, c: np.ndarray, r: float, part: str, bunch: int) -> Primitive:
-    T = np.eye(4)
-    T[:3, 3] = c
-    return Primitive(name, "sphere", T, (r,), part, bunch)
-
-
-def closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    t = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
-    return a + t * ab
 
 
 def skeleton_primitives(
@@ -88,16 +54,16 @@ def skeleton_primitives(
     up = k["S1"] - k["P3"]
     up /= max(np.linalg.norm(up), 1e-9)
     rs = skel.stem_radius + margin
-    out.append(_capsule(f"b{bunch}_stem", k["S1"] + up * stem_extension, k["S2"], rs, "stem", bunch))
-    out.append(_capsule(f"b{bunch}_stem_low", k["S2"], k["P3"] - up * stem_extension, rs, "stem", bunch))
+    out.append(capsule_between(f"b{bunch}_stem", k["S1"] + up * stem_extension, k["S2"], rs, "stem", bunch))
+    out.append(capsule_between(f"b{bunch}_stem_low", k["S2"], k["P3"] - up * stem_extension, rs, "stem", bunch))
     r = skel.peduncle_radius + margin
-    out.append(_capsule(f"b{bunch}_ped34", k["P3"], k["P4"], r, "peduncle", bunch))
-    out.append(_capsule(f"b{bunch}_ped45", k["P4"], k["P5"], r, "peduncle", bunch))
+    out.append(capsule_between(f"b{bunch}_ped34", k["P3"], k["P4"], r, "peduncle", bunch))
+    out.append(capsule_between(f"b{bunch}_ped45", k["P4"], k["P5"], r, "peduncle", bunch))
     for f in FRUIT_NAMES:
         if f not in k:
             continue
         rf = float(skel.fruit_radius.get(f, 0.025))
-        out.append(_sphere(f"b{bunch}_{f}", k[f], rf + fm, "fruit", bunch))
+        out.append(sphere_at(f"b{bunch}_{f}", k[f], rf + fm, "fruit", bunch))
         # the fruit's stalk: it leaves the rachis somewhere within reach (stalk length + the
         # fruit's polar radius) and may hang at a slant, so cover every attachment point
         # that could be with a fan of capsules, one every ``FAN_STEP`` along the rachis
@@ -105,11 +71,11 @@ def skeleton_primitives(
         r_fan = FAN_STEP / 2 + RACHIS_BOW + SUBPEDUNCLE_RADIUS + fm
         if fine_stalks:
             for i, q in enumerate(fan):
-                out.append(_capsule(f"b{bunch}_{f}_sub{i}", k[f], q, r_fan, "subpeduncle", bunch))
+                out.append(capsule_between(f"b{bunch}_{f}_sub{i}", k[f], q, r_fan, "subpeduncle", bunch))
         else:  # one capsule to the fan's middle, wide enough to hold every fan capsule
             mid = np.mean(fan, axis=0)
             spread = max(float(np.linalg.norm(q - mid)) for q in fan)
-            out.append(_capsule(f"b{bunch}_{f}_sub", k[f], mid, r_fan + spread, "subpeduncle", bunch))
+            out.append(capsule_between(f"b{bunch}_{f}_sub", k[f], mid, r_fan + spread, "subpeduncle", bunch))
     return out
 
 
@@ -129,7 +95,7 @@ def stem_links(skeletons: Sequence[BunchSkeleton], margin: float, max_gap: float
                 best, best_d = j, dz
         if best is not None:
             r = max(skeletons[i].stem_radius, skeletons[best].stem_radius) + margin
-            out.append(_capsule(f"b{i}_stem_to_b{best}", s1, np.asarray(skeletons[best].keypoints["P3"], float), r, "stem", -1))
+            out.append(capsule_between(f"b{i}_stem_to_b{best}", s1, np.asarray(skeletons[best].keypoints["P3"], float), r, "stem", -1))
     return out
 
 

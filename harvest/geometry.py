@@ -22,27 +22,40 @@ def inv_T(T: np.ndarray) -> np.ndarray:
     return make_T(R.T, -R.T @ t)
 
 
-def rotation_z_to(axis: np.ndarray) -> np.ndarray:
-    """A rotation whose z column is the unit vector ``axis`` (the x column is arbitrary but stable)."""
-    z = np.asarray(axis, dtype=float)
-    z = z / np.linalg.norm(z)
-    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(ref, z)
-    x /= np.linalg.norm(x)
-    return np.stack([x, np.cross(z, x), z], axis=1)
+def cross3(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~15 us of argument handling)."""
+    return np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+
+
+def segment_pose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(4, 4) pose whose z axis runs from a to b, centred at their midpoint."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    z = b - a
+    n = float(np.sqrt(z @ z))
+    z = z / n if n > 1e-12 else np.array([0.0, 0.0, 1.0])
+    x = cross3(z, np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+    x /= np.sqrt(x @ x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2] = x, cross3(z, x), z
+    T[:3, 3] = (a + b) / 2
+    return T
 
 
 def capsule_between(name: str, a: np.ndarray, b: np.ndarray, radius: float, part: str, bunch: int = -1) -> Primitive:
     """A capsule whose cylinder axis runs from a to b (base frame) [m]."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    d = b - a
-    length = float(np.linalg.norm(d))
-    R = rotation_z_to(d) if length > 1e-9 else np.eye(3)
-    return Primitive(name, "capsule", make_T(R, (a + b) / 2), (float(radius), max(length, 1e-6)), part, bunch)
+    length = float(np.linalg.norm(np.subtract(b, a)))
+    return Primitive(name, "capsule", segment_pose(a, b), (float(radius), length), part, bunch)
 
 
 def sphere_at(name: str, c: np.ndarray, radius: float, part: str, bunch: int = -1) -> Primitive:
     return Primitive(name, "sphere", make_T(t=np.asarray(c, dtype=float)), (float(radius),), part, bunch)
+
+
+def closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The point of segment a-b nearest to p."""
+    ab = b - a
+    t = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
+    return a + t * ab
 
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:

@@ -159,6 +159,8 @@ def partial_primitives(sk: BunchSkeleton, index: int) -> list[Primitive]:
     ]
     chain = [k for k in STRUCTURE_NAMES if k in sk.keypoints]
     for a, b in zip(chain, chain[1:]):
+        if np.allclose(sk.keypoints[a], sk.keypoints[b]):
+            continue  # a zero-length capsule adds nothing the neighbours do not cover
         r = sk.stem_radius if a.startswith("S") and b.startswith("S") else sk.peduncle_radius
         out.append(capsule_between(f"det{index}_{a}{b}", sk.keypoints[a], sk.keypoints[b], r, "peduncle", index))
     return out

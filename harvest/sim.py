@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from harvest.errors import HarvestError
+from harvest.geometry import closest_on_segment
 from harvest.io import write_atomic, write_json
 from harvest.types import SceneGeometry
 
@@ -65,12 +66,6 @@ class SimOptions:
             raise HarvestError(f"must be >= 1, got {self.workers}", field="--workers")
         if self.backend not in ("local", "ray"):
             raise HarvestError(f"'{self.backend}' is not valid (valid: local, ray)", field="--backend")
-
-
-def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0))
-    return a + t * ab
 
 
 def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None) -> dict[str, Any]:
@@ -140,7 +135,7 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None)
     assert plan.motion is not None and plan.motion.trajectory is not None and plan.motion.cut is not None
     traj = plan.motion.trajectory
     truth = plant.bunches[true_idx].keypoints
-    cut_true = _point_segment(plan.motion.cut.point, truth["P3"], truth["P4"])
+    cut_true = closest_on_segment(plan.motion.cut.point, truth["P3"], truth["P4"])
     # Leaves are pushed aside, not avoided at all costs: touching one is recorded, not a failure.
     rigid = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part not in SOFT_PARTS))
     leaves = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part in SOFT_PARTS))

@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from harvest.geometry import closest_on_segment
 from harvest.perception.fruits import Fruit
 from harvest.perception.geometric_config import GeometricConfig
 from harvest.perception.stem import StemLine
@@ -123,7 +124,7 @@ def build_skeleton(
         radius[name] = float(R[i])
         index[name] = int(i)
         # pose axis: towards the pedicel's attachment on the rachis P4 -> P5
-        ax = _closest_on_segment(C[i], p4, p5) - C[i]
+        ax = closest_on_segment(C[i], p4, p5) - C[i]
         n = np.linalg.norm(ax)
         ax = ax / n if n > 1e-6 else up.copy()
         # a hanging fruit's calyx also leans towards gravity-up: blend the two
@@ -132,7 +133,3 @@ def build_skeleton(
     return Skeleton(kp, radius, axis, index)
 
 
-def _closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    d = b - a
-    t = float(np.clip((p - a) @ d / max(d @ d, 1e-12), 0.0, 1.0))
-    return a + t * d

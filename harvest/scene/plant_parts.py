@@ -48,7 +48,7 @@ def norm(v) -> float:
 
 def rotation_z_to(axis) -> np.ndarray:
     """A rotation whose z column is the unit vector along ``axis`` (x column arbitrary but stable),
-    as harvest.geometry.rotation_z_to, without numpy overhead."""
+    without numpy overhead."""
     n = norm(axis)
     z = np.asarray(axis, dtype=float) / n
     ref = (1.0, 0.0, 0.0) if abs(z[0]) < 0.9 else (0.0, 1.0, 0.0)
