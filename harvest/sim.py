@@ -36,6 +36,8 @@ _STATUS_FAILURE = {
     "timing_failed": "planner",
     "validation_failed": "collision",
 }
+RESULTS_EVERY_S = 10.0
+"""How often results.jsonl is rebuilt from the per-scene rows during a batch [s]."""
 SOFT_PARTS = ("leaf",)
 """Parts the arm may push aside: contact is recorded (``leaf_contact``) but is no failure."""
 CUT_CAPTURE = 0.010
@@ -219,11 +221,21 @@ def simulate(opts: SimOptions) -> dict[str, Any]:
     todo = [s for s in range(opts.seed, opts.seed + opts.scenes) if s not in rows]
     bar = tqdm(total=opts.scenes, initial=opts.scenes - len(todo), desc=f"simulate {opts.robot}", unit="scene")
 
+    n_ok = sum(r.get("failure") == "none" for r in rows.values())
+    last_write = time.monotonic()
+
     def done(row: dict[str, Any]) -> None:
-        write_json(_row_path(out, row["seed"]), row)
+        nonlocal n_ok, last_write
+        write_json(_row_path(out, row["seed"]), row)  # the atomic source of truth, per scene
         rows[row["seed"]] = row
+        n_ok += row.get("failure") == "none"
         bar.update(1)
-        bar.set_postfix(ok=sum(r.get("failure") == "none" for r in rows.values()))
+        bar.set_postfix(ok=n_ok)
+        # results.jsonl is derived from the scene files: rebuilding it per scene would make a
+        # long batch quadratic in I/O, so refresh it every RESULTS_EVERY_S seconds
+        if time.monotonic() - last_write > RESULTS_EVERY_S:
+            _write_results(out, rows)
+            last_write = time.monotonic()
 
     if opts.backend == "ray":
         from harvest.sim_ray import run_ray
@@ -232,10 +244,8 @@ def simulate(opts: SimOptions) -> dict[str, Any]:
     elif opts.workers == 1:
         for s in todo:
             done(run_scene(s, opts.robot, opts.use_labels, opts.method))
-            if len(rows) % 10 == 0:
-                _write_results(out, rows)
     else:
-        _run_pool(todo, opts, done, lambda: _write_results(out, rows))
+        _run_pool(todo, opts, done)
     bar.close()
     seeds = range(opts.seed, opts.seed + opts.scenes)
     batch = {s: rows[s] for s in seeds if s in rows}
@@ -245,20 +255,19 @@ def simulate(opts: SimOptions) -> dict[str, Any]:
     return summarise(batch, out)
 
 
-def _run_pool(todo: list[int], opts: SimOptions, done, checkpoint) -> None:
+def _run_pool(todo: list[int], opts: SimOptions, done) -> None:
     """Process pool that survives a worker dying (kill -9). The scenes in flight when the pool
     broke are suspects: each is rerun alone in a fresh worker, and one that dies again is recorded
     as an error row. The others carry on."""
     queue = list(todo)
     while queue:
-        suspects = _pool_pass(queue, opts, done, checkpoint)
+        suspects = _pool_pass(queue, opts, done)
         for s in suspects:
-            if _pool_pass([s], replace(opts, workers=1), done, checkpoint):
+            if _pool_pass([s], replace(opts, workers=1), done):
                 done(_dead_row(s, opts.robot))
-            checkpoint()
 
 
-def _pool_pass(queue: list[int], opts: SimOptions, done, checkpoint) -> list[int]:
+def _pool_pass(queue: list[int], opts: SimOptions, done) -> list[int]:
     """Run scenes from ``queue`` (consumed) until done or the pool breaks; returns the suspects."""
     with ProcessPoolExecutor(opts.workers, initializer=_init_worker, initargs=(opts.robot,)) as pool:
         futs: dict[Future, int] = {}
@@ -276,7 +285,6 @@ def _pool_pass(queue: list[int], opts: SimOptions, done, checkpoint) -> list[int
                     continue
                 futs.pop(f)
                 done(row)
-            checkpoint()
             if broken:
                 pool.shutdown(wait=False, cancel_futures=True)
                 return sorted(futs.values())
