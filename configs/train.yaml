@@ -16,6 +16,5 @@ rpn_width: 48
 kpn_width: 64
 kfp: true
 cache: ""
-randomise_render: true        # widened RenderConfig ranges (harvest/train/randomise.py)
 aug_color: 1.0
 aug_depth: 1.0

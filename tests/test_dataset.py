@@ -38,16 +38,20 @@ def test_same_seed_same_frame(scene):
 def test_frame_contents(scene):
     plant, rf = scene
     f = rf.frame
-    assert f.rgb.shape == (480, 640, 3) and f.rgb.dtype == np.uint8
-    assert f.depth.shape == (480, 640) and f.depth.dtype == np.float32
-    assert 600 < f.camera.fx < 630 and abs(f.camera.cx - 320) < 10 and abs(f.camera.cy - 240) < 10
+    from harvest.scene.camera import CAMERA_MODELS
+
+    H, W = f.depth.shape
+    assert f.rgb.shape == (H, W, 3) and f.rgb.dtype == np.uint8 and f.depth.dtype == np.float32
+    models = [m for m in CAMERA_MODELS.values() if (m.width, m.height) == (W, H)]
+    assert any(abs(f.camera.fx / m.fx - 1) < 0.05 for m in models), f.camera
+    assert abs(f.camera.cx - W / 2) < 10 and abs(f.camera.cy - H / 2) < 10
     assert 0.05 < (f.depth == 0).mean() < 0.7  # a RealSense frame has holes, but mostly data
     assert f.scene is plant.scene and len(f.labels.bunches) == len(plant.bunches)
-    # the camera looks along +x at a target bunch 0.4-0.6 m away (horizontally)
+    # the camera looks from the robot's side at a target bunch 0.25-0.9 m away (horizontally)
     T = f.T_base_camera
-    assert T[:3, 2] @ np.array([1.0, 0.0, 0.0]) > 0.9
+    assert T[:3, 2] @ np.array([1.0, 0.0, 0.0]) > 0.3
     d = min(np.linalg.norm((b.keypoints["P3"] - T[:3, 3])[:2]) for b in plant.bunches if b.plant == 0)
-    assert 0.3 < d < 0.75
+    assert 0.15 < d < 1.1
 
 
 def test_dataset_folders_and_bytes(rendered, tmp_path):

@@ -73,23 +73,42 @@ def test_bunch_counts_and_ranges(plants, cfg):
             names = list(b.keypoints)
             assert names[:5] == list(STRUCTURE_NAMES)
             fruits = names[5:]
-            assert 4 <= len(fruits) <= 6 and fruits == [f for f in FRUIT_NAMES if f in fruits]
+            # letters are packed from the stem outwards: OA, OB, ... (fruits past the sixth unlabelled)
+            assert min(cfg.fruits[0], 6) <= len(fruits) <= min(cfg.fruits[1], 6)
+            assert fruits == list(FRUIT_NAMES[: len(fruits)])
             assert set(b.fruit_radius) == set(fruits)
-            assert all(0.015 <= r <= 0.03 for r in b.fruit_radius.values())
+            assert all(cfg.fruit_radius[0] <= r <= cfg.fruit_radius[1] for r in b.fruit_radius.values())
             assert 0.004 <= b.stem_radius <= 0.008 and 0.003 <= b.peduncle_radius <= 0.005
-            assert cfg.bunch_z[0] - 1e-9 <= b.keypoints["P3"][2] <= cfg.bunch_z[1] + 1e-9
+            assert cfg.bunch_z[0] - 0.01 <= b.keypoints["S2"][2] <= cfg.bunch_z[1] + 0.01  # the junction
             assert b.pose_class in POSE_CLASSES and 0.0 <= b.ripeness <= 1.0
 
 
-def test_stem_points_at_fixed_offsets(plants, cfg):
+def test_keypoint_convention(plants, cfg):
+    """TPMv2's convention: S2 on the stem axis at the junction, P3 where the peduncle leaves the
+    stem surface, S1 on the stem axis 7-11 cm above S2."""
     for plant in plants:
+        stems = {p.plant: [] for p in plant.scene.primitives if p.part == "stem"}
+        for p in plant.scene.primitives:
+            if p.part == "stem":
+                stems[p.plant].append(p)
         for b in plant.bunches:
             k = b.keypoints
-            # S2/S1 lie at fixed arc lengths above P3: the chord is at most the arc, and nearly it
-            for name, arc in (("S2", cfg.s2_offset), ("S1", cfg.s1_offset)):
-                chord = np.linalg.norm(k[name] - k["P3"])
-                assert arc * 0.97 <= chord <= arc + 1e-6, (name, chord)
-                assert k[name][2] > k["P3"][2]
+
+            def axis_distance(x, plant=b.plant):
+                best = np.inf
+                for p in stems[plant]:
+                    a = p.T_base_prim[:3, 3] - p.T_base_prim[:3, 2] * p.size[1] / 2
+                    d = p.T_base_prim[:3, 2] * p.size[1]
+                    t = np.clip((x - a) @ d / (d @ d), 0, 1)
+                    best = min(best, float(np.linalg.norm(x - a - t * d)))
+                return best
+
+            assert axis_distance(k["S2"]) < 1.5e-3 and axis_distance(k["S1"]) < 1.5e-3
+            assert abs(axis_distance(k["P3"]) - b.stem_radius) < 2e-3
+            # along the peduncle from the junction to the surface: r / sin(peduncle-stem angle)
+            assert np.linalg.norm(k["P3"] - k["S2"]) < 3.0 * b.stem_radius
+            chord = np.linalg.norm(k["S1"] - k["S2"])
+            assert cfg.s1_offset[0] * 0.97 <= chord <= cfg.s1_offset[1] + 1e-6 and k["S1"][2] > k["S2"][2]
 
 
 def test_keypoints_match_geometry(plants):
@@ -148,7 +167,7 @@ def test_skeletons_mirror_bunches(plants):
 
 
 def test_config_knobs_take_effect(cfg):
-    one = dataclasses.replace(cfg, bunches=(1, 1), missing_fruits=(0, 0), neighbours=0, back_row_plants=0)
+    one = dataclasses.replace(cfg, bunches=(1, 1), fruits=(6, 6), neighbours=(0, 0), back_row_plants=0)
     plant = generate_plant(0, one)
     assert len(plant.bunches) == 1 and len(plant.bunches[0].fruit_radius) == 6
     assert {p.plant for p in plant.scene.primitives} <= {0, -1}

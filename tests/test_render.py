@@ -129,9 +129,15 @@ def test_projected_3d_keypoints_equal_2d(scenes):
 
 
 def test_camera_frames_a_target_bunch(scenes):
+    rc = load_render_config()
     for plant, rf in scenes:
         T = rf.frame.T_base_camera
-        assert T[:3, 2] @ [1.0, 0.0, 0.0] > 0.9 and abs(T[:3, 0] @ [0.0, 0.0, 1.0]) < 0.15  # along +x, level
+        # looks from the robot's side (+x), and its optical axis passes near a target-plant bunch
+        assert T[:3, 2] @ [1.0, 0.0, 0.0] > 0.3
+        own = [np.mean(list(b.keypoints.values()), axis=0) for b in plant.bunches if b.plant == 0]
+        miss = min(np.linalg.norm(np.cross(c - T[:3, 3], T[:3, 2])) for c in own)
+        reach = max(rc.distance[1], 0.5) * np.tan(np.deg2rad(max(rc.pan_deg, rc.tilt_deg)))
+        assert miss < reach + 3 * rc.aim_jitter + 0.1
         in_view = [sum(v != "out_of_view" for v in b.visibility.values())
                    for truth, b in zip(plant.bunches, rf.frame.labels.bunches, strict=True) if truth.plant == 0]
         assert max(in_view) >= 8
@@ -209,9 +215,13 @@ def test_masks_agree_with_primitives(scenes):
         assert ((rf.frame.depth > 0) <= (rf.depth_true > 0)).all()  # no depth out of nothing
 
 
-def test_thin_parts_lose_more_depth(scenes):
+def test_thin_parts_lose_more_depth():
+    # one camera model at a fixed range, so that minimum-range losses do not mix in
+    import dataclasses
+
+    rc = dataclasses.replace(load_render_config(), cameras=("d435",), heldout_cameras=(), distance=(0.4, 0.6))
     valid = {name: [0, 0] for name in ("fruit", "peduncle", "subpeduncle")}
-    for _, rf in scenes:
+    for _, rf in (make_scene(s, load_plant_config(), rc) for s in SEEDS):
         for name in valid:
             m = (rf.part == PART_IDS[name]) & (rf.instance > 0)  # the labelled bunches, 0.3-0.8 m away
             valid[name][0] += int((rf.frame.depth[m] > 0).sum())

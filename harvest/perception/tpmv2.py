@@ -94,10 +94,13 @@ def run_tpmv2(
     t0 = time.perf_counter()
     rpn_s, kpn_s = load_sessions(model_path)
     rgb, depth, cam = frame.rgb, np.asarray(frame.depth, np.float32), frame.camera
-    if rgb.ndim != 3 or rgb.shape[:2] != depth.shape or max(depth.shape) > C.PAD:
+    if rgb.ndim != 3 or rgb.shape[:2] != depth.shape or min(depth.shape) < 32:
         return DetectionResult(
             DetectStatus.BAD_FRAME, f"rgb {rgb.shape} / depth {depth.shape} unusable", ()
         ), []
+    # any capture size: shrink to fit the network's square, map 2D outputs back at the end
+    rgb, depth, cam, _ = C.canonical(rgb, depth, cam)
+    back = np.array([frame.camera.width / cam.width, frame.camera.height / cam.height])
     x = C.rpn_input(rgb, depth, cam)[None]
     t1 = time.perf_counter()
     hm, off, wh, box3d, feat = rpn_s.run(None, {"image": x})
@@ -144,8 +147,21 @@ def run_tpmv2(
         "decode": (t5 - t4) * 1e3,
         "total": (t5 - t0) * 1e3,
     }
+    if not np.allclose(back, 1.0):
+        bunches = [_rescale(b, back) for b in bunches]
     dets = tuple(b.detection for b in bunches)
     return DetectionResult(DetectStatus.OK, f"{len(dets)} bunch(es)", dets, ms), bunches
+
+
+def _rescale(b: RawBunch, k: np.ndarray) -> RawBunch:
+    """2D outputs of a detection on the canonical frame, in the capture's pixels."""
+    import dataclasses
+
+    d = b.detection
+    det = dataclasses.replace(d, bbox2d=np.asarray(d.bbox2d) * np.concatenate([k, k]),
+                              kpts2d={n: np.asarray(v) * k for n, v in d.kpts2d.items()},
+                              visibility=dict(d.visibility))
+    return RawBunch(det, b.untrusted)
 
 
 def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBunch:

@@ -55,6 +55,33 @@ MARGIN = 1.3
 MARGIN_PX = 16.0
 
 
+def canonical_scale(width: int, height: int) -> float:
+    """Scale that brings a capture of any size inside the PAD x PAD square (1 if it fits)."""
+    return min(1.0, PAD / max(width, height))
+
+
+def canonical(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray,
+                                                                                  CameraIntrinsics, float]:
+    """(rgb, depth, intrinsics, scale) of the capture resized so that it fits the PAD square.
+
+    Captures larger than PAD (848x480, 1280x720, ...) are shrunk with the intrinsics scaled to
+    match (continuous pixel coordinates, pixel i spanning [i, i + 1), map as u * s); colour antialiased, depth nearest (averaging
+    across edges makes flying pixels). 2D outputs are divided by ``scale`` to get back."""
+    h, w = depth.shape
+    s = canonical_scale(w, h)
+    if s == 1.0:
+        return rgb, depth, cam, 1.0
+    nw, nh = max(1, round(w * s)), max(1, round(h * s))
+    sx, sy = nw / w, nh / h
+    small = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((nw, nh), Image.BILINEAR))
+    ui = np.minimum(((np.arange(nw) + 0.5) / sx).astype(int), w - 1)
+    vi = np.minimum(((np.arange(nh) + 0.5) / sy).astype(int), h - 1)
+    d = np.ascontiguousarray(depth[vi[:, None], ui[None, :]])
+    c = CameraIntrinsics(width=nw, height=nh, fx=cam.fx * sx, fy=cam.fy * sy,
+                         cx=cam.cx * sx, cy=cam.cy * sy, depth_scale=cam.depth_scale)
+    return small, d, c, float(s)
+
+
 def rpn_arrays(rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(S, S, 3) uint8 colour and (S, S) float32 depth [m] of the padded, resized frame."""
     h, w = depth.shape

@@ -19,24 +19,35 @@ import numpy as np
 from PIL import Image
 
 from harvest.io import scene_to_json, write_atomic, write_frame
-from harvest.scene.camera import sample_camera_pose, sample_intrinsics
+from harvest.scene.camera import sample_camera_model, sample_camera_pose
 from harvest.scene.plant import Plant, PlantConfig, generate_plant, load_plant_config
 from harvest.scene.render import RenderedFrame, render_frame
 from harvest.scene.render_config import RenderConfig, load_render_config
+from harvest.scene.split import apply_split, choose_heldout, split_dims
 
 FRAME_FILES = ("rgb.png", "depth.png", "camera.json", "labels.json", "scene.json", "instance.png", "part.png")
 """What a complete synthetic frame folder holds."""
 
 
+def split_configs(seed: int, pc: PlantConfig, rc: RenderConfig, split: str = "all") -> tuple[PlantConfig, RenderConfig]:
+    """The plant and render configs frame ``seed`` of ``split`` draws from (harvest.scene.split)."""
+    dims = split_dims(pc, rc)
+    chosen = choose_heldout(np.random.default_rng([int(seed), 9]), dims) if split == "heldout" else set()
+    return (apply_split(pc, split, {n for i, n in chosen if i == 0}),
+            apply_split(rc, split, {n for i, n in chosen if i == 1}))
+
+
 def make_scene(seed: int, plant_config: PlantConfig | None = None,
-               render_config: RenderConfig | None = None) -> tuple[Plant, RenderedFrame]:
-    """One deterministic plant and one frame of it from ``seed``."""
+               render_config: RenderConfig | None = None, split: str = "all") -> tuple[Plant, RenderedFrame]:
+    """One deterministic plant and one frame of it from ``seed``, drawn from ``split``
+    ('all': the configs' full ranges; 'train' / 'heldout': see harvest.scene.split)."""
     pc = plant_config if plant_config is not None else load_plant_config()
     rc = render_config if render_config is not None else load_render_config()
+    pc, rc = split_configs(seed, pc, rc, split)
     plant = generate_plant(seed, pc)
     rng = np.random.default_rng([int(seed), 3])
     T = sample_camera_pose(plant, rng, rc)
-    camera = sample_intrinsics(rng, rc)
+    camera, rc = sample_camera_model(rng, rc)
     return plant, render_frame(plant, T, camera, rc, seed)
 
 
@@ -67,12 +78,12 @@ def is_complete(folder: Path) -> bool:
     return all((folder / f).is_file() for f in FRAME_FILES)
 
 
-def _job(args: tuple[str, int, PlantConfig, RenderConfig, bool]) -> str:
-    out, seed, pc, rc, preview = args
+def _job(args: tuple[str, int, PlantConfig, RenderConfig, bool, str]) -> str:
+    out, seed, pc, rc, preview, split = args
     folder = frame_dir(Path(out), seed)
     if is_complete(folder) and (not preview or (folder / "preview.png").is_file()):
         return str(folder)
-    plant, rf = make_scene(seed, pc, rc)
+    plant, rf = make_scene(seed, pc, rc, split)
     write_rendered(folder, rf)
     if preview:
         from harvest.scene.preview import preview_image
@@ -82,7 +93,8 @@ def _job(args: tuple[str, int, PlantConfig, RenderConfig, bool]) -> str:
 
 
 def render_dataset(out: Path, seed: int, count: int, workers: int = 2, preview: bool = False,
-                   plant_config: PlantConfig | None = None, render_config: RenderConfig | None = None) -> list[Path]:
+                   plant_config: PlantConfig | None = None, render_config: RenderConfig | None = None,
+                   split: str = "all") -> list[Path]:
     """Render seeds ``seed .. seed + count - 1`` into ``out/frame_{seed:06d}/`` over ``workers``
     processes with a progress bar; ``preview`` also writes each frame's ``preview.png`` mosaic
     and a batch ``out/preview.png`` (first frames). Returns the folders in seed order."""
@@ -92,7 +104,7 @@ def render_dataset(out: Path, seed: int, count: int, workers: int = 2, preview: 
     out.mkdir(parents=True, exist_ok=True)
     pc = plant_config if plant_config is not None else load_plant_config()
     rc = render_config if render_config is not None else load_render_config()
-    jobs = [(str(out), s, pc, rc, preview) for s in range(seed, seed + count)]
+    jobs = [(str(out), s, pc, rc, preview, split) for s in range(seed, seed + count)]
     workers = max(1, min(workers, count, os.cpu_count() or 1))
     if workers == 1:
         paths = [_job(j) for j in tqdm(jobs, desc="render", unit="frame")]

@@ -14,7 +14,7 @@ from PIL import Image
 from scipy.special import ndtr
 
 _BANK = 1024  # bank side [px] for images of other widths than the bank's
-_ROWS = 1536  # rows of the width-matched banks
+_ROWS = 2560  # 3 x 720 colour rows fit (1280x720 capture)
 _BANK_SEED = 20261212
 
 

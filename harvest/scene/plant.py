@@ -6,9 +6,11 @@ bunches whose junctions P3 are at z = 0.2-0.7 m; neighbours (plants 1, 2, ...) s
 row and have labelled bunches too; the row behind (plant >= 100) and the greenhouse are
 unlabelled clutter.
 
-Keypoints (TPMv2): S1, S2, P3 lie on the stem axis (S2 and S1 at fixed arc lengths above P3),
-P4 (knee) and P5 (rachis end) on the peduncle axis, OA..OF are fruit centres ordered along the
-rachis from the stem outwards; empty fruit slots are left out (letters are not re-packed).
+Keypoints (TPMv2 convention): S2 on the stem axis at the junction, where the peduncle axis meets
+it ("the end point of the stem"); S1 on the stem axis 7-11 cm (a labeller's choice, drawn per
+bunch) above S2; P3 on the peduncle axis where it leaves the stem surface; P4 the knee; P5 the
+end of the fruit-bearing rachis; OA..OF the centres of the six fruits nearest the stem, ordered
+along the rachis outwards (a bunch has 2-8 fruits; those past the sixth carry no keypoint).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ class BunchTruth:
     """Ground truth of one bunch, base frame."""
 
     keypoints: dict[str, np.ndarray]
-    """name -> (3,) [m]: S1, S2, P3 on the stem axis, P4, P5 on the peduncle axis, fruit centres."""
+    """name -> (3,) [m]: S1, S2 on the stem axis, P3 (stem surface), P4, P5 on the peduncle axis, fruit centres."""
     fruit_radius: dict[str, float]
     """fruit name -> equatorial radius [m]."""
     ripeness: float
@@ -113,38 +115,59 @@ class _BunchSpec:
     polar: np.ndarray  # (m,)
 
 
+def _peduncle_root(curve: np.ndarray, stem: pp.Stem, step: float) -> np.ndarray:
+    """P3: where the peduncle axis ``curve`` (from the junction on the stem axis) leaves the stem surface."""
+    off = np.array([np.linalg.norm(c - stem.on_chain(c, step)) for c in curve[:48]])
+    i = int(np.argmax(off >= stem.radius)) if (off >= stem.radius).any() else len(off) - 1
+    if i == 0:
+        return curve[0].copy()
+    t = (stem.radius - off[i - 1]) / max(off[i] - off[i - 1], 1e-12)
+    return curve[i - 1] + np.clip(t, 0, 1) * (curve[i] - curve[i - 1])
+
+
 def _bunch(rng: np.random.Generator, cfg: PlantConfig, stem: pp.Stem, z: float, plant: int) -> _BunchSpec:
     az = rng.uniform(-np.pi, np.pi)
     h = np.array([np.cos(az), np.sin(az), 0.0])
-    p3 = stem.at(z)[0]
+    junction = stem.on_chain(stem.at(z)[0], cfg.stem_segment)  # S2: the peduncle axis meets the stem axis
     rise = np.deg2rad(rng.uniform(*cfg.knee_rise_deg))
-    p4 = p3 + rng.uniform(*cfg.knee_length) * (np.cos(rise) * h + np.array([0, 0, np.sin(rise)]))
+    L1 = rng.uniform(*cfg.knee_length)
+    p4 = junction + L1 * (np.cos(rise) * h + np.array([0, 0, np.sin(rise)]))
     az2 = az + np.deg2rad(rng.uniform(-cfg.rachis_twist_deg, cfg.rachis_twist_deg))
     h2 = np.array([np.cos(az2), np.sin(az2), 0.0])
     drop = np.deg2rad(rng.uniform(*cfg.rachis_drop_deg))
     L2 = rng.uniform(*cfg.rachis_length)
     p5 = p4 + L2 * (np.cos(drop) * h2 - np.array([0, 0, np.sin(drop)]))
-    d1 = (p4 - p3) / np.linalg.norm(p4 - p3)
-    seg1 = pp.bezier(p3, (p3 + p4) / 2 + 0.15 * np.linalg.norm(p4 - p3) * np.array([0, 0, 1.0]), p4, 3)
+    d1 = (p4 - junction) / np.linalg.norm(p4 - junction)
+    side1 = pp.cross((0.0, 0.0, 1.0), d1)
+    bulge_dir = np.array([0, 0, 1.0]) + rng.normal(0, 0.6) * side1
+    bulge_dir /= pp.norm(bulge_dir)
+    mid = (junction + p4) / 2 + rng.uniform(*cfg.peduncle_curvature) * L1 * bulge_dir
+    seg1 = pp.bezier(junction, mid, p4, 5)
+    p3 = _peduncle_root(pp.bezier(junction, mid, p4, 80), stem, cfg.stem_segment)
     ctrl = p4 + 0.3 * L2 * (0.5 * d1 + 0.5 * (p5 - p4) / L2)
     seg2 = pp.bezier(p4, ctrl, p5, 6)
-    kp = {"S1": stem.above(z, cfg.s1_offset), "S2": stem.above(z, cfg.s2_offset), "P3": p3, "P4": p4, "P5": p5}
-    n_missing = int(rng.integers(cfg.missing_fruits[0], cfg.missing_fruits[1] + 1))
-    slots = sorted(rng.choice(6, size=6 - n_missing, replace=False).tolist())
+    s1 = stem.on_chain(stem.above(z, rng.uniform(*cfg.s1_offset)), cfg.stem_segment)
+    kp = {"S1": s1, "S2": junction.copy(), "P3": p3, "P4": p4, "P5": p5}
+    n = int(rng.integers(cfg.fruits[0], cfg.fruits[1] + 1))
+    first, last = rng.uniform(0.05, 0.3), rng.uniform(0.75, 1.0)
+    gap = (last - first) / max(n - 1, 1)
+    pos = np.sort(np.clip(np.linspace(first, last, n) + rng.uniform(-0.25, 0.25, n) * gap, 0.03, 1.0))
+    alternation = rng.uniform(*cfg.fruit_alternation)
+    side = 1.0 if rng.random() < 0.5 else -1.0
     r_mean = rng.uniform(*cfg.fruit_radius)
     dense = pp.bezier(p4, ctrl, p5, 60)
     attach, centre, hang, radius, polar = [], [], [], [], []
-    for k in slots:
-        s = min(max(0.15 + 0.85 * k / 5 + rng.uniform(-0.04, 0.04), 0.08), 1.0)
-        i = min(max(round(s * 59), 1), 59)
+    for k in range(n):
+        i = min(max(round(pos[k] * 59), 1), 59)
         a, tan = dense[i], dense[i] - dense[i - 1]
         tan /= pp.norm(tan)
         lat = pp.cross((0.0, 0.0, 1.0), tan)
         lat /= max(pp.norm(lat), 1e-9)
-        side = 1.0 if k % 2 == 0 else -1.0
-        u = np.array([0, 0, -1.0]) + side * 0.7 * lat + 0.2 * h2 + rng.normal(0, 0.2, 3)
+        if k > 0 and rng.random() < alternation:
+            side = -side
+        u = np.array([0, 0, -1.0]) + side * rng.uniform(0.3, 0.9) * lat + 0.2 * h2 + rng.normal(0, 0.2, 3)
         u /= pp.norm(u)
-        r = r_mean * (1 + cfg.fruit_radius_spread * (0.5 - k / 5)) * (1 + rng.normal(0, 0.03))
+        r = r_mean * (1 + cfg.fruit_radius_spread * (0.5 - k / max(n - 1, 1))) * (1 + rng.normal(0, 0.03))
         r = min(max(float(r), cfg.fruit_radius[0]), cfg.fruit_radius[1])
         pol = r * rng.uniform(*cfg.fruit_oblateness)
         lsub = rng.uniform(*cfg.subpeduncle_length)
@@ -154,11 +177,11 @@ def _bunch(rng: np.random.Generator, cfg: PlantConfig, stem: pp.Stem, z: float, 
         radius.append(r)
         polar.append(pol)
     return _BunchSpec(plant, stem, kp, np.vstack([seg1, seg2[1:]]), rng.uniform(*cfg.peduncle_radius),
-                      rng.uniform(*cfg.ripeness), slots, np.array(attach), np.array(centre), np.array(hang),
+                      rng.uniform(*cfg.ripeness), list(range(n)), np.array(attach), np.array(centre), np.array(hang),
                       np.array(radius), np.array(polar))
 
 
-def _relax(specs: list[_BunchSpec], stems: list[pp.Stem], iters: int = 50) -> None:
+def _relax(specs: list[_BunchSpec], stems: list[pp.Stem], iters: int = 150) -> None:
     """Let fruits swing on their sub-peduncles until they no longer overlap each other, stems or
     peduncles (a cheap pendulum relaxation; gravity pulls them down)."""
     if not specs:
@@ -178,13 +201,19 @@ def _relax(specs: list[_BunchSpec], stems: list[pp.Stem], iters: int = 50) -> No
     reach = (np.abs((sa + sb)[None] / 2 - A[:, None]).max(2) < (hang + r)[:, None] + 0.06).any(0)
     sa, sb, sr = sa[reach], sb[reach], sr[reach]
     clear = r[:, None] + sr[None] + 0.001
-    for _ in range(iters):
+    hang0 = hang.copy()
+    for it in range(iters):
         d = C[:, None] - C[None]
         dist = np.linalg.norm(d, axis=2) + np.eye(len(C))
         pen = np.clip(r[:, None] + r[None] + 0.001 - dist, 0, None)
         np.fill_diagonal(pen, 0.0)
         push = 0.5 * (d / dist[..., None] * pen[..., None]).sum(1)
-        C = C + push + pp.segment_push(C, sa, sb, clear) + np.array([0, 0, -0.001])
+        seg = pp.segment_push(C, sa, sb, clear)
+        if pen.max(initial=0.0) < 2e-4 and np.abs(seg).max(initial=0.0) < 2e-4 and it > 20:
+            break  # settled
+        C = C + push + seg + np.array([0, 0, -0.001])
+        # crowded fruits stretch their sub-peduncles (up to 2.5x) instead of interpenetrating
+        hang = np.minimum(hang + 0.5 * pen.max(1), hang0 * 2.5)
         u = C - A
         C = A + u / np.linalg.norm(u, axis=1, keepdims=True) * hang[:, None]
     i = 0
@@ -222,7 +251,8 @@ def _build_bunch(sb: pp.SceneBuilder, rng, s: _BunchSpec, index: int, stem_ids: 
     owners["P4"] = owners["P5"] = tuple(ped)
     radius: dict[str, float] = {}
     for j, k in enumerate(s.slots):
-        name = FRUIT_NAMES[k]
+        labelled = k < len(FRUIT_NAMES)  # fruits past the sixth hang there but carry no keypoint
+        name = FRUIT_NAMES[k] if labelled else f"X{k}"
         c, a, r, pol = s.centre[j], s.attach[j], s.radius[j], s.polar[j]
         u = (c - a) / pp.norm(c - a)
         top = c - u * pol * 0.92
@@ -234,9 +264,10 @@ def _build_bunch(sb: pp.SceneBuilder, rng, s: _BunchSpec, index: int, stem_ids: 
                            pp.jitter_colour(rng, pp.ripeness_colour(ripe), 0.06), index, s.plant)
         cid = sb.ellipsoid(f"{tag}/calyx_{name}", top + u * 0.002, R, (0.5 * r, 0.5 * r, 0.1 * r), "calyx",
                            pp.jitter_colour(rng, pp.GREEN_CALYX, 0.15), index, s.plant)
-        kp[name] = c.copy()
-        radius[name] = float(r)
-        owners[name] = (fid, cid)
+        if labelled:
+            kp[name] = c.copy()
+            radius[name] = float(r)
+            owners[name] = (fid, cid)
     d = np.mean(s.centre, axis=0)[:2] - kp["P3"][:2] if len(s.centre) else kp["P5"][:2] - kp["P3"][:2]
     return BunchTruth(kp, radius, float(s.ripeness), pose_class(d), float(s.stem.radius), float(s.ped_r),
                       s.plant, float(np.arctan2(d[1], d[0])), owners)
@@ -258,7 +289,7 @@ def generate_plant(seed: int, config: PlantConfig | None = None) -> Plant:
     z_mid = float(np.mean(cfg.bunch_z))
     ys = [rng.uniform(*cfg.target_y)]
     left = right = ys[0]
-    for k in range(cfg.neighbours):
+    for k in range(int(rng.integers(cfg.neighbours[0], cfg.neighbours[1] + 1))):
         if k % 2 == 0:
             right -= rng.uniform(*cfg.neighbour_spacing)
             ys.append(right)

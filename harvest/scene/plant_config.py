@@ -7,7 +7,7 @@ organ. Lengths are meters, angles degrees (converted at use).
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from harvest.config import CONFIG_DIR, load_config
@@ -30,9 +30,9 @@ class PlantConfig:
     """[m]"""
     stem_z: Range = (-0.35, 1.25)
     """Bottom and top of the modelled stem [m] (runs through the whole view)."""
-    stem_lean_deg: Range = (0.0, 10.0)
+    stem_lean_deg: Range = (0.0, 16.0)
     """Lean of the stem from vertical [deg], random direction."""
-    stem_bend: Range = (0.0, 0.03)
+    stem_bend: Range = (0.0, 0.05)
     """Amplitude of the stem's slow sideways bend [m]."""
     stem_segment: float = 0.1
     """Length of one capsule of the stem tube [m]."""
@@ -40,33 +40,35 @@ class PlantConfig:
     bunches: tuple[int, int] = (1, 4)
     """Number of bunches on the target plant (inclusive range)."""
     bunch_z: Range = (0.2, 0.7)
-    """Height of the junction P3 [m]."""
+    """Height of the junction S2 (on the stem axis) [m]."""
     bunch_spacing: float = 0.11
     """Minimum vertical distance between junctions [m]."""
-    s1_offset: float = 0.09
-    """Arc length of S1 above P3 along the stem [m] (fixed: random placement cannot be learned)."""
-    s2_offset: float = 0.025
-    """Arc length of S2 above P3 along the stem [m]."""
+    s1_offset: Range = (0.07, 0.11)
+    """Arc length of S1 above S2 along the stem [m] (a labeller's choice, so it varies)."""
     peduncle_radius: Range = (0.003, 0.005)
     """[m]"""
-    knee_length: Range = (0.03, 0.06)
+    knee_length: Range = (0.03, 0.08)
     """P3 -> P4 distance [m]."""
     knee_rise_deg: Range = (5.0, 50.0)
     """Elevation of the P3 -> P4 direction above horizontal [deg]."""
-    rachis_length: Range = (0.07, 0.13)
+    peduncle_curvature: Range = (-0.1, 0.35)
+    """Sideways/upwards bulge of the P3 -> P4 curve, as a fraction of its length."""
+    rachis_length: Range = (0.06, 0.16)
     """P4 -> P5 distance [m] (the fruit-bearing part)."""
     rachis_drop_deg: Range = (15.0, 65.0)
     """Depression of the P4 -> P5 direction below horizontal [deg]."""
     rachis_twist_deg: float = 25.0
     """Max. azimuth change between P3 -> P4 and P4 -> P5 [deg]."""
-    fruit_radius: Range = (0.015, 0.03)
+    fruit_radius: Range = (0.012, 0.035)
     """Mean equatorial fruit radius of a bunch [m]."""
     fruit_radius_spread: float = 0.12
     """Relative per-fruit radius variation (fruits at the tip are smaller)."""
     fruit_oblateness: Range = (0.82, 0.95)
     """Polar / equatorial semi-axis ratio."""
-    missing_fruits: tuple[int, int] = (0, 2)
-    """How many of the 6 fruit slots OA..OF are empty (inclusive range)."""
+    fruits: tuple[int, int] = (2, 8)
+    """Fruits per bunch (inclusive range); the six nearest the stem are labelled OA..OF."""
+    fruit_alternation: Range = (0.3, 1.0)
+    """Probability that a fruit hangs on the other side of the rachis than the one before."""
     subpeduncle_length: Range = (0.008, 0.022)
     """[m]"""
     subpeduncle_radius: float = 0.0018
@@ -74,19 +76,19 @@ class PlantConfig:
     ripeness: Range = (0.0, 1.0)
     """Bunch ripeness, 0 green .. 1 red; fruits near the stem are a little riper."""
     # --- leaves (occluders)
-    leaves: tuple[int, int] = (3, 6)
+    leaves: tuple[int, int] = (2, 8)
     """Compound leaves per plant (inclusive range)."""
     leaf_z: Range = (0.1, 1.0)
     """Height where a leaf leaves the stem [m]."""
     leaflets: tuple[int, int] = (5, 9)
-    leaflet_length: Range = (0.05, 0.1)
+    leaflet_length: Range = (0.04, 0.13)
     """Leaflet length [m] (width is 40-60 % of it)."""
     leaf_length: Range = (0.25, 0.45)
     """Length of the leaf's rachis [m]."""
     # --- surroundings
-    neighbours: int = 2
-    """Neighbour plants in the same row, alternating -y/+y."""
-    neighbour_spacing: Range = (0.28, 0.45)
+    neighbours: tuple[int, int] = (0, 4)
+    """Neighbour plants in the same row (inclusive range), alternating -y/+y."""
+    neighbour_spacing: Range = (0.2, 0.5)
     """Distance along the row between neighbouring stems [m]."""
     neighbour_bunches: tuple[int, int] = (1, 3)
     back_row_offset: Range = (1.3, 1.7)
@@ -97,6 +99,11 @@ class PlantConfig:
     """Distance behind the target row to the greenhouse's far wall [m]."""
     twine_radius: float = 0.0012
     """Support twine running up each stem [m]; 0 disables it."""
+    heldout: dict[str, Range] = field(default_factory=lambda: {
+        "knee_length": (0.065, 0.08), "fruit_radius": (0.03, 0.035), "stem_lean_deg": (12.0, 16.0),
+        "fruits": (8.0, 8.0), "rachis_length": (0.14, 0.16)})
+    """Parameter regions the training split never sees: field -> (low, high), a sub-range at one
+    end of that field's range (see harvest.scene.split)."""
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
@@ -114,14 +121,19 @@ class PlantConfig:
             raise ConfigError(f"must be > 0.005 m, got {self.stem_segment}", field="stem_segment")
         if not (1 <= self.bunches[0] and self.bunches[1] <= 8):
             raise ConfigError(f"must lie in [1, 8], got {list(self.bunches)}", field="bunches")
-        if not (0 <= self.missing_fruits[0] and self.missing_fruits[1] <= 5):
-            raise ConfigError(f"must lie in [0, 5], got {list(self.missing_fruits)}", field="missing_fruits")
-        if not 0 < self.s2_offset < self.s1_offset:
-            raise ConfigError("need 0 < s2_offset < s1_offset", field="s1_offset")
+        if not (1 <= self.fruits[0] and self.fruits[1] <= 12):
+            raise ConfigError(f"must lie in [1, 12], got {list(self.fruits)}", field="fruits")
+        if self.s1_offset[0] <= 0.01:
+            raise ConfigError("must be > 0.01 m", field="s1_offset")
+        if not (0.0 <= self.fruit_alternation[0] and self.fruit_alternation[1] <= 1.0):
+            raise ConfigError("must lie in [0, 1]", field="fruit_alternation")
         if not (0.0 <= self.ripeness[0] and self.ripeness[1] <= 1.0):
             raise ConfigError("must lie in [0, 1]", field="ripeness")
-        if self.neighbours < 0 or self.back_row_plants < 0:
+        if self.neighbours[0] < 0 or self.back_row_plants < 0:
             raise ConfigError("must be >= 0", field="neighbours")
+        from harvest.scene.split import check_heldout
+
+        check_heldout(self, self.heldout)
         span = self.bunch_z[1] - self.bunch_z[0]
         if (self.bunches[1] - 1) * self.bunch_spacing > span + 1e-9:
             raise ConfigError(

@@ -195,6 +195,16 @@ class Stem:
         a = np.interp(z, self.z, self.arc) + arc_offset
         return self.at(np.interp(a, self.arc, self.z))[0]
 
+    def on_chain(self, x: np.ndarray, step: float) -> np.ndarray:
+        """The point nearest ``x`` (3,) on the capsule chain ``segments(step)`` that models the
+        stem: keypoints sit on the modelled axis, not the smooth curve (a bent stem's chords
+        are up to a few mm off it)."""
+        pts = self.segments(step)
+        a, d = pts[:-1], np.diff(pts, axis=0)
+        t = np.clip(((x - a) * d).sum(1) / np.maximum((d * d).sum(1), 1e-12), 0, 1)
+        q = a + t[:, None] * d
+        return q[int(np.argmin(np.linalg.norm(q - x, axis=1)))]
+
     def segments(self, step: float) -> np.ndarray:
         zs = np.linspace(self.z[0], self.z[-1], max(2, int(np.ceil((self.z[-1] - self.z[0]) / step)) + 1))
         return self.at(zs)

@@ -24,73 +24,77 @@ def _default_part_dropout() -> dict[str, float]:
 @dataclass(frozen=True)
 class RenderConfig:
     # --- camera placement (see harvest.scene.camera.sample_camera_pose)
-    distance: Range = (0.4, 0.6)
+    distance: Range = (0.25, 0.9)
     """Horizontal camera-to-target-bunch distance [m] (TPMv2 2.1)."""
-    height_offset: Range = (-0.12, 0.08)
+    height_offset: Range = (-0.25, 0.2)
     """Camera height relative to the target bunch's fruits [m]."""
-    lateral_offset: Range = (-0.08, 0.08)
+    lateral_offset: Range = (-0.2, 0.2)
     """Sideways camera offset (base y) [m]."""
-    aim_jitter: float = 0.04
+    aim_jitter: float = 0.06
     """Std of the aim point around the bunch centre [m]."""
-    pan_deg: float = 4.0
+    pan_deg: float = 10.0
     """Max extra pan / tilt / roll [deg] (uniform +-)."""
-    tilt_deg: float = 4.0
-    roll_deg: float = 3.0
+    tilt_deg: float = 12.0
+    roll_deg: float = 8.0
     target: str = "random"
     """Which bunch of the target plant to frame: 'random' or 'lowest'."""
-    # --- intrinsics (relative to harvest.types.D435I)
-    focal_jitter: float = 0.02
+    # --- camera model (harvest.scene.camera.CAMERA_MODELS) and intrinsics jitter
+    cameras: tuple[str, ...] = ('d435', 'd435_848', 'd435_424', 'd435_1280', 'd405', 'd405_848', 'd455', 'd455_1280')
+    """Camera models drawn per frame (resolution, focal length, stereo baseline, depth range)."""
+    heldout_cameras: tuple[str, ...] = ('d405_848', 'd455_1280')
+    """Camera models only the held-out split uses (harvest.scene.split)."""
+    focal_jitter: float = 0.04
     """Relative fx/fy jitter (uniform +-)."""
-    principal_jitter: float = 4.0
+    principal_jitter: float = 8.0
     """Principal point jitter [px] (uniform +-)."""
     # --- lighting and colour
     time_of_day: Range = (0.0, 1.0)
     """0 = early morning, 0.5 = noon, 1 = late afternoon (sun position, colour temperature)."""
-    sun: Range = (0.5, 1.3)
+    sun: Range = (0.3, 1.8)
     """Direct (sun) light strength."""
-    ambient: Range = (0.35, 0.7)
+    ambient: Range = (0.15, 0.7)
     """Diffuse sky light strength."""
-    exposure: Range = (0.75, 1.3)
+    exposure: Range = (0.6, 1.5)
     """Exposure gain (relative to auto exposure when that is on)."""
     auto_exposure: bool = True
     """Scale the exposure so that the mean image level is mid-grey (as the D435's RGB does)."""
-    white_balance: float = 0.06
+    white_balance: float = 0.12
     """Per-channel gain jitter (uniform +-)."""
-    colour_jitter: float = 0.08
+    colour_jitter: float = 0.15
     """Per-frame hue/brightness jitter of every albedo (uniform +-)."""
-    texture: Range = (0.1, 0.25)
+    texture: Range = (0.05, 0.35)
     """Strength of surface texture noise."""
-    background_brightness: Range = (0.6, 1.6)
+    background_brightness: Range = (0.3, 2.2)
     """Gain of the greenhouse background (walls, floor, far glass)."""
     shadows: bool = True
     """Cast sun shadows (low-resolution shadow map)."""
     # --- RGB sensor
-    rgb_noise: Range = (0.002, 0.006)
+    rgb_noise: Range = (0.002, 0.035)
     """Read-noise std (fraction of full scale, linear signal; the gamma amplifies it in shadows)."""
-    shot_noise: Range = (0.01, 0.03)
+    shot_noise: Range = (0.003, 0.03)
     """Photon-noise std at full scale (linear signal; grows with sqrt(signal))."""
-    blur: Range = (0.3, 0.8)
+    blur: Range = (0.2, 1.2)
     """Optical blur std [px]."""
-    vignetting: Range = (0.05, 0.25)
+    vignetting: Range = (0.0, 0.4)
     """Corner darkening."""
     # --- depth sensor (stereo model: disparity = fb / z)
     baseline: float = 0.050
     """Stereo baseline [m] (D435i)."""
     stereo_focal: float = 385.0
     """IR focal length used for disparity [px] (D435i at 640x480)."""
-    disparity_noise: Range = (0.04, 0.1)
+    disparity_noise: Range = (0.03, 0.18)
     """Disparity noise std [px]; depth noise = z^2 / (f b) * this, i.e. grows with z^2."""
-    correlated_noise: Range = (0.3, 0.7)
+    correlated_noise: Range = (0.2, 0.8)
     """Fraction of the disparity noise that is spatially correlated (blotchy, as on a D435)."""
-    edge_hole: Range = (0.3, 0.7)
+    edge_hole: Range = (0.2, 0.65)
     """Probability that a pixel at a depth edge has no depth."""
-    flying_pixels: Range = (0.1, 0.3)
+    flying_pixels: Range = (0.05, 0.3)
     """Probability that a pixel at a depth edge is a flying pixel (between front and back)."""
     part_dropout: dict[str, float] = field(default_factory=_default_part_dropout)
     """Per-part probability of missing depth (thin stems and peduncles fail stereo matching)."""
     thin_width_px: float = 6.0
     """Structures narrower than this in the image lose depth more often, below a third of it always [px]."""
-    dropout: Range = (0.0, 0.05)
+    dropout: Range = (0.0, 0.1)
     """Fraction of the image lost in random blobs (sunlight, low texture)."""
     specular_dropout: bool = True
     """No depth where a specular highlight saturates the IR images."""
@@ -100,11 +104,13 @@ class RenderConfig:
     """[m] below this the D435 returns no data."""
     max_depth: float = 4.0
     """[m] beyond this, no data."""
+    heldout: dict[str, Range] = field(default_factory=lambda: {"distance": (0.8, 0.9), "disparity_noise": (0.14, 0.18)})
+    """Parameter regions the training split never sees (harvest.scene.split)."""
 
     def validate(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, tuple) and (len(v) != 2 or v[0] > v[1]):
+            if isinstance(v, tuple) and f.name not in ("cameras", "heldout_cameras") and (len(v) != 2 or v[0] > v[1]):
                 raise ConfigError(f"must be [low, high] with low <= high, got {list(v)}", field=f.name)
         if self.distance[0] <= 0.1:
             raise ConfigError(f"must be > 0.1 m, got {list(self.distance)}", field="distance")
@@ -124,6 +130,18 @@ class RenderConfig:
                 raise ConfigError(f"must lie in [0, 1], got {[lo, hi]}", field=name)
         if self.edge_hole[1] + self.flying_pixels[1] > 1:
             raise ConfigError("edge_hole + flying_pixels must not exceed 1", field="flying_pixels")
+        from harvest.scene.camera import CAMERA_MODELS
+        from harvest.scene.split import check_heldout
+
+        for name in ("cameras", "heldout_cameras"):
+            for c in getattr(self, name):
+                if c not in CAMERA_MODELS:
+                    raise ConfigError(f"unknown camera '{c}' (valid: {', '.join(CAMERA_MODELS)})", field=name)
+        if not self.cameras:
+            raise ConfigError("needs at least one camera model", field="cameras")
+        if set(self.heldout_cameras) >= set(self.cameras) and self.heldout_cameras:
+            raise ConfigError("every camera is held out: the training split would have none", field="heldout_cameras")
+        check_heldout(self, self.heldout)
         if self.baseline <= 0 or self.stereo_focal <= 0:
             raise ConfigError("must be > 0", field="baseline")
 

@@ -116,7 +116,7 @@ def depth_sensor(z_true: np.ndarray, p_miss: np.ndarray, specular: np.ndarray, p
     edge = (zmax - zmin) > (np.float32(0.03) * zmin + np.float32(0.012))
     u = white_uniform(rng, shape)
     missing = edge & (u < p.edge_hole)
-    fly = np.flatnonzero(edge & (u >= p.edge_hole) & (u < p.edge_hole + p.flying))
+    fly = np.flatnonzero(edge & hit & (u >= p.edge_hole) & (u < p.edge_hole + p.flying))
     lo, hi = zmin.ravel()[fly], np.minimum(zmax.ravel()[fly], np.float32(p.max_depth))
     zn.ravel()[fly] = lo + white_uniform(rng, shape).ravel()[fly] * (hi - lo)
     # failed matching on thin or textureless parts, blob-wise (not salt and pepper)

@@ -9,6 +9,7 @@ torch at train time (``harvest.train.targets``).
 
 from __future__ import annotations
 
+import dataclasses
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -31,9 +32,26 @@ def rpn_arrays(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
     return rgb, d.astype(np.float16)
 
 
+def canonical_frame(frame: Frame) -> Frame:
+    """``frame`` resized to fit the network's PAD square (``tpmv2_codec.canonical``), labels too."""
+    rgb, depth, cam, s = C.canonical(frame.rgb, frame.depth, frame.camera)
+    if s == 1.0:
+        return frame
+    labels = frame.labels
+    if labels is not None:
+        sx, sy = cam.width / frame.camera.width, cam.height / frame.camera.height
+        k = np.array([sx, sy])
+        labels = dataclasses.replace(labels, bunches=tuple(
+            dataclasses.replace(b, bbox2d=np.asarray(b.bbox2d, float) * np.array([sx, sy, sx, sy]),
+                                kpts2d={n: np.asarray(v, float) * k for n, v in b.kpts2d.items()})
+            for b in labels.bunches))
+    return dataclasses.replace(frame, rgb=rgb, depth=depth, camera=cam, labels=labels)
+
+
 def encode_frame(frame: Frame, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Arrays of one labelled frame (see the module docstring)."""
     assert frame.labels is not None
+    frame = canonical_frame(frame)
     cam = frame.camera
     rgb, dep = rpn_arrays(frame)
     boxes = np.zeros((MAX_BOXES, 13), np.float32)  # mask, bbox2d(4), proj centre(2), bbox3d(6)
@@ -104,12 +122,12 @@ def _kpt_targets(b, frame: Frame, sq: np.ndarray, prop: np.ndarray) -> np.ndarra
     return row
 
 
-def _render_one(args: tuple[int, object, object]) -> dict[str, np.ndarray]:
-    seed, plant_cfg, render_fn = args
+def _render_one(args: tuple[int, object, object, str]) -> dict[str, np.ndarray]:
+    seed, plant_cfg, render_fn, split = args
     from harvest.scene.dataset import make_scene
 
     rcfg = render_fn(seed) if callable(render_fn) else render_fn
-    _, rendered = make_scene(seed, plant_config=plant_cfg, render_config=rcfg)
+    _, rendered = make_scene(seed, plant_config=plant_cfg, render_config=rcfg, split=split)
     return encode_frame(rendered.frame, np.random.default_rng([seed, 7]))
 
 
@@ -120,12 +138,13 @@ def build_cache(
     render_config=None,
     workers: int = 2,
     progress: bool = True,
+    split: str = "all",
 ) -> Path:
     """Render ``seeds`` and save the encoded arrays to ``path`` (.npz). ``render_config`` may be a
     callable seed -> RenderConfig (domain randomisation), picklable."""
     from tqdm import tqdm
 
-    jobs = [(s, plant_config, render_config) for s in seeds]
+    jobs = [(s, plant_config, render_config, split) for s in seeds]
     if workers > 1:
         with ProcessPoolExecutor(workers) as ex:
             frames = list(

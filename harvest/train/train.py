@@ -32,19 +32,17 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     from harvest.train.data import build_cache, load_cache
     from harvest.train.losses import BOX_TERMS, KPT_TERMS, kpn_loss, rpn_loss
     from harvest.train.net import KPN, RPN
-    from harvest.train.randomise import RenderRandomiser
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
     cache = Path(config.cache) if config.cache else out_dir / "train_cache.npz"
-    rr = RenderRandomiser(config.seed) if config.randomise_render else None
     if not cache.exists():
-        build_cache(cache, list(range(*config.train_seeds)), render_config=rr, workers=config.render_workers)
+        build_cache(cache, list(range(*config.train_seeds)), workers=config.render_workers, split=config.train_split)
     val_cache = out_dir / "val_cache.npz"
-    if not val_cache.exists():  # held-out seeds, generator defaults: a generalisation check
-        build_cache(val_cache, list(range(*config.val_seeds)), workers=config.render_workers)
+    if not val_cache.exists():  # held-out parameter regions: a generalisation check
+        build_cache(val_cache, list(range(*config.val_seeds)), workers=config.render_workers, split=config.val_split)
     data, val = load_cache(cache), load_cache(val_cache)
     tensors = {k: torch.from_numpy(v) for k, v in data.items()}
     vtensors = {k: torch.from_numpy(v) for k, v in val.items()}

@@ -15,6 +15,10 @@ class TrainConfig:
     """Generator seeds [low, high) of the training frames."""
     val_seeds: tuple[int, int] = (100000, 100060)
     """Held-out generator seeds [low, high) for the per-epoch validation loss."""
+    train_split: str = "train"
+    """Generator split of the training frames (harvest.scene.split): never the held-out regions."""
+    val_split: str = "heldout"
+    """Generator split of the validation frames."""
     epochs: int = 15
     phases: tuple[float, float] = (0.34, 0.67)
     """Ends of phases 1 and 2 as fractions of ``epochs`` (paper: 40/120 and 80/120)."""
@@ -34,8 +38,6 @@ class TrainConfig:
     """Keypoint-focused processing in the KPN (ablation switch)."""
     cache: str = ""
     """Rendered training set (.npz); empty: ``<out>/train_cache.npz``, rendered if missing."""
-    randomise_render: bool = True
-    """Draw lighting, colours, depth noise/holes and background per frame (RenderConfig knobs)."""
     aug_color: float = 1.0
     """Strength of image-space colour augmentation (0 = off)."""
     aug_depth: float = 1.0
@@ -53,6 +55,11 @@ class TrainConfig:
         for name in ("epochs", "batch", "max_patches", "threads", "render_workers", "rpn_width", "kpn_width"):
             if getattr(self, name) < 1:
                 raise ConfigError("must be >= 1", field=name)
+        from harvest.scene.split import SPLITS
+
+        for name in ("train_split", "val_split"):
+            if getattr(self, name) not in SPLITS:
+                raise ConfigError(f"'{getattr(self, name)}' is not a split (valid: {', '.join(SPLITS)})", field=name)
         if self.lr <= 0:
             raise ConfigError("must be > 0", field="lr")
 
