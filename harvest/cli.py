@@ -40,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True)
     s.add_argument("--workers", type=int, default=2)
     s.add_argument("--preview", action="store_true", help="also write a PNG mosaic per frame")
+    s.add_argument("--split", choices=("all", "train", "heldout"), default="all",
+                   help="parameter regions: all (full ranges), train (never the held-out regions), heldout")
 
     s = _sub(subs, "detect", "Detect tomato bunches and their 11 keypoints in a frame folder.", "harvest detect data/frame_000007 --out detections.json --preview")
     s.add_argument("frame_dir", type=Path)
@@ -115,7 +117,7 @@ def cmd_render(a) -> int:
         from harvest.errors import HarvestError
 
         raise HarvestError(f"must be >= 1, got {a.count}", field="--count")
-    paths = render_dataset(a.out, seed=a.seed, count=a.count, workers=a.workers, preview=a.preview)
+    paths = render_dataset(a.out, seed=a.seed, count=a.count, workers=a.workers, preview=a.preview, split=a.split)
     print(f"wrote {len(paths)} frame folder(s) under {a.out}")
     return EXIT_OK
 

@@ -96,6 +96,14 @@ def format_table(metrics: dict) -> str:
             f"{lat.get('frame_p95', math.nan):.1f}; per bunch median {lat.get('per_bunch_median', math.nan):.1f}"
             f" / p95 {lat.get('per_bunch_p95', math.nan):.1f}"
         )
+    cz = metrics.get("cut_zone_mm")
+    if cz and cz.get("n"):
+        extra.append(
+            f"cut-zone error (max distance of the true 30/50/70 % points of P3-P4 to the detected "
+            f"P3-P4) over {cz['n']} matched bunches: median {cz['median']:.1f} mm, p90 {cz['p90']:.1f} mm, "
+            f"<= 5 mm {100 * cz['within_5mm']:.0f} %, <= 10 mm {100 * cz['within_10mm']:.0f} %"
+            + (f", P3/P4 missing {cz['missing']}" if cz.get("missing") else "")
+        )
     kp = metrics.get("per_keypoint", {})
     if kp:
         names = list(kp)
@@ -104,6 +112,8 @@ def format_table(metrics: dict) -> str:
             ("pck2d_40px", "PCK2D@40   "),
             ("pck3d_20mm_global", "PCK3D@20 G "),
             ("predicted", "predicted  "),
+            ("median_2d_px", "median px  "),
+            ("median_3d_mm", "median mm  "),
         ):
             extra.append(f"  {label} " + " ".join(f"{kp[k][key]:5.2f}" for k in names))
     return "\n".join(lines + [""] + extra)

@@ -185,6 +185,7 @@ def bunch_to_json(b: Bunch) -> dict[str, Any]:
             method3d=dict(b.method3d),
             ripeness=None if b.ripeness is None else float(b.ripeness),
             fruit_axis={k: [float(x) for x in v] for k, v in b.fruit_axis.items()},
+            sigma3d={k: float(v) for k, v in b.sigma3d.items()},
         )
     return out
 
@@ -254,7 +255,21 @@ def bunch_from_json(data: Any, src: str, fld: str, *, detection: bool = False) -
         method3d={str(k): str(v) for k, v in method.items()},
         ripeness=None if ripe is None else _number(ripe, src, f"{fld}.ripeness"),
         fruit_axis=_points(data.get("fruit_axis") or {}, 3, src, f"{fld}.fruit_axis"),
+        sigma3d=_sigmas(data.get("sigma3d") or {}, src, f"{fld}.sigma3d"),
     )
+
+
+def _sigmas(value: Any, src: str, fld: str) -> dict[str, float]:
+    if not isinstance(value, Mapping):
+        raise FrameError("must be an object mapping keypoint names to 1-sigma [m]", source=src, field=fld)
+    for k in value:
+        if k not in KEYPOINT_NAMES:
+            raise FrameError(f"unknown keypoint '{k}' (valid: {', '.join(KEYPOINT_NAMES)})", source=src, field=fld)
+    out = {k: _number(v, src, f"{fld}.{k}") for k, v in value.items()}
+    for k, v in out.items():
+        if v < 0:
+            raise FrameError(f"must be >= 0 [m], got {v}", source=src, field=f"{fld}.{k}")
+    return out
 
 
 def labels_to_json(labels: Labels) -> dict[str, Any]:

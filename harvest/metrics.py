@@ -122,12 +122,36 @@ class KeypointDeltas(NamedTuple):
     d3_local: dict[str, float]
     err3: dict[str, np.ndarray]
     """name -> (3,) predicted - GT [mm] (GCS), for predicted keypoints only."""
+    cut_zone_mm: float = float("nan")
+    """:func:`cut_zone_error` [mm]; inf when P3 or P4 is not predicted, NaN without GT P3/P4."""
+
+
+CUT_ZONE_FRACTIONS = (0.3, 0.5, 0.7)
+"""Where along the true P3 -> P4 the cutter may cut."""
+
+
+def cut_zone_error(gt: Bunch, pd: Bunch) -> float:
+    """Largest distance [mm] from the true points at 30, 50 and 70 % of P3 -> P4 to the detected
+    P3 -> P4 segment: how far the cut zone the planner aims at is from the real peduncle."""
+    if "P3" not in gt.kpts3d or "P4" not in gt.kpts3d:
+        return float("nan")
+    if "P3" not in pd.kpts3d or "P4" not in pd.kpts3d:
+        return float("inf")
+    g3, g4 = np.asarray(gt.kpts3d["P3"], float), np.asarray(gt.kpts3d["P4"], float)
+    a, b = np.asarray(pd.kpts3d["P3"], float), np.asarray(pd.kpts3d["P4"], float)
+    ab = b - a
+    worst = 0.0
+    for f in CUT_ZONE_FRACTIONS:
+        q = g3 + f * (g4 - g3)
+        t = float(np.clip((q - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0))
+        worst = max(worst, float(np.linalg.norm(q - (a + t * ab))))
+    return 1000.0 * worst
 
 
 def keypoint_deltas(gt: Bunch, pd: Bunch) -> KeypointDeltas:
     c2g, c2p = np.asarray(gt.bbox2d[:2], float), np.asarray(pd.bbox2d[:2], float)
     c3g, c3p = np.asarray(gt.bbox3d[:3], float), np.asarray(pd.bbox3d[:3], float)
-    out: KeypointDeltas = KeypointDeltas({}, {}, {}, {}, {})
+    out: KeypointDeltas = KeypointDeltas({}, {}, {}, {}, {}, cut_zone_error(gt, pd))
     for k, g in gt.kpts2d.items():
         p = pd.kpts2d.get(k)
         out.d2_global[k] = float(np.linalg.norm(p - g)) if p is not None else np.inf
@@ -325,6 +349,17 @@ def evaluate_detections(
             else float("nan"),
         }
     out["per_keypoint"] = per_kp
+    cz = np.array([kd.cut_zone_mm for kd in kds if not np.isnan(kd.cut_zone_mm)])
+    fin = cz[np.isfinite(cz)]
+    out["cut_zone_mm"] = {
+        "median": float(np.median(cz)) if cz.size else float("nan"),
+        "p90": float(np.percentile(cz, 90)) if cz.size else float("nan"),
+        "n": int(cz.size),
+        "missing": int(cz.size - fin.size),
+        "within_5mm": float(np.mean(cz <= 5.0)) if cz.size else float("nan"),
+        "within_10mm": float(np.mean(cz <= 10.0)) if cz.size else float("nan"),
+    }
+    deltas["cut_zone"] = {"P3-P4": _finite(cz.tolist())}
     out["deltas"] = deltas
     out["errors3d"] = {k: [kd.err3[k].tolist() for kd in kds if k in kd.err3] for k in names}
     boxes = np.array([b for s in stats for b in s.boxes]).reshape(-1, 4)
@@ -344,6 +379,7 @@ __all__ = [
     "box_iou",
     "coaxial",
     "coaxiality_pairs",
+    "cut_zone_error",
     "d_lmk",
     "error_c",
     "evaluate_detections",

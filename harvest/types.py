@@ -108,6 +108,9 @@ class Detection(Bunch):
     fruit_axis: Mapping[str, np.ndarray] = field(default_factory=dict)
     """fruit name -> (3,) unit vector from the fruit centre towards its calyx (TPD's fruit pose
     axis), camera frame; optional (empty when the method does not estimate it)."""
+    sigma3d: Mapping[str, float] = field(default_factory=dict)
+    """name -> 1-sigma 3D uncertainty [m] of kpts3d (harvest.perception.refine); the planner
+    sizes its margins from it. Empty: unknown (the planner then assumes a fixed margin)."""
 
 
 @dataclass(frozen=True)

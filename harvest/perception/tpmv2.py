@@ -18,6 +18,7 @@ from scipy.optimize import linear_sum_assignment
 
 from harvest.errors import ModelError
 from harvest.perception import tpmv2_codec as C
+from harvest.perception.refine import refine_detection
 from harvest.perception.tpmv2_kcu import deproject, kcu
 from harvest.types import FRUIT_NAMES, STRUCTURE_NAMES, Detection, DetectionResult, DetectStatus, Frame
 
@@ -29,6 +30,8 @@ BOX_MIN_SCORE = 0.4
 FRUIT_MIN_SCORE = 0.3
 """Fruit heatmap peaks below this are not fruits."""
 MAX_BUNCHES = 8
+PEDUNCLE_MIN_PROB = 0.35
+"""KPN segmentation cells at least this likely to be peduncle feed the cut-zone fit."""
 
 
 def _paths(model_path: Path | None) -> tuple[Path, Path]:
@@ -132,19 +135,26 @@ def run_tpmv2(
     raw = np.stack([C.raw_patch(rgb, depth, cam, sq, p3[:3]) for sq, (_, p3, _) in zip(squares, props)])
     fp = np.stack([C.feat_patch(feat[0], sq) for sq in squares])
     t3 = time.perf_counter()
-    k_hm, k_off, k_3d, k_vis, k_rad, k_delta = kpn_s.run(None, {"raw": raw, "feat": fp})
+    k_out = kpn_s.run(None, {"raw": raw, "feat": fp})
+    k_hm, k_off, k_3d, k_vis, k_rad, k_delta = k_out[:6]
+    k_seg = k_out[6] if len(k_out) > 6 else None  # models before the segmentation head have none
     t4 = time.perf_counter()
     bunches = []
     for i, ((bb, p3, score), sq) in enumerate(zip(props, squares)):
         out = (k_hm[i], k_off[i], k_3d[i], k_vis[i], k_rad[i])
-        bunches.append(_decode_bunch(out, sq, bb, p3, k_delta[i], score, depth, cam, mode))
+        b = _decode_bunch(out, sq, bb, p3, k_delta[i], score, depth, cam, mode)
+        mask = None
+        if k_seg is not None:  # the network's peduncle cells, as full-res pixels
+            uu, vv, prob = C.seg_to_pixels(k_seg[i, C.SEG_CLASSES.index("peduncle")], sq, depth.shape)
+            mask = (uu[prob >= PEDUNCLE_MIN_PROB], vv[prob >= PEDUNCLE_MIN_PROB])
+        bunches.append(RawBunch(refine_detection(b.detection, depth, cam, mask), b.untrusted))
     t5 = time.perf_counter()
     ms = {
         "preprocess": (t1 - t0) * 1e3,
         "rpn": (t2 - t1) * 1e3,
         "crop": (t3 - t2) * 1e3,
         "kpn": (t4 - t3) * 1e3,
-        "decode": (t5 - t4) * 1e3,
+        "decode_refine": (t5 - t4) * 1e3,
         "total": (t5 - t0) * 1e3,
     }
     if not np.allclose(back, 1.0):

@@ -39,6 +39,11 @@ RAW_C = 7
 N_TYPES = 6
 """KPN heatmap channels: S1, S2, P3, P4, P5 and one heatmap shared by all fruits."""
 MAX_FRUITS = 6
+SEG_CLASSES = ("other", "stem", "peduncle", "fruit")
+"""KPN part-segmentation classes at PG x PG over the patch (stem includes the twine; fruit
+includes the calyx; 'other' is leaves, background and everything else)."""
+PART_TO_SEG = {"stem": 1, "wire": 1, "peduncle": 2, "subpeduncle": 2, "fruit": 3, "calyx": 3}
+"""harvest.scene.render.PART_IDS names -> SEG_CLASSES index (others 0)."""
 XYZ_UNIT = 0.1
 """[m] per unit of zero-centred coordinates and of 3D regressions."""
 WH_UNIT = 100.0
@@ -155,6 +160,33 @@ def raw_patch(
     xyz = np.stack([x, y, z]) - np.asarray(centre3d, np.float32)[:, None, None]
     xyz = np.where(valid[None], xyz / XYZ_UNIT, 0.0)
     return np.concatenate([col.transpose(2, 0, 1), xyz, valid[None]]).astype(np.float32)
+
+
+def seg_patch(seg_full: np.ndarray, square: np.ndarray) -> np.ndarray:
+    """(PG, PG) uint8 class map sampled (nearest) from a full-res (H, W) class map over the
+    square; 0 outside the image."""
+    us, vs = square_grid(square, PG)
+    h, w = seg_full.shape
+    ui, vi = np.floor(us).astype(int), np.floor(vs).astype(int)
+    inside = ((ui >= 0) & (ui < w))[None, :] & ((vi >= 0) & (vi < h))[:, None]
+    out = seg_full[np.clip(vi, 0, h - 1)[:, None], np.clip(ui, 0, w - 1)[None, :]]
+    return np.where(inside, out, 0).astype(np.uint8)
+
+
+def seg_to_pixels(prob: np.ndarray, square: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Full-res pixels (u (n,), v (n,)) inside the square with their (n,) value of a (PG, PG)
+    map (nearest cell): the inverse of :func:`seg_patch` for the refinement's masks."""
+    cu, cv, side = square
+    h, w = shape
+    u0, u1 = max(int(np.floor(cu - side / 2)), 0), min(int(np.ceil(cu + side / 2)), w)
+    v0, v1 = max(int(np.floor(cv - side / 2)), 0), min(int(np.ceil(cv + side / 2)), h)
+    if u0 >= u1 or v0 >= v1:
+        z = np.zeros(0, int)
+        return z, z, np.zeros(0)
+    uu, vv = np.meshgrid(np.arange(u0, u1), np.arange(v0, v1))
+    cx = np.clip(((uu + 0.5 - (cu - side / 2)) / side * PG).astype(int), 0, PG - 1)
+    cy = np.clip(((vv + 0.5 - (cv - side / 2)) / side * PG).astype(int), 0, PG - 1)
+    return uu.ravel(), vv.ravel(), prob[cy, cx].ravel()
 
 
 def feat_patch(feat: np.ndarray, square: np.ndarray) -> np.ndarray:

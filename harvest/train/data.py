@@ -32,11 +32,27 @@ def rpn_arrays(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
     return rgb, d.astype(np.float16)
 
 
-def canonical_frame(frame: Frame) -> Frame:
-    """``frame`` resized to fit the network's PAD square (``tpmv2_codec.canonical``), labels too."""
+def seg_classes(part: np.ndarray) -> np.ndarray:
+    """(H, W) harvest.scene.render.PART_IDS -> (H, W) uint8 ``tpmv2_codec.SEG_CLASSES`` index."""
+    from harvest.scene.render import PART_IDS
+
+    lut = np.zeros(max(PART_IDS.values()) + 1, np.uint8)
+    for name, k in C.PART_TO_SEG.items():
+        lut[PART_IDS[name]] = k
+    return lut[part]
+
+
+def canonical_frame(frame: Frame, seg: np.ndarray | None = None) -> tuple[Frame, np.ndarray | None]:
+    """``frame`` resized to fit the network's PAD square (``tpmv2_codec.canonical``), labels and
+    the (H, W) class map ``seg`` too (nearest)."""
     rgb, depth, cam, s = C.canonical(frame.rgb, frame.depth, frame.camera)
     if s == 1.0:
-        return frame
+        return frame, seg
+    if seg is not None:
+        h, w = seg.shape
+        ui = np.minimum(((np.arange(cam.width) + 0.5) * w / cam.width).astype(int), w - 1)
+        vi = np.minimum(((np.arange(cam.height) + 0.5) * h / cam.height).astype(int), h - 1)
+        seg = seg[vi[:, None], ui[None, :]]
     labels = frame.labels
     if labels is not None:
         sx, sy = cam.width / frame.camera.width, cam.height / frame.camera.height
@@ -45,13 +61,14 @@ def canonical_frame(frame: Frame) -> Frame:
             dataclasses.replace(b, bbox2d=np.asarray(b.bbox2d, float) * np.array([sx, sy, sx, sy]),
                                 kpts2d={n: np.asarray(v, float) * k for n, v in b.kpts2d.items()})
             for b in labels.bunches))
-    return dataclasses.replace(frame, rgb=rgb, depth=depth, camera=cam, labels=labels)
+    return dataclasses.replace(frame, rgb=rgb, depth=depth, camera=cam, labels=labels), seg
 
 
-def encode_frame(frame: Frame, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Arrays of one labelled frame (see the module docstring)."""
+def encode_frame(frame: Frame, rng: np.random.Generator, part: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Arrays of one labelled frame (see the module docstring); ``part`` (H, W) is the
+    renderer's part mask (segmentation targets; all 'other' without it)."""
     assert frame.labels is not None
-    frame = canonical_frame(frame)
+    frame, seg = canonical_frame(frame, None if part is None else seg_classes(part))
     cam = frame.camera
     rgb, dep = rpn_arrays(frame)
     boxes = np.zeros((MAX_BOXES, 13), np.float32)  # mask, bbox2d(4), proj centre(2), bbox3d(6)
@@ -69,7 +86,10 @@ def encode_frame(frame: Frame, rng: np.random.Generator) -> dict[str, np.ndarray
             sq = C.patch_square(bb)
             raw = C.raw_patch(frame.rgb, frame.depth, cam, sq, prop[:3])
             patches.append(_pack_patch(raw))
-            targets.append(_kpt_targets(b, frame, sq, prop))
+            row = _kpt_targets(b, frame, sq, prop)
+            if seg is not None:
+                row[SEG0 : SEG0 + C.PG * C.PG] = C.seg_patch(seg, sq).ravel()
+            targets.append(row)
     out = {"rgb": rgb, "depth": dep, "boxes": boxes, "cam": np.array([cam.cx, cam.cy], np.float32)}
     k = len(patches)
     out["p_col"] = np.stack(patches)[:, :3].astype(np.uint8) if k else np.zeros((0, 3, C.P, C.P), np.uint8)
@@ -93,8 +113,10 @@ def _pack_patch(raw: np.ndarray) -> np.ndarray:
 
 N_K = len(KEYPOINT_NAMES)
 # per-patch target row: square(3) proposal box3d(6) then per keypoint:
-# present, cell_u, cell_v, dx, dy, dz (zero-centred /XYZ_UNIT), dp_ok, radius/XYZ_UNIT
-N_TGT = 9 + 8 * N_K + 6
+# present, cell_u, cell_v, dx, dy, dz (zero-centred /XYZ_UNIT), dp_ok, radius/XYZ_UNIT;
+# then the PG x PG part-class map (SEG_CLASSES index, row-major), then the 3D box delta (6)
+SEG0 = 9 + 8 * N_K
+N_TGT = SEG0 + C.PG * C.PG + 6
 
 
 def _kpt_targets(b, frame: Frame, sq: np.ndarray, prop: np.ndarray) -> np.ndarray:
@@ -128,7 +150,7 @@ def _render_one(args: tuple[int, object, object, str]) -> dict[str, np.ndarray]:
 
     rcfg = render_fn(seed) if callable(render_fn) else render_fn
     _, rendered = make_scene(seed, plant_config=plant_cfg, render_config=rcfg, split=split)
-    return encode_frame(rendered.frame, np.random.default_rng([seed, 7]))
+    return encode_frame(rendered.frame, np.random.default_rng([seed, 7]), rendered.part)
 
 
 def build_cache(

@@ -10,9 +10,11 @@ import torch
 from torch.nn import functional as F
 
 from harvest.perception import tpmv2_codec as C
-from harvest.train.data import N_K
+from harvest.train.data import N_K, SEG0
 
 FRUIT0 = 5  # index of OA in KEYPOINT_NAMES; all fruits share heatmap channel 5
+SEG_WEIGHTS = torch.tensor([0.5, 2.0, 4.0, 1.0])
+"""Cross-entropy weights of SEG_CLASSES (other, stem, peduncle, fruit)."""
 
 
 def focal(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -86,8 +88,9 @@ def rpn_loss(
 
 def kpn_loss(out: tuple[torch.Tensor, ...], tgt: torch.Tensor) -> dict[str, torch.Tensor]:
     """``tgt`` (N, N_TGT) rows of ``harvest.train.data._kpt_targets``."""
-    hm, off, k3, vis, rad, delta = out
+    hm, off, k3, vis, rad, delta, seg = out
     k = tgt[:, 9 : 9 + 8 * N_K].reshape(-1, N_K, 8)
+    seg_t = tgt[:, SEG0 : SEG0 + C.PG * C.PG].reshape(-1, C.PG, C.PG).long()
     present = k[..., 0]
     c = k[..., 1:3]
     cell = c.floor().clamp(0, C.PG - 1)
@@ -117,8 +120,10 @@ def kpn_loss(out: tuple[torch.Tensor, ...], tgt: torch.Tensor) -> dict[str, torc
         "radius": 2.0 * ((rad_p[..., 0] - k[..., 7]).abs() * fruit).sum() / nf,
         "slot": ((rad_p[..., 1] - slot).abs() * fruit).sum() / nf,
         "delta": (delta.float() - tgt[:, -6:]).abs().mean() * 6 / 2,
+        # thin parts are a few cells of 1024: weight them up so the peduncle mask is learned
+        "seg": F.cross_entropy(seg.float(), seg_t, weight=SEG_WEIGHTS),
     }
 
 
 BOX_TERMS = ("hm_box", "off_box", "wh_box", "box3d")
-KPT_TERMS = ("hm_kpt", "off_kpt", "kpt3d", "vis", "radius", "slot")
+KPT_TERMS = ("hm_kpt", "off_kpt", "kpt3d", "vis", "radius", "slot", "seg")

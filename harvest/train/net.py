@@ -133,6 +133,7 @@ class KPN(nn.Module):
         self.vis = conv1(w, t)
         self.radius = conv1(w, 2)
         self.kpt3d = head(w, 3 * t)
+        self.seg = conv1(w, len(C.SEG_CLASSES))
         self.delta = nn.Sequential(nn.Linear(2 * w, 64), nn.ReLU(inplace=True), nn.Linear(64, 6))
 
     def forward(self, raw: torch.Tensor, feat: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -144,7 +145,7 @@ class KPN(nn.Module):
         if self.kfp:  # KFP: amplify features near predicted keypoints, damp the rest
             x = x * (1.0 + torch.sigmoid(hm).amax(1, keepdim=True))
         pooled = torch.cat([x.mean((2, 3)), x.amax((2, 3))], 1)
-        return hm, self.off(n), self.kpt3d(x), self.vis(n), self.radius(n), self.delta(pooled)
+        return hm, self.off(n), self.kpt3d(x), self.vis(n), self.radius(n), self.delta(pooled), self.seg(n)
 
 
 class RPNExport(nn.Module):
@@ -167,9 +168,9 @@ class KPNExport(nn.Module):
         self.kpn = kpn
 
     def forward(self, raw: torch.Tensor, feat: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        hm, off, k3, vis, rad, delta = self.kpn(raw, feat)
-        return torch.sigmoid(hm), off, k3, torch.sigmoid(vis), rad, delta
+        hm, off, k3, vis, rad, delta, seg = self.kpn(raw, feat)
+        return torch.sigmoid(hm), off, k3, torch.sigmoid(vis), rad, delta, torch.softmax(seg, 1)
 
 
 RPN_OUTPUTS = ("hm", "off", "wh", "box3d", "feat")
-KPN_OUTPUTS = ("hm", "off", "kpt3d", "vis", "radius", "delta")
+KPN_OUTPUTS = ("hm", "off", "kpt3d", "vis", "radius", "delta", "seg")

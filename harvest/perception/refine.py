@@ -1,0 +1,186 @@
+"""Cut-zone refinement: fit the peduncle root P3 -> P4 to the depth points that show it.
+
+A detector's P3 and P4 come from a heatmap plus depth at one pixel (DP) or a regression (DC);
+either can be a few cm off where the peduncle is thin, partly hidden or without depth. Here the
+peduncle itself is measured: the depth points in a tube around the detected P3 -> P4 segment,
+minus those explained by the bunch's fruits, are fitted with a line by RANSAC whose direction
+may not stray far from the detected one (so the stem's points, which run across it, do not
+win). The points lie on the camera-facing surface, so the fitted line moves one peduncle radius
+away from the camera. P3 and P4 are then the detected ones projected onto that axis.
+
+Without enough support (depth lost, hidden behind fruit) the detection is kept as it is, and its
+uncertainty says so. Every bunch gets a 1-sigma 3D uncertainty per keypoint
+(``Detection.sigma3d``): from the fit's residuals where it was fitted, else from how the point
+was obtained (``SIGMA_BY_METHOD``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import numpy as np
+
+from harvest.types import FRUIT_NAMES, CameraIntrinsics, Detection
+
+TUBE = 0.025
+"""[m] search radius around the detected segment (its typical error)."""
+INLIER = 0.003
+"""[m] RANSAC inlier distance to the line (stereo noise at 0.5 m is ~1-2 mm)."""
+MAX_TILT_DEG = 35.0
+"""Max angle between the fitted line and the detected P3 -> P4 direction."""
+MIN_INLIERS = 12
+MIN_SPAN = 0.4
+"""Inliers must cover this share of the detected P3 -> P4 length along the line."""
+PEDUNCLE_RADIUS = 0.004
+"""[m] surface -> axis offset; the 3-5 mm of greenhouse tomato peduncles."""
+FRUIT_CLEAR = 0.004
+"""[m] points this close to a fruit's sphere belong to the fruit."""
+SIGMA_BY_METHOD = {"dp": 0.012, "dp_search": 0.02, "sphere": 0.008, "dc": 0.02, "model": 0.03, "labels": 0.0,
+                   "fused": 0.01, "cut_fit": 0.004}
+"""[m] 1-sigma 3D error by how a keypoint was obtained (measured medians on the held-out split,
+rounded up); 'cut_fit' is the floor of a fitted cut zone."""
+SIGMA_DEFAULT = 0.03
+
+
+class CutZoneFit(NamedTuple):
+    p3: np.ndarray
+    """(3,) camera frame [m]."""
+    p4: np.ndarray
+    sigma: float
+    """[m] 1-sigma of the fitted axis."""
+    inliers: int
+    span: float
+    """[m] extent of the inliers along the axis."""
+
+
+Pixels = tuple[np.ndarray, np.ndarray]
+"""(u (n,), v (n,)) integer full-res pixel coordinates."""
+
+
+def _mask_points(depth: np.ndarray, cam: CameraIntrinsics, pixels: Pixels) -> np.ndarray:
+    uu, vv = pixels
+    z = depth[vv, uu].astype(float)
+    ok = z > 0
+    uu, vv, z = uu[ok], vv[ok], z[ok]
+    return np.column_stack([((uu + 0.5) - cam.cx) / cam.fx * z, ((vv + 0.5) - cam.cy) / cam.fy * z, z])
+
+
+def _in_tube(pts: np.ndarray, a: np.ndarray, b_ext: np.ndarray) -> np.ndarray:
+    ab = b_ext - a
+    t = np.clip((pts - a) @ ab / float(ab @ ab), 0.0, 1.0)
+    return pts[np.linalg.norm(pts - (a + t[:, None] * ab), axis=1) < TUBE]
+
+
+def _tube_points(depth: np.ndarray, cam: CameraIntrinsics, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(n, 3) camera points within TUBE of the segment a -> b (extended 30 % past b)."""
+    b_ext = b + 0.3 * (b - a)
+    ends = np.stack([a, b_ext])
+    if np.any(ends[:, 2] <= 0.05):
+        return np.zeros((0, 3))
+    uv = cam.project(ends)
+    z_min = float(ends[:, 2].min())
+    pad = TUBE * max(cam.fx, cam.fy) / max(z_min - TUBE, 0.05)
+    h, w = depth.shape
+    u0, u1 = int(max(np.floor(uv[:, 0].min() - pad), 0)), int(min(np.ceil(uv[:, 0].max() + pad) + 1, w))
+    v0, v1 = int(max(np.floor(uv[:, 1].min() - pad), 0)), int(min(np.ceil(uv[:, 1].max() + pad) + 1, h))
+    if u0 >= u1 or v0 >= v1:
+        return np.zeros((0, 3))
+    win = depth[v0:v1, u0:u1]
+    zlo, zhi = float(ends[:, 2].min()) - TUBE, float(ends[:, 2].max()) + TUBE
+    vv, uu = np.nonzero((win > zlo) & (win < zhi))
+    if vv.size == 0:
+        return np.zeros((0, 3))
+    z = win[vv, uu].astype(float)
+    pts = np.column_stack([((uu + u0 + 0.5) - cam.cx) / cam.fx * z, ((vv + v0 + 0.5) - cam.cy) / cam.fy * z, z])
+    return _in_tube(pts, a, b_ext)
+
+
+def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, peduncle: Pixels | None = None,
+                 seed: int = 0) -> CutZoneFit | None:
+    """Fit the peduncle root of ``det`` (camera frame) to ``depth``; None without enough support.
+
+    ``peduncle``: the pixels a segmentation calls peduncle; only their depth is used when given
+    (without it, every depth point in the tube is a candidate)."""
+    if "P3" not in det.kpts3d or "P4" not in det.kpts3d:
+        return None
+    a, b = np.asarray(det.kpts3d["P3"], float), np.asarray(det.kpts3d["P4"], float)
+    length = float(np.linalg.norm(b - a))
+    if not 0.01 < length < 0.15:
+        return None
+    if peduncle is not None:
+        pts = _in_tube(_mask_points(np.asarray(depth), cam, peduncle), a, b + 0.3 * (b - a))
+    else:
+        pts = _tube_points(np.asarray(depth), cam, a, b)
+    for name in FRUIT_NAMES:  # points on the bunch's own fruits are not peduncle
+        if name in det.kpts3d and len(pts):
+            r = float(det.fruit_radius.get(name, 0.0)) or 0.02
+            pts = pts[np.linalg.norm(pts - np.asarray(det.kpts3d[name]), axis=1) > r + FRUIT_CLEAR]
+    if len(pts) < MIN_INLIERS:
+        return None
+    prior = (b - a) / length
+    rng = np.random.default_rng(seed)
+    cos_tilt = np.cos(np.deg2rad(MAX_TILT_DEG))
+    best, best_n = None, 0
+    n = len(pts)
+    for _ in range(200):
+        i, j = rng.integers(n, size=2)
+        d = pts[j] - pts[i]
+        nd = np.linalg.norm(d)
+        if nd < 0.005 or abs(d @ prior) / nd < cos_tilt:
+            continue
+        d = d / nd
+        q = pts - pts[i]
+        dist = np.linalg.norm(q - (q @ d)[:, None] * d, axis=1)
+        inl = dist < INLIER
+        k = int(inl.sum())
+        if k > best_n:
+            best, best_n = inl, k
+    if best is None or best_n < MIN_INLIERS:
+        return None
+    P = pts[best]
+    c = P.mean(0)
+    _, _, vt = np.linalg.svd(P - c, full_matrices=False)
+    d = vt[0] if vt[0] @ prior > 0 else -vt[0]
+    if d @ prior < cos_tilt:
+        return None
+    s = (P - c) @ d
+    span = float(s.max() - s.min())
+    if span < MIN_SPAN * length:
+        return None
+    resid = np.linalg.norm((P - c) - s[:, None] * d, axis=1)
+    # the points are on the camera-facing surface: the axis is one radius further away
+    view = c / np.linalg.norm(c)
+    away = view - (view @ d) * d
+    if np.linalg.norm(away) > 1e-6:
+        c = c + PEDUNCLE_RADIUS * away / np.linalg.norm(away)
+    p3 = c + ((a - c) @ d) * d
+    p4 = c + ((b - c) @ d) * d
+    sigma = max(float(np.sqrt(np.mean(resid**2))) * 2.0, SIGMA_BY_METHOD["cut_fit"])
+    return CutZoneFit(p3, p4, sigma, best_n, span)
+
+
+def keypoint_sigma(det: Detection) -> dict[str, float]:
+    """[m] 1-sigma per keypoint from how it was obtained (``Detection.method3d``)."""
+    return {k: float(SIGMA_BY_METHOD.get(det.method3d.get(k, ""), SIGMA_DEFAULT)) for k in det.kpts3d}
+
+
+def refine_detection(det: Detection, depth: np.ndarray, cam: CameraIntrinsics,
+                     peduncle: Pixels | None = None) -> Detection:
+    """``det`` with its cut zone fitted to the depth points (when they support it; only the
+    ``peduncle`` pixels when given) and a 3D uncertainty for every keypoint."""
+    sigma = keypoint_sigma(det)
+    if det.source == "labels":
+        return dataclasses.replace(det, sigma3d={k: 0.0 for k in det.kpts3d})
+    fit = fit_cut_zone(det, depth, cam, peduncle)
+    if fit is None:
+        return dataclasses.replace(det, sigma3d=sigma)
+    kp, meth = dict(det.kpts3d), dict(det.method3d)
+    kp["P3"], kp["P4"] = fit.p3, fit.p4
+    meth["P3"] = meth["P4"] = "cut_fit"
+    sigma["P3"] = sigma["P4"] = fit.sigma
+    kp2 = dict(det.kpts2d)
+    for k in ("P3", "P4"):
+        if kp[k][2] > 0:
+            kp2[k] = cam.project(kp[k])
+    return dataclasses.replace(det, kpts3d=kp, kpts2d=kp2, method3d=meth, sigma3d=sigma)
