@@ -63,8 +63,7 @@ fruit_spacing: [0.011, 0.026]  # [m] range of the flower spacing along the rachi
 first_slot: 0.2  # Where the first fruit's centre projects on the rachis direction, in spacings beyond the knee (it hangs back towards the stem from its pedicel, so this is less than one).
 side_weight: 0.5  # Cost of a fruit on the 'wrong' side of the rachis vs. a squared spacing of misplacement.
 axis_up_blend: 0.3  # Weight of gravity-up added to the fruit -> pedicel direction for the fruit pose axis.
-s2_offset: 0.025  # [m] arc length of S2 above P3 (label definition).
-s1_offset: 0.09  # [m] arc length of S1 above P3 (label definition).
+s1_offset: 0.09  # [m] S1 above S2 along the stem: the middle of the labellers' 7-11 cm (TPMv2 convention).
 score_fruit_scale: 1.5  # Bunch score completeness 1 - exp(-(n - 1) / this) for n fruits.
 score_no_stem: 0.5  # Score factor when no stem was seen.
 score_cut: 0.85  # Score factor when a fruit touches the image border.

@@ -33,7 +33,8 @@ def test_yaml_matches_defaults(cfg):
 @pytest.mark.parametrize(
     ("key", "value", "field"),
     [("fruit_radius", [0.03, 0.01], "fruit_radius"), ("bunches", [0, 3], "bunches"),
-     ("nonsense", 1, "nonsense"), ("s2_offset", 0.2, "s1_offset"), ("stem_radius", "thick", "stem_radius")],
+     ("nonsense", 1, "nonsense"), ("s1_offset", [0.005, 0.09], "s1_offset"),
+     ("heldout", {"knee_length": [0.04, 0.05]}, "heldout.knee_length"), ("stem_radius", "thick", "stem_radius")],
 )
 def test_bad_config_names_field(key, value, field):
     with pytest.raises(ConfigError, match=field):

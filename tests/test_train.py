@@ -75,6 +75,7 @@ def test_network_shapes():
         (6, 32, 32),
         (2, 32, 32),
         (6,),
+        (len(C.SEG_CLASSES), 32, 32),
     ]
 
 

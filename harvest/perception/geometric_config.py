@@ -126,10 +126,8 @@ class GeometricConfig:
     """Cost of a fruit on the 'wrong' side of the rachis vs. a squared spacing of misplacement."""
     axis_up_blend: float = 0.3
     """Weight of gravity-up added to the fruit -> pedicel direction for the fruit pose axis."""
-    s2_offset: float = 0.025
-    """[m] arc length of S2 above P3 (label definition)."""
     s1_offset: float = 0.09
-    """[m] arc length of S1 above P3 (label definition)."""
+    """[m] S1 above S2 along the stem: the middle of the labellers' 7-11 cm (TPMv2 convention)."""
     score_fruit_scale: float = 1.5
     """Bunch score completeness 1 - exp(-(n - 1) / this) for n fruits."""
     score_no_stem: float = 0.5

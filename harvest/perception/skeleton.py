@@ -9,7 +9,8 @@ The model, from tomato truss anatomy:
 - the junction P3 sits on the stem about level with the uppermost fruit centre (the peduncle
   rises to the knee, the rachis then falls); the knee P4 lies a few cm out towards the fruits
   and a little higher; P5 ends the rachis at the last fruit's pedicel, above and inward of it;
-- S2 and S1 lie on the stem at fixed arc lengths above P3 (the label definition);
+- S2 is the junction on the stem axis, P3 one stem radius out along the peduncle (the label
+  definition), S1 on the stem above S2 at the middle of the labellers' 7-11 cm;
 - each fruit's pose axis (TPD: centre -> calyx) points at its pedicel attachment.
 """
 
@@ -112,8 +113,13 @@ def build_skeleton(
     # rachis end: the last fruit's pedicel attachment, above and inward of the fruit
     p5 = C[last] + R[last] * (cfg.p5_up * up - cfg.p5_back * d_r)
     p5 = p5 + d_r * spacing * cfg.p5_extend * max(len(FRUIT_NAMES) - 1 - slots[-1], 0)
-    s2 = p3 + stem.direction * cfg.s2_offset
-    s1 = p3 + stem.direction * cfg.s1_offset
+    # TPMv2's convention: the junction on the stem axis is S2, P3 is where the peduncle leaves
+    # the stem surface (one measured stem radius along the knee direction), S1 further up
+    s2 = p3
+    knee = p4 - s2
+    knee = knee / np.linalg.norm(knee) if np.linalg.norm(knee) > 1e-6 else away
+    p3 = s2 + knee * max(stem.radius, 0.002)
+    s1 = s2 + stem.direction * cfg.s1_offset
     kp = {"S1": s1, "S2": s2, "P3": p3, "P4": p4, "P5": p5}
     radius, axis, index = {}, {}, {}
     for k, i in enumerate(order):

@@ -101,6 +101,11 @@ def run_tpmv2(
         return DetectionResult(
             DetectStatus.BAD_FRAME, f"rgb {rgb.shape} / depth {depth.shape} unusable", ()
         ), []
+    if (cam.width, cam.height) != (depth.shape[1], depth.shape[0]):
+        return DetectionResult(
+            DetectStatus.BAD_FRAME,
+            f"intrinsics are for {cam.width}x{cam.height}, the images are {depth.shape[1]}x{depth.shape[0]}", ()
+        ), []
     # any capture size: shrink to fit the network's square, map 2D outputs back at the end
     rgb, depth, cam, _ = C.canonical(rgb, depth, cam)
     back = np.array([frame.camera.width / cam.width, frame.camera.height / cam.height])
