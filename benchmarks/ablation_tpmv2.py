@@ -3,7 +3,7 @@
     python benchmarks/ablation_tpmv2.py DATASET_DIR [--out DIR] [--limit N]
 
 Rows: DC only, DP only (TPMv1-like: 2D keypoints + deprojection), DP + DC + KCU (= tpmv2),
-auto (with the geometric fallbacks) and the geometric method. Metrics: harvest.metrics.
+auto (with the geometric fallbacks) and the geometric method. Metrics: harvest.eval.metrics.
 """
 
 from __future__ import annotations
@@ -34,10 +34,10 @@ def main() -> None:
     ap.add_argument("--rows", default="dc,dp,kcu,auto,geometric")
     args = ap.parse_args()
 
-    from harvest.coaxiality import gt_fruit_axes
-    from harvest.evaluate import frame_dirs
-    from harvest.io import read_frame
-    from harvest.metrics import evaluate_detections
+    from harvest.eval.coaxiality import gt_fruit_axes
+    from harvest.eval.evaluate import frame_dirs
+    from harvest.eval.metrics import evaluate_detections
+    from harvest.io.frame import read_frame
     from harvest.perception.tpmv2 import run_tpmv2
 
     dirs = frame_dirs(args.dataset)[: args.limit]

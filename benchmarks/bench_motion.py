@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from harvest.motion import GeometricPlan, load_motion_config, plan_geometric, plan_motion
-from harvest.motion_scenes import motion_scene
-from harvest.planning import checkpoints, path_first_collision, path_length, plan_path
-from harvest.robot import load_robot
-from harvest.timing import time_path
+from harvest.motion.motion import GeometricPlan, load_motion_config, plan_geometric, plan_motion
+from harvest.motion.motion_scenes import motion_scene
+from harvest.motion.planning import checkpoints, path_first_collision, path_length, plan_path
+from harvest.motion.robot import load_robot
+from harvest.motion.timing import time_path
+from harvest.motion.verify import verify_trajectory
 from harvest.types import PlanStatus
-from harvest.verify import verify_trajectory
 
 STAGES = ("scene", "cut_pose", "ik", "plan", "simplify", "time", "validate")
 GOAL = {"median_ms": 50.0, "p95_ms": 150.0, "success": 0.98, "duration_ratio": 1.10}

@@ -23,8 +23,8 @@ GOAL_MS = 30.0
 
 def _frames(args):
     if args.frames is not None:
-        from harvest.evaluate import frame_dirs
-        from harvest.io import read_frame
+        from harvest.eval.evaluate import frame_dirs
+        from harvest.io.frame import read_frame
 
         return [read_frame(d) for d in frame_dirs(args.frames)[: args.count]]
     from harvest.scene.dataset import make_scene

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from harvest.sim import SimOptions, simulate
+from harvest.sim.batch import SimOptions, simulate
 
 BASELINES_MS = {"TPM (per bunch, perception only)": 1000.0, "TPD perception (YOLO-lmk + point cloud)": 90.0}
 GOAL_TOTAL_MEDIAN_MS = 100.0

@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from harvest.sim import SimOptions, simulate
+from harvest.sim.batch import SimOptions, simulate
 
 
 def main() -> None:

@@ -130,9 +130,9 @@ def api_cases(frame) -> list[tuple[str, str, Callable[[], object]]]:
     """Public functions fed bad arrays: must return a failed result or raise HarvestError."""
     from dataclasses import replace
 
+    from harvest.motion.robot import load_robot
     from harvest.perception import detect
-    from harvest.pipeline import plan_pick
-    from harvest.robot import load_robot
+    from harvest.pick.pipeline import plan_pick
 
     robot = load_robot("ur5")
     out = []
@@ -148,7 +148,7 @@ def api_cases(frame) -> list[tuple[str, str, Callable[[], object]]]:
 
 def run(out_dir: Path) -> dict:
     from harvest.errors import HarvestError
-    from harvest.io import write_frame
+    from harvest.io.frame import write_frame
     from harvest.scene.dataset import make_scene
 
     _, rf = make_scene(7)

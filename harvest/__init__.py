@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from harvest.errors import ConfigError, FrameError, HarvestError, MissingDependencyError, ModelError
-from harvest.io import read_frame, write_frame
+from harvest.io.frame import read_frame, write_frame
 from harvest.types import (
     D435I,
     KEYPOINT_NAMES,
@@ -28,15 +28,15 @@ from harvest.types import (
 __version__ = "0.1.0"
 
 _LAZY = {
-    "plan_pick": ("harvest.pipeline", "plan_pick"),
-    "PickPlan": ("harvest.pipeline", "PickPlan"),
-    "PipelineConfig": ("harvest.pipeline", "PipelineConfig"),
-    "load_pipeline_config": ("harvest.pipeline", "load_pipeline_config"),
+    "plan_pick": ("harvest.pick.pipeline", "plan_pick"),
+    "PickPlan": ("harvest.pick.pipeline", "PickPlan"),
+    "PipelineConfig": ("harvest.pick.pipeline", "PipelineConfig"),
+    "load_pipeline_config": ("harvest.pick.pipeline", "load_pipeline_config"),
     "detect": ("harvest.perception", "detect"),
-    "load_robot": ("harvest.robot", "load_robot"),
-    "plan_motion": ("harvest.motion", "plan_motion"),
-    "load_motion_config": ("harvest.motion", "load_motion_config"),
-    "write_plan": ("harvest.plan_io", "write_plan"),
+    "load_robot": ("harvest.motion.robot", "load_robot"),
+    "plan_motion": ("harvest.motion.motion", "plan_motion"),
+    "load_motion_config": ("harvest.motion.motion", "load_motion_config"),
+    "write_plan": ("harvest.io.plan", "write_plan"),
 }
 
 

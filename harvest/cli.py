@@ -123,7 +123,7 @@ def cmd_render(a) -> int:
 def cmd_detect(a) -> int:
     import json
 
-    from harvest.io import detections_to_json, read_frame, write_json
+    from harvest.io.frame import detections_to_json, read_frame, write_json
     from harvest.perception import detect
 
     frame = read_frame(a.frame_dir)
@@ -135,7 +135,7 @@ def cmd_detect(a) -> int:
     else:
         print(json.dumps(data, indent=1))
     if a.preview:
-        from harvest.plots import draw_detections
+        from harvest.eval.plots import draw_detections
 
         png = (a.out or Path("detections.json")).with_suffix(".png")
         draw_detections(frame, res.detections, png)
@@ -149,10 +149,10 @@ def cmd_detect(a) -> int:
 def cmd_plan(a) -> int:
     from dataclasses import replace
 
-    from harvest.io import read_frame
-    from harvest.pipeline import load_pipeline_config, plan_pick
-    from harvest.plan_io import write_plan
-    from harvest.robot import load_robot
+    from harvest.io.frame import read_frame
+    from harvest.io.plan import write_plan
+    from harvest.motion.robot import load_robot
+    from harvest.pick.pipeline import load_pipeline_config, plan_pick
     from harvest.types import PlanStatus
 
     cfg = load_pipeline_config(a.config)
@@ -173,7 +173,7 @@ def cmd_plan(a) -> int:
 
 
 def cmd_simulate(a) -> int:
-    from harvest.sim import SimOptions, simulate
+    from harvest.sim.batch import SimOptions, simulate
 
     opts = SimOptions(
         scenes=a.scenes,
@@ -193,7 +193,7 @@ def cmd_simulate(a) -> int:
 
 
 def cmd_view(a) -> int:
-    from harvest.viewer import view_plan
+    from harvest.viewer.view import view_plan
 
     result = view_plan(a.plan, html=a.html, live=a.html is None)
     if a.html is not None:
@@ -202,7 +202,7 @@ def cmd_view(a) -> int:
 
 
 def cmd_eval(a) -> int:
-    from harvest.evaluate import evaluate_dataset
+    from harvest.eval.evaluate import evaluate_dataset
 
     evaluate_dataset(a.dataset_dir, a.method, a.out, limit=a.limit)
     return EXIT_OK

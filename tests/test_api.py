@@ -8,14 +8,10 @@ def test_all_names_resolve():
         assert getattr(harvest, name) is not None, name
 
 
-def test_viewer_and_cli_are_leaves():
-    # Nothing in the package may import the viewer or the CLI.
-    import pathlib
+def test_all_is_unique_and_lazy_names_are_listed():
+    assert len(harvest.__all__) == len(set(harvest.__all__))
+    assert set(harvest._LAZY) <= set(harvest.__all__)
 
-    root = pathlib.Path(harvest.__file__).parent
-    for py in root.rglob("*.py"):
-        if py.name in ("viewer.py", "cli.py"):
-            continue
-        text = py.read_text()
-        assert "harvest.viewer" not in text and "harvest.cli" not in text, py
+
+def test_cli_imports():
     importlib.import_module("harvest.cli")

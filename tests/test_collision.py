@@ -5,10 +5,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from harvest.collision import build_scene, inflate, point_octree, skeleton_primitives, stem_links
 from harvest.errors import HarvestError
-from harvest.motion_scenes import motion_scene, simple_plant
-from harvest.robot import load_robot
+from harvest.motion.collision import build_scene, inflate, point_octree, skeleton_primitives, stem_links
+from harvest.motion.motion_scenes import motion_scene, simple_plant
+from harvest.motion.robot import load_robot
 from harvest.types import Primitive
 
 
@@ -60,7 +60,7 @@ def test_inflate_contains_the_margin_shell(kind, size, margin, u):
     """Every point within ``margin`` of the primitive lies inside the inflated primitive."""
     import coal
 
-    from harvest.collision import coal_shape
+    from harvest.motion.collision import coal_shape
 
     n = {"sphere": 1, "capsule": 2, "cylinder": 2, "box": 3}[kind]
     p = Primitive("p", kind, np.eye(4), tuple(size[:n]), "leaf")

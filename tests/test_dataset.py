@@ -1,4 +1,4 @@
-"""Synthetic datasets: determinism, frame folders, harvest.io round trips and bad-file errors."""
+"""Synthetic datasets: determinism, frame folders, harvest.io.frame round trips and bad-file errors."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from PIL import Image
 
 from harvest.errors import FrameError
-from harvest.io import read_frame, scene_from_json
+from harvest.io.frame import read_frame, scene_from_json
 from harvest.scene.dataset import FRAME_FILES, make_scene, render_dataset, write_rendered
 
 

@@ -1,4 +1,4 @@
-"""harvest.evaluate and harvest.plots on a tiny rendered data set (plus a broken frame)."""
+"""harvest.eval.evaluate and harvest.eval.plots on a tiny rendered data set (plus a broken frame)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from harvest.evaluate import evaluate_dataset, format_table, frame_dirs
-from harvest.io import read_frame
+from harvest.eval.evaluate import evaluate_dataset, format_table, frame_dirs
+from harvest.eval.plots import draw_detections
+from harvest.io.frame import read_frame
 from harvest.perception.geometric import detect_geometric
-from harvest.plots import draw_detections
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_evaluate_dataset_writes_metrics_and_plots(dataset, tmp_path, capsys):
             with Image.open(tmp_path / name) as im:
                 assert im.size[0] > 100
     # the numbers agree with scoring the same detections directly
-    from harvest.metrics import evaluate_detections, gt_fruit_axes
+    from harvest.eval.metrics import evaluate_detections, gt_fruit_axes
 
     pairs = []
     for d in frame_dirs(dataset)[:3]:

@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from harvest.errors import FrameError
-from harvest.io import (
+from harvest.io.frame import (
     camera_from_json,
     detections_from_json,
     labels_from_json,

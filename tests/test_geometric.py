@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harvest.io import detections_from_json, detections_to_json
+from harvest.io.frame import detections_from_json, detections_to_json
 from harvest.perception import detect
 from harvest.perception.common import boxes_from_keypoints, depth_at
 from harvest.perception.geometric import detect_geometric

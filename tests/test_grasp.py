@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from harvest.collision import skeleton_primitives
-from harvest.grasp import _box_distance2, _obstacle_samples, cut_candidates, cut_point, tool_boxes
-from harvest.motion_scenes import motion_scene, simple_plant
-from harvest.robot import load_robot
+from harvest.motion.collision import skeleton_primitives
+from harvest.motion.grasp import _box_distance2, _obstacle_samples, cut_candidates, cut_point, tool_boxes
+from harvest.motion.motion_scenes import motion_scene, simple_plant
+from harvest.motion.robot import load_robot
 from harvest.types import BunchSkeleton, Primitive
 
 KW = dict(cut_distance=0.03, fraction_range=(0.2, 0.8), cone_deg=90.0, n_angles=24, backoff=0.1,

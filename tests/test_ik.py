@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from harvest.ik import (
+from harvest.motion.ik import (
     cartesian_path,
     ik_solutions,
     line_error,
@@ -14,7 +14,7 @@ from harvest.ik import (
     solve_ik,
     wrap_into_limits,
 )
-from harvest.robot import load_robot
+from harvest.motion.robot import load_robot
 
 
 @pytest.fixture(params=["ur5", "panda"])

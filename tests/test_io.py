@@ -8,7 +8,7 @@ import pytest
 from PIL import Image
 
 from harvest.errors import FrameError
-from harvest.io import read_frame, write_frame
+from harvest.io.frame import read_frame, write_frame
 from harvest.types import D435I, Bunch, Frame, Labels, Primitive, SceneGeometry
 
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from harvest import metrics
+from harvest.eval import metrics
 from harvest.types import Bunch, Detection, Labels, Primitive, SceneGeometry
 
 boxes2d = st.tuples(st.floats(-100, 700), st.floats(-100, 500), st.floats(1, 300), st.floats(1, 300)).map(

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from harvest.errors import ConfigError, HarvestError
-from harvest.motion import load_motion_config, plan_motion
-from harvest.motion_scenes import motion_scene, surface_points
-from harvest.robot import load_robot
+from harvest.motion.motion import load_motion_config, plan_motion
+from harvest.motion.motion_scenes import motion_scene, surface_points
+from harvest.motion.robot import load_robot
+from harvest.motion.verify import CUT_TOLERANCE, verify_trajectory
 from harvest.types import PlanStatus, Primitive
-from harvest.verify import CUT_TOLERANCE, verify_trajectory
 
 N_SCENES = 50
 

@@ -4,12 +4,18 @@ import numpy as np
 import pytest
 
 from harvest.errors import HarvestError
-from harvest.pipeline import labels_as_detections, load_pipeline_config, plan_pick, rank_targets, skeleton_of
-from harvest.plan_io import plan_to_json
-from harvest.robot import load_robot
+from harvest.io.plan import plan_to_json
+from harvest.motion.robot import load_robot
+from harvest.motion.verify import verify_trajectory
+from harvest.pick.pipeline import (
+    labels_as_detections,
+    load_pipeline_config,
+    plan_pick,
+    rank_targets,
+    skeleton_of,
+)
 from harvest.scene.dataset import make_scene
 from harvest.types import CameraIntrinsics, Frame, PlanStatus
-from harvest.verify import verify_trajectory
 
 
 @pytest.fixture(scope="module")

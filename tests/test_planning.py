@@ -3,9 +3,16 @@
 import numpy as np
 import pytest
 
-from harvest.collision import build_scene
-from harvest.planning import PLANNERS, checkpoints, densify, path_first_collision, path_length, plan_path
-from harvest.robot import load_robot
+from harvest.motion.collision import build_scene
+from harvest.motion.planning import (
+    PLANNERS,
+    checkpoints,
+    densify,
+    path_first_collision,
+    path_length,
+    plan_path,
+)
+from harvest.motion.robot import load_robot
 from harvest.types import Primitive
 
 

@@ -9,7 +9,7 @@ import yaml
 
 from harvest.config import ROBOTS_DIR
 from harvest.errors import ConfigError
-from harvest.robot import erd_robots, load_robot, robot_names
+from harvest.motion.robot import erd_robots, load_robot, robot_names
 
 
 @pytest.fixture(params=["ur5", "panda"])

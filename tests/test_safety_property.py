@@ -7,12 +7,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from harvest.collision import skeleton_primitives
-from harvest.motion import load_motion_config, plan_motion
-from harvest.robot import load_robot
+from harvest.motion.collision import skeleton_primitives
+from harvest.motion.motion import load_motion_config, plan_motion
+from harvest.motion.robot import load_robot
+from harvest.motion.verify import verify_trajectory
 from harvest.scene.plant import generate_plant, load_plant_config
 from harvest.types import PlanStatus, SceneGeometry
-from harvest.verify import verify_trajectory
 
 CFG = load_motion_config()
 PLANT_CFG = load_plant_config()

@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-import harvest.sim as sim
-from harvest.sim import SimOptions, load_rows, simulate
+import harvest.sim.scene as sim_scene
+from harvest.sim.batch import SimOptions, load_rows, simulate
 
 SEEDS = 3
 
@@ -33,7 +33,7 @@ def test_rows_summary_and_plots(batch):
     lines = (out / "results.jsonl").read_text().splitlines()
     assert [json.loads(x)["seed"] for x in lines] == sorted(rows)
     for r in rows.values():
-        assert r["failure"] in ("none", *sim.FAILURES)
+        assert r["failure"] in ("none", *sim_scene.FAILURES)
         assert r["failure"] != "error", r["reason"]
         assert "total" in r["timings_ms"]
         if r["failure"] == "none":
@@ -54,14 +54,14 @@ def test_rerun_skips_done_scenes_and_same_seed_same_rows(batch, tmp_path):
 
 
 def test_raising_scene_is_an_error_row(tmp_path, monkeypatch):
-    real = sim._run_scene
+    real = sim_scene._run_scene
 
     def flaky(seed, *a):
         if seed == 61:
             raise RuntimeError("boom")
         return real(seed, *a)
 
-    monkeypatch.setattr(sim, "_run_scene", flaky)
+    monkeypatch.setattr(sim_scene, "_run_scene", flaky)
     simulate(SimOptions(2, 60, "ur5", tmp_path, workers=1, use_labels=True))
     rows = load_rows(tmp_path)
     assert rows[61]["failure"] == "error" and "boom" in rows[61]["reason"]

@@ -2,7 +2,7 @@
 
 import pytest
 
-from harvest.sim import SimOptions, load_rows, simulate
+from harvest.sim.batch import SimOptions, load_rows, simulate
 
 ray = pytest.importorskip("ray", reason="the [ray] extra is not installed (pip install -e .[ray])")
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from harvest.robot import load_robot
-from harvest.timing import time_path, via_velocities
+from harvest.motion.robot import load_robot
+from harvest.motion.timing import time_path, via_velocities
 
 
 def _path(robot, rng, k):

@@ -144,7 +144,7 @@ def test_shipped_model_finds_bunches_on_held_out_frames():
     """A weak accuracy floor on 3 held-out generator frames: it must find the bunches and place
     keypoints within a few cm (the full evaluation is in the model card)."""
     import harvest.scene.dataset as dataset
-    from harvest.metrics import keypoint_deltas, match_detections
+    from harvest.eval.metrics import keypoint_deltas, match_detections
 
     d3 = []
     found = 0

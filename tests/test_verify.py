@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from harvest.robot import load_robot
-from harvest.timing import time_path
+from harvest.motion.robot import load_robot
+from harvest.motion.timing import time_path
+from harvest.motion.verify import FAILURES, verify_trajectory
 from harvest.types import Primitive, SceneGeometry, Trajectory
-from harvest.verify import FAILURES, verify_trajectory
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +56,7 @@ def test_tool_on_target_peduncle_only_near_the_cut(robot):
     x = T[:3, 0]
     # a peduncle through the lower blade at the end of the motion
     c = T[:3, :3] @ [0.0, 0.012, -0.005] + T[:3, 3]
-    from harvest.collision import segment_pose
+    from harvest.motion.collision import segment_pose
 
     ped = Primitive("ped", "capsule", segment_pose(c - 0.03 * x, c + 0.03 * x), (0.004, 0.06), "peduncle", 2)
     scene = SceneGeometry((ped,))

@@ -27,10 +27,10 @@ import umsgpack
 from PIL import Image
 
 from harvest.errors import HarvestError
-from harvest.io import read_frame
-from harvest.viewer import HOLD_S, view_plan
-from harvest.viewer_plan import read_plan
-from harvest.viewer_robot import ViewerRobot
+from harvest.io.frame import read_frame
+from harvest.viewer.plan import read_plan
+from harvest.viewer.robot import ViewerRobot
+from harvest.viewer.view import HOLD_S, view_plan
 
 DATA = Path(__file__).resolve().parent / "data"
 ROOT = Path(__file__).resolve().parent.parent
@@ -326,7 +326,7 @@ def test_chromium_renders_robot_and_plant(pages, tmp_path, robot, times):
 
 
 def _live(plan: Path, tmp_path: Path) -> tuple[subprocess.Popen, str]:
-    code = f"from harvest.viewer import view_plan; view_plan({str(plan)!r})"
+    code = f"from harvest.viewer.view import view_plan; view_plan({str(plan)!r})"
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=(tmp_path / "live.err").open("w"), text=True)
     line = ""

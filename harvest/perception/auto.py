@@ -18,7 +18,7 @@ import warnings
 import numpy as np
 
 from harvest.errors import ModelError
-from harvest.metrics import iou_2d
+from harvest.eval.metrics import iou_2d
 from harvest.perception.tpmv2 import run_tpmv2
 from harvest.types import Detection, DetectionResult, DetectStatus, Frame
 

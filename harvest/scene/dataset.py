@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from harvest.io import scene_to_json, write_atomic, write_frame
+from harvest.io.frame import scene_to_json, write_atomic, write_frame
 from harvest.scene.camera import sample_camera_pose, sample_intrinsics
 from harvest.scene.plant import Plant, PlantConfig, generate_plant, load_plant_config
 from harvest.scene.render import RenderedFrame, render_frame

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from harvest.io import bunch_to_json, write_frame
+from harvest.io.frame import bunch_to_json, write_frame
 from harvest.types import CameraIntrinsics, Detection, Frame
 
 HERE = Path(__file__).resolve().parent

@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from harvest.errors import HarvestError
-from harvest.io import read_frame, write_atomic
+from harvest.io.frame import read_frame, write_atomic
 from harvest.types import D435I, Frame, PlanStatus
-from harvest.viewer_meshcat import Animation, MeshcatVisualizer, SceneRecorder, serve, static_html
-from harvest.viewer_plan import PlanFile, read_plan
-from harvest.viewer_robot import ViewerRobot
-from harvest.viewer_scene import (
+from harvest.viewer.plan import PlanFile, read_plan
+from harvest.viewer.recorder import Animation, MeshcatVisualizer, SceneRecorder, serve, static_html
+from harvest.viewer.robot import ViewerRobot
+from harvest.viewer.scene import (
     OTHER_COLOR,
     PART_COLORS,
     PATH_COLOR,

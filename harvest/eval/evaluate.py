@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from harvest.errors import HarvestError
-from harvest.io import read_frame, write_json
-from harvest.metrics import HEADLINE, evaluate_detections, gt_fruit_axes
+from harvest.eval.metrics import HEADLINE, evaluate_detections, gt_fruit_axes
+from harvest.io.frame import read_frame, write_json
 
 PAPER_ROWS = (
     # name, 2D box precision, 3D qualified, PCK2D@40, PCK3D@20 GCS, LCS, coaxiality, ms per bunch
@@ -129,8 +129,8 @@ def evaluate_dataset(
     ``metrics["all_scores"]`` repeats the headline numbers over every detection."""
     from tqdm import tqdm
 
+    from harvest.eval.plots import plot_metrics
     from harvest.perception import detect
-    from harvest.plots import plot_metrics
 
     dirs = frame_dirs(Path(dataset_dir))
     if limit is not None:

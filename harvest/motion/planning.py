@@ -18,7 +18,7 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
-from harvest.collision import CollisionScene
+from harvest.motion.collision import CollisionScene
 
 PLANNERS: tuple[str, ...] = (
     "RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "BITstar", "KPIECE1", "BKPIECE1", "LBKPIECE1", "FMT", "BFMT",

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from harvest.robot import Robot
+from harvest.motion.robot import Robot
 
 
 class IKResult(NamedTuple):

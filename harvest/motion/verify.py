@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from harvest.collision import coal_shape
-from harvest.planning import densify
-from harvest.robot import Robot
+from harvest.motion.collision import coal_shape
+from harvest.motion.planning import densify
+from harvest.motion.robot import Robot
 from harvest.types import SceneGeometry, Trajectory
 
 CONTACT_WINDOW = 0.03  # [m] TCP distance from the cut inside which the tool may touch the target peduncle

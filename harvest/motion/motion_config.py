@@ -7,7 +7,7 @@ from pathlib import Path
 
 from harvest.config import CONFIG_DIR, load_config
 from harvest.errors import ConfigError
-from harvest.planning import PLANNERS
+from harvest.motion.planning import PLANNERS
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,7 @@ class MotionConfig:
     """Stop collecting pre-cut goals when this many are valid."""
     # planning
     planner: str = "RRTConnect"
-    """OMPL planner, one of harvest.planning.PLANNERS."""
+    """OMPL planner, one of harvest.motion.planning.PLANNERS."""
     planner_time: float = 0.5
     """[s] planner time limit."""
     simplify_time: float = 0.05

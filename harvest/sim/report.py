@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from harvest.io import write_atomic, write_json
+from harvest.io.frame import write_atomic, write_json
 
 FAILURE_ORDER = ("none", "no_detection", "wrong_target", "ik", "planner", "collision", "limits", "missed_cut", "error")
 

@@ -21,7 +21,9 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from harvest.collision_shapes import (  # noqa: F401  (re-exported: the scene's building blocks)
+from harvest.errors import HarvestError
+from harvest.geometry import closest_on_segment, cross3, segment_pose  # noqa: F401  (re-exported)
+from harvest.motion.collision_shapes import (  # noqa: F401  (re-exported: the scene's building blocks)
     bounding_radius,
     coal_shape,
     inflate,
@@ -29,9 +31,7 @@ from harvest.collision_shapes import (  # noqa: F401  (re-exported: the scene's 
     skeleton_primitives,
     stem_links,
 )
-from harvest.errors import HarvestError
-from harvest.geometry import closest_on_segment, cross3, segment_pose  # noqa: F401  (re-exported)
-from harvest.robot import Robot
+from harvest.motion.robot import Robot
 from harvest.types import BunchSkeleton, Primitive
 
 MODES = ("transit", "approach")

@@ -1,6 +1,6 @@
 """The Ray backend of `harvest simulate` (optional extra ``[ray]``).
 
-Scenes are Ray tasks running the same :func:`harvest.sim.run_scene` with the same seeds as the
+Scenes are Ray tasks running the same :func:`harvest.sim.scene.run_scene` with the same seeds as the
 local backend, so the rows are the same. A task whose worker dies is retried once by Ray
 (``max_retries=1``), then recorded as an error row. Robot models and the ONNX session are cached
 per worker process (``load_robot`` / the perception session caches), so they load once per worker.
@@ -60,6 +60,6 @@ def _scene_task(seed: int, robot: str, use_labels: bool, method: str | None) -> 
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from harvest.sim import run_scene
+    from harvest.sim.scene import run_scene
 
     return run_scene(seed, robot, use_labels, method)

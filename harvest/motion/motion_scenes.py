@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from harvest.collision import segment_pose
+from harvest.motion.collision import segment_pose
 from harvest.types import FRUIT_NAMES, BunchSkeleton, Primitive, SceneGeometry
 
 BUNCH_PARTS = ("peduncle", "subpeduncle", "fruit", "calyx")

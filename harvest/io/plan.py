@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from harvest.io import bunch_to_json, scene_to_json, write_json
-from harvest.pipeline import PickPlan
+from harvest.io.frame import bunch_to_json, scene_to_json, write_json
+from harvest.pick.pipeline import PickPlan
 from harvest.types import Primitive, SceneGeometry
 
 PLAN_VERSION = 1

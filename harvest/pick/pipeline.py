@@ -231,8 +231,8 @@ def plan_pick(
     *,
     use_labels: bool = False,
 ) -> PickPlan:
-    """Plan a cut of the best bunch in ``frame`` with ``robot`` (a :class:`harvest.robot.Robot`)."""
-    from harvest.motion import load_motion_config, plan_motion
+    """Plan a cut of the best bunch in ``frame`` with ``robot`` (a :class:`harvest.motion.robot.Robot`)."""
+    from harvest.motion.motion import load_motion_config, plan_motion
     from harvest.perception import detect
 
     cfg = config or load_pipeline_config()
@@ -271,7 +271,7 @@ def plan_pick(
             timings_ms=timings,
             **base,
         )
-    from harvest.collision import skeleton_primitives
+    from harvest.motion.collision import skeleton_primitives
 
     for i in complete:
         shown.extend(skeleton_primitives(skeletons[i], i, mcfg.margin, mcfg.stem_extension))

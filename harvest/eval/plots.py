@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from harvest.io import write_atomic
+from harvest.io.frame import write_atomic
 from harvest.types import KEYPOINT_NAMES, Bunch, Frame
 
 SKELETON = (("S1", "S2"), ("S2", "P3"), ("P3", "P4"), ("P4", "P5"))

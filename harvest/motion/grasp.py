@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from harvest.robot import Robot
+from harvest.motion.robot import Robot
 from harvest.types import BunchSkeleton, CutPose, Primitive
 
 

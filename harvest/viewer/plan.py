@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from harvest.errors import HarvestError
-from harvest.io import bunch_from_json, read_json, rigid_transform
+from harvest.io.frame import bunch_from_json, read_json, rigid_transform
 from harvest.types import PRIMITIVE_KINDS, CutPose, Detection, PlanStatus, Primitive, Trajectory
 
 PLAN_VERSION = 1

@@ -1,6 +1,6 @@
 """TPD's fruit-pose check (coaxiality, TPD §2.2) and the true fruit axes from scene geometry.
 
-See :mod:`harvest.metrics` for the definition; this module is re-exported there.
+See :mod:`harvest.eval.metrics` for the definition; this module is re-exported there.
 """
 
 from __future__ import annotations

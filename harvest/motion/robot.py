@@ -19,7 +19,7 @@ from scipy.spatial import ConvexHull
 
 from harvest.config import ROBOTS_DIR, load_config
 from harvest.errors import ConfigError
-from harvest.robot_config import CutterPrimitive, RobotConfig
+from harvest.motion.robot_config import CutterPrimitive, RobotConfig
 
 TCP_FRAME = "harvest_tcp"
 

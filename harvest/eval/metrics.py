@@ -38,7 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from harvest.coaxiality import COAXIAL_RADIUS, coaxial, coaxiality_pairs, gt_fruit_axes, in_cylinder
+from harvest.eval.coaxiality import COAXIAL_RADIUS, coaxial, coaxiality_pairs, gt_fruit_axes, in_cylinder
 from harvest.types import KEYPOINT_NAMES, Bunch, Detection, Labels
 
 IOU_THRESHOLD = 0.5

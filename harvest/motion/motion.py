@@ -15,14 +15,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from harvest.collision import CollisionScene, build_scene, skeleton_primitives
 from harvest.errors import HarvestError
-from harvest.grasp import cut_candidates, cut_point
-from harvest.ik import cartesian_path, ik_solutions, random_seeds, simplify_chain
-from harvest.motion_config import MotionConfig, load_motion_config
-from harvest.planning import PlanOutcome, checkpoints, path_first_collision, path_length, plan_path
-from harvest.robot import Robot
-from harvest.timing import TimedPath, time_path
+from harvest.motion.collision import CollisionScene, build_scene, skeleton_primitives
+from harvest.motion.grasp import cut_candidates, cut_point
+from harvest.motion.ik import cartesian_path, ik_solutions, random_seeds, simplify_chain
+from harvest.motion.motion_config import MotionConfig, load_motion_config
+from harvest.motion.planning import PlanOutcome, checkpoints, path_first_collision, path_length, plan_path
+from harvest.motion.robot import Robot
+from harvest.motion.timing import TimedPath, time_path
 from harvest.types import BunchSkeleton, CutPose, MotionResult, PlanStatus, Primitive
 
 __all__ = ["MotionConfig", "load_motion_config", "plan_motion", "plan_geometric", "GeometricPlan", "filter_points"]

@@ -1,0 +1,130 @@
+"""One simulated pick: generate a plant, render it, plan from the frame exactly as `harvest plan`
+does, and verify against the exact ground truth. Never raises: a crash becomes an 'error' row.
+"""
+
+from __future__ import annotations
+
+import time
+import traceback
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from harvest.geometry import closest_on_segment
+from harvest.types import SceneGeometry
+
+FAILURES = ("no_detection", "wrong_target", "ik", "planner", "collision", "limits", "missed_cut", "error")
+"""The failure taxonomy of a simulated pick (``none`` when it succeeded)."""
+
+_STATUS_FAILURE = {
+    "no_detection": "no_detection",
+    "no_cut_pose": "ik",
+    "ik_failed": "ik",
+    "start_invalid": "planner",
+    "planner_failed": "planner",
+    "timing_failed": "planner",
+    "validation_failed": "collision",
+}
+SOFT_PARTS = ("leaf",)
+"""Parts the arm may push aside: contact is recorded (``leaf_contact``) but is no failure."""
+CUT_CAPTURE = 0.010
+"""The cutter closes on the true peduncle when its TCP at the cut is within this of the true
+P3-P4 segment: the open jaws (30 mm apart, 40 mm deep) capture a 4 mm peduncle that far off
+centre. From frames, perception error decides this; from labels the planner's 5 mm holds [m]."""
+WRONG_TARGET_DIST = 0.04
+"""A chosen detection whose P3 is farther than this from every true P3 names no real bunch [m]."""
+
+
+def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None) -> dict[str, Any]:
+    """One simulated pick. Never raises: a crash becomes an 'error' row."""
+    try:
+        return _run_scene(seed, robot_name, use_labels, method)
+    except Exception as e:  # a scene that raises must not stop the batch
+        return {
+            "seed": seed,
+            "robot": robot_name,
+            "status": "error",
+            "failure": "error",
+            "reason": f"{type(e).__name__}: {e}",
+            "traceback": traceback.format_exc(limit=4),
+        }
+
+
+def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None) -> dict[str, Any]:
+    from harvest.motion.robot import load_robot
+    from harvest.motion.verify import verify_trajectory
+    from harvest.pick.pipeline import load_pipeline_config, plan_pick
+    from harvest.scene.dataset import make_scene
+    from harvest.types import PlanStatus
+
+    robot = load_robot(robot_name)
+    cfg = load_pipeline_config()
+    if method:
+        cfg = replace(cfg, method=method)
+    t0 = time.perf_counter()
+    plant, rendered = make_scene(seed)
+    render_ms = (time.perf_counter() - t0) * 1e3
+    frame = rendered.frame
+    plan = plan_pick(frame, robot, None, cfg, use_labels=use_labels)
+    labels = frame.labels.bunches if frame.labels else ()
+    row: dict[str, Any] = {
+        "seed": seed,
+        "robot": robot_name,
+        "use_labels": use_labels,
+        "n_bunches": len(labels),
+        "n_detections": len(plan.detections),
+        "status": plan.status.value,
+        "reason": plan.reason,
+        "target": plan.target,
+        "timings_ms": {"render": round(render_ms, 3), **{k: round(float(v), 3) for k, v in plan.timings_ms.items()}},
+    }
+    # Which true bunch did we aim at? Match the chosen detection's P3 (camera frame).
+    true_idx = None
+    if plan.target is not None and labels:
+        p3 = plan.detections[plan.target].kpts3d.get("P3")
+        if p3 is not None:
+            d = [np.linalg.norm(b.kpts3d["P3"] - p3) if "P3" in b.kpts3d else np.inf for b in labels]
+            true_idx = int(np.argmin(d))
+            row["target_p3_error_mm"] = round(float(d[true_idx]) * 1e3, 3)
+            if d[true_idx] > WRONG_TARGET_DIST:
+                true_idx = None
+    row["true_target"] = true_idx
+    if true_idx is not None:
+        b = labels[true_idx]
+        row["pose_class"] = plant.bunches[true_idx].pose_class
+        row["occlusion"] = round(sum(v != "visible" for v in b.visibility.values()) / max(1, len(b.visibility)), 4)
+    if plan.status != PlanStatus.OK:
+        row["failure"] = "wrong_target" if plan.target is not None and true_idx is None else _STATUS_FAILURE.get(plan.status.value, "planner")
+        return row
+    if true_idx is None:
+        row["failure"] = "wrong_target"
+        return row
+    assert plan.motion is not None and plan.motion.trajectory is not None and plan.motion.cut is not None
+    traj = plan.motion.trajectory
+    truth = plant.bunches[true_idx].keypoints
+    cut_true = closest_on_segment(plan.motion.cut.point, truth["P3"], truth["P4"])
+    # Leaves are pushed aside, not avoided at all costs: touching one is recorded, not a failure.
+    rigid = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part not in SOFT_PARTS))
+    leaves = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part in SOFT_PARTS))
+    rep = verify_trajectory(robot, traj, rigid, true_idx, cut_true, q_start=plan.q_start)
+    leaf = verify_trajectory(robot, traj, leaves, true_idx, None) if leaves.primitives else None
+    row["leaf_contact"] = bool(leaf is not None and "collision" in leaf.failures)
+    row.update(
+        duration_s=round(traj.duration, 4),
+        path_length_rad=round(float(np.abs(np.diff(traj.q, axis=0)).sum()), 4),
+        cut_error_mm=round(float(rep.cut_error) * 1e3, 3),
+        min_distance_mm=round(float(rep.min_distance) * 1e3, 3),
+    )
+    failures = [f for f in rep.failures if f != "missed_cut"]
+    if rep.cut_error > CUT_CAPTURE:
+        failures.append("missed_cut")
+    row["verify_failures"] = failures
+    row["collisions"] = list(rep.collisions)
+    if not failures:
+        row["failure"] = "none"
+    else:
+        order = ("collision", "self_collision", "limits", "velocity", "acceleration", "missed_cut")
+        first = next((f for f in order if f in failures), failures[0])
+        row["failure"] = {"self_collision": "collision", "velocity": "limits", "acceleration": "limits"}.get(first, first)
+    return row
