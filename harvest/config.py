@@ -8,6 +8,7 @@ nested dataclasses, tuples and dicts.
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
 import types
 import typing
@@ -21,8 +22,26 @@ from harvest.errors import ConfigError
 T = TypeVar("T")
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
-CONFIG_DIR = PROJECT_ROOT / "configs"
-ROBOTS_DIR = PROJECT_ROOT / "robots"
+"""The folder above the package: the project root in a checkout, site-packages when installed."""
+
+
+def resource_dir(name: str) -> Path:
+    """The folder of shipped YAMLs ``name`` ("configs" or "robots").
+
+    A built wheel carries copies of the project's top-level ``configs/`` and ``robots/`` as package
+    data under ``harvest/_resources/`` (see setup.py); a checkout (editable install) has no such
+    copy and reads the top-level folders, which stay the source of truth.
+    """
+    packaged = importlib.resources.files("harvest") / "_resources" / name
+    if isinstance(packaged, Path) and packaged.is_dir():
+        return packaged
+    return PROJECT_ROOT / name
+
+
+CONFIG_DIR = resource_dir("configs")
+"""The stage YAMLs (plant, render, geometric, motion, pipeline, train)."""
+ROBOTS_DIR = resource_dir("robots")
+"""The robot YAMLs, one per ``--robot`` name."""
 
 
 def read_yaml(path: str | Path) -> Any:
