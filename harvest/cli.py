@@ -127,7 +127,7 @@ def cmd_detect(a) -> int:
     from harvest.perception import detect
 
     frame = read_frame(a.frame_dir)
-    res = detect(frame, a.method)
+    res = detect(frame, a.method, a.model)
     data = detections_to_json(res.detections, status=res.status.value, reason=res.reason, timings_ms=dict(res.timings_ms))
     if a.out:
         write_json(a.out, data)
@@ -161,7 +161,7 @@ def cmd_plan(a) -> int:
     robot = load_robot(a.robot)
     q0 = _q_start(a.q_start, robot)
     frame = read_frame(a.frame_dir)
-    plan = plan_pick(frame, robot, q0, cfg, use_labels=a.use_labels)
+    plan = plan_pick(frame, robot, q0, cfg, use_labels=a.use_labels, model=a.model)
     write_plan(a.out, plan, robot, timings=not a.deterministic)
     t = plan.timings_ms.get("total", 0.0)
     if plan.status != PlanStatus.OK:
@@ -235,9 +235,6 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     warnings.simplefilter("default")
     warnings.formatwarning = lambda msg, cat, *_a, **_k: f"warning: {msg}\n"
-    if getattr(args, "model", None) is not None:
-        # read by harvest.perception.tpmv2 wherever the model is loaded (also in worker processes)
-        os.environ["HARVEST_TPMV2_MODEL"] = str(args.model)
     try:
         return COMMANDS[args.cmd](args)
     except HarvestError as e:

@@ -92,3 +92,28 @@ def test_frame_size_the_network_cannot_take_falls_back_to_geometric():
         res = auto.detect_auto(big)
     assert res.detections and all(d.source == "geometric" for d in res.detections)
     assert any("cannot use this frame" in w for w in res.warnings)
+
+
+def test_model_is_passed_explicitly_through_detect(frame, tmp_path, monkeypatch):
+    # the API takes the model itself: no environment variable, no monkeypatched default
+    from harvest.errors import ModelError
+    from harvest.perception import detect
+
+    monkeypatch.delenv("HARVEST_TPMV2_MODEL", raising=False)
+    with pytest.warns(UserWarning, match="geometric"):
+        res = detect(frame, "auto", model=tmp_path / "given_rpn.onnx")
+    assert any("given_rpn.onnx" in w for w in res.warnings)
+    with pytest.raises(ModelError, match="given_rpn.onnx"):
+        detect(frame, "tpmv2", model=str(tmp_path / "given_rpn.onnx"))
+
+
+def test_cli_model_option_sets_no_environment(tmp_path, monkeypatch):
+    import os
+    import warnings
+
+    from harvest.cli import main
+
+    monkeypatch.delenv("HARVEST_TPMV2_MODEL", raising=False)
+    monkeypatch.setattr(warnings, "formatwarning", warnings.formatwarning)  # main() sets its own
+    rc = main(["detect", str(tmp_path / "no_frame"), "--model", str(tmp_path / "m_rpn.onnx")])
+    assert rc == 2 and "HARVEST_TPMV2_MODEL" not in os.environ

@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from harvest.errors import HarvestError
 from harvest.types import DetectionResult, Frame
 
 METHODS = ("auto", "tpmv2", "geometric")
 
 
-def detect(frame: Frame, method: str = "auto") -> DetectionResult:
+def detect(frame: Frame, method: str = "auto", model: str | Path | None = None) -> DetectionResult:
     """Detect every tomato bunch in ``frame``.
 
     ``auto`` runs the shipped TPMv2 model and falls back to the geometric method, with a warning,
     when the model is missing or corrupt (per-bunch and per-keypoint fallbacks live in
-    ``harvest.perception.auto``).
+    ``harvest.perception.auto``). ``model`` is the TPMv2 RPN ``.onnx`` (its KPN beside it) or a
+    folder holding both; ``None`` means the shipped model.
     """
     if method not in METHODS:
         raise HarvestError(
@@ -26,10 +29,10 @@ def detect(frame: Frame, method: str = "auto") -> DetectionResult:
     if method == "tpmv2":
         from harvest.perception.tpmv2 import detect_tpmv2
 
-        return detect_tpmv2(frame)
+        return detect_tpmv2(frame, Path(model) if model is not None else None)
     from harvest.perception.auto import detect_auto
 
-    return detect_auto(frame)
+    return detect_auto(frame, Path(model) if model is not None else None)
 
 
 __all__ = ["METHODS", "detect"]

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -45,11 +46,11 @@ def _best_match(det: Detection, others: tuple[Detection, ...]) -> Detection | No
     return others[int(np.argmax(ious))]
 
 
-def detect_auto(frame: Frame) -> DetectionResult:
+def detect_auto(frame: Frame, model_path: Path | None = None) -> DetectionResult:
     """Detect bunches with TPMv2, falling back to the geometric method (see the module docstring)."""
     msgs: list[str] = []
     try:
-        res, raws = run_tpmv2(frame)
+        res, raws = run_tpmv2(frame, model_path)
     except ModelError as e:
         _warn(msgs, f"TPMv2 model unavailable ({e}); using the geometric method for this frame")
         geo = _geometric(frame)

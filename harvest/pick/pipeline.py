@@ -230,8 +230,13 @@ def plan_pick(
     motion_config: Any = None,
     *,
     use_labels: bool = False,
+    model: str | Path | None = None,
 ) -> PickPlan:
-    """Plan a cut of the best bunch in ``frame`` with ``robot`` (a :class:`harvest.motion.robot.Robot`)."""
+    """Plan a cut of the best bunch in ``frame`` with ``robot`` (a :class:`harvest.motion.robot.Robot`).
+
+    ``model`` is the TPMv2 model for perception (see :func:`harvest.perception.detect`; ``None``:
+    the shipped one); it is unused with ``use_labels``.
+    """
     from harvest.motion.motion import load_motion_config, plan_motion
     from harvest.perception import detect
 
@@ -243,7 +248,7 @@ def plan_pick(
     q0 = np.asarray(robot.q_home if q_start is None else q_start, dtype=float)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    res = labels_as_detections(frame) if use_labels else detect(frame, cfg.method)
+    res = labels_as_detections(frame) if use_labels else detect(frame, cfg.method, model)
     timings["detect"] = (time.perf_counter() - t0) * 1e3
     base = dict(robot=robot.name, q_start=q0, T_base_camera=frame.T_base_camera, frame_dir=frame.path)
     if res.status != DetectStatus.OK or not res.detections:
