@@ -35,7 +35,7 @@ _LAZY = {
     "detect": ("harvest.perception", "detect"),
     "load_robot": ("harvest.motion.robot", "load_robot"),
     "plan_motion": ("harvest.motion.motion", "plan_motion"),
-    "load_motion_config": ("harvest.motion.motion", "load_motion_config"),
+    "load_motion_config": ("harvest.motion.motion_config", "load_motion_config"),
     "write_plan": ("harvest.io.plan", "write_plan"),
 }
 

@@ -77,3 +77,17 @@ def test_unknown_planner():
     with pytest.raises(ValueError, match="RRTConnect"):
         plan_path(sc, robot.q_home, goals, planner="Dijkstra")
     assert "RRTConnect" in PLANNERS
+
+
+def test_planning_silences_ompl_only_while_it_runs():
+    from ompl import util as ou
+
+    robot = load_robot("ur5")
+    sc, goals = _blocked_problem(robot)
+    before = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_WARN)
+    try:
+        assert plan_path(sc, robot.q_home, goals, time_limit=2.0, seed=1).path is not None
+        assert ou.getLogLevel() == ou.LOG_WARN
+    finally:
+        ou.setLogLevel(before)

@@ -7,7 +7,13 @@ from pathlib import Path
 
 from harvest.config import CONFIG_DIR, load_config
 from harvest.errors import ConfigError
-from harvest.motion.planning import PLANNERS
+
+PLANNERS: tuple[str, ...] = (
+    "RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "BITstar", "KPIECE1", "BKPIECE1", "LBKPIECE1", "FMT", "BFMT",
+)
+"""OMPL planners that work with several goal states and a Python checker (PRM/PRMstar
+deadlock and AORRTC spins with GoalStates in OMPL 2.0.1, see LIBRARY_NOTES). Listed here, not
+in harvest.motion.planning, so that loading motion.yaml does not import OMPL."""
 
 
 @dataclass(frozen=True)
@@ -73,7 +79,7 @@ class MotionConfig:
     """Stop collecting pre-cut goals when this many are valid."""
     # planning
     planner: str = "RRTConnect"
-    """OMPL planner, one of harvest.motion.planning.PLANNERS."""
+    """OMPL planner, one of PLANNERS."""
     planner_time: float = 0.5
     """[s] planner time limit."""
     simplify_time: float = 0.05

@@ -9,9 +9,10 @@ finer motion resolution (the repair), and a failing path is never returned.
 
 from __future__ import annotations
 
+import functools
 import time
-from collections.abc import Sequence
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import NamedTuple, ParamSpec, TypeVar
 
 import numpy as np
 from ompl import base as ob
@@ -19,14 +20,28 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from harvest.motion.collision import CollisionScene
+from harvest.motion.motion_config import PLANNERS
 
-PLANNERS: tuple[str, ...] = (
-    "RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "BITstar", "KPIECE1", "BKPIECE1", "LBKPIECE1", "FMT", "BFMT",
-)
-"""OMPL planners that work with several goal states and a Python checker (PRM/PRMstar
-deadlock and AORRTC spins with GoalStates in OMPL 2.0.1, see LIBRARY_NOTES)."""
+__all__ = ["PLANNERS", "PlanOutcome", "checkpoints", "densify", "path_first_collision", "path_length", "plan_path"]
 
-ou.setLogLevel(ou.LOG_NONE)
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
+
+
+def _quiet_ompl(fn: Callable[_P, _R]) -> Callable[_P, _R]:
+    """Run ``fn`` with OMPL's console log off (it reports every failed attempt), then restore
+    the level: importing this module leaves the process's OMPL logging alone."""
+
+    @functools.wraps(fn)
+    def quiet(*args: _P.args, **kwargs: _P.kwargs) -> _R:
+        level = ou.getLogLevel()
+        ou.setLogLevel(ou.LOG_NONE)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            ou.setLogLevel(level)
+
+    return quiet
 
 
 def densify(path: np.ndarray, resolution: float) -> np.ndarray:
@@ -132,6 +147,7 @@ def _state(space, q: np.ndarray):
     return s
 
 
+@_quiet_ompl
 def plan_path(
     scene: CollisionScene,
     q_start: np.ndarray,

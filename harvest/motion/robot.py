@@ -17,9 +17,10 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial import ConvexHull
 
-from harvest.config import ROBOTS_DIR, load_config
 from harvest.errors import ConfigError
-from harvest.motion.robot_config import CutterPrimitive, RobotConfig
+from harvest.motion.robot_config import CutterPrimitive, RobotConfig, load_robot_config, robot_names
+
+__all__ = ["TCP_FRAME", "Robot", "cutter_shape", "erd_robots", "erd_share", "load_robot", "load_robot_config", "robot_names"]
 
 TCP_FRAME = "harvest_tcp"
 
@@ -174,20 +175,6 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, nq={self.nq}, tcp={TCP_FRAME!r} on {self.flange_frame!r})"
-
-
-def robot_names() -> tuple[str, ...]:
-    return tuple(sorted(p.stem for p in ROBOTS_DIR.glob("*.yaml")))
-
-
-def load_robot_config(name_or_path: str) -> tuple[RobotConfig, str]:
-    """'ur5' | 'panda' | path to a YAML -> (config, source path)."""
-    path = Path(name_or_path)
-    if path.suffix not in (".yaml", ".yml"):
-        path = ROBOTS_DIR / f"{name_or_path}.yaml"
-        if not path.is_file():
-            raise ConfigError(f"unknown robot {name_or_path!r} (valid: {', '.join(robot_names())} or a YAML path)")
-    return load_config(path, RobotConfig), str(path)
 
 
 @functools.cache

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
+from harvest.config import ROBOTS_DIR, load_config
 from harvest.errors import ConfigError
 
 CUTTER_KINDS: dict[str, int] = {"sphere": 1, "capsule": 2, "cylinder": 2, "box": 3}
@@ -137,3 +139,17 @@ class RobotConfig:
         names = [c.name for c in self.cutter]
         if len(set(names)) != len(names):
             raise ConfigError(f"duplicate cutter primitive names {names}", field="cutter")
+
+
+def robot_names() -> tuple[str, ...]:
+    return tuple(sorted(p.stem for p in ROBOTS_DIR.glob("*.yaml")))
+
+
+def load_robot_config(name_or_path: str) -> tuple[RobotConfig, str]:
+    """'ur5' | 'panda' | path to a YAML -> (config, source path)."""
+    path = Path(name_or_path)
+    if path.suffix not in (".yaml", ".yml"):
+        path = ROBOTS_DIR / f"{name_or_path}.yaml"
+        if not path.is_file():
+            raise ConfigError(f"unknown robot {name_or_path!r} (valid: {', '.join(robot_names())} or a YAML path)")
+    return load_config(path, RobotConfig), str(path)
