@@ -192,6 +192,10 @@ def test_missing_frame_dir_is_a_note_not_an_error(tmp_path, capsys):
         ({"trajectory": {"dt": 0.01, "t": [0.0, 0.0], "q": [[0] * 6] * 2, "qd": [[0] * 6] * 2, "qdd": [[0] * 6] * 2}},
          "trajectory.t"),
         ({"obstacles": [{"kind": "torus", "size": [1], "T_base_prim": np.eye(4).tolist()}]}, "obstacles[0].kind"),
+        ({"obstacles": [{"kind": "sphere", "size": [0.1], "T_base_prim": np.eye(4).tolist(), "bunch": "x"}]},
+         "obstacles[0].bunch"),
+        ({"obstacles": [{"kind": "sphere", "size": [0.1], "T_base_prim": np.eye(4).tolist(), "plant": 1.5}]},
+         "obstacles[0].plant"),
         ({"version": 7}, "version"),
         ({"urdf": "nope/robot.urdf"}, "urdf"),
         ({"locked_joints": {"no_such_joint": 0.0}}, "locked_joints"),
@@ -208,6 +212,16 @@ def test_invalid_plan_names_the_field(tmp_path, changes, field):
     with pytest.raises(HarvestError) as e:
         view_plan(write_plan(tmp_path, **changes), html=tmp_path / "v.html")
     assert f"field '{field}'" in str(e.value) and "plan_ur5.json" in str(e.value)
+
+
+def test_cli_bad_bunch_value_is_invalid_input(tmp_path):
+    # one primitive parser for scene.json and plan.json: a bad 'bunch' is invalid input (exit 2)
+    bad = [{"kind": "sphere", "size": [0.1], "T_base_prim": np.eye(4).tolist(), "bunch": "x"}]
+    plan = write_plan(tmp_path, obstacles=bad)
+    r = subprocess.run([sys.executable, "-m", "harvest.cli", "view", str(plan), "--html", str(tmp_path / "v.html")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert "obstacles[0].bunch" in r.stderr and "Traceback" not in r.stderr
 
 
 def test_not_json_is_a_harvest_error(tmp_path):

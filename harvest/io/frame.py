@@ -319,32 +319,47 @@ def _part(value: Any, src: str, fld: str) -> str:
     return value
 
 
+def primitives_from_json(
+    data: Any, src: str, fld: str, *, parts: tuple[str, ...] | None = PARTS, default_name: str = "prim"
+) -> tuple[Primitive, ...]:
+    """A JSON list of primitives (as :func:`scene_to_json` writes them) -> Primitives.
+
+    The one primitive parser: scene.json and plan.json (the viewer) both use it. ``parts`` are
+    the valid part names (``None``: any string, e.g. a plan's ``tool`` primitives). Raises
+    FrameError naming ``src`` and the field.
+    """
+    if not isinstance(data, list):
+        raise FrameError("must be a list of primitives", source=src, field=fld)
+    prims = []
+    for i, p in enumerate(data):
+        f = f"{fld}[{i}]"
+        if not isinstance(p, Mapping):
+            raise FrameError("must be an object", source=src, field=f)
+        kind = p.get("kind")
+        if kind not in PRIMITIVE_KINDS:
+            raise FrameError(f"{kind!r} is not valid (valid: {', '.join(PRIMITIVE_KINDS)})", source=src, field=f"{f}.kind")
+        size = _vector(p.get("size"), _SIZE_LEN[kind], src, f"{f}.size")
+        if np.any(size <= 0):
+            raise FrameError("sizes must be > 0", source=src, field=f"{f}.size")
+        part = p.get("part", "background")
+        prims.append(
+            Primitive(
+                name=str(p.get("name", f"{default_name}{i}")),
+                kind=kind,
+                T_base_prim=rigid_transform(p.get("T_base_prim"), src, f"{f}.T_base_prim"),
+                size=tuple(float(s) for s in size),
+                part=_part(part, src, f"{f}.part") if parts is not None else str(part),
+                bunch=_integer(p.get("bunch", -1), src, f"{f}.bunch"),
+                plant=_integer(p.get("plant", 0), src, f"{f}.plant"),
+            )
+        )
+    return tuple(prims)
+
+
 def scene_from_json(data: Any, src: str) -> SceneGeometry:
     if not isinstance(data, Mapping) or not isinstance(data.get("primitives"), list):
         raise FrameError("must be an object with a list 'primitives'", source=src, field="primitives")
-    prims = []
-    for i, p in enumerate(data["primitives"]):
-        fld = f"primitives[{i}]"
-        if not isinstance(p, Mapping):
-            raise FrameError("must be an object", source=src, field=fld)
-        kind = p.get("kind")
-        if kind not in PRIMITIVE_KINDS:
-            raise FrameError(f"{kind!r} is not valid (valid: {', '.join(PRIMITIVE_KINDS)})", source=src, field=f"{fld}.kind")
-        size = _vector(p.get("size"), _SIZE_LEN[kind], src, f"{fld}.size")
-        if np.any(size <= 0):
-            raise FrameError("sizes must be > 0", source=src, field=f"{fld}.size")
-        prims.append(
-            Primitive(
-                name=str(p.get("name", f"prim{i}")),
-                kind=kind,
-                T_base_prim=rigid_transform(p.get("T_base_prim"), src, f"{fld}.T_base_prim"),
-                size=tuple(float(s) for s in size),
-                part=_part(p.get("part", "background"), src, f"{fld}.part"),
-                bunch=_integer(p.get("bunch", -1), src, f"{fld}.bunch"),
-                plant=_integer(p.get("plant", 0), src, f"{fld}.plant"),
-            )
-        )
-    return SceneGeometry(tuple(prims))
+    return SceneGeometry(primitives_from_json(data["primitives"], src, "primitives"))
 
 
 # ---------------------------------------------------------------------------------------------

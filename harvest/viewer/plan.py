@@ -15,11 +15,10 @@ from typing import Any
 import numpy as np
 
 from harvest.errors import HarvestError
-from harvest.io.frame import bunch_from_json, read_json, rigid_transform
-from harvest.types import PRIMITIVE_KINDS, CutPose, Detection, PlanStatus, Primitive, Trajectory
+from harvest.io.frame import bunch_from_json, primitives_from_json, read_json, rigid_transform
+from harvest.types import CutPose, Detection, PlanStatus, Primitive, Trajectory
 
 PLAN_VERSION = 1
-_SIZE_LEN = {"sphere": 1, "capsule": 2, "cylinder": 2, "ellipsoid": 3, "box": 3}
 REQUIRED = ("version", "status", "urdf", "joint_names", "flange_frame", "T_world_base", "T_base_camera",
             "q_start", "trajectory", "cut", "detections", "obstacles")
 
@@ -85,23 +84,8 @@ class _Reader:
         return v
 
     def primitives(self, v: Any, fld: str) -> tuple[Primitive, ...]:
-        if not isinstance(v, list):
-            raise self.fail(fld, "must be a list of primitives")
-        out = []
-        for i, p in enumerate(v):
-            f = f"{fld}[{i}]"
-            if not isinstance(p, Mapping):
-                raise self.fail(f, "must be an object")
-            kind = p.get("kind")
-            if kind not in PRIMITIVE_KINDS:
-                raise self.fail(f"{f}.kind", f"{kind!r} is not valid (valid: {', '.join(PRIMITIVE_KINDS)})")
-            size = self.array(p.get("size"), f"{f}.size", (_SIZE_LEN[kind],))
-            if np.any(size <= 0):
-                raise self.fail(f"{f}.size", f"sizes must be > 0, got {size.tolist()}")
-            T = rigid_transform(p.get("T_base_prim"), self.src, f"{f}.T_base_prim")
-            out.append(Primitive(str(p.get("name", f"{fld}{i}")), kind, T, tuple(size.tolist()),
-                                 str(p.get("part", "background")), int(p.get("bunch", -1)), int(p.get("plant", 0))))
-        return tuple(out)
+        # the frame codec's parser; plan primitives may carry any part name (the cutter's 'tool')
+        return primitives_from_json(v, self.src, fld, parts=None, default_name=fld)
 
     def trajectory(self, v: Any, names: tuple[str, ...]) -> Trajectory | None:
         if v is None:
