@@ -58,6 +58,13 @@ def closest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarra
     return a + t * ab
 
 
+def segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance (N,) of each of ``points`` (N, 3) to the segment a-b [m]."""
+    ab = b - a
+    t = np.clip(((points - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
+
+
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """One point (the centroid) per occupied voxel of side ``voxel`` [m]; deterministic order."""
     if len(points) == 0:

@@ -9,7 +9,6 @@ disabled ones.
 from __future__ import annotations
 
 import functools
-import importlib.metadata
 from pathlib import Path
 
 import coal
@@ -18,21 +17,18 @@ import pinocchio as pin
 from scipy.spatial import ConvexHull
 
 from harvest.errors import ConfigError
-from harvest.motion.robot_config import CutterPrimitive, RobotConfig, load_robot_config, robot_names
+from harvest.motion.robot_config import (
+    CutterPrimitive,
+    RobotConfig,
+    erd_robots,
+    erd_share,
+    load_robot_config,
+    robot_names,
+)
 
 __all__ = ["TCP_FRAME", "Robot", "cutter_shape", "erd_robots", "erd_share", "load_robot", "load_robot_config", "robot_names"]
 
 TCP_FRAME = "harvest_tcp"
-
-
-def erd_share() -> Path:
-    """example-robot-data's ``share`` folder (its robots are under ``example-robot-data/robots``)."""
-    root = Path(str(importlib.metadata.distribution("example-robot-data").locate_file("")))
-    return root / "cmeel.prefix" / "share"
-
-
-def erd_robots() -> Path:
-    return erd_share() / "example-robot-data" / "robots"
 
 
 def _convex_hull(geom: coal.BVHModelBase) -> coal.Convex:

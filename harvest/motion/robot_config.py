@@ -7,6 +7,7 @@ collision geometry, the home configuration and the joint limits.
 
 from __future__ import annotations
 
+import importlib.metadata
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -153,3 +154,13 @@ def load_robot_config(name_or_path: str) -> tuple[RobotConfig, str]:
         if not path.is_file():
             raise ConfigError(f"unknown robot {name_or_path!r} (valid: {', '.join(robot_names())} or a YAML path)")
     return load_config(path, RobotConfig), str(path)
+
+
+def erd_share() -> Path:
+    """example-robot-data's ``share`` folder (its robots are under ``example-robot-data/robots``)."""
+    root = Path(str(importlib.metadata.distribution("example-robot-data").locate_file("")))
+    return root / "cmeel.prefix" / "share"
+
+
+def erd_robots() -> Path:
+    return erd_share() / "example-robot-data" / "robots"

@@ -194,7 +194,7 @@ def rank_targets(dets: tuple[Detection, ...], skeletons: list[BunchSkeleton], cf
 
 def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConfig) -> np.ndarray:
     """Frame depth as base-frame obstacle points, minus the parts the skeletons already model."""
-    from harvest.geometry import voxel_downsample
+    from harvest.geometry import segment_distance, voxel_downsample
 
     d = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0)
     # every 2nd pixel: at 0.5 m that is a 1.6 mm grid, far finer than the voxel
@@ -212,14 +212,8 @@ def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConf
             keep &= np.linalg.norm(pts - c, axis=1) > r
         chain = [k for k in STRUCTURE_NAMES if k in sk.keypoints]
         for a, b in zip(chain, chain[1:]):
-            keep &= _segment_distance(pts, sk.keypoints[a], sk.keypoints[b]) > cfg.cloud_skeleton_clearance
+            keep &= segment_distance(pts, sk.keypoints[a], sk.keypoints[b]) > cfg.cloud_skeleton_clearance
     return pts[keep]
-
-
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    t = np.clip(((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
 
 
 def plan_pick(

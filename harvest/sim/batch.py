@@ -18,7 +18,7 @@ from typing import Any
 
 from harvest.errors import HarvestError
 from harvest.io.frame import write_atomic, write_json
-from harvest.sim.scene import run_scene
+from harvest.sim.scene import error_row, run_scene
 
 RESULTS_EVERY_S = 10.0
 """How often results.jsonl is rebuilt from the per-scene rows during a batch [s]."""
@@ -146,7 +146,7 @@ def _run_pool(todo: list[int], opts: SimOptions, done) -> None:
         suspects = _pool_pass(queue, opts, done)
         for s in suspects:
             if _pool_pass([s], replace(opts, workers=1), done):
-                done(_dead_row(s, opts.robot))
+                done(error_row(s, opts.robot, "worker process died (twice) while running this scene"))
 
 
 def _pool_pass(queue: list[int], opts: SimOptions, done) -> list[int]:
@@ -171,13 +171,3 @@ def _pool_pass(queue: list[int], opts: SimOptions, done) -> list[int]:
                 pool.shutdown(wait=False, cancel_futures=True)
                 return sorted(futs.values())
     return []
-
-
-def _dead_row(seed: int, robot: str) -> dict[str, Any]:
-    return {
-        "seed": seed,
-        "robot": robot,
-        "status": "error",
-        "failure": "error",
-        "reason": "worker process died (twice) while running this scene",
-    }

@@ -23,6 +23,8 @@ def _ray():
 
 
 def run_ray(todo: list[int], opts: Any, done: Callable[[dict[str, Any]], None]) -> None:
+    from harvest.sim.scene import error_row  # numpy & co. load in the driver only (workers: _scene_task)
+
     ray = _ray()
     started = False
     if not ray.is_initialized():
@@ -43,13 +45,7 @@ def run_ray(todo: list[int], opts: Any, done: Callable[[dict[str, Any]], None]) 
                 try:
                     row = ray.get(ref)
                 except Exception as e:  # the worker died twice (or Ray failed the task)
-                    row = {
-                        "seed": seed,
-                        "robot": opts.robot,
-                        "status": "error",
-                        "failure": "error",
-                        "reason": f"ray task failed after a retry: {type(e).__name__}",
-                    }
+                    row = error_row(seed, opts.robot, f"ray task failed after a retry: {type(e).__name__}")
                 done(row)
     finally:
         if started:

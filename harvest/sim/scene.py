@@ -36,19 +36,17 @@ WRONG_TARGET_DIST = 0.04
 """A chosen detection whose P3 is farther than this from every true P3 names no real bunch [m]."""
 
 
+def error_row(seed: int, robot: str, reason: str, **extra: Any) -> dict[str, Any]:
+    """The row of a scene that crashed, or whose worker died: failure 'error' with the reason."""
+    return {"seed": seed, "robot": robot, "status": "error", "failure": "error", "reason": reason, **extra}
+
+
 def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None) -> dict[str, Any]:
     """One simulated pick. Never raises: a crash becomes an 'error' row."""
     try:
         return _run_scene(seed, robot_name, use_labels, method)
     except Exception as e:  # a scene that raises must not stop the batch
-        return {
-            "seed": seed,
-            "robot": robot_name,
-            "status": "error",
-            "failure": "error",
-            "reason": f"{type(e).__name__}: {e}",
-            "traceback": traceback.format_exc(limit=4),
-        }
+        return error_row(seed, robot_name, f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=4))
 
 
 def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None) -> dict[str, Any]:

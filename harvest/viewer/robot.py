@@ -5,7 +5,6 @@ URDFs resolve against example-robot-data's ``robots/`` folder, then the project,
 
 from __future__ import annotations
 
-import importlib.metadata
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -14,14 +13,7 @@ import pinocchio as pin
 
 from harvest.config import PROJECT_ROOT
 from harvest.errors import HarvestError
-
-
-def erd_share() -> Path:
-    return Path(str(importlib.metadata.distribution("example-robot-data").locate_file(""))) / "cmeel.prefix" / "share"
-
-
-def erd_robots() -> Path:
-    return erd_share() / "example-robot-data" / "robots"
+from harvest.motion.robot_config import erd_robots, erd_share
 
 
 def urdf_path(urdf: str, source: str) -> Path:
