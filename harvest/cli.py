@@ -125,11 +125,11 @@ def cmd_render(a) -> int:
 def cmd_detect(a) -> int:
     import json
 
-    from harvest.io import detections_to_json, read_frame, write_json
+    from harvest.io.frame import detections_to_json, read_frame, write_json
     from harvest.perception import detect
 
     frame = read_frame(a.frame_dir)
-    res = detect(frame, a.method)
+    res = detect(frame, a.method, a.model)
     data = detections_to_json(res.detections, status=res.status.value, reason=res.reason, timings_ms=dict(res.timings_ms))
     if a.out:
         write_json(a.out, data)
@@ -137,7 +137,7 @@ def cmd_detect(a) -> int:
     else:
         print(json.dumps(data, indent=1))
     if a.preview:
-        from harvest.plots import draw_detections
+        from harvest.eval.plots import draw_detections
 
         png = (a.out or Path("detections.json")).with_suffix(".png")
         draw_detections(frame, res.detections, png)
@@ -151,10 +151,10 @@ def cmd_detect(a) -> int:
 def cmd_plan(a) -> int:
     from dataclasses import replace
 
-    from harvest.io import read_frame
-    from harvest.pipeline import load_pipeline_config, plan_pick
-    from harvest.plan_io import write_plan
-    from harvest.robot import load_robot
+    from harvest.io.frame import read_frame
+    from harvest.io.plan import write_plan
+    from harvest.motion.robot import load_robot
+    from harvest.pick.pipeline import load_pipeline_config, plan_pick
     from harvest.types import PlanStatus
 
     cfg = load_pipeline_config(a.config)
@@ -163,7 +163,7 @@ def cmd_plan(a) -> int:
     robot = load_robot(a.robot)
     q0 = _q_start(a.q_start, robot)
     frame = read_frame(a.frame_dir)
-    plan = plan_pick(frame, robot, q0, cfg, use_labels=a.use_labels)
+    plan = plan_pick(frame, robot, q0, cfg, use_labels=a.use_labels, model=a.model)
     write_plan(a.out, plan, robot, timings=not a.deterministic)
     t = plan.timings_ms.get("total", 0.0)
     if plan.status != PlanStatus.OK:
@@ -175,7 +175,7 @@ def cmd_plan(a) -> int:
 
 
 def cmd_simulate(a) -> int:
-    from harvest.sim import SimOptions, simulate
+    from harvest.sim.batch import SimOptions, simulate
 
     opts = SimOptions(
         scenes=a.scenes,
@@ -195,7 +195,7 @@ def cmd_simulate(a) -> int:
 
 
 def cmd_view(a) -> int:
-    from harvest.viewer import view_plan
+    from harvest.viewer.view import view_plan
 
     result = view_plan(a.plan, html=a.html, live=a.html is None)
     if a.html is not None:
@@ -204,7 +204,7 @@ def cmd_view(a) -> int:
 
 
 def cmd_eval(a) -> int:
-    from harvest.evaluate import evaluate_dataset
+    from harvest.eval.evaluate import evaluate_dataset
 
     evaluate_dataset(a.dataset_dir, a.method, a.out, limit=a.limit)
     return EXIT_OK
@@ -237,9 +237,6 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     warnings.simplefilter("default")
     warnings.formatwarning = lambda msg, cat, *_a, **_k: f"warning: {msg}\n"
-    if getattr(args, "model", None) is not None:
-        # read by harvest.perception.tpmv2 wherever the model is loaded (also in worker processes)
-        os.environ["HARVEST_TPMV2_MODEL"] = str(args.model)
     try:
         return COMMANDS[args.cmd](args)
     except HarvestError as e:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harvest.metrics import cut_zone_error
+from harvest.eval.metrics import cut_zone_error
 from harvest.perception.refine import SIGMA_BY_METHOD, fit_cut_zone, refine_detection
 from harvest.types import Bunch, CameraIntrinsics, Detection
 

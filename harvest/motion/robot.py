@@ -9,7 +9,6 @@ disabled ones.
 from __future__ import annotations
 
 import functools
-import importlib.metadata
 from pathlib import Path
 
 import coal
@@ -17,21 +16,19 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial import ConvexHull
 
-from harvest.config import ROBOTS_DIR, load_config
 from harvest.errors import ConfigError
-from harvest.robot_config import CutterPrimitive, RobotConfig
+from harvest.motion.robot_config import (
+    CutterPrimitive,
+    RobotConfig,
+    erd_robots,
+    erd_share,
+    load_robot_config,
+    robot_names,
+)
+
+__all__ = ["TCP_FRAME", "Robot", "cutter_shape", "erd_robots", "erd_share", "load_robot", "load_robot_config", "robot_names"]
 
 TCP_FRAME = "harvest_tcp"
-
-
-def erd_share() -> Path:
-    """example-robot-data's ``share`` folder (its robots are under ``example-robot-data/robots``)."""
-    root = Path(str(importlib.metadata.distribution("example-robot-data").locate_file("")))
-    return root / "cmeel.prefix" / "share"
-
-
-def erd_robots() -> Path:
-    return erd_share() / "example-robot-data" / "robots"
 
 
 def _convex_hull(geom: coal.BVHModelBase) -> coal.Convex:
@@ -174,20 +171,6 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"Robot({self.name!r}, nq={self.nq}, tcp={TCP_FRAME!r} on {self.flange_frame!r})"
-
-
-def robot_names() -> tuple[str, ...]:
-    return tuple(sorted(p.stem for p in ROBOTS_DIR.glob("*.yaml")))
-
-
-def load_robot_config(name_or_path: str) -> tuple[RobotConfig, str]:
-    """'ur5' | 'panda' | path to a YAML -> (config, source path)."""
-    path = Path(name_or_path)
-    if path.suffix not in (".yaml", ".yml"):
-        path = ROBOTS_DIR / f"{name_or_path}.yaml"
-        if not path.is_file():
-            raise ConfigError(f"unknown robot {name_or_path!r} (valid: {', '.join(robot_names())} or a YAML path)")
-    return load_config(path, RobotConfig), str(path)
 
 
 @functools.cache

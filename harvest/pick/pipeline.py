@@ -194,7 +194,7 @@ def rank_targets(dets: tuple[Detection, ...], skeletons: list[BunchSkeleton], cf
 
 def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConfig) -> np.ndarray:
     """Frame depth as base-frame obstacle points, minus the parts the skeletons already model."""
-    from harvest.geometry import voxel_downsample
+    from harvest.geometry import segment_distance, voxel_downsample
 
     d = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0)
     # every 2nd pixel: at 0.5 m that is a 1.6 mm grid, far finer than the voxel
@@ -212,14 +212,8 @@ def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConf
             keep &= np.linalg.norm(pts - c, axis=1) > r
         chain = [k for k in STRUCTURE_NAMES if k in sk.keypoints]
         for a, b in zip(chain, chain[1:]):
-            keep &= _segment_distance(pts, sk.keypoints[a], sk.keypoints[b]) > cfg.cloud_skeleton_clearance
+            keep &= segment_distance(pts, sk.keypoints[a], sk.keypoints[b]) > cfg.cloud_skeleton_clearance
     return pts[keep]
-
-
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    t = np.clip(((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
 
 
 def plan_pick(
@@ -230,9 +224,14 @@ def plan_pick(
     motion_config: Any = None,
     *,
     use_labels: bool = False,
+    model: str | Path | None = None,
 ) -> PickPlan:
-    """Plan a cut of the best bunch in ``frame`` with ``robot`` (a :class:`harvest.robot.Robot`)."""
-    from harvest.motion import load_motion_config, plan_motion
+    """Plan a cut of the best bunch in ``frame`` with ``robot`` (a :class:`harvest.motion.robot.Robot`).
+
+    ``model`` is the TPMv2 model for perception (see :func:`harvest.perception.detect`; ``None``:
+    the shipped one); it is unused with ``use_labels``.
+    """
+    from harvest.motion.motion import load_motion_config, plan_motion
     from harvest.perception import detect
 
     cfg = config or load_pipeline_config()
@@ -243,7 +242,7 @@ def plan_pick(
     q0 = np.asarray(robot.q_home if q_start is None else q_start, dtype=float)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    res = labels_as_detections(frame) if use_labels else detect(frame, cfg.method)
+    res = labels_as_detections(frame) if use_labels else detect(frame, cfg.method, model)
     timings["detect"] = (time.perf_counter() - t0) * 1e3
     base = dict(robot=robot.name, q_start=q0, T_base_camera=frame.T_base_camera, frame_dir=frame.path)
     if res.status != DetectStatus.OK or not res.detections:
@@ -271,7 +270,7 @@ def plan_pick(
             timings_ms=timings,
             **base,
         )
-    from harvest.collision import skeleton_primitives
+    from harvest.motion.collision import skeleton_primitives
 
     for i in complete:
         shown.extend(skeleton_primitives(skeletons[i], i, mcfg.margin, mcfg.stem_extension))
