@@ -76,22 +76,31 @@ def test_confident_network_needs_no_geometric(frame):
         assert "geometric" not in res.timings_ms and all(d.source == "tpmv2" for d in res.detections)
 
 
-def test_frame_size_the_network_cannot_take_falls_back_to_geometric():
+def test_any_capture_size_reaches_the_network_as_the_same_image():
+    """A 2x upscaled capture is shrunk back for the network: same depth, same intrinsics, nearly
+    the same colour; and detections on it come back in the capture's pixels."""
     from PIL import Image
 
+    from harvest.perception import tpmv2_codec as C
+    from harvest.perception.tpmv2 import detect_tpmv2
     from harvest.scene.dataset import make_scene
     from harvest.types import CameraIntrinsics, Frame
 
-    _, rf = make_scene(7)
-    f = rf.frame
-    rgb = np.array(Image.fromarray(f.rgb).resize((1280, 960), Image.BILINEAR))
-    depth = np.array(Image.fromarray(f.depth).resize((1280, 960), Image.NEAREST))
+    f = make_scene(7)[1].frame
+    H, W = f.depth.shape
+    assert max(H, W) <= 640
+    rgb = np.array(Image.fromarray(f.rgb).resize((2 * W, 2 * H), Image.NEAREST))
+    depth = np.array(Image.fromarray(f.depth).resize((2 * W, 2 * H), Image.NEAREST))
     c = f.camera
-    big = Frame(rgb, depth, CameraIntrinsics(1280, 960, 2 * c.fx, 2 * c.fy, 2 * c.cx, 2 * c.cy), f.T_base_camera)
-    with pytest.warns(UserWarning, match="cannot use this frame"):
-        res = auto.detect_auto(big)
-    assert res.detections and all(d.source == "geometric" for d in res.detections)
-    assert any("cannot use this frame" in w for w in res.warnings)
+    big = Frame(rgb, depth, CameraIntrinsics(2 * W, 2 * H, 2 * c.fx, 2 * c.fy, 2 * c.cx, 2 * c.cy), f.T_base_camera)
+    rgb2, depth2, cam2, s = C.canonical(big.rgb, big.depth, big.camera)
+    assert s == 0.5 and np.array_equal(depth2, f.depth) and cam2 == f.camera
+    assert np.abs(rgb2.astype(int) - f.rgb).mean() < 6.0  # antialiasing smooths the sensor noise a little
+    res = detect_tpmv2(big)
+    for d in res.detections:
+        for uv in d.kpts2d.values():
+            assert -W < uv[0] < 3 * W and -H < uv[1] < 3 * H  # capture pixels, not the shrunk ones
+        assert np.allclose(d.kpts2d["P3"], big.camera.project(d.kpts3d["P3"]), atol=8.0)
 
 
 def test_model_is_passed_explicitly_through_detect(frame, tmp_path, monkeypatch):
