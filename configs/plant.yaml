@@ -15,7 +15,7 @@ s1_offset: [0.07, 0.11]  # Arc length of S1 above S2 along the stem [m] (a label
 peduncle_radius: [0.003, 0.005]  # [m]
 knee_length: [0.03, 0.08]  # P3 -> P4 distance [m].
 knee_rise_deg: [5.0, 50.0]  # Elevation of the P3 -> P4 direction above horizontal [deg].
-peduncle_curvature: [-0.1, 0.35]  # Sideways/upwards bulge of the P3 -> P4 curve, as a fraction of its length.
+peduncle_curvature: [-0.05, 0.2]  # Sideways/upwards bulge of the P3 -> P4 curve, as a fraction of its length.
 rachis_length: [0.06, 0.16]  # P4 -> P5 distance [m] (the fruit-bearing part).
 rachis_drop_deg: [15.0, 65.0]  # Depression of the P4 -> P5 direction below horizontal [deg].
 rachis_twist_deg: 25.0  # Max. azimuth change between P3 -> P4 and P4 -> P5 [deg].

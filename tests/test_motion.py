@@ -117,7 +117,7 @@ def test_points_instead_of_primitives(cfg, scenes):
     robot = load_robot("ur5")
     rng = np.random.default_rng(0)
     n_ok = 0
-    for ms in scenes[:15]:
+    for ms in scenes[:30]:  # the generator's denser plants leave ~15 % of first targets pickable
         target = ms.targets[0]
         pts = surface_points([p for p in ms.obstacles() if np.linalg.norm(p.T_base_prim[:3, 3]) < 1.5], 0.01, rng)
         res = plan_motion(robot, ms.skeletons, target, robot.q_home, cfg, points=pts)

@@ -95,7 +95,7 @@ def test_keypoint_convention(plants, cfg):
         for b in plant.bunches:
             k = b.keypoints
 
-            def axis_distance(x, plant=b.plant):
+            def axis_distance(x, plant=b.plant, stems=stems):
                 best = np.inf
                 for p in stems[plant]:
                     a = p.T_base_prim[:3, 3] - p.T_base_prim[:3, 2] * p.size[1] / 2

@@ -99,6 +99,10 @@ class Plant:
         return PrimitiveArrays(kind, T[:, :3, :3].copy(), T[:, :3, 3].copy(), size, hidden)
 
 
+MAX_STALK = 0.024
+"""[m] longest a crowded fruit's sub-peduncle may stretch (real pedicels are 1-2.5 cm)."""
+
+
 @dataclass
 class _BunchSpec:
     plant: int
@@ -201,7 +205,8 @@ def _relax(specs: list[_BunchSpec], stems: list[pp.Stem], iters: int = 150) -> N
     reach = (np.abs((sa + sb)[None] / 2 - A[:, None]).max(2) < (hang + r)[:, None] + 0.06).any(0)
     sa, sb, sr = sa[reach], sb[reach], sr[reach]
     clear = r[:, None] + sr[None] + 0.001
-    hang0 = hang.copy()
+    # a stalk stretches at most to MAX_STALK (the planner's physical bound on hidden stalks)
+    hang_max = np.maximum(hang, 0.9 * np.concatenate([s.polar for s in specs]) + MAX_STALK)
     for it in range(iters):
         d = C[:, None] - C[None]
         dist = np.linalg.norm(d, axis=2) + np.eye(len(C))
@@ -212,8 +217,8 @@ def _relax(specs: list[_BunchSpec], stems: list[pp.Stem], iters: int = 150) -> N
         if pen.max(initial=0.0) < 2e-4 and np.abs(seg).max(initial=0.0) < 2e-4 and it > 20:
             break  # settled
         C = C + push + seg + np.array([0, 0, -0.001])
-        # crowded fruits stretch their sub-peduncles (up to 2.5x) instead of interpenetrating
-        hang = np.minimum(hang + 0.5 * pen.max(1), hang0 * 2.5)
+        # crowded fruits stretch their sub-peduncles instead of interpenetrating
+        hang = np.minimum(hang + 0.5 * pen.max(1), hang_max)
         u = C - A
         C = A + u / np.linalg.norm(u, axis=1, keepdims=True) * hang[:, None]
     i = 0

@@ -51,7 +51,7 @@ class PlantConfig:
     """P3 -> P4 distance [m]."""
     knee_rise_deg: Range = (5.0, 50.0)
     """Elevation of the P3 -> P4 direction above horizontal [deg]."""
-    peduncle_curvature: Range = (-0.1, 0.35)
+    peduncle_curvature: Range = (-0.05, 0.2)
     """Sideways/upwards bulge of the P3 -> P4 curve, as a fraction of its length."""
     rachis_length: Range = (0.06, 0.16)
     """P4 -> P5 distance [m] (the fruit-bearing part)."""

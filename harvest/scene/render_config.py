@@ -13,6 +13,7 @@ from pathlib import Path
 
 from harvest.config import CONFIG_DIR, load_config
 from harvest.errors import ConfigError
+from harvest.scene.camera_models import CAMERA_MODELS
 
 Range = tuple[float, float]
 
@@ -130,7 +131,6 @@ class RenderConfig:
                 raise ConfigError(f"must lie in [0, 1], got {[lo, hi]}", field=name)
         if self.edge_hole[1] + self.flying_pixels[1] > 1:
             raise ConfigError("edge_hole + flying_pixels must not exceed 1", field="flying_pixels")
-        from harvest.scene.camera import CAMERA_MODELS
         from harvest.scene.split import check_heldout
 
         for name in ("cameras", "heldout_cameras"):
