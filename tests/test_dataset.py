@@ -45,7 +45,8 @@ def test_frame_contents(scene):
     models = [m for m in CAMERA_MODELS.values() if (m.width, m.height) == (W, H)]
     assert any(abs(f.camera.fx / m.fx - 1) < 0.05 for m in models), f.camera
     assert abs(f.camera.cx - W / 2) < 10 and abs(f.camera.cy - H / 2) < 10
-    assert 0.05 < (f.depth == 0).mean() < 0.7  # a RealSense frame has holes, but mostly data
+    near = (rf.depth_true > 0) & (rf.depth_true < 2.0)  # beyond ~4 m a D4xx returns nothing anyway
+    assert 0.05 < (f.depth[near] == 0).mean() < 0.6  # a RealSense frame has holes, but mostly data
     assert f.scene is plant.scene and len(f.labels.bunches) == len(plant.bunches)
     # the camera looks from the robot's side at a target bunch 0.25-0.9 m away (horizontally)
     T = f.T_base_camera
