@@ -86,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", type=Path, default=None)
     s.add_argument("--out", type=Path, default=Path("runs/tpmv2"))
     s.add_argument("--resume", action="store_true")
+    _interop_parsers(subs)
     return p
 
 
@@ -218,6 +219,115 @@ def cmd_train(a) -> int:
     return EXIT_OK
 
 
+# --- interop: recordings and cameras in, controller trajectories out (harvest.interop) --------
+
+
+def _interop_parsers(subs) -> None:
+    def pose_args(s: argparse.ArgumentParser) -> None:
+        g = s.add_mutually_exclusive_group()
+        g.add_argument("--camera-pose", type=Path, default=None, help="T.json: 4x4 T_base_camera (row-major lists)")
+        g.add_argument("--robot", default=None, help="robot whose YAML `camera` mount gives T_base_camera (with --q)")
+        s.add_argument("--q", default=None, help="comma-separated joint angles [rad] for --robot")
+
+    s = _sub(subs, "import", "Import a RealSense .bag/.db3 or a ROS 1/2 bag as frame folders.",
+             "harvest import walk.db3 --out frames/ --every 10 --camera-pose T_base_camera.json")
+    s.add_argument("recording", type=Path)
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--every", type=int, default=1, help="keep every N-th colour/depth pair")
+    s.add_argument("--start", type=int, default=0, help="skip the first S pairs")
+    s.add_argument("--count", type=int, default=None, help="stop after K frames")
+    s.add_argument("--topics", default=None, help="COLOR,DEPTH,INFO topics of a ROS bag (default: picked)")
+    pose_args(s)
+
+    s = _sub(subs, "capture", "Capture aligned frames from a connected RealSense (needs [realsense]).",
+             "harvest capture --out frames/ --count 5 --camera-pose T_base_camera.json")
+    s.add_argument("--out", type=Path, required=True)
+    s.add_argument("--count", type=int, default=1)
+    pose_args(s)
+
+    s = _sub(subs, "export", "Export plan.json as a JointTrajectory (JSON/YAML) or CSV, and print the cut pose.",
+             "harvest export plan.json --format joint-trajectory --rate 125 --out traj.json")
+    s.add_argument("plan", type=Path)
+    s.add_argument("--format", choices=("joint-trajectory", "csv"), default="joint-trajectory")
+    s.add_argument("--out", type=Path, default=None, help=".json, .yaml or .csv (default: stdout)")
+    s.add_argument("--rate", type=float, default=None, help="resample at this rate [Hz] (default: the plan's samples)")
+
+
+def _camera_pose(a):
+    from harvest.errors import HarvestError
+
+    if a.q is not None and a.robot is None:
+        raise HarvestError("needs --robot", field="--q")
+    if a.robot is not None:
+        if a.q is None:
+            raise HarvestError("--robot needs --q (the joint angles at capture)", field="--q")
+        from harvest.interop.pose import camera_pose_from_robot
+
+        return camera_pose_from_robot(a.robot, a.q)
+    if a.camera_pose is not None:
+        from harvest.interop.pose import read_camera_pose
+
+        return read_camera_pose(a.camera_pose)
+    return None
+
+
+def cmd_import(a) -> int:
+    from harvest.interop import import_recording
+
+    topics = None if a.topics is None else tuple(t.strip() for t in a.topics.split(","))
+    res = import_recording(a.recording, a.out, every=a.every, start=a.start, count=a.count, topics=topics,
+                           T_base_camera=_camera_pose(a), progress=sys.stderr.isatty())
+    for w in res.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    reasons: dict[str, int] = {}
+    for sk in res.skipped:
+        reasons[f"{sk.topic}: {sk.reason}"] = reasons.get(f"{sk.topic}: {sk.reason}", 0) + 1
+    for why, n in sorted(reasons.items()):
+        print(f"skipped {n} image(s): {why}")
+    print(f"{len(res.frames)} frame(s) from {res.color_topic} + {res.depth_topic} "
+          f"({'registered' if res.registered else 'aligned'} depth, {res.reader}) -> {a.out}")
+    return EXIT_OK if res.frames else EXIT_NO_PLAN
+
+
+def cmd_capture(a) -> int:
+    from harvest.interop import capture
+
+    frames = capture(a.out, a.count, T_base_camera=_camera_pose(a))
+    print(f"{len(frames)} frame(s) -> {a.out}")
+    return EXIT_OK
+
+
+def cmd_export(a) -> int:
+    import json
+
+    from harvest.interop.export import cut_pose_stamped, export_plan, load_plan
+
+    plan = load_plan(a.plan)
+    if plan["trajectory"] is None:
+        print(f"no trajectory in {a.plan}: {plan.get('status')}: {plan.get('reason')}")
+        return EXIT_NO_PLAN
+    data = export_plan(a.plan, a.format, rate=a.rate)
+    if a.format == "csv":
+        text = data
+    elif a.out is not None and a.out.suffix in (".yaml", ".yml"):
+        import yaml
+
+        text = yaml.safe_dump(data, sort_keys=False)
+    else:
+        text = json.dumps(data, indent=1) + "\n"
+    cut = json.dumps(cut_pose_stamped(a.plan))
+    if a.out is None:
+        sys.stdout.write(text)
+        print(f"cut pose (geometry_msgs/PoseStamped): {cut}", file=sys.stderr)
+        return EXIT_OK
+    from harvest.io import write_atomic
+
+    write_atomic(a.out, text)
+    print(f"{a.format} -> {a.out}")
+    print(f"cut pose (geometry_msgs/PoseStamped): {cut}")
+    return EXIT_OK
+
+
 COMMANDS = {
     "render": cmd_render,
     "detect": cmd_detect,
@@ -226,6 +336,9 @@ COMMANDS = {
     "view": cmd_view,
     "eval": cmd_eval,
     "train": cmd_train,
+    "import": cmd_import,
+    "capture": cmd_capture,
+    "export": cmd_export,
 }
 
 

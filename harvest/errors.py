@@ -42,3 +42,12 @@ class MissingDependencyError(HarvestError, ImportError):
             f"this needs the optional package '{package}'; install it with "
             f"`pip install -e .[{extra}]`"
         )
+
+
+class RecordingError(HarvestError):
+    """A camera recording or bag (RealSense .bag/.db3, ROS 1/2 bag) is unreadable or lacks what an
+    RGB-D frame needs. ``topic`` names the topic or stream at fault."""
+
+    def __init__(self, message: str, *, source: str | None = None, topic: str | None = None):
+        self.topic = topic
+        super().__init__(f"topic '{topic}': {message}" if topic else message, source=source)

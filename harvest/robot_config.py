@@ -66,6 +66,16 @@ class CutterPrimitive:
 
 
 @dataclass(frozen=True)
+class CameraMountConfig:
+    """Where a camera is bolted to the robot (hand-eye calibration result)."""
+
+    frame: str
+    """Model frame the camera is fixed to: e.g. ``tool0`` (eye in hand) or ``base_link`` (static)."""
+    pose: PoseConfig = field(default_factory=PoseConfig)
+    """T_frame_camera, camera axes as OpenCV's (x right, y down, z forward)."""
+
+
+@dataclass(frozen=True)
 class LimitsConfig:
     """Per-joint limits, in the order of ``joint_names``."""
 
@@ -110,6 +120,8 @@ class RobotConfig:
     """Collision primitives of the cutter, added to the flange."""
     cutter_link: str = ""
     """Link whose SRDF self-collision exclusions the cutter inherits; empty = ``flange_frame``."""
+    camera: CameraMountConfig | None = None
+    """Camera mount; gives T_base_camera by forward kinematics (``harvest import --robot R --q Q``)."""
 
     def validate(self) -> None:
         n = len(self.joint_names)
