@@ -322,7 +322,7 @@ def cmd_export(a) -> int:
         sys.stdout.write(text)
         print(f"cut pose (geometry_msgs/PoseStamped): {cut}", file=sys.stderr)
         return EXIT_OK
-    from harvest.io import write_atomic
+    from harvest.io.frame import write_atomic
 
     write_atomic(a.out, text)
     print(f"{a.format} -> {a.out}")

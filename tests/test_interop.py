@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from harvest.cli import EXIT_INVALID, EXIT_OK
 from harvest.interop.export import load_plan
 from harvest.interop.register import register_depth
-from harvest.io import read_frame, write_frame
+from harvest.io.frame import read_frame, write_frame
 from harvest.scene.dataset import make_scene
 from harvest.scene.render import render_frame
 from harvest.scene.render_config import load_render_config
@@ -382,7 +382,7 @@ def test_camera_pose_from_robot(scene, arrays, tmp_path):
     robot.write_text(yaml_text + "camera:\n  frame: tool0\n  pose: {xyz: [0.0, 0.05, 0.03], rpy: [0.0, 0.0, 0.0]}\n")
     r = run("import", bag, "--out", tmp_path / "o", "--robot", robot, "--q", q)
     assert r.returncode == EXIT_OK, r.stderr
-    from harvest.robot import load_robot
+    from harvest.motion.robot import load_robot
 
     rb = load_robot(str(robot))
     T_tool0 = rb.fk_tcp(np.array([float(x) for x in q.split(",")])) @ np.linalg.inv(rb.T_flange_tcp)

@@ -13,7 +13,7 @@ import numpy as np
 
 from harvest.errors import HarvestError
 from harvest.interop.realsense import clean_scale, color_array, intrinsics_from_rs, require_pyrealsense2
-from harvest.io import write_frame
+from harvest.io.frame import write_frame
 from harvest.types import Frame
 
 WARMUP_FRAMES = 30

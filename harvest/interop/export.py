@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from harvest.errors import HarvestError
-from harvest.io import read_json
+from harvest.io.frame import read_json
 
 FORMATS = ("joint-trajectory", "csv")
 LIMIT_TOLERANCE = 1e-9
@@ -62,7 +62,7 @@ def load_plan(path: str | Path) -> dict[str, Any]:
 
 def robot_limits(plan: dict[str, Any], src: str) -> tuple[np.ndarray, np.ndarray]:
     """(velocity [rad/s], acceleration [rad/s^2]) limits from robots/<plan robot>.yaml."""
-    from harvest.robot import load_robot_config
+    from harvest.motion.robot import load_robot_config
 
     cfg, source = load_robot_config(str(plan.get("robot")))
     if tuple(cfg.joint_names) != tuple(plan["joint_names"]):
@@ -74,7 +74,7 @@ def robot_limits(plan: dict[str, Any], src: str) -> tuple[np.ndarray, np.ndarray
 def base_frame(plan: dict[str, Any], src: str) -> str:
     """The robot base frame: the root link of the plan's URDF, followed down fixed identity joints
     (UR5's ``world`` -> ``base_link``)."""
-    from harvest.robot import erd_robots
+    from harvest.motion.robot import erd_robots
 
     urdf = erd_robots() / str(plan.get("urdf"))
     try:

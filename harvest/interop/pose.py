@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from harvest.errors import ConfigError, HarvestError
-from harvest.io import read_json, rigid_transform
+from harvest.io.frame import read_json, rigid_transform
 
 
 def read_camera_pose(path: str | Path) -> np.ndarray:
@@ -38,7 +38,7 @@ def camera_pose_from_robot(robot_name: str, q_text: str) -> np.ndarray:
     """T_base_camera = T_base_frame(q) @ T_frame_camera from the robot YAML's ``camera`` mount."""
     import pinocchio as pin
 
-    from harvest.robot import load_robot
+    from harvest.motion.robot import load_robot
 
     robot = load_robot(robot_name)
     mount = robot.config.camera

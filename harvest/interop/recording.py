@@ -19,7 +19,7 @@ from harvest.errors import HarvestError, RecordingError
 from harvest.interop.register import register_depth
 from harvest.interop.rosbag import BagRecording, is_sdk_recording, open_bag
 from harvest.interop.sources import Skipped, pair_by_time
-from harvest.io import write_frame
+from harvest.io.frame import write_frame
 from harvest.types import Frame
 
 
