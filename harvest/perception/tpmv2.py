@@ -163,7 +163,7 @@ def run_tpmv2(
         "total": (t5 - t0) * 1e3,
     }
     if not np.allclose(back, 1.0):
-        bunches = [_rescale(b, back) for b in bunches]
+        bunches = [_rescale(b, back) for b in bunches]  # 2D outputs in the capture's pixels
     dets = tuple(b.detection for b in bunches)
     return DetectionResult(DetectStatus.OK, f"{len(dets)} bunch(es)", dets, ms), bunches
 
