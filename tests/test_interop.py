@@ -32,7 +32,7 @@ from harvest.scene.render import render_frame
 from harvest.scene.render_config import load_render_config
 from harvest.types import CameraIntrinsics
 
-SEED = 1  # a scene whose labels give an OK plan on the UR5
+SEED = 6  # a scene whose labels give an OK plan on the UR5
 TS = get_typestore(Stores.ROS2_HUMBLE)
 COLOR, DEPTH, INFO = "/camera/camera/color/image_raw", "/camera/camera/aligned_depth_to_color/image_raw", "/camera/camera/color/camera_info"
 
