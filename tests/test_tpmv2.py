@@ -159,3 +159,66 @@ def test_shipped_model_finds_bunches_on_held_out_frames():
             d3 += [v for v in kd.d3_global.values() if np.isfinite(v)]
     assert found >= 2
     assert np.median(d3) < 30.0  # [mm]
+
+
+def _outputs_from_targets(row: np.ndarray) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """Perfect KPN outputs for one encoded patch target row (harvest.train.data layout)."""
+    from harvest.train.data import N_K, SEG0
+
+    t = C.N_TYPES
+    hm, off = np.zeros((t, C.PG, C.PG), np.float32), np.zeros((2 * t, C.PG, C.PG), np.float32)
+    k3, vis = np.zeros((3 * t, C.PG, C.PG), np.float32), np.zeros((t, C.PG, C.PG), np.float32)
+    rad = np.zeros((2, C.PG, C.PG), np.float32)
+    k = row[9 : 9 + 8 * N_K].reshape(N_K, 8)
+    for j in range(N_K):
+        if k[j, 0] < 0.5:
+            continue
+        ty = min(j, 5)
+        c = k[j, 1:3]
+        col, r = int(np.floor(c[0])), int(np.floor(c[1]))
+        hm[ty, r, col] = 0.9
+        off[2 * ty : 2 * ty + 2, r, col] = c - [col, r]
+        k3[3 * ty : 3 * ty + 3, r, col] = k[j, 3:6]
+        vis[ty, r, col] = k[j, 6]
+        if j >= 5:
+            rad[:, r, col] = [k[j, 7], (j - 5) / 5]
+    assert SEG0 == 9 + 8 * N_K
+    return (hm, off, k3, vis, rad), row[-6:]
+
+
+def test_decode_recovers_encoded_keypoints():
+    """encode (training targets) -> perfect network outputs -> decode (inference) gives the
+    ground truth back: one codec for training and inference."""
+    from harvest.perception.tpmv2 import _decode_bunch
+    from harvest.scene.dataset import make_scene
+    from harvest.train.data import _in_view, _kpt_targets, canonical_frame
+
+    checked = 0
+    for seed in (3, 4, 5):
+        frame, _ = canonical_frame(make_scene(seed)[1].frame)
+        for b in frame.labels.bunches:
+            if not _in_view(b):
+                continue
+            prop = np.asarray(b.bbox3d, float) + [0.01, -0.005, 0.008, 0, 0, 0]
+            sq = C.patch_square(np.asarray(b.bbox2d, float))
+            row = _kpt_targets(b, frame, sq, prop)
+            out, delta = _outputs_from_targets(row)
+            raw = _decode_bunch(out, sq, np.asarray(b.bbox2d), prop, delta, 0.9, frame.depth, frame.camera, "dc")
+            d = raw.detection
+            inside = [n for n in b.kpts3d if np.all((C.pixels_to_patch(b.kpts2d[n], sq) >= 0)
+                                                    & (C.pixels_to_patch(b.kpts2d[n], sq) < C.PG))]
+            assert inside and set(inside) <= set(d.kpts3d)
+            for n in inside:  # DC is exact, 2D to float precision, fruit letters by slot
+                assert np.allclose(d.kpts3d[n], b.kpts3d[n], atol=1e-5), n
+                assert np.allclose(d.kpts2d[n], b.kpts2d[n], atol=1e-3), n
+            assert np.allclose(d.bbox3d, b.bbox3d, atol=1e-5)
+            checked += 1
+    assert checked >= 3
+
+
+def test_rpn_proposals_decode_to_boxes():
+    """RPN peaks -> proposals: _peaks finds every separated peak above the threshold, best first."""
+    hm = np.zeros((C.G, C.G), np.float32)
+    hm[10, 12], hm[30, 5], hm[11, 13] = 0.9, 0.6, 0.5  # the last is suppressed by its neighbour
+    assert [(r, c) for r, c, _ in _peaks(hm, 0.4, 8)] == [(10, 12), (30, 5)]
+    assert _peaks(hm, 0.95, 8) == []
