@@ -83,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=("auto", "tpmv2", "geometric"), default="auto")
     s.add_argument("--out", type=Path, default=Path("eval"))
     s.add_argument("--limit", type=int, default=None)
+    s.add_argument("--model", type=Path, default=None, help="TPMv2 RPN .onnx (or a folder with both graphs)")
+    s.add_argument("--min-score", type=float, default=0.7, help="headline metrics count detections >= this (paper: 0.7)")
 
     s = _sub(subs, "train", "Train the TPMv2 network (needs the [train] extra).", "harvest train --config configs/train.yaml --out runs/tpmv2")
     s.add_argument("--config", type=Path, default=None)
@@ -207,7 +209,7 @@ def cmd_view(a) -> int:
 def cmd_eval(a) -> int:
     from harvest.eval.evaluate import evaluate_dataset
 
-    evaluate_dataset(a.dataset_dir, a.method, a.out, limit=a.limit)
+    evaluate_dataset(a.dataset_dir, a.method, a.out, limit=a.limit, min_score=a.min_score, model=a.model)
     return EXIT_OK
 
 

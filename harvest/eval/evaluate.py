@@ -131,6 +131,7 @@ def evaluate_dataset(
     out_dir: Path,
     limit: int | None = None,
     min_score: float = PAPER_MIN_SCORE,
+    model: Path | None = None,
 ) -> dict:
     """Detect on every frame folder of ``dataset_dir``, score against its labels, write
     ``out_dir/metrics.json`` and the figures, print the table; returns the metrics dict.
@@ -156,7 +157,7 @@ def evaluate_dataset(
             unreadable.append({"frame": str(d), "error": str(e)})
             continue
         t0 = time.perf_counter()
-        res = detect(frame, method)
+        res = detect(frame, method, model)
         ms = 1000.0 * (time.perf_counter() - t0)
         frame_ms.append(ms)
         status[res.status.value] = status.get(res.status.value, 0) + 1
