@@ -152,3 +152,21 @@ def test_evaluate_perfect_and_degraded():
     assert res["per_keypoint"]["S1"]["predicted"] == 0.0
     # a score threshold drops the junk detections
     assert metrics.evaluate_detections(degraded, min_score=0.5)["precision_2d"] == 1.0
+
+
+def test_false_positive_is_an_unqualified_3d_box():
+    """TPMv2 counts every predicted box: one perfect TP and one FP -> qualified 0.5."""
+    g = _bunch()
+    far = _det(_bunch(offset=(1.0, 0.0, 0.0)), score=0.8)
+    far = dataclasses.replace(far, bbox2d=np.asarray(g.bbox2d) + [500.0, 0, 0, 0])
+    m = metrics.evaluate_detections([(Labels((g,)), (_det(g), far))], folds=1)
+    assert (m["tp"], m["fp"]) == (1, 1) and m["qualified_3d"] == 0.5
+
+
+def test_coaxiality_is_na_without_fruit_axes():
+    g = _bunch()
+    axes = {"OA": np.array([0.0, 0.0, -1.0]), "OB": np.array([0.0, 0.0, -1.0])}
+    d = _det(g)
+    assert not d.fruit_axis and metrics.coaxiality_pairs(g, d, axes) == []
+    m = metrics.evaluate_detections([(Labels((g,)), (d,), (axes,))], folds=1)
+    assert np.isnan(m["coaxiality"])

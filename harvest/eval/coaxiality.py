@@ -82,8 +82,8 @@ def coaxiality_pairs(gt: Bunch, pd: Detection, gt_axes: Mapping[str, np.ndarray]
     its test; the second flag also asks for a positive dot product with the true axis."""
     gk = [k for k in gt_axes if k in gt.kpts3d]
     pk = [k for k in pd.kpts3d if k.startswith("O")]
-    if not gk or not pk:
-        return []
+    if not gk or not pk or not pd.fruit_axis:
+        return []  # a method that estimates no fruit axis is N/A, not 0
     cost = np.array([[np.linalg.norm(pd.kpts3d[p] - gt.kpts3d[g]) for p in pk] for g in gk])
     rows, cols = linear_sum_assignment(cost)
     res = []

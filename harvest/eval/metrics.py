@@ -10,7 +10,8 @@ Definitions (boxes and keypoints in camera coordinates, like the labels):
   highest 2D IoU, if that IoU > 0.5. Unmatched detections are false positives, unmatched GT
   bunches false negatives. 2D box precision = TP / (TP + FP), recall = TP / (TP + FN).
   GT bunches with every keypoint out of view are ignored (see :func:`in_view`).
-- 3D box "qualified": share of matched bunches with 3D IoU > 0.5 and 3D error_c < 0.4.
+- 3D box "qualified": share of all predicted boxes (TP + FP, as the paper counts them) that are
+  matched with 3D IoU > 0.5 and 3D error_c < 0.4.
 - delta (Eq. 7 with Ref_j = 1): per GT keypoint of a matched bunch, the distance between the
   predicted and GT keypoint with the same name, in px (2D) or mm (3D). A keypoint the detection
   lacks has delta = inf (counted as wrong by PCK, left out of distributions).
@@ -267,7 +268,8 @@ def summarise(stats: Sequence[FrameStats]) -> dict[str, float]:
     return {
         "precision_2d": _ratio(tp, tp + fp),
         "recall_2d": _ratio(tp, tp + fn),
-        "qualified_3d": float(np.mean(qualified)) if len(boxes) else float("nan"),
+        # TPMv2 counts every predicted box: a false positive is an unqualified 3D box
+        "qualified_3d": _ratio(float(qualified.sum()), tp + fp),
         "pck2d_40px": pck(d2, PCK2D_PX),
         "pck2d_40px_local": pck(d2l, PCK2D_PX),
         "pck3d_20mm_global": pck(d3g, PCK3D_MM),
