@@ -73,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", choices=("local", "ray"), default="local")
     s.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     s.add_argument("--parquet", action="store_true", help="also write results.parquet")
+    s.add_argument("--split", choices=("all", "train", "heldout"), default="all",
+                   help="generator parameter regions of the scenes (see harvest render --split)")
 
     s = _sub(subs, "view", "Show a plan in meshcat (live), or write a self-contained HTML.", "harvest view plan.json --html plan.html")
     s.add_argument("plan", type=Path)
@@ -188,6 +190,7 @@ def cmd_simulate(a) -> int:
         out=a.out,
         use_labels=a.use_labels,
         method=a.method,
+        split=a.split,
         backend=a.backend,
         address=a.address,
         parquet=a.parquet,

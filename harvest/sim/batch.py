@@ -36,12 +36,16 @@ class SimOptions:
     backend: str = "local"
     address: str | None = None
     parquet: bool = False
+    split: str = "all"
+    """Generator split of the scenes (harvest.scene.split): all, train or heldout."""
 
     def validate(self) -> None:
         if self.scenes < 1:
             raise HarvestError(f"must be >= 1, got {self.scenes}", field="--scenes")
         if self.workers < 1:
             raise HarvestError(f"must be >= 1, got {self.workers}", field="--workers")
+        if self.split not in ("all", "train", "heldout"):
+            raise HarvestError(f"'{self.split}' is not valid (valid: all, train, heldout)", field="--split")
         if self.backend not in ("local", "ray"):
             raise HarvestError(f"'{self.backend}' is not valid (valid: local, ray)", field="--backend")
 
@@ -125,7 +129,7 @@ def simulate(opts: SimOptions) -> dict[str, Any]:
         run_ray(todo, opts, done)
     elif opts.workers == 1:
         for s in todo:
-            done(run_scene(s, opts.robot, opts.use_labels, opts.method))
+            done(run_scene(s, opts.robot, opts.use_labels, opts.method, opts.split))
     else:
         _run_pool(todo, opts, done)
     bar.close()
@@ -156,7 +160,7 @@ def _pool_pass(queue: list[int], opts: SimOptions, done) -> list[int]:
         while queue or futs:
             while queue and len(futs) < 2 * opts.workers:
                 s = queue.pop(0)
-                futs[pool.submit(run_scene, s, opts.robot, opts.use_labels, opts.method)] = s
+                futs[pool.submit(run_scene, s, opts.robot, opts.use_labels, opts.method, opts.split)] = s
             finished, _ = wait(futs, return_when=FIRST_COMPLETED)
             broken = False
             for f in finished:

@@ -41,15 +41,17 @@ def error_row(seed: int, robot: str, reason: str, **extra: Any) -> dict[str, Any
     return {"seed": seed, "robot": robot, "status": "error", "failure": "error", "reason": reason, **extra}
 
 
-def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None) -> dict[str, Any]:
-    """One simulated pick. Never raises: a crash becomes an 'error' row."""
+def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None,
+              split: str = "all") -> dict[str, Any]:
+    """One simulated pick on the generator's scene ``seed`` of ``split``. Never raises: a crash
+    becomes an 'error' row."""
     try:
-        return _run_scene(seed, robot_name, use_labels, method)
+        return _run_scene(seed, robot_name, use_labels, method, split)
     except Exception as e:  # a scene that raises must not stop the batch
         return error_row(seed, robot_name, f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=4))
 
 
-def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None) -> dict[str, Any]:
+def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None, split: str = "all") -> dict[str, Any]:
     from harvest.motion.robot import load_robot
     from harvest.motion.verify import verify_trajectory
     from harvest.pick.pipeline import load_pipeline_config, plan_pick
@@ -61,7 +63,7 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None)
     if method:
         cfg = replace(cfg, method=method)
     t0 = time.perf_counter()
-    plant, rendered = make_scene(seed)
+    plant, rendered = make_scene(seed, split=split)
     render_ms = (time.perf_counter() - t0) * 1e3
     frame = rendered.frame
     plan = plan_pick(frame, robot, None, cfg, use_labels=use_labels)
