@@ -1,6 +1,6 @@
 """End-to-end pick benchmark: frame -> verified trajectory, per robot, from frames and from labels.
 
-    python benchmarks/bench_pipeline.py --scenes 200 --seed 200000 --workers 2 --out runs/bench_pipeline
+    python benchmarks/bench_pipeline.py --scenes 200 --seed 200000 --workers 2 --split heldout --out runs/bench_pipeline
 
 Prints success, failure taxonomy and latency (median, p95) next to the goals and the papers'
 baselines. Rows are cached in OUT/<robot>_<frames|labels>/ (the simulate format), so a rerun resumes.
@@ -25,12 +25,14 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--robots", default="ur5,panda")
     ap.add_argument("--out", type=Path, default=Path("runs/bench_pipeline"))
+    ap.add_argument("--split", default="heldout", choices=("all", "train", "heldout"),
+                    help="generator parameter regions (the goals are on the held-out split)")
     a = ap.parse_args()
     table = ["| robot | input | success | touching | median total ms | p95 total ms | median detect ms | goal |", "|---|---|---|---|---|---|---|---|"]
     for robot in a.robots.split(","):
         for use_labels in (False, True):
             name = f"{robot}_{'labels' if use_labels else 'frames'}"
-            s = simulate(SimOptions(a.scenes, a.seed, robot, a.out / name, a.workers, use_labels))
+            s = simulate(SimOptions(a.scenes, a.seed, robot, a.out / name, a.workers, use_labels, split=a.split))
             lat = s["latency_ms"]
             tot, det = lat.get("total", {}), lat.get("detect", {})
             table.append(
