@@ -50,8 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--preview", action="store_true", help="write <out>.png with boxes and skeletons")
     s.add_argument("--model", type=Path, default=None, help="TPMv2 RPN .onnx (default: the shipped model)")
 
-    s = _sub(subs, "plan", "Plan a collision-free cut of the best bunch in a frame.", "harvest plan data/frame_000007 --robot ur5 --out plan.json")
-    s.add_argument("frame_dir", type=Path)
+    s = _sub(subs, "plan", "Plan a collision-free cut of the best bunch in a frame (or several frames of one plant).",
+             "harvest plan data/frame_000007 --robot ur5 --out plan.json")
+    s.add_argument("frame_dir", type=Path, nargs="+",
+                   help="one or more frame folders of the same plant (detections are fused, clouds joined)")
     s.add_argument("--robot", default="ur5", help="ur5 | panda | path to a robot YAML")
     s.add_argument("--q-start", default=None, help="comma-separated joint angles [rad] (default: home)")
     s.add_argument("--out", type=Path, default=Path("plan.json"))
@@ -167,8 +169,9 @@ def cmd_plan(a) -> int:
         cfg = replace(cfg, method=a.method)
     robot = load_robot(a.robot)
     q0 = _q_start(a.q_start, robot)
-    frame = read_frame(a.frame_dir)
-    plan = plan_pick(frame, robot, q0, cfg, use_labels=a.use_labels, model=a.model)
+    frames = [read_frame(d) for d in a.frame_dir]
+    plan = plan_pick(frames[0] if len(frames) == 1 else frames, robot, q0, cfg, use_labels=a.use_labels,
+                     model=a.model)
     write_plan(a.out, plan, robot, timings=not a.deterministic)
     t = plan.timings_ms.get("total", 0.0)
     if plan.status != PlanStatus.OK:

@@ -46,6 +46,7 @@ def plan_to_json(plan: PickPlan, robot: Any) -> dict[str, Any]:
         "T_world_base": _r(robot.T_world_base),
         "T_base_camera": _r(plan.T_base_camera),
         "frame_dir": None if plan.frame_dir is None else str(plan.frame_dir),
+        "frames": [None if d is None else str(d) for d in (plan.frame_dirs or (plan.frame_dir,))],
         "q_start": _r(plan.q_start),
         "trajectory": None
         if traj is None

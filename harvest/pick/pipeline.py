@@ -7,6 +7,7 @@ planner): those come back as a :class:`PickPlan` with a ``status`` and a ``reaso
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -106,6 +107,8 @@ class PickPlan:
     attempts: tuple[dict[str, Any], ...] = ()
     """One entry per target tried: index, status, reason."""
     frame_dir: Path | None = None
+    frame_dirs: tuple[Path | None, ...] = ()
+    """Every frame planned from (the first is ``frame_dir``, the reference for detections)."""
 
 
 def labels_as_detections(frame: Frame) -> DetectionResult:
@@ -216,8 +219,23 @@ def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConf
     return pts[keep]
 
 
+def _detect_views(frames: Sequence[Frame], method: str, model, use_labels: bool) -> DetectionResult:
+    """Detections of several frames of one plant, fused into the first frame's camera frame."""
+    from harvest.perception import detect
+    from harvest.perception.fuse import fuse_detections
+
+    results = [labels_as_detections(f) if use_labels else detect(f, method, model) for f in frames]
+    views = [(r.detections, f.T_base_camera) for r, f in zip(results, frames) if r.status == DetectStatus.OK]
+    warns = tuple(w for r in results for w in r.warnings)
+    if not views:
+        return DetectionResult(DetectStatus.NO_BUNCH, "; ".join(r.reason for r in results), (), {}, warns)
+    fused = fuse_detections(views, frames[0].camera)
+    return DetectionResult(DetectStatus.OK, f"{len(fused)} bunch(es) fused from {len(views)} of {len(frames)} frames",
+                           fused, {}, warns)
+
+
 def plan_pick(
-    frame: Frame,
+    frame: Frame | Sequence[Frame],
     robot: Any,
     q_start: np.ndarray | None = None,
     config: PipelineConfig | None = None,
@@ -230,7 +248,15 @@ def plan_pick(
 
     ``model`` is the TPMv2 model for perception (see :func:`harvest.perception.detect`; ``None``:
     the shipped one); it is unused with ``use_labels``.
+
+    ``frame`` may be several frames of the same plant (each with its own ``T_base_camera``):
+    their detections are fused in the base frame (``harvest.perception.fuse``) and expressed in
+    the first frame's camera coordinates, and the obstacle cloud is the union of their clouds.
     """
+    frames = [frame] if isinstance(frame, Frame) else list(frame)
+    if not frames:
+        raise HarvestError("needs at least one frame", field="frames")
+    frame = frames[0]
     from harvest.motion.motion import load_motion_config, plan_motion
     from harvest.perception import detect
 
@@ -242,9 +268,13 @@ def plan_pick(
     q0 = np.asarray(robot.q_home if q_start is None else q_start, dtype=float)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    res = labels_as_detections(frame) if use_labels else detect(frame, cfg.method, model)
+    if len(frames) > 1:
+        res = _detect_views(frames, cfg.method, model, use_labels)
+    else:
+        res = labels_as_detections(frame) if use_labels else detect(frame, cfg.method, model)
     timings["detect"] = (time.perf_counter() - t0) * 1e3
-    base = dict(robot=robot.name, q_start=q0, T_base_camera=frame.T_base_camera, frame_dir=frame.path)
+    base = dict(robot=robot.name, q_start=q0, T_base_camera=frame.T_base_camera, frame_dir=frame.path,
+                frame_dirs=tuple(f.path for f in frames))
     if res.status != DetectStatus.OK or not res.detections:
         timings["total"] = timings["detect"]
         return PickPlan(PlanStatus.NO_DETECTION, res.reason or "no bunch detected", detections=(), timings_ms=timings, **base)
@@ -257,7 +287,7 @@ def plan_pick(
     for i, sk in enumerate(skeletons):
         if i not in complete:
             extra.extend(partial_primitives(sk, i))
-    points = cloud_points(frame, skeletons, cfg) if cfg.use_cloud else None
+    points = np.vstack([cloud_points(f, skeletons, cfg) for f in frames]) if cfg.use_cloud else None
     order = rank_targets(dets, skeletons, cfg)
     timings["scene_build"] = (time.perf_counter() - t1) * 1e3
     if not order:
