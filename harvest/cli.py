@@ -77,6 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--parquet", action="store_true", help="also write results.parquet")
     s.add_argument("--split", choices=("all", "train", "heldout"), default="all",
                    help="generator parameter regions of the scenes (see harvest render --split)")
+    s.add_argument("--views", type=int, choices=(1, 2), default=1,
+                   help="2: a second, closer look with a wrist camera before planning the cut")
 
     s = _sub(subs, "view", "Show a plan in meshcat (live), or write a self-contained HTML.", "harvest view plan.json --html plan.html")
     s.add_argument("plan", type=Path)
@@ -194,6 +196,7 @@ def cmd_simulate(a) -> int:
         use_labels=a.use_labels,
         method=a.method,
         split=a.split,
+        views=a.views,
         backend=a.backend,
         address=a.address,
         parquet=a.parquet,

@@ -38,12 +38,16 @@ class SimOptions:
     parquet: bool = False
     split: str = "all"
     """Generator split of the scenes (harvest.scene.split): all, train or heldout."""
+    views: int = 1
+    """1: plan from the first frame; 2: take a second, closer look with a wrist camera first."""
 
     def validate(self) -> None:
         if self.scenes < 1:
             raise HarvestError(f"must be >= 1, got {self.scenes}", field="--scenes")
         if self.workers < 1:
             raise HarvestError(f"must be >= 1, got {self.workers}", field="--workers")
+        if self.views not in (1, 2):
+            raise HarvestError(f"must be 1 or 2, got {self.views}", field="--views")
         if self.split not in ("all", "train", "heldout"):
             raise HarvestError(f"'{self.split}' is not valid (valid: all, train, heldout)", field="--split")
         if self.backend not in ("local", "ray"):
@@ -129,7 +133,7 @@ def simulate(opts: SimOptions) -> dict[str, Any]:
         run_ray(todo, opts, done)
     elif opts.workers == 1:
         for s in todo:
-            done(run_scene(s, opts.robot, opts.use_labels, opts.method, opts.split))
+            done(run_scene(s, opts.robot, opts.use_labels, opts.method, opts.split, opts.views))
     else:
         _run_pool(todo, opts, done)
     bar.close()
@@ -160,7 +164,7 @@ def _pool_pass(queue: list[int], opts: SimOptions, done) -> list[int]:
         while queue or futs:
             while queue and len(futs) < 2 * opts.workers:
                 s = queue.pop(0)
-                futs[pool.submit(run_scene, s, opts.robot, opts.use_labels, opts.method, opts.split)] = s
+                futs[pool.submit(run_scene, s, opts.robot, opts.use_labels, opts.method, opts.split, opts.views)] = s
             finished, _ = wait(futs, return_when=FIRST_COMPLETED)
             broken = False
             for f in finished:

@@ -37,7 +37,7 @@ def run_ray(todo: list[int], opts: Any, done: Callable[[dict[str, Any]], None]) 
         started = True
     try:
         task = ray.remote(num_cpus=1, max_retries=1)(_scene_task)
-        pending = {task.remote(s, opts.robot, opts.use_labels, opts.method, opts.split): s for s in todo}
+        pending = {task.remote(s, opts.robot, opts.use_labels, opts.method, opts.split, opts.views): s for s in todo}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
@@ -52,10 +52,11 @@ def run_ray(todo: list[int], opts: Any, done: Callable[[dict[str, Any]], None]) 
             ray.shutdown()
 
 
-def _scene_task(seed: int, robot: str, use_labels: bool, method: str | None, split: str = "all") -> dict[str, Any]:
+def _scene_task(seed: int, robot: str, use_labels: bool, method: str | None, split: str = "all",
+                views: int = 1) -> dict[str, Any]:
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from harvest.sim.scene import run_scene
 
-    return run_scene(seed, robot, use_labels, method, split)
+    return run_scene(seed, robot, use_labels, method, split, views)

@@ -42,16 +42,65 @@ def error_row(seed: int, robot: str, reason: str, **extra: Any) -> dict[str, Any
 
 
 def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None,
-              split: str = "all") -> dict[str, Any]:
-    """One simulated pick on the generator's scene ``seed`` of ``split``. Never raises: a crash
-    becomes an 'error' row."""
+              split: str = "all", views: int = 1) -> dict[str, Any]:
+    """One simulated pick on the generator's scene ``seed`` of ``split``; ``views`` 2 takes a
+    second, closer look with a wrist camera first (harvest.sim.second_look). Never raises: a
+    crash becomes an 'error' row."""
     try:
-        return _run_scene(seed, robot_name, use_labels, method, split)
+        return _run_scene(seed, robot_name, use_labels, method, split, views)
     except Exception as e:  # a scene that raises must not stop the batch
         return error_row(seed, robot_name, f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=4))
 
 
-def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None, split: str = "all") -> dict[str, Any]:
+def _second_look(robot, plant, frame, plan, cfg, seed: int):
+    """(LookPose, second frame) for ``plan``'s target, or the reason there is none."""
+    from harvest.motion.collision import build_scene
+    from harvest.motion.collision_shapes import skeleton_primitives
+    from harvest.motion.grasp import cut_point
+    from harvest.motion.motion import filter_points, load_motion_config
+    from harvest.pick.pipeline import cloud_points, is_complete, rank_targets, skeleton_of
+    from harvest.scene.render import render_frame
+    from harvest.scene.render_config import load_render_config
+    from harvest.sim.second_look import plan_look, wrist_intrinsics, wrist_render_config
+
+    mcfg = load_motion_config()
+    dets = plan.detections
+    sks = [skeleton_of(d, frame.T_base_camera, cfg) for d in dets]
+    complete = [i for i, sk in enumerate(sks) if is_complete(sk)]
+    order = rank_targets(dets, sks, cfg)
+    target = plan.target if plan.target in complete else next((i for i in order if i in complete), None)
+    if target is None:
+        return "no complete target skeleton to look at"
+    csk = [sks[i] for i in complete]
+    t = complete.index(target)
+    prims = [p for b, s in enumerate(csk) for p in skeleton_primitives(s, b, 0.0, mcfg.stem_extension)]
+    p_cut, _ = cut_point(csk[t], mcfg.cut_distance, mcfg.cut_fraction_range)
+    pts = filter_points(cloud_points(frame, sks, cfg), p_cut, prims, mcfg) if cfg.use_cloud else None
+    scene = build_scene(robot, csk, t, mcfg.margin, mcfg.stem_extension, (), pts, mcfg.points_voxel, mcfg.floor_z,
+                        mcfg.workspace_radius, mcfg.target_fruit_margin)
+    occluders = [p for p in prims if not (p.bunch == t and p.part == "peduncle")]
+    look = plan_look(robot, scene, robot.q_home, csk[t].keypoints["P3"], csk[t].keypoints["P4"], occluders, mcfg)
+    if isinstance(look, str):
+        return look
+    f2 = render_frame(plant, look.T_base_camera, wrist_intrinsics(), wrist_render_config(load_render_config()),
+                      seed * 7 + 1).frame
+    return look, f2
+
+
+def _cut_zone_mm(plan, frame, labels) -> float | None:
+    from harvest.eval.metrics import cut_zone_error
+
+    if plan.target is None or not labels:
+        return None
+    det = plan.detections[plan.target]
+    if "P3" not in det.kpts3d:
+        return None
+    d = [np.linalg.norm(b.kpts3d["P3"] - det.kpts3d["P3"]) if "P3" in b.kpts3d else np.inf for b in labels]
+    return round(float(cut_zone_error(labels[int(np.argmin(d))], det)), 3)
+
+
+def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None, split: str = "all",
+               views: int = 1) -> dict[str, Any]:
     from harvest.motion.robot import load_robot
     from harvest.motion.verify import verify_trajectory
     from harvest.pick.pipeline import load_pipeline_config, plan_pick
@@ -68,6 +117,21 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
     frame = rendered.frame
     plan = plan_pick(frame, robot, None, cfg, use_labels=use_labels)
     labels = frame.labels.bunches if frame.labels else ()
+    look_row: dict[str, Any] = {}
+    look_traj = None
+    if views == 2 and plan.detections:
+        look_row["cut_zone_mm_view1"] = _cut_zone_mm(plan, frame, labels)
+        look = _second_look(robot, plant, frame, plan, cfg, seed)
+        if isinstance(look, str):
+            look_row["look"] = look
+        else:
+            lp, f2 = look
+            look_traj = lp.trajectory
+            look_row.update(look_visibility=round(lp.visibility, 3), look_q=[round(float(x), 5) for x in lp.q],
+                            look_T_base_camera=np.round(lp.T_base_camera, 6).tolist(),
+                            look_duration_s=round(look_traj.duration, 4))
+            plan = plan_pick([frame, f2], robot, lp.q, cfg, use_labels=use_labels)
+            look_row["cut_zone_mm_view2"] = _cut_zone_mm(plan, frame, labels)
     row: dict[str, Any] = {
         "seed": seed,
         "robot": robot_name,
@@ -78,6 +142,8 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
         "reason": plan.reason,
         "target": plan.target,
         "timings_ms": {"render": round(render_ms, 3), **{k: round(float(v), 3) for k, v in plan.timings_ms.items()}},
+        "views": views,
+        **look_row,
     }
     # Which true bunch did we aim at? Match the chosen detection's P3 (camera frame).
     true_idx = None
@@ -108,6 +174,12 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
     rigid = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part not in SOFT_PARTS))
     leaves = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part in SOFT_PARTS))
     rep = verify_trajectory(robot, traj, rigid, true_idx, cut_true, q_start=plan.q_start)
+    if look_traj is not None:  # the whole executed motion: the look move touches nothing at all
+        look_rep = verify_trajectory(robot, look_traj, rigid, -10**6, None, q_start=robot.q_home)
+        row["look_verify_failures"] = list(look_rep.failures)
+        if not look_rep.ok:
+            rep = replace(rep, ok=False, failures=tuple(rep.failures) + tuple(look_rep.failures),
+                          collisions=tuple(rep.collisions) + tuple(look_rep.collisions))
     leaf = verify_trajectory(robot, traj, leaves, true_idx, None) if leaves.primitives else None
     row["leaf_contact"] = bool(leaf is not None and "collision" in leaf.failures)
     row.update(
