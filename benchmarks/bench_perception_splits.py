@@ -19,10 +19,10 @@ import json
 import warnings
 from pathlib import Path
 
-GOALS = {"precision_2d": 0.97, "recall_2d": 0.95, "pck2d_40px": 0.95, "pck3d_20mm_global": 0.90,
+GOALS = {"precision_2d": 0.97, "recall_2d_6kp": 0.95, "pck2d_40px": 0.95, "pck3d_20mm_global": 0.90,
          "pck3d_20mm_local": 0.90}
 PAPER = {"precision_2d": 0.9372, "pck2d_40px": 0.8882, "pck3d_20mm_global": 0.7836, "pck3d_20mm_local": 0.7187}
-COLS = ("precision_2d", "recall_2d", "qualified_3d", "pck2d_40px", "pck3d_20mm_global", "pck3d_20mm_local")
+COLS = ("precision_2d", "recall_2d_6kp", "qualified_3d", "pck2d_40px", "pck3d_20mm_global", "pck3d_20mm_local")
 
 
 def main() -> None:
@@ -48,7 +48,7 @@ def main() -> None:
                          "outliers_50mm": m["outliers_50mm"], "cut_zone_median": cz["median"],
                          "cut_zone_p90": cz["p90"], "cut_zone_n": cz["n"], "frames": m["frames"],
                          "frame_ms_median": lat["frame_median"], "frame_ms_p95": lat["frame_p95"]})
-    head = ("split", "method", "2D prec", "recall", "3D qual", "PCK2D@40", "PCK3D G", "PCK3D L", ">50mm",
+    head = ("split", "method", "2D prec", "recall (>= 6 kp)", "3D qual", "PCK2D@40", "PCK3D G", "PCK3D L", ">50mm",
             "cut-zone med/p90 mm", "ms med/p95")
     print("\n| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))

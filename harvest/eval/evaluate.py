@@ -71,7 +71,8 @@ def format_table(metrics: dict) -> str:
     extra = [
         f"frames {metrics.get('frames', 0)}, GT bunches {metrics.get('gt_bunches', 0)}, "
         f"detections {metrics.get('detections', 0)} (TP {metrics.get('tp', 0)}, FP {metrics.get('fp', 0)}, "
-        f"FN {metrics.get('fn', 0)}), 2D box recall {metrics.get('recall_2d', math.nan):.4f}",
+        f"FN {metrics.get('fn', 0)}), 2D box recall {metrics.get('recall_2d', math.nan):.4f} over every GT bunch with a "
+        f"keypoint in view, {metrics.get('recall_2d_6kp', math.nan):.4f} over those with >= 6 keypoints in view",
         f"coaxiality over all GT fruits {metrics.get('coaxiality_all', math.nan):.4f}, directed "
         f"{metrics.get('coaxiality_directed', math.nan):.4f}; d_lmk {metrics.get('d_lmk_px', math.nan):.1f} px; "
         f"3D keypoints > 50 mm: {100 * metrics.get('outliers_50mm', math.nan):.1f} %",

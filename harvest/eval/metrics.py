@@ -208,6 +208,8 @@ class FrameStats(NamedTuple):
     gt_fruits: int
     """GT fruits with a known axis in matched bunches."""
     dlmk: list[float]
+    seen6: tuple[int, int] = (0, 0)
+    """(matched, all) GT bunches with >= 6 keypoints in the image: issue 11's recall population."""
 
 
 def frame_stats(
@@ -239,7 +241,9 @@ def frame_stats(
         if gt_axes is not None and gi < len(gt_axes):
             coax += coaxiality_pairs(g, d, gt_axes[gi])
             n_fruits += sum(1 for k in gt_axes[gi] if k in g.kpts3d)
-    return FrameStats(len(pairs), len(m.false_positives), len(fns), boxes, deltas, coax, n_fruits, dl)
+    six = [sum(v != "out_of_view" for v in b.visibility.values()) >= 6 for b in gt.bunches]
+    seen6 = (sum(six[gi] for gi, _ in pairs), sum(six))
+    return FrameStats(len(pairs), len(m.false_positives), len(fns), boxes, deltas, coax, n_fruits, dl, seen6)
 
 
 def in_view(b: Bunch) -> bool:
@@ -268,6 +272,7 @@ def summarise(stats: Sequence[FrameStats]) -> dict[str, float]:
     return {
         "precision_2d": _ratio(tp, tp + fp),
         "recall_2d": _ratio(tp, tp + fn),
+        "recall_2d_6kp": _ratio(sum(s.seen6[0] for s in stats), sum(s.seen6[1] for s in stats)),
         # TPMv2 counts every predicted box: a false positive is an unqualified 3D box
         "qualified_3d": _ratio(float(qualified.sum()), tp + fp),
         "pck2d_40px": pck(d2, PCK2D_PX),
