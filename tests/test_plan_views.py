@@ -58,3 +58,21 @@ def test_two_view_simulation_verifies_the_whole_motion(tmp_path):
     ok = [r for r in rows if r["failure"] == "none"]
     assert ok and all(r["look_verify_failures"] == [] for r in ok)
     assert s["success_rate"] == len(ok) / 2
+
+
+def test_viewer_shows_every_view(tmp_path):
+    a, b = _views(tmp_path)
+    out = tmp_path / "plan.json"
+    r = subprocess.run([sys.executable, "-m", "harvest.cli", "plan", str(a), str(b), "--robot", "ur5", "--use-labels",
+                        "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    cams = json.loads(out.read_text())["cameras"]
+    assert [c["frame_dir"] for c in cams] == [str(a), str(b)]
+    html = tmp_path / "plan.html"
+    r = subprocess.run([sys.executable, "-m", "harvest.cli", "view", str(out), "--html", str(html)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    from test_viewer import by_path, commands
+
+    objects = by_path(commands(html.read_text()), "set_object")
+    assert {"/meshcat/harvest/camera", "/meshcat/harvest/camera_1", "/meshcat/harvest/cloud_1"} <= set(objects)

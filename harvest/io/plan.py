@@ -47,6 +47,8 @@ def plan_to_json(plan: PickPlan, robot: Any) -> dict[str, Any]:
         "T_base_camera": _r(plan.T_base_camera),
         "frame_dir": None if plan.frame_dir is None else str(plan.frame_dir),
         "frames": [None if d is None else str(d) for d in (plan.frame_dirs or (plan.frame_dir,))],
+        "cameras": [{"frame_dir": None if d is None else str(d), "T_base_camera": _r(T)}
+                    for d, T in zip(plan.frame_dirs, plan.camera_poses)],
         "q_start": _r(plan.q_start),
         "trajectory": None
         if traj is None

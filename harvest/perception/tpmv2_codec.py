@@ -78,7 +78,7 @@ def canonical(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics) -> tupl
         return rgb, depth, cam, 1.0
     nw, nh = max(1, round(w * s)), max(1, round(h * s))
     sx, sy = nw / w, nh / h
-    small = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((nw, nh), Image.BILINEAR))
+    small = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((nw, nh), Image.BILINEAR, reducing_gap=2.0))
     ui = np.minimum(((np.arange(nw) + 0.5) / sx).astype(int), w - 1)
     vi = np.minimum(((np.arange(nh) + 0.5) / sy).astype(int), h - 1)
     d = np.ascontiguousarray(depth[vi[:, None], ui[None, :]])

@@ -109,6 +109,8 @@ class PickPlan:
     frame_dir: Path | None = None
     frame_dirs: tuple[Path | None, ...] = ()
     """Every frame planned from (the first is ``frame_dir``, the reference for detections)."""
+    camera_poses: tuple[np.ndarray, ...] = ()
+    """(4, 4) T_base_camera of each frame in ``frame_dirs``."""
 
 
 def labels_as_detections(frame: Frame) -> DetectionResult:
@@ -274,7 +276,8 @@ def plan_pick(
         res = labels_as_detections(frame) if use_labels else detect(frame, cfg.method, model)
     timings["detect"] = (time.perf_counter() - t0) * 1e3
     base = dict(robot=robot.name, q_start=q0, T_base_camera=frame.T_base_camera, frame_dir=frame.path,
-                frame_dirs=tuple(f.path for f in frames))
+                frame_dirs=tuple(f.path for f in frames),
+                camera_poses=tuple(np.asarray(f.T_base_camera, float) for f in frames))
     if res.status != DetectStatus.OK or not res.detections:
         timings["total"] = timings["detect"]
         return PickPlan(PlanStatus.NO_DETECTION, res.reason or "no bunch detected", detections=(), timings_ms=timings, **base)

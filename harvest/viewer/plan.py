@@ -52,6 +52,8 @@ class PlanFile:
     tcp_geometry: tuple[Primitive, ...] = ()
     """Cutter primitives; their T_base_prim is T_flange_prim."""
     frame_dir: str | None = None
+    cameras: tuple[tuple[str | None, np.ndarray], ...] = ()
+    """(frame_dir, T_base_camera) of every frame planned from (multi-view plans)."""
     timings_ms: Mapping[str, float] = field(default_factory=dict)
 
 
@@ -162,6 +164,17 @@ def read_plan(path: str | Path) -> PlanFile:
     frame_dir = data.get("frame_dir")
     if frame_dir is not None and not isinstance(frame_dir, str):
         raise r.fail("frame_dir", f"must be null or a path string, got {frame_dir!r}")
+    cams = data.get("cameras") or []
+    if not isinstance(cams, list):
+        raise r.fail("cameras", "must be a list of {frame_dir, T_base_camera}")
+    cameras = []
+    for i, c in enumerate(cams):
+        if not isinstance(c, Mapping) or "T_base_camera" not in c:
+            raise r.fail(f"cameras[{i}]", "must be an object with T_base_camera (and frame_dir)")
+        fd = c.get("frame_dir")
+        if fd is not None and not isinstance(fd, str):
+            raise r.fail(f"cameras[{i}].frame_dir", f"must be null or a path string, got {fd!r}")
+        cameras.append((fd, rigid_transform(c["T_base_camera"], r.src, f"cameras[{i}].T_base_camera")))
     return PlanFile(
         path=path,
         status=PlanStatus(data["status"]),
@@ -182,5 +195,6 @@ def read_plan(path: str | Path) -> PlanFile:
         obstacles=r.primitives(data["obstacles"], "obstacles"),
         tcp_geometry=r.primitives(data.get("tcp_geometry") or [], "tcp_geometry"),
         frame_dir=frame_dir,
+        cameras=tuple(cameras),
         timings_ms={str(k): r.number(v, f"timings_ms.{k}") for k, v in timings.items()},
     )

@@ -80,6 +80,21 @@ def view_plan(
     return out
 
 
+def _other_frame(plan: PlanFile, frame_dir: str | None) -> Frame | None:
+    """Another view's frame for its cloud and intrinsics; a missing or bad folder is a note."""
+    if frame_dir is None:
+        return None
+    p = Path(frame_dir)
+    for cand in [p] if p.is_absolute() else [p, plan.path.parent / p]:
+        if cand.is_dir():
+            try:
+                return read_frame(cand, labels=False)
+            except HarvestError as e:
+                _note(f"view {frame_dir}: point cloud skipped: {e}")
+                return None
+    return None
+
+
 def _frame(plan: PlanFile, frame_dir: str | Path | None) -> Frame | None:
     if frame_dir is not None:  # asked for explicitly: its errors are the user's to see
         return read_frame(frame_dir, labels=False)
@@ -146,6 +161,13 @@ def _draw_scene(root, plan: PlanFile, frame: Frame | None, max_points: int) -> N
         root["cut/point"].set_object(ball)
         root["cut/frames"].set_object(frames)
     root["camera"].set_object(camera_frustum(plan.T_base_camera, frame.camera if frame is not None else D435I))
+    for i, (fd, T) in enumerate(plan.cameras[1:], start=1):  # the other views of a multi-view plan
+        other = _other_frame(plan, fd)
+        root[f"camera_{i}"].set_object(camera_frustum(T, other.camera if other is not None else D435I))
+        if other is not None and max_points > 0:
+            P, C = frame_cloud(other, T, max_points // 2)
+            if len(P):
+                root[f"cloud_{i}"].set_object(cloud_object(P, C))
     if frame is not None and max_points > 0:
         P, C = frame_cloud(frame, plan.T_base_camera, max_points)
         if len(P):
