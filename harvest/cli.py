@@ -96,6 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", type=Path, default=None)
     s.add_argument("--out", type=Path, default=Path("runs/tpmv2"))
     s.add_argument("--resume", action="store_true")
+    s.add_argument("--device", default=None, help="cpu (default) or cuda: overrides the config's device")
     _interop_parsers(subs)
     return p
 
@@ -227,6 +228,11 @@ def cmd_train(a) -> int:
     from harvest.train import TrainConfig, train
 
     cfg = load_config(a.config or CONFIG_DIR / "train.yaml", TrainConfig)
+    if a.device:
+        from dataclasses import replace
+
+        cfg = replace(cfg, device=a.device)
+        cfg.validate()
     path = train(cfg, a.out, resume=a.resume)
     print(f"model -> {path}")
     return EXIT_OK

@@ -121,7 +121,7 @@ def kpn_loss(out: tuple[torch.Tensor, ...], tgt: torch.Tensor) -> dict[str, torc
         "slot": ((rad_p[..., 1] - slot).abs() * fruit).sum() / nf,
         "delta": (delta.float() - tgt[:, -6:]).abs().mean() * 6 / 2,
         # thin parts are a few cells of 1024: weight them up so the peduncle mask is learned
-        "seg": F.cross_entropy(seg.float(), seg_t, weight=SEG_WEIGHTS),
+        "seg": F.cross_entropy(seg.float(), seg_t, weight=SEG_WEIGHTS.to(seg.device)),
     }
 
 

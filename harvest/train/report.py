@@ -13,7 +13,7 @@ def export_onnx(rpn, kpn, out_dir: Path) -> Path:
 
     from harvest.train.net import KPN_OUTPUTS, RPN_OUTPUTS, KPNExport, RPNExport
 
-    rpn, kpn = rpn.float().eval().to(memory_format=torch.contiguous_format), kpn.float().eval()
+    rpn, kpn = rpn.cpu().float().eval().to(memory_format=torch.contiguous_format), kpn.cpu().float().eval()
     kpn = kpn.to(memory_format=torch.contiguous_format)
     out_dir = Path(out_dir)
     rpn_path, kpn_path = out_dir / "tpmv2_rpn.onnx", out_dir / "tpmv2_kpn.onnx"

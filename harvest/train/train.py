@@ -47,7 +47,12 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     tensors = {k: torch.from_numpy(v) for k, v in data.items()}
     vtensors = {k: torch.from_numpy(v) for k, v in val.items()}
 
-    rpn, kpn = RPN(config.rpn_width), KPN(config.kpn_width, config.kfp)
+    dev = torch.device(config.device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        from harvest.errors import ConfigError
+
+        raise ConfigError("CUDA is not available on this machine (use device: cpu)", field="device")
+    rpn, kpn = RPN(config.rpn_width).to(dev), KPN(config.kpn_width, config.kfp).to(dev)
     if config.bf16:
         rpn, kpn = rpn.to(memory_format=torch.channels_last), kpn.to(memory_format=torch.channels_last)
     params = list(rpn.parameters()) + list(kpn.parameters())
@@ -62,7 +67,7 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     history: list[dict] = []
     start, elapsed = 0, 0.0
     if resume and ckpt.exists():
-        st = torch.load(ckpt, weights_only=False)
+        st = torch.load(ckpt, weights_only=False, map_location=dev)
         rpn.load_state_dict(st["rpn"])
         kpn.load_state_dict(st["kpn"])
         opt.load_state_dict(st["opt"])
@@ -134,7 +139,10 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
 
 def _step(torch, rpn, kpn, t, frames, cfg, g, augment_batch, rpn_loss, kpn_loss, frozen):
     x, raw, sel_frame, tgt, boxes = augment_batch(torch, t, frames, cfg, g)
-    ctx = torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16)
+    dev = torch.device(cfg.device)
+    if dev.type != "cpu":  # batches are built on the CPU from the cache, then moved
+        x, raw, sel_frame, tgt, boxes = (v.to(dev, non_blocking=True) for v in (x, raw, sel_frame, tgt, boxes))
+    ctx = torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.bf16)
     if cfg.bf16:
         x, raw = (
             x.contiguous(memory_format=torch.channels_last),

@@ -30,6 +30,8 @@ class TrainConfig:
     weight_decay: float = 1.0e-4
     threads: int = 2
     render_workers: int = 2
+    device: str = "cpu"
+    """torch device: 'cpu' (default, what CI and this machine run) or 'cuda' (a GPU machine)."""
     bf16: bool = True
     """bf16 autocast + channels_last (1.7-2.4x faster on this AMX CPU)."""
     rpn_width: int = 48
@@ -60,6 +62,8 @@ class TrainConfig:
         for name in ("train_split", "val_split"):
             if getattr(self, name) not in SPLITS:
                 raise ConfigError(f"'{getattr(self, name)}' is not a split (valid: {', '.join(SPLITS)})", field=name)
+        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
+            raise ConfigError(f"'{self.device}' is not valid (valid: cpu, cuda, cuda:N)", field="device")
         if self.lr <= 0:
             raise ConfigError("must be > 0", field="lr")
 
