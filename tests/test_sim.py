@@ -1,4 +1,5 @@
-"""Offline simulation batches: rows, resume, determinism, and faults (a raising scene, kill -9)."""
+"""Offline simulation batches: rows, resume, determinism, and faults (a raising scene, kill -9,
+a scene that kills its worker once or twice)."""
 
 import json
 import os
@@ -13,10 +14,37 @@ import harvest.sim.scene as sim_scene
 from harvest.sim.batch import SimOptions, load_rows, simulate
 
 SEEDS = 3
+MIN_OK = 1
+"""Successful (verified, cut) scenes required of the SEEDS labelled scenes of the batch fixture."""
+
+
+RUN_METADATA = ("timings_ms", "worker")
+"""Row fields that say how a scene ran, not what it gave: left out when rows are compared."""
 
 
 def _strip(rows):
-    return {s: {k: v for k, v in r.items() if k != "timings_ms"} for s, r in rows.items()}
+    return {s: {k: v for k, v in r.items() if k not in RUN_METADATA} for s, r in rows.items()}
+
+
+def _die_in_worker(monkeypatch, marks, times):
+    """Make the scenes in ``times`` (seed -> n) SIGKILL their pool worker on their first n runs.
+
+    Each death leaves ``marks/<seed>.<pid>``. The pool forks, so the patched ``_run_scene`` is
+    what the workers run; in the test process itself (workers=1) nothing is killed."""
+    real = sim_scene._run_scene
+    parent = os.getpid()
+
+    def fake(seed, *a):
+        if os.getpid() != parent and len(list(marks.glob(f"{seed}.*"))) < times.get(seed, 0):
+            (marks / f"{seed}.{os.getpid()}").write_text("")
+            os.kill(os.getpid(), signal.SIGKILL)
+        return real(seed, *a)
+
+    monkeypatch.setattr(sim_scene, "_run_scene", fake)
+
+
+def _deaths(marks, seed):
+    return sorted(int(p.suffix[1:]) for p in marks.glob(f"{seed}.*"))
 
 
 @pytest.fixture(scope="module")
@@ -36,8 +64,13 @@ def test_rows_summary_and_plots(batch):
         assert r["failure"] in ("none", *sim_scene.FAILURES)
         assert r["failure"] != "error", r["reason"]
         assert "total" in r["timings_ms"]
+        assert r["worker"] == {"pid": os.getpid(), "attempt": 1}  # workers=1 runs in this process
         if r["failure"] == "none":
             assert r["cut_error_mm"] <= 5.0 and r["verify_failures"] == []
+    # from labels the planner cuts about half the bunches: these seeds must give some cuts
+    ok = [s for s, r in rows.items() if r["failure"] == "none"]
+    assert len(ok) >= MIN_OK, {s: (r["failure"], r["reason"]) for s, r in rows.items()}
+    assert summary["failures"]["none"] == len(ok)
     assert summary["scenes"] == SEEDS and sum(summary["failures"].values()) == SEEDS
     assert (out / "summary.png").stat().st_size > 1000 and (out / "summary.md").exists()
 
@@ -68,6 +101,47 @@ def test_raising_scene_is_an_error_row(tmp_path, monkeypatch):
     assert rows[60]["failure"] != "error"
 
 
+def test_worker_killed_mid_scene_reruns_the_scenes_in_flight_alone(tmp_path, monkeypatch):
+    """Seed 90 kills its worker (kill -9 of itself) the first time it runs: the scenes in flight
+    then are rerun alone, each in a fresh worker (attempt 2, a new pid each), to real results."""
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    _die_in_worker(monkeypatch, marks, {90: 1})
+    simulate(SimOptions(2, 90, "ur5", tmp_path / "run", workers=2, use_labels=True))
+    rows = load_rows(tmp_path / "run")
+    assert sorted(rows) == [90, 91]
+    (dead,) = _deaths(marks, 90)
+    assert all(r["failure"] != "error" for r in rows.values()), {s: r["reason"] for s, r in rows.items()}
+    # the scene that was running on the killed worker ran again, in another process
+    assert rows[90]["worker"]["attempt"] == 2
+    assert rows[90]["worker"]["pid"] not in (dead, os.getpid())
+    # each rerun had a fresh worker of its own: no pid shared with another row or the dead worker
+    reruns = [r["worker"]["pid"] for r in rows.values() if r["worker"]["attempt"] == 2]
+    firsts = {r["worker"]["pid"] for r in rows.values() if r["worker"]["attempt"] == 1}
+    assert len(set(reruns)) == len(reruns) and not set(reruns) & (firsts | {dead})
+    # a rerun gives the row an undisturbed run gives
+    fresh = simulate(SimOptions(1, 90, "ur5", tmp_path / "fresh", workers=1, use_labels=True))
+    assert fresh["scenes"] == 1
+    assert _strip(load_rows(tmp_path / "fresh"))[90] == _strip(rows)[90]
+
+
+def test_scene_that_kills_its_worker_twice_is_an_error_row(tmp_path, monkeypatch):
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    _die_in_worker(monkeypatch, marks, {92: 99})
+    summary = simulate(SimOptions(1, 92, "ur5", tmp_path / "run", workers=2, use_labels=True))
+    rows = load_rows(tmp_path / "run")
+    deaths = _deaths(marks, 92)
+    assert len(deaths) == 2 and len(set(deaths)) == 2  # once in the pool, once alone; then no third try
+    r = rows[92]
+    assert r["failure"] == "error" and r["status"] == "error" and r["robot"] == "ur5"
+    assert r["reason"] == "worker process died (twice) while running this scene"
+    assert r["worker"] == {"pid": None, "attempt": 2}
+    assert summary["failures"]["error"] == 1
+    (line,) = (tmp_path / "run" / "results.jsonl").read_text().splitlines()
+    assert json.loads(line)["failure"] == "error"
+
+
 def _children(pid):
     import psutil
 
@@ -90,10 +164,21 @@ def test_worker_kill9_and_killed_run_resume(tmp_path):
     time.sleep(1.0)
     workers = [c for c in _children(proc.pid) if c.cmdline() and "python" in c.cmdline()[0]]
     assert workers, "pool never started"
-    os.kill(workers[-1].pid, signal.SIGKILL)
+    first_pool = {c.pid for c in workers}
+    killed = workers[-1].pid
+    os.kill(killed, signal.SIGKILL)
     assert proc.wait(timeout=400) == 0
     rows = load_rows(out)
-    assert sorted(rows) == [70, 71, 72, 73]  # the batch went on; the killed scene was rerun
+    assert sorted(rows) == [70, 71, 72, 73]  # the batch went on
+    assert all(r["failure"] != "error" for r in rows.values()), {s: r["reason"] for s, r in rows.items()}
+    assert any(r["failure"] == "none" for r in rows.values())
+    # the scenes in flight when the worker died were rerun (attempt 2), each alone in a fresh
+    # worker: none finished in the killed process, and no rerun shares a process
+    pids = {s: r["worker"]["pid"] for s, r in rows.items()}
+    assert killed not in pids.values()
+    reruns = [pids[s] for s, r in rows.items() if r["worker"]["attempt"] == 2]
+    assert reruns, "no scene was rerun after the kill"
+    assert len(set(reruns)) == len(reruns) and not set(reruns) & first_pool
     # now kill the whole run mid-way and resume: identical rows to the uninterrupted run
     out2 = tmp_path / "resumed"
     proc = subprocess.Popen([*cmd[:-2], str(out2), "--use-labels"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -153,18 +153,21 @@ def _run_pool(todo: list[int], opts: SimOptions, done) -> None:
     while queue:
         suspects = _pool_pass(queue, opts, done)
         for s in suspects:
-            if _pool_pass([s], replace(opts, workers=1), done):
-                done(error_row(s, opts.robot, "worker process died (twice) while running this scene"))
+            if _pool_pass([s], replace(opts, workers=1), done, attempt=2):
+                row = error_row(s, opts.robot, "worker process died (twice) while running this scene")
+                done({**row, "worker": {"pid": None, "attempt": 2}})
 
 
-def _pool_pass(queue: list[int], opts: SimOptions, done) -> list[int]:
-    """Run scenes from ``queue`` (consumed) until done or the pool breaks; returns the suspects."""
+def _pool_pass(queue: list[int], opts: SimOptions, done, attempt: int = 1) -> list[int]:
+    """Run scenes from ``queue`` (consumed) until done or the pool breaks; returns the suspects.
+    ``attempt`` is recorded in each row's ``worker`` (2: a suspect rerun alone)."""
     with ProcessPoolExecutor(opts.workers, initializer=_init_worker, initargs=(opts.robot,)) as pool:
         futs: dict[Future, int] = {}
         while queue or futs:
             while queue and len(futs) < 2 * opts.workers:
                 s = queue.pop(0)
-                futs[pool.submit(run_scene, s, opts.robot, opts.use_labels, opts.method, opts.split, opts.views)] = s
+                futs[pool.submit(run_scene, s, opts.robot, opts.use_labels, opts.method, opts.split, opts.views,
+                                 attempt)] = s
             finished, _ = wait(futs, return_when=FIRST_COMPLETED)
             broken = False
             for f in finished:

@@ -46,6 +46,7 @@ def run_ray(todo: list[int], opts: Any, done: Callable[[dict[str, Any]], None]) 
                     row = ray.get(ref)
                 except Exception as e:  # the worker died twice (or Ray failed the task)
                     row = error_row(seed, opts.robot, f"ray task failed after a retry: {type(e).__name__}")
+                    row["worker"] = {"pid": None, "attempt": 2}
                 done(row)
     finally:
         if started:

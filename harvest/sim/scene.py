@@ -4,6 +4,7 @@ does, and verify against the exact ground truth. Never raises: a crash becomes a
 
 from __future__ import annotations
 
+import os
 import time
 import traceback
 from dataclasses import replace
@@ -42,14 +43,20 @@ def error_row(seed: int, robot: str, reason: str, **extra: Any) -> dict[str, Any
 
 
 def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None,
-              split: str = "all", views: int = 1) -> dict[str, Any]:
+              split: str = "all", views: int = 1, attempt: int = 1) -> dict[str, Any]:
     """One simulated pick on the generator's scene ``seed`` of ``split``; ``views`` 2 takes a
     second, closer look with a wrist camera first (harvest.sim.second_look). Never raises: a
-    crash becomes an 'error' row."""
+    crash becomes an 'error' row.
+
+    ``row["worker"]`` says where it ran: the process id and the attempt (1, or 2 for a scene
+    rerun alone after its worker died). Like ``timings_ms`` it is run metadata, not a result:
+    the same seed gives the same row apart from these two."""
     try:
-        return _run_scene(seed, robot_name, use_labels, method, split, views)
+        row = _run_scene(seed, robot_name, use_labels, method, split, views)
     except Exception as e:  # a scene that raises must not stop the batch
-        return error_row(seed, robot_name, f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=4))
+        row = error_row(seed, robot_name, f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=4))
+    row["worker"] = {"pid": os.getpid(), "attempt": attempt}
+    return row
 
 
 def _second_look(robot, plant, frame, plan, cfg, seed: int):
