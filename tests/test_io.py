@@ -134,3 +134,90 @@ def test_labels_without_fruit_radius(folder):
 def test_missing_folder(tmp_path):
     with pytest.raises(FrameError, match="not a frame folder"):
         read_frame(tmp_path / "nope")
+
+
+# ---------------------------------------------------------------------------------------------
+# write_atomic: an interrupted write leaves the old file whole and no partial file behind
+
+OLD = b"old contents\n" * 100
+NEW = b"new contents, longer than the old ones\n" * 1000
+
+
+def _interrupt(monkeypatch, name, exc):
+    import os
+
+    def boom(*a, **k):
+        raise exc
+
+    monkeypatch.setattr(os, name, boom)
+
+
+@pytest.mark.parametrize(
+    "where, exc",
+    [("fsync", KeyboardInterrupt()), ("replace", KeyboardInterrupt()), ("replace", OSError(28, "No space left"))],
+)
+def test_write_atomic_interrupted_keeps_the_old_file(tmp_path, monkeypatch, where, exc):
+    from harvest.io.frame import write_atomic
+
+    target = tmp_path / "rows" / "000070.json"
+    target.parent.mkdir()
+    target.write_bytes(OLD)
+    _interrupt(monkeypatch, where, exc)
+    with pytest.raises(type(exc)):
+        write_atomic(target, NEW)
+    monkeypatch.undo()
+    assert target.read_bytes() == OLD
+    assert [p.name for p in target.parent.iterdir()] == ["000070.json"]  # no temporary left over
+
+
+def test_write_atomic_interrupted_first_write_leaves_nothing(tmp_path, monkeypatch):
+    from harvest.io.frame import write_atomic
+
+    _interrupt(monkeypatch, "replace", KeyboardInterrupt())
+    with pytest.raises(KeyboardInterrupt):
+        write_atomic(tmp_path / "plan.json", NEW)
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []
+
+
+_KILLED_WRITER = """
+import os, sys, time
+from harvest.io.frame import write_atomic
+
+def stall(fd):  # the data is written but not yet durable or renamed: be killed here
+    print("writing", flush=True)
+    time.sleep(60)
+
+os.fsync = stall
+write_atomic(sys.argv[1], b"new" * 100000)
+"""
+
+
+def test_write_atomic_killed_mid_write_keeps_the_old_file(tmp_path):
+    """kill -9 of a writer mid-write: the target still holds the old bytes, whole; what is left of
+    the new file is a hidden temporary that no reader of *.json (load_rows) picks up."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from harvest.sim.batch import load_rows
+
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    target = scenes / "000070.json"
+    old = json.dumps({"seed": 70, "failure": "none"}).encode()
+    target.write_bytes(old)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(target)], stdout=subprocess.PIPE, env=env)
+    try:
+        assert proc.stdout.readline() == b"writing\n"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    assert target.read_bytes() == old
+    left = sorted(p.name for p in scenes.iterdir())
+    assert "000070.json" in left and all(n == "000070.json" or (n.startswith(".") and n.endswith(".tmp")) for n in left)
+    assert load_rows(tmp_path) == {70: {"seed": 70, "failure": "none"}}
