@@ -57,11 +57,16 @@ def test_plan_is_deterministic_byte_for_byte(tmp_path):
     for i in range(2):
         out = tmp_path / f"plan{i}.json"
         r = run("plan", frame, "--robot", "ur5", "--use-labels", "--deterministic", "--out", out)
-        assert r.returncode in (0, 1), r.stderr
-        assert len(r.stdout.strip().splitlines()) == 1  # one line: ok, or the reason
+        # seed 21's labels give a verified plan: two identical failures would prove nothing
+        assert r.returncode == 0, (r.stdout, r.stderr)
+        (line,) = r.stdout.strip().splitlines()  # one line
+        assert line.startswith("ok: bunch "), line
         outs.append(out.read_bytes())
     assert outs[0] == outs[1]
     data = json.loads(outs[0])
+    assert data["status"] == "ok" and data["target"] is not None
+    traj = data["trajectory"]
+    assert len(traj["q"]) > 10 and len(traj["q"][0]) == len(data["joint_names"]) and data["cut"] is not None
     for key in ("status", "reason", "robot", "urdf", "joint_names", "locked_joints", "flange_frame", "T_flange_tcp",
                 "T_world_base", "T_base_camera", "q_start", "trajectory", "cut", "target", "detections", "timings_ms"):
         assert key in data, key
