@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from harvest.motion.collision import skeleton_primitives
-from harvest.motion.grasp import _box_distance2, _obstacle_samples, cut_candidates, cut_point, tool_boxes
+from harvest.motion.grasp import cut_candidates, cut_point
 from harvest.motion.motion_scenes import motion_scene, simple_plant
 from harvest.motion.robot import load_robot
 from harvest.types import BunchSkeleton, Primitive
@@ -69,23 +69,95 @@ def test_corridor_rejects_a_blocking_fruit():
         assert np.linalg.norm(cand.point - 0.06 * cand.approach - c) > 0.01 or np.dot(cand.approach, best[0].approach) < 0.999
 
 
-def test_free_candidates_have_free_swept_tool_boxes():
-    """Independent re-check of the corridor with brute-force sampling of the sweep."""
-    robot = load_robot("ur5")
-    ms = motion_scene(1)
-    tg = ms.targets[0]
+# ---------------------------------------------------------------------------------------------
+# an independent re-check of the corridor, from the robot's own tool boxes and plain geometry
+
+AXIS_STEP = 0.001  # [m] spacing of the sample points on each obstacle's axis
+STATIONS = 101  # tool poses from the cut back to the pre-cut (1 mm apart for a 0.1 m backoff)
+BACKOFF = KW["backoff"]
+
+
+def _tool_pieces(robot):
+    """The tool's collision boxes as (T_tcp_box (4, 4), half sides (3,)), read from the robot
+    model (every tool piece of both robots is a box)."""
+    T_tcp_joint = robot.model.frames[robot.tcp_id].placement.inverse()
+    out = []
+    for i in robot.tool_geometry_ids:
+        g = robot.collision_model.geometryObjects[i]
+        assert type(g.geometry).__name__ == "Box", g.name
+        out.append(((T_tcp_joint * g.placement).homogeneous, np.asarray(g.geometry.halfSide, float)))
+    return out
+
+
+def _axis_points(prims):
+    """Points on each primitive's axis and its radius, (N, 3) and (N,): a sphere is its centre;
+    a capsule (size radius, length) the segment of that length along its z axis, every
+    AXIS_STEP. Sampled distances are >= the true ones and at most AXIS_STEP / 2 larger."""
+    pts, rad = [], []
+    for p in prims:
+        c, r = p.T_base_prim[:3, 3], p.size[0]
+        if p.kind == "sphere":
+            z = np.zeros(1)
+        else:
+            assert p.kind == "capsule", p.kind
+            half = p.size[1] / 2
+            z = np.linspace(-half, half, max(2, int(np.ceil(2 * half / AXIS_STEP)) + 1))
+        pts.append(c + z[:, None] * p.T_base_prim[:3, 2])
+        rad.append(np.full(len(z), r))
+    return np.concatenate(pts), np.concatenate(rad)
+
+
+def _sweep_clearance(cand, pieces, obstacles):
+    """Smallest distance [m] between the tool and the obstacles (negative: overlap) over the
+    sweep from the cut back to the pre-cut: point-to-oriented-box distance, less the radius."""
+    pts, rad = obstacles
+    reach = max(np.linalg.norm(T[:3, 3]) + np.linalg.norm(h) for T, h in pieces) + BACKOFF  # of the TCP [m]
+    near = np.linalg.norm(pts - cand.point, axis=1) - rad < reach  # the rest cannot touch the tool
+    pts, rad = pts[near], rad[near]
+    best = np.inf
+    for s in np.linspace(0.0, BACKOFF, STATIONS):
+        T_base_tcp = cand.T_base_tcp.copy()
+        T_base_tcp[:3, 3] = cand.point - s * cand.approach
+        for T_tcp_box, half in pieces:
+            T = T_base_tcp @ T_tcp_box
+            local = np.abs((pts - T[:3, 3]) @ T[:3, :3]) - half
+            outside = np.linalg.norm(np.maximum(local, 0.0), axis=1)
+            inside = np.minimum(local.max(axis=1), 0.0)  # <= 0: depth inside the box
+            best = min(best, float((outside + inside - rad).min(initial=np.inf)))
+    return best
+
+
+@pytest.mark.parametrize("robot_name, scene, seed, tg", [("ur5", motion_scene, 6, 0), ("ur5", motion_scene, 3, 0),
+                                                         ("panda", simple_plant, 6, 2), ("ur5", simple_plant, 7, 1)])
+def test_free_candidates_have_free_swept_tool_boxes(robot_name, scene, seed, tg):
+    """Every cut pose offered is free all the way from the cut back to the pre-cut: each of the
+    robot's tool boxes, at 101 stations, is clear of every obstacle but the target peduncle.
+    The scenes are crowded ones, where most approaches are blocked."""
+    robot = load_robot(robot_name)
+    ms = scene(seed)
     prims = [p for b, s in enumerate(ms.skeletons) for p in skeleton_primitives(s, b, 0.005, 0.12)]
-    cands, _ = cut_candidates(robot, ms.skeletons[tg], tg, prims, max_candidates=6, **KW)
-    boxes = tool_boxes(robot)
-    blockers = [p for p in prims if not (p.bunch == tg and p.part == "peduncle")]
-    for cand in cands:
-        cs, rs = _obstacle_samples(blockers, cand.point, 0.5, step=0.001)
-        for s in np.linspace(0.0, 0.1, 21):  # the tool at 21 stations from the cut back to the pre-cut
-            T = cand.T_base_tcp.copy()
-            T[:3, 3] = cand.point - s * cand.approach
-            local = (cs - T[:3, 3]) @ T[:3, :3]
-            d2 = _box_distance2(local[:, None, :], boxes[None, :, 0], boxes[None, :, 1])
-            assert np.all(d2 >= (rs**2)[:, None] - 1e-12)
+    cands, counts = cut_candidates(robot, ms.skeletons[tg], tg, prims, max_candidates=6, **KW)
+    assert len(cands) >= 4 and counts["corridor_blocked"] > 100, (len(cands), counts)
+    pieces = _tool_pieces(robot)
+    obstacles = _axis_points([p for p in prims if not (p.bunch == tg and p.part == "peduncle")])
+    clear = [_sweep_clearance(c, pieces, obstacles) for c in cands]
+    assert min(clear) >= 0.0, clear  # sampled >= 0: no overlap deeper than AXIS_STEP / 2
+    assert min(clear) < 0.05  # the check is not vacuous: the tool passes close to the plant
+
+
+def test_the_recheck_sees_a_blocked_corridor():
+    """The re-check above can fail: with a fruit on the best corridor it reports the overlap."""
+    robot = load_robot("ur5")
+    sk = _lone_skeleton()
+    prims = skeleton_primitives(sk, 0, 0.005, 0.1)
+    (best, *_), _ = cut_candidates(robot, sk, 0, prims, max_candidates=1, **KW)
+    pieces = _tool_pieces(robot)
+    others = [p for p in prims if p.part != "peduncle"]
+    assert _sweep_clearance(best, pieces, _axis_points(others)) >= 0.0
+    T = np.eye(4)
+    T[:3, 3] = best.point - 0.06 * best.approach
+    fruit = Primitive("f", "sphere", T, (0.02,), "fruit", 1)
+    assert _sweep_clearance(best, pieces, _axis_points([*others, fruit])) < -0.01
 
 
 def test_simple_plant_has_candidates():
