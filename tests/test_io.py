@@ -154,7 +154,11 @@ def _interrupt(monkeypatch, name, exc):
 
 @pytest.mark.parametrize(
     "where, exc",
-    [("fsync", KeyboardInterrupt()), ("replace", KeyboardInterrupt()), ("replace", OSError(28, "No space left"))],
+    [
+        ("fsync", KeyboardInterrupt()),
+        ("replace", KeyboardInterrupt()),
+        ("replace", OSError(28, "No space left")),
+    ],
 )
 def test_write_atomic_interrupted_keeps_the_old_file(tmp_path, monkeypatch, where, exc):
     from harvest.io.frame import write_atomic
@@ -209,7 +213,9 @@ def test_write_atomic_killed_mid_write_keeps_the_old_file(tmp_path):
     old = json.dumps({"seed": 70, "failure": "none"}).encode()
     target.write_bytes(old)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(target)], stdout=subprocess.PIPE, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _KILLED_WRITER, str(target)], stdout=subprocess.PIPE, env=env
+    )
     try:
         assert proc.stdout.readline() == b"writing\n"
         os.kill(proc.pid, signal.SIGKILL)
@@ -219,5 +225,7 @@ def test_write_atomic_killed_mid_write_keeps_the_old_file(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     assert target.read_bytes() == old
     left = sorted(p.name for p in scenes.iterdir())
-    assert "000070.json" in left and all(n == "000070.json" or (n.startswith(".") and n.endswith(".tmp")) for n in left)
+    assert "000070.json" in left and all(
+        n == "000070.json" or (n.startswith(".") and n.endswith(".tmp")) for n in left
+    )
     assert load_rows(tmp_path) == {70: {"seed": 70, "failure": "none"}}
