@@ -250,7 +250,10 @@ def test_ros2_bag_round_trip_and_same_plan(scene, arrays, tmp_path):
             r = run("plan", folder, "--robot", "ur5", "--deterministic", *extra, "--out", out)
             assert r.returncode in (0, 1), r.stderr
             p = json.loads(out.read_text())
-            p.pop("frame_dir")
+            for key in ("frame_dir", "frames"):  # where the frame was read from, nothing else
+                p.pop(key)
+            for c in p.get("cameras", []):
+                c.pop("frame_dir")
             plans.append(p)
         assert status in (None, plans[0]["status"]) and plans[0] == plans[1]
 
