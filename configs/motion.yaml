@@ -36,3 +36,4 @@ blend: true                  # via-velocities through waypoints (re-checked), el
 margin_repair: 0.003         # [m] replan once with this much more margin if even stop-and-go fails the check
 timing_repairs: 5            # re-timings after a failed dense check; the last is stop-and-go
 seed: 0
+start_escape: 0.3           # [rad] bounded first motion out of soft/perceived obstacles overlapping q_start (0: start_invalid)

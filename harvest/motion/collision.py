@@ -10,7 +10,9 @@ same way. An optional point cloud becomes one voxel octree, dilated by the margi
 Two checks ("modes"):
   - 'transit': every moving robot link against everything, plus SRDF self-collision;
   - 'approach': the same, except the tool (cutter + fingers) may touch the target bunch's
-    peduncle, which is the cutter's final contact with the plant.
+    peduncle, which is the cutter's final contact with the plant;
+  - 'escape': 'transit' without the soft obstacles the robot already overlaps at q_start
+    (see ``set_escape``); used only on the bounded first motion out of the start.
 """
 
 from __future__ import annotations
@@ -34,7 +36,10 @@ from harvest.motion.collision_shapes import (  # noqa: F401  (re-exported: the s
 from harvest.motion.robot import Robot
 from harvest.types import BunchSkeleton, Primitive
 
-MODES = ("transit", "approach")
+MODES = ("transit", "approach", "escape")
+SOFT_START_PARTS = ("leaf", "fruit", "subpeduncle")
+"""Parts of non-target bunches (and leaves) that may overlap the robot at q_start: soft or
+perceived, so the robot may move out of them (see ``CollisionScene.set_escape``)."""
 
 
 class CollisionScene:
@@ -96,6 +101,9 @@ class CollisionScene:
         for t in trees.values():
             t.setup()
         self._trees = trees
+        self._names = [p.name for p in self.primitives] + (["points"] if octree is not None else []) + (
+            ["floor"] if floor_z is not None else [])
+        self.escape_ignored: tuple[str, ...] = ()
         self._cb = coal.CollisionCallBackDefault()
         self.n_checks = 0
         self._pin_scene: tuple[pin.GeometryModel, dict[str, pin.GeometryData]] | None = None
@@ -124,12 +132,36 @@ class CollisionScene:
         self._movers.update()
         if mode == "transit":
             return self._hit(self._trees["all"], self._movers)
+        if mode == "escape":
+            return self._hit(self._trees.get("escape", self._trees["all"]), self._movers)
         if mode != "approach":
             self._mode(mode)
         if self._hit(self._trees["soft"], self._movers):
             return True
         self._arm.update()
         return self._hit(self._trees["target"], self._arm)
+
+    def soft_at_start(self, name: str) -> bool:
+        """Whether obstacle ``name`` is soft or perceived: cloud voxels, leaves, and fruits (with
+        their stalks) of bunches other than the target. Stems, peduncles, the structure, the
+        floor and the target bunch are hard."""
+        if name == "points":
+            return True
+        for p in self.primitives:
+            if p.name == name:
+                return p.part in SOFT_START_PARTS and (p.bunch != self.target or p.part == "leaf")
+        return False
+
+    def set_escape(self, ignored: Sequence[str]) -> None:
+        """Build the 'escape' check: 'transit' without the obstacles named in ``ignored``."""
+        tree = coal.DynamicAABBTreeCollisionManager()
+        skip = set(ignored)
+        for name, o in zip(self._names, self._objects):
+            if name not in skip:
+                tree.registerObject(o)
+        tree.setup()
+        self._trees["escape"] = tree
+        self.escape_ignored = tuple(sorted(skip))
 
     def first_collision(self, qs: np.ndarray, mode: str = "transit") -> int:
         """Index of the first colliding row of ``qs`` (N, nq), or -1 if all are free."""
@@ -162,6 +194,7 @@ class CollisionScene:
             tool = set(self.robot.tool_geometry_ids)
             allowed = {n_robot + k for k, p in enumerate(self.primitives) if p.bunch == self.target and p.part == "peduncle"}
             gds = {"transit": pin.GeometryData(gm), "approach": pin.GeometryData(gm)}
+            gds["escape"] = gds["transit"]
             for i in tool:
                 for j in allowed:
                     k = gm.findCollisionPair(pin.CollisionPair(i, j))
@@ -227,3 +260,35 @@ def build_scene(
         points = points[np.linalg.norm(points, axis=1) < workspace_radius + voxel]
     octree = point_octree(points, voxel, margin) if points is not None else None
     return CollisionScene(robot, prims, target, octree, floor_z)
+
+
+def points_in_robot(robot: Robot, q: np.ndarray, points: np.ndarray, pad: float) -> np.ndarray:
+    """(N,) mask of the ``points`` (N, 3) base frame that lie inside the robot's collision body
+    at ``q``, grown by ``pad`` [m]: the self-filter of a perceived cloud (the camera sees the
+    arm, and the robot cannot collide with itself). Each moving geometry's box at ``q`` picks
+    the candidate points; an exact sphere-vs-hull distance decides."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    inside = np.zeros(len(pts), bool)
+    if not len(pts):
+        return inside
+    gm = robot.collision_model
+    data, gd = robot.model.createData(), pin.GeometryData(gm)
+    pin.updateGeometryPlacements(robot.model, data, gm, gd, np.asarray(q, float))
+    probe = coal.Sphere(pad)
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    for i, go in enumerate(gm.geometryObjects):
+        if go.parentJoint == 0:
+            continue
+        M = gd.oMg[i]
+        geom = go.geometry
+        geom.computeLocalAABB()
+        box = geom.aabb_local
+        lo, hi = np.asarray(box.min_), np.asarray(box.max_)
+        local = (pts - M.translation) @ M.rotation  # points in the geometry's frame
+        cand = np.flatnonzero(np.all((local >= lo - pad) & (local <= hi + pad), axis=1) & ~inside)
+        tf = coal.Transform3s(M.rotation, M.translation)
+        for k in cand:
+            res.clear()
+            d = coal.distance(geom, tf, probe, coal.Transform3s(np.eye(3), pts[k]), req, res)
+            inside[k] = d <= 0.0
+    return inside

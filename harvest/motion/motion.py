@@ -20,7 +20,14 @@ from harvest.motion.collision import CollisionScene, build_scene, skeleton_primi
 from harvest.motion.grasp import cut_candidates, cut_point
 from harvest.motion.ik import cartesian_path, ik_solutions, random_seeds, simplify_chain
 from harvest.motion.motion_config import MotionConfig, load_motion_config
-from harvest.motion.planning import PlanOutcome, checkpoints, path_first_collision, path_length, plan_path
+from harvest.motion.planning import (
+    PlanOutcome,
+    checkpoints,
+    densify,
+    path_first_collision,
+    path_length,
+    plan_path,
+)
 from harvest.motion.robot import Robot
 from harvest.motion.timing import TimedPath, time_path
 from harvest.types import BunchSkeleton, CutPose, MotionResult, PlanStatus, Primitive
@@ -104,6 +111,24 @@ def _validate(scene: CollisionScene, timed: TimedPath, modes: list[str], robot: 
     return -1, ""
 
 
+def _escape(scene: CollisionScene, q0: np.ndarray, targets: Sequence[np.ndarray], max_dq: float, res: float) -> np.ndarray | None:
+    """The first configuration free of every obstacle on a straight joint line from ``q0``
+    towards one of ``targets`` (tried in order), reached within ``max_dq`` [rad] of ``q0``
+    while touching nothing but the soft start overlap ('escape' mode); None if none is."""
+    for t in targets:
+        d = np.asarray(t, float) - q0
+        n = float(np.abs(d).max())
+        if n < 1e-9:
+            continue
+        line = densify(np.stack([q0, q0 + d * min(1.0, max_dq / n)]), res)
+        for q in line[1:]:
+            if scene.collides(q, "escape"):
+                break
+            if not scene.collides(q, "transit"):
+                return q
+    return None
+
+
 class GeometricPlan(NamedTuple):
     """Everything before timing: the checked polyline and how to check it again."""
 
@@ -153,9 +178,17 @@ def plan_geometric(
     scene = build_scene(robot, skeletons, target, config.margin, config.stem_extension, obstacles, points,
                         config.points_voxel, config.floor_z, config.workspace_radius, config.target_fruit_margin)
     clock.lap("scene")
+    escaping = False
     if scene.collides(q0, "transit"):
-        pairs = scene.colliding_pairs(q0, "transit")[:3]
-        return fail(PlanStatus.START_INVALID, f"q_start is in collision (with the margin): {pairs}")
+        pairs = scene.colliding_pairs(q0, "transit")
+        hard = [pq for pq in pairs if not scene.soft_at_start(pq[1])]
+        if hard or not pairs or config.start_escape <= 0:
+            return fail(PlanStatus.START_INVALID, f"q_start is in collision (with the margin): {(hard or pairs)[:3]}")
+        scene.set_escape({b for _, b in pairs})
+        if scene.collides(q0, "escape"):
+            return fail(PlanStatus.START_INVALID, f"q_start is in collision (with the margin): {pairs[:3]}")
+        escaping = True
+        info["start_overlap"] = ", ".join(scene.escape_ignored)
     # --- cut pose ---
     cands, counts = cut_candidates(
         robot, skel, target, scene.primitives, cut_distance=config.cut_distance,
@@ -202,17 +235,26 @@ def plan_geometric(
     clock.ms["ik"] -= line_ms
     if not goals:
         return fail(PlanStatus.IK_FAILED, f"no collision-free IK with a free straight approach for {tried} cut poses", cands[0])
-    # --- plan ---
+    # --- plan (out of the soft start overlap first, when there is one) ---
+    q_plan = q0
+    if escaping:
+        q_esc = _escape(scene, q0, [g[1][0] for g in goals] + [robot.q_home], config.start_escape, config.check_resolution)
+        if q_esc is None:
+            return fail(PlanStatus.START_INVALID, f"q_start overlaps {scene.escape_ignored[:3]} and no straight motion "
+                        f"leaves them within {config.start_escape} rad")
+        q_plan = q_esc
     if direct >= 0:
         out = PlanOutcome(np.stack([q0, goals[direct][1][0]]), direct, "straight line", line_ms, 0.0, 0)
     else:
         out = plan_path(
-            scene, q0, [g[1][0] for g in goals], planner=config.planner, time_limit=config.planner_time,
+            scene, q_plan, [g[1][0] for g in goals], planner=config.planner, time_limit=config.planner_time,
             simplify_time=config.simplify_time, plan_resolution=config.plan_resolution,
             check_resolution=config.check_resolution, planner_range=config.planner_range, repairs=config.repairs,
-            seed=config.seed, try_straight=False,
+            seed=config.seed, try_straight=escaping,
         )
         out = out._replace(plan_ms=out.plan_ms + line_ms)
+        if escaping and out.path is not None:
+            out = out._replace(path=np.vstack([q0[None], out.path]))
     clock.ms["plan"] = out.plan_ms
     clock.ms["simplify"] = out.simplify_ms
     clock.restart()
@@ -228,6 +270,8 @@ def plan_geometric(
     path = np.concatenate(parts)
     n_transit = len(out.path) - 1  # segments
     modes = ["transit"] * n_transit + ["approach"] * (len(path) - 1 - n_transit)
+    if escaping:
+        modes[0] = "escape"
     stop = np.zeros(len(path), bool)
     stop[n_transit + len(chain) - 1] = True  # at rest at the cut
     info["path_length"] = path_length(path)

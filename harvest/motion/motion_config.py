@@ -105,6 +105,11 @@ class MotionConfig:
     segment's ends); the last one is stop-and-go."""
     seed: int = 0
     """Seeds the IK random seeds and OMPL."""
+    start_escape: float = 0.3
+    """[rad] when q_start overlaps only soft or perceived obstacles (cloud voxels, leaves,
+    non-target fruits), the first motion may pass through them for at most this far (max
+    |dq| from q_start) on a straight line towards a goal or home; 0: such a start is
+    start_invalid. Hard geometry (stems, peduncles, structure, floor) at q_start always is."""
 
     def validate(self) -> None:
         if self.margin_repair < 0:
@@ -126,6 +131,8 @@ class MotionConfig:
         for name in ("approach_angles", "max_cut_candidates", "ik_max_solutions", "max_goals"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
+        if self.start_escape < 0:
+            raise ConfigError(f"must be >= 0, got {self.start_escape}", field="start_escape")
         for name in ("ik_random_seeds", "repairs", "timing_repairs"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"must be >= 0, got {getattr(self, name)}", field=name)
