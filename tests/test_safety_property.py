@@ -1,6 +1,13 @@
 """The safety invariant, as a property: for any generated scene and start, a plan returned with
 status ok is collision-free at dense sampling (ground truth, and the margin around every other
-bunch) and within all limits; anything else comes back with a status that is not ok."""
+bunch) and within all limits; anything else comes back with a status that is not ok.
+
+The motion stage is given what the pipeline gives it: the bunch skeletons and the modelled
+structure (stems and support twine, here exact, from the pipeline the evidence-based stem fit).
+Skeletons alone do not describe a leaning, bending stem far from its bunches, nor the twine
+(a straight line beside a bending stem): plans that were blind to them touched ground truth
+in 8 of 45 OK plans, whatever the machine load (the failing plans were straight lines, no
+planner time budget involved)."""
 
 import numpy as np
 import pytest
@@ -32,7 +39,8 @@ def test_ok_plans_are_safe(robot_name, seed, target_pick, dq):
     skeletons = plant.skeletons()
     target = target_pick % len(skeletons)
     q0 = np.clip(robot.q_home + np.array(dq[: robot.nq]), robot.lower, robot.upper)
-    res = plan_motion(robot, skeletons, target, q0, CFG)
+    structure = [p for p in plant.scene.primitives if p.part in ("stem", "wire")]
+    res = plan_motion(robot, skeletons, target, q0, CFG, obstacles=structure)
     if res.status != PlanStatus.OK:
         assert res.trajectory is None and res.reason
         return
