@@ -10,10 +10,23 @@ w_facing: 0.5               # peduncle pointing at the robot: easier approach
 comfort: 0.75               # [m] farther bunches rank lower by w_reach per meter
 w_reach: 2.0
 use_cloud: true              # add the frame's own point cloud as obstacles (leaves, wires, neighbours)
-perception_margin: 0.01      # [m] extra motion margin when planning from perception (detections are 1-3 cm off)
+perception_margin: 0.01      # [m] fallback extra motion margin from perception when detections carry no sigma3d
+margin_k: 1.0                # with sigma3d: extra margin = clip(margin_k * sigma(P3, P4 of the target; median of the rest), margin_lo, margin_hi)
+margin_lo: 0.002             # [m]
+margin_hi: 0.01              # [m]
+fruit_margin_hi: 0.006       # [m] cap for the target's own fruits (clip(margin_k * their median sigma))
+cut_candidate_budget: [8, 3, 2]  # cut poses searched for the 1st, 2nd, 3rd.. target tried (fail fast)
 cloud_voxel: 0.02            # [m]
+cloud_min_range: 0.16        # [m] sensor minimum range: nearer depth is junk (per camera: set it here)
 cloud_max_range: 1.2         # [m] depth beyond this is background
-cloud_skeleton_clearance: 0.05  # [m] cloud points this close to a detected skeleton are dropped (detection error is 1-3 cm)
+cloud_min_support: 8         # depth samples a voxel's 3x3x3 neighbourhood needs (speckle / flying pixels)
+self_filter_pad: 0.04        # [m] points this close to the robot at q_start are the robot (self-filter)
+cloud_explain_k: 2.0         # points within fruit/peduncle radius + floor + k * sigma3d are the skeleton's own
+cloud_explain_floor: 0.012   # [m] depth noise + voxel centroid offset; stem points are never dropped
+fit_stems: true              # follow each detected bunch's stem through the cloud (lean, bend), floor to wire
+stem_z_range: [-0.35, 1.25]  # [m] base-frame heights a stem spans (floor, wire)
+keep_verticals: true         # cloud points near a cut zone that continue vertically (twine) stay obstacles
+keep_verticals_reach: 0.1    # [m] from each candidate's P3
 stem_radius: 0.007           # [m] assumed for detected stems
 peduncle_radius: 0.004       # [m] assumed for detected peduncles
 default_fruit_radius: 0.025  # [m] when a detection has no fruit radius

@@ -7,6 +7,7 @@ planner): those come back as a :class:`PickPlan` with a ``status`` and a ``reaso
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -51,16 +52,47 @@ class PipelineConfig:
     """Weight of how much the peduncle points towards the robot (front poses are easier to reach)."""
     cloud_voxel: float = 0.02
     """Voxel size of the frame point cloud added as obstacles [m]."""
+    cloud_min_range: float = 0.16
+    """Depth nearer than this is junk: below a RealSense D4xx's minimum range at 640x480 [m]."""
     cloud_max_range: float = 1.2
     """Depth beyond which points are ignored (background rows, walls) [m]."""
-    cloud_skeleton_clearance: float = 0.05
-    """Cloud points this close to a detected skeleton are dropped: the skeleton's own capsules
-    and spheres already model them, and their noise would block the cut [m]."""
+    cloud_min_support: int = 8
+    """Depth samples a voxel's 3x3x3 neighbourhood must hold to count (speckle, flying pixels)."""
+    self_filter_pad: float = 0.04
+    """Cloud points this close to the robot's body at q_start are the robot itself [m]; at
+    least the motion margin plus the voxel, so no cloud voxel overlaps the start."""
+    cloud_explain_k: float = 2.0
+    """Cloud points within a fruit's (peduncle's) radius + cloud_explain_floor + this many
+    sigma3d of its keypoint are explained by the skeleton and dropped; stem points never are."""
+    cloud_explain_floor: float = 0.012
+    """[m] depth noise plus the voxel centroid's offset from the surface."""
     use_cloud: bool = True
+    fit_stems: bool = True
+    """Follow each detected bunch's stem through the cloud, from stem_z_range[0] (floor) to
+    stem_z_range[1] (wire); the fitted capsules are obstacles beside the straight prior."""
+    keep_verticals: bool = True
+    """Cloud points near a cut zone that continue vertically (twine, stems) become obstacles
+    the motion stage does not clear around the cut (it clears loose points, leaves, there)."""
+    keep_verticals_reach: float = 0.1
+    """[m] from a candidate's P3."""
+    stem_z_range: tuple[float, float] = (-0.35, 1.25)
+    """[m] base-frame heights between which a stem runs (floor to wire)."""
     perception_margin: float = 0.01
-    """Added to the motion margins (target fruits included) when the skeleton comes from
-    perception rather than labels: detected keypoints are 1-3 cm off, and the cutter must
-    not hit the fruit it was told is elsewhere [m]."""
+    """Fallback when detections carry no sigma3d: added to the motion margins (target fruits
+    included) when the skeleton comes from perception rather than labels [m]."""
+    margin_k: float = 1.0
+    """With sigma3d: the extra motion margin for an attempted target is
+    clip(margin_k * sigma, margin_lo, margin_hi), sigma the largest of its cut zone (P3, P4);
+    the target's fruits get clip(margin_k * their median sigma, margin_lo, fruit_margin_hi)."""
+    margin_lo: float = 0.002
+    """[m]"""
+    margin_hi: float = 0.01
+    """[m]"""
+    fruit_margin_hi: float = 0.006
+    """[m] the target's fruits crowd the cut: a smaller cap than the other obstacles'."""
+    cut_candidate_budget: tuple[int, ...] = (8, 3, 2)
+    """max_cut_candidates for the 1st, 2nd, ... target tried (fail fast: lower-ranked targets
+    get a smaller search); the last value repeats."""
     stem_radius: float = 0.007
     """Radius assumed for detected stems [m]."""
     peduncle_radius: float = 0.004
@@ -78,6 +110,12 @@ class PipelineConfig:
         for name in ("reach", "cloud_voxel", "cloud_max_range", "stem_radius", "peduncle_radius", "default_fruit_radius"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0")
+        if not 0 <= self.cloud_min_range < self.cloud_max_range:
+            raise ValueError(f"needs 0 <= cloud_min_range < cloud_max_range, got {self.cloud_min_range}, {self.cloud_max_range}")
+        if not 0 <= self.margin_lo <= min(self.margin_hi, self.fruit_margin_hi):
+            raise ValueError("needs 0 <= margin_lo <= margin_hi, fruit_margin_hi")
+        if not self.cut_candidate_budget or min(self.cut_candidate_budget) < 1:
+            raise ValueError(f"cut_candidate_budget needs values >= 1, got {self.cut_candidate_budget}")
 
 
 def load_pipeline_config(path: str | Path | None = None) -> PipelineConfig:
@@ -192,28 +230,34 @@ def rank_targets(dets: tuple[Detection, ...], skeletons: list[BunchSkeleton], cf
     return [i for _, i in sorted(scored)]
 
 
-def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConfig) -> np.ndarray:
-    """Frame depth as base-frame obstacle points, minus the parts the skeletons already model."""
-    from harvest.geometry import segment_distance, voxel_downsample
+def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConfig, robot: Any = None,
+                 q_start: np.ndarray | None = None, sigmas: list[dict[str, float]] | None = None) -> np.ndarray:
+    """Frame depth as base-frame obstacle points (see :mod:`harvest.pick.cloud`): valid range,
+    speckle removal, the robot self-filter at ``q_start`` (with ``robot``), minus the points the
+    skeletons' fruits and peduncles explain (their radius + k * sigma3d); stem points stay."""
+    from harvest.motion.collision import points_in_robot
+    from harvest.pick.cloud import depth_points, explained
 
-    d = np.nan_to_num(frame.depth, nan=0.0, posinf=0.0, neginf=0.0)
-    # every 2nd pixel: at 0.5 m that is a 1.6 mm grid, far finer than the voxel
-    d = d[::2, ::2]
-    v, u = np.nonzero((d > 0.1) & (d < cfg.cloud_max_range))
-    u, v = 2 * u, 2 * v
-    if len(u) == 0:
-        return np.zeros((0, 3))
-    p_cam = frame.camera.deproject(np.stack([u + 0.5, v + 0.5], -1), d[v // 2, u // 2])
-    pts = voxel_downsample(p_cam @ frame.T_base_camera[:3, :3].T + frame.T_base_camera[:3, 3], cfg.cloud_voxel)
-    keep = np.ones(len(pts), dtype=bool)
-    for sk in skeletons:
-        for k, c in sk.keypoints.items():
-            r = sk.fruit_radius.get(k, 0.0) + cfg.cloud_skeleton_clearance
-            keep &= np.linalg.norm(pts - c, axis=1) > r
-        chain = [k for k in STRUCTURE_NAMES if k in sk.keypoints]
-        for a, b in zip(chain, chain[1:]):
-            keep &= segment_distance(pts, sk.keypoints[a], sk.keypoints[b]) > cfg.cloud_skeleton_clearance
-    return pts[keep]
+    pts = depth_points(frame, cfg.cloud_voxel, cfg.cloud_min_range, cfg.cloud_max_range, cfg.cloud_min_support)
+    if robot is not None and len(pts):
+        q = robot.q_home if q_start is None else q_start
+        pts = pts[~points_in_robot(robot, q, pts, cfg.self_filter_pad)]
+    sg = sigmas if sigmas is not None else [{} for _ in skeletons]
+    return pts[~explained(pts, skeletons, sg, cfg.cloud_explain_k, cfg.cloud_explain_floor)]
+
+
+def _margins(det: Detection, others: Sequence[Detection], cfg: PipelineConfig) -> tuple[float, float]:
+    """(extra margin, extra target-fruit margin) [m] for planning to ``det`` from perception:
+    sized from sigma3d (see PipelineConfig.margin_k), else the fixed perception_margin."""
+    if not det.sigma3d:
+        return cfg.perception_margin, cfg.perception_margin
+    cut = max(float(det.sigma3d.get(k, 0.0)) for k in ("P3", "P4"))
+    rest = [float(v) for d in others for v in d.sigma3d.values()]
+    sigma = max(cut, float(np.median(rest)) if rest else 0.0)
+    fr = [float(v) for k, v in det.sigma3d.items() if k in FRUIT_NAMES]
+    m = float(np.clip(cfg.margin_k * sigma, cfg.margin_lo, cfg.margin_hi))
+    mf = float(np.clip(cfg.margin_k * (np.median(fr) if fr else sigma), cfg.margin_lo, cfg.fruit_margin_hi))
+    return m, mf
 
 
 def plan_pick(
@@ -236,9 +280,6 @@ def plan_pick(
 
     cfg = config or load_pipeline_config()
     mcfg = motion_config or load_motion_config()
-    if not use_labels and cfg.perception_margin > 0:
-        pm = cfg.perception_margin
-        mcfg = replace(mcfg, margin=mcfg.margin + pm, target_fruit_margin=mcfg.target_fruit_margin + pm)
     q0 = np.asarray(robot.q_home if q_start is None else q_start, dtype=float)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -257,7 +298,22 @@ def plan_pick(
     for i, sk in enumerate(skeletons):
         if i not in complete:
             extra.extend(partial_primitives(sk, i))
-    points = cloud_points(frame, skeletons, cfg) if cfg.use_cloud else None
+    sigmas = [{k: float(v) for k, v in d.sigma3d.items()} for d in dets]
+    points = cloud_points(frame, skeletons, cfg, robot, q0, sigmas) if cfg.use_cloud else None
+    if cfg.use_cloud and cfg.fit_stems and points is not None:
+        from harvest.pick.cloud import fit_stems
+
+        extra.extend(fit_stems(points, [skeletons[i] for i in complete], cfg.stem_z_range))
+    if cfg.use_cloud and cfg.keep_verticals and points is not None:
+        from harvest.pick.cloud import thin_verticals
+
+        cut_zones = [skeletons[i].keypoints["P3"] for i in complete]
+        stems = []
+        for i in complete:
+            k = skeletons[i].keypoints
+            up = (k["S1"] - k["P3"]) / max(float(np.linalg.norm(k["S1"] - k["P3"])), 1e-9)
+            stems.append((k["P3"] - up * cfg.keep_verticals_reach, k["S1"], skeletons[i].stem_radius + cfg.cloud_explain_floor))
+        extra.extend(thin_verticals(points, cut_zones, cfg.keep_verticals_reach, cfg.cloud_voxel, stems))
     order = rank_targets(dets, skeletons, cfg)
     timings["scene_build"] = (time.perf_counter() - t1) * 1e3
     if not order:
@@ -277,10 +333,16 @@ def plan_pick(
     attempts = []
     motion = None
     target = None
-    for target in order[: cfg.max_targets]:
+    for n, target in enumerate(order[: cfg.max_targets]):
         sks = [skeletons[i] for i in complete]
-        motion = plan_motion(robot, sks, complete.index(target), q0, mcfg, obstacles=extra, points=points)
-        attempts.append({"index": target, "status": motion.status.value, "reason": motion.reason})
+        budget = cfg.cut_candidate_budget[min(n, len(cfg.cut_candidate_budget) - 1)]
+        tcfg = replace(mcfg, max_cut_candidates=min(mcfg.max_cut_candidates, budget))
+        if not use_labels:
+            m, mf = _margins(dets[target], [dets[i] for i in complete if i != target], cfg)
+            tcfg = replace(tcfg, margin=tcfg.margin + m, target_fruit_margin=tcfg.target_fruit_margin + mf)
+        motion = plan_motion(robot, sks, complete.index(target), q0, tcfg, obstacles=extra, points=points)
+        attempts.append({"index": target, "status": motion.status.value, "reason": motion.reason,
+                         "margin": round(tcfg.margin, 4), "target_fruit_margin": round(tcfg.target_fruit_margin, 4)})
         for k, v in motion.timings_ms.items():
             timings[k] = timings.get(k, 0.0) + float(v)
         if motion.status == PlanStatus.OK or motion.status == PlanStatus.START_INVALID:
