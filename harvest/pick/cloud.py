@@ -129,14 +129,15 @@ def _track(pts: np.ndarray, start: np.ndarray, slope: np.ndarray, z_end: float, 
 
 def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: tuple[float, float], *,
               slab: float = 0.05, search: float = 0.04, growth: float = 0.05, max_growth: float = 0.02,
-              min_points: int = 2, tolerance: float = 0.004, near: float = 0.03) -> list[Primitive]:
+              min_points: int = 2, tolerance: float = 0.004, near: float = 0.03,
+              merge_tol: float = 0.002) -> list[Primitive]:
     """Stem capsules (base frame, uninflated, part 'stem') of the skeletons with S1 and S2,
     one chain per stem (bunches whose S2 lies within ``search`` [m] of another's stem line
     share it), followed through ``points`` slab by slab (``slab`` [m] high) from the lowest
     S2 up and down to ``z_range`` (floor, wire) [m]. In each slab the stem is the median of
     the points within ``search`` of where it was heading (radius + ``tolerance`` [m]: the
-    median of one side's surface points, a bow between slab centres), else on a bunch's
-    S2-S1 line within its span (and ``near`` beyond it); across a gap it is interpolated,
+    median of one side's surface points, a bow between slab centres); within a bunch's S2-S1
+    span (and ``near`` [m] beyond it) on its S2-S1 line, the skeleton's own stem; across a gap it is interpolated,
     beyond the evidence extrapolated, its radius growing by ``growth`` [m per m] of distance
     from the evidence (at most ``max_growth`` [m])."""
     pts = np.asarray(points, float).reshape(-1, 3)
@@ -174,6 +175,9 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
         cs = np.array(c_dn[::-1] + c_up[1:])
         cloud_ev = np.array(e_dn[::-1] + e_up[1:])
         span = np.array([pinned(float(z)) is not None for z in cs[:, 2]])
+        for k in np.flatnonzero(span):  # the bunch's keypoints beat the cloud's surface median there
+            cs[k] = pinned(float(cs[k, 2]))[0]
+        cloud_ev &= ~span
         ev = cloud_ev | span
         gr = np.where(cloud_ev, tolerance, 0.0)
         idx = np.flatnonzero(ev)
@@ -185,8 +189,20 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
         for k in range(len(cs)):  # beyond the evidence at either end: extrapolated, widening
             if k < idx[0] or k > idx[-1]:
                 gr[k] = tolerance + min(abs(cs[k, 2] - cs[idx[0] if k < idx[0] else idx[-1], 2]) * growth, max_growth)
-        for i in range(len(cs) - 1):
-            out.append(capsule_between(f"stem{si}_fit{i}", cs[i], cs[i + 1], radius + max(gr[i], gr[i + 1]), "stem", -1))
+        # greedy merge: one capsule over consecutive slabs while their centres stay within
+        # ``merge_tol`` [m] of its axis and their radii agree; the radius grows by that deviation
+        i, n = 0, 0
+        while i < len(cs) - 1:
+            j = i + 1
+            while j + 1 < len(cs):
+                dev = segment_distance(cs[i + 1 : j + 1], cs[i], cs[j + 1]).max()
+                if dev > merge_tol or abs(gr[j + 1] - gr[i]) > 5e-4:  # same radius only
+                    break
+                j += 1
+            dev = segment_distance(cs[i : j + 1], cs[i], cs[j]).max() if j > i + 1 else 0.0
+            r = radius + float(gr[i : j + 1].max()) + dev
+            out.append(capsule_between(f"stem{si}_fit{n}", cs[i], cs[j], r, "stem", -1))
+            i, n = j, n + 1
     return out
 
 
@@ -217,3 +233,4 @@ def thin_verticals(points: np.ndarray, centres: Sequence[np.ndarray], reach: flo
             out.append(capsule_between(f"vertical{k}_lo", a, p, voxel / 2, "wire", -1))
             out.append(capsule_between(f"vertical{k}_hi", p, b, voxel / 2, "wire", -1))
     return out
+
