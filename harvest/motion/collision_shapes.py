@@ -35,7 +35,29 @@ def _rachis_points_within(k: dict[str, np.ndarray], c: np.ndarray, reach: float)
     return list(near) if len(near) else [allp[int(np.argmin(d))]]
 
 
+_CACHE: dict[tuple, tuple[Primitive, ...]] = {}
+_CACHE_SIZE = 512
+
+
 def skeleton_primitives(
+    skel: BunchSkeleton, bunch: int, margin: float, stem_extension: float, fruit_margin: float | None = None,
+    fine_stalks: bool = True,
+) -> list[Primitive]:
+    """See :func:`_skeleton_primitives`; memoised on the skeleton's content (its keypoint
+    bytes and radii) and the arguments, so the targets tried in turn on one frame, which
+    rebuild the same obstacles, build each once."""
+    key = (tuple(sorted((k, np.asarray(v, float).tobytes()) for k, v in skel.keypoints.items())),
+           tuple(sorted(skel.fruit_radius.items())), skel.stem_radius, skel.peduncle_radius,
+           bunch, margin, stem_extension, fruit_margin, fine_stalks)
+    hit = _CACHE.get(key)
+    if hit is None:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.clear()
+        hit = _CACHE[key] = tuple(_skeleton_primitives(skel, bunch, margin, stem_extension, fruit_margin, fine_stalks))
+    return list(hit)
+
+
+def _skeleton_primitives(
     skel: BunchSkeleton, bunch: int, margin: float, stem_extension: float, fruit_margin: float | None = None,
     fine_stalks: bool = True,
 ) -> list[Primitive]:
@@ -143,12 +165,18 @@ def point_octree(points: np.ndarray, voxel: float, margin: float) -> coal.OcTree
     """Voxel octree of a point cloud, dilated by ``margin`` (conservative)."""
     if points is None or len(points) == 0:
         return None
-    keys = np.unique(np.floor(points / voxel).astype(np.int64), axis=0)
+    keys = np.floor(points / voxel).astype(np.int64)
     k = int(np.ceil(margin / voxel - 1e-9))
     if k > 0:
         r = np.arange(-k, k + 1)
         offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
-        keys = np.unique((keys[:, None, :] + offsets[None]).reshape(-1, 3), axis=0)
+        keys = (keys[:, None, :] + offsets[None]).reshape(-1, 3)
+    # unique rows through one int64 code per key (np.unique(axis=0) is ~10x slower)
+    lo = keys.min(0)
+    span = keys.max(0) - lo + 1
+    code = ((keys[:, 0] - lo[0]) * span[1] + (keys[:, 1] - lo[1])) * span[2] + (keys[:, 2] - lo[2])
+    code = np.unique(code)
+    keys = np.stack([code // (span[1] * span[2]), (code // span[2]) % span[1], code % span[2]], -1) + lo
     return coal.makeOctree((keys + 0.5) * voxel, voxel)
 
 

@@ -55,14 +55,21 @@ def filter_points(points: np.ndarray, cut: np.ndarray, prims: Sequence[Primitive
     pts = np.asarray(points, float).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     keep = np.linalg.norm(pts - cut, axis=1) > config.points_clear_radius
-    for p in prims:
-        T, r = p.T_base_prim, p.size[0] + config.points_skeleton_clear
-        if p.kind == "sphere":
-            d = np.linalg.norm(pts - T[:3, 3], axis=1)
-        else:  # capsule along local z
-            z = np.clip((pts - T[:3, 3]) @ T[:3, 2], -p.size[1] / 2, p.size[1] / 2)
-            d = np.linalg.norm(pts - (T[:3, 3] + z[:, None] * T[:3, 2]), axis=1)
-        keep &= d > r
+    if not len(prims) or not keep.any():
+        return pts[keep]
+    # all primitives at once: spheres are capsules of zero length along their z
+    c = np.stack([p.T_base_prim[:3, 3] for p in prims])
+    ax = np.stack([p.T_base_prim[:3, 2] for p in prims])
+    half = np.array([0.0 if p.kind == "sphere" else p.size[1] / 2 for p in prims])
+    r = np.array([p.size[0] for p in prims]) + config.points_skeleton_clear
+    idx = np.flatnonzero(keep)
+    # candidate pairs: the point within the primitive's bounding sphere; exact distance on those
+    d2 = (pts[idx] ** 2).sum(1)[:, None] + (c**2).sum(1)[None] - 2 * pts[idx] @ c.T
+    i, j = np.nonzero(d2 <= (half + r)[None] ** 2 + 1e-12)
+    rel = pts[idx[i]] - c[j]
+    z = np.clip((rel * ax[j]).sum(1), -half[j], half[j])
+    inside = np.linalg.norm(rel - z[:, None] * ax[j], axis=1) <= r[j]
+    keep[idx[i[inside]]] = False
     return pts[keep]
 
 
