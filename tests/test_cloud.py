@@ -117,7 +117,9 @@ def test_fit_stems_follows_a_leaning_bending_stem_the_straight_prior_misses():
         seen = axis[(np.abs(axis[:, 2] - sk.keypoints["S2"][2]) < 0.5) & (np.abs(axis[:, 2] - sk.keypoints["S2"][2] - 0.2) > 0.05)]
         cloud = seen + rng.normal(0, 0.002, seen.shape)
         fit = fit_stems(cloud, [sk], (-0.35, 1.25))
-        near = axis[np.abs(axis[:, 2] - sk.keypoints["S2"][2]) < 0.45]
+        z2, z1 = sk.keypoints["S2"][2], sk.keypoints["S1"][2]
+        # the fit's part: beyond the bunch's own S2-S1 span (there the skeleton is the stem)
+        near = axis[(np.abs(axis[:, 2] - z2) < 0.45) & ((axis[:, 2] < z2 - 0.03) | (axis[:, 2] > z1 + 0.03))]
         d_fit = np.min(np.stack([segment_distance(near, p.T_base_prim[:3, 3] - p.size[1] / 2 * p.T_base_prim[:3, 2],
                                                   p.T_base_prim[:3, 3] + p.size[1] / 2 * p.T_base_prim[:3, 2]) - (p.size[0] - sk.stem_radius)
                                  for p in fit]), axis=0)
