@@ -82,7 +82,7 @@ def _second_look(robot, plant, frame, plan, cfg, seed: int):
     t = complete.index(target)
     prims = [p for b, s in enumerate(csk) for p in skeleton_primitives(s, b, 0.0, mcfg.stem_extension)]
     p_cut, _ = cut_point(csk[t], mcfg.cut_distance, mcfg.cut_fraction_range)
-    pts = filter_points(cloud_points(frame, sks, cfg), p_cut, prims, mcfg) if cfg.use_cloud else None
+    pts = filter_points(cloud_points(frame, sks, cfg, robot, robot.q_home, [dict(d.sigma3d) for d in dets]), p_cut, prims, mcfg) if cfg.use_cloud else None
     scene = build_scene(robot, csk, t, mcfg.margin, mcfg.stem_extension, (), pts, mcfg.points_voxel, mcfg.floor_z,
                         mcfg.workspace_radius, mcfg.target_fruit_margin)
     occluders = [p for p in prims if not (p.bunch == t and p.part == "peduncle")]
