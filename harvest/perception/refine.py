@@ -32,6 +32,10 @@ MAX_TILT_DEG = 35.0
 MIN_INLIERS = 12
 KNEE_EXTEND = 0.1
 """The tube runs this share of P3 -> P4 past P4 (the rachis turns down at the knee)."""
+TUBE_PX = 12.0
+"""[px] least half-width of the 2D search tube around the 2D P3 -> P4."""
+DEPTH_GATE = 0.08
+"""[m] candidate peduncle points lie this close in depth to the bunch's median keypoint depth."""
 CURVE_GROW = 0.01
 """[m] points this close to the RANSAC line seed the curved fit."""
 MIN_SPAN = 0.4
@@ -66,6 +70,23 @@ def _mask_points(depth: np.ndarray, cam: CameraIntrinsics, pixels: Pixels) -> np
     uu, vv = pixels
     z = depth[vv, uu].astype(float)
     ok = z > 0
+    uu, vv, z = uu[ok], vv[ok], z[ok]
+    return np.column_stack([((uu + 0.5) - cam.cx) / cam.fx * z, ((vv + 0.5) - cam.cy) / cam.fy * z, z])
+
+
+def _mask_points_2d(depth: np.ndarray, cam: CameraIntrinsics, pixels: Pixels, uv3: np.ndarray, uv4: np.ndarray,
+                    z_ref: float) -> np.ndarray:
+    """Camera points of the mask pixels within a 2D tube around uv3 -> uv4 (extended past the
+    knee) whose depth is within DEPTH_GATE of the bunch's ``z_ref``."""
+    uu, vv = pixels
+    if len(uu) == 0:
+        return np.zeros((0, 3))
+    z = depth[vv, uu].astype(float)
+    ab = (uv4 - uv3) * (1 + KNEE_EXTEND)
+    p = np.column_stack([uu + 0.5, vv + 0.5])
+    t = np.clip((p - uv3) @ ab / max(float(ab @ ab), 1e-9), 0.0, 1.0)
+    radius = max(TUBE_PX, TUBE * cam.fx / max(z_ref, 0.1))
+    ok = (z > 0) & (np.abs(z - z_ref) < DEPTH_GATE) & (np.linalg.norm(p - (uv3 + t[:, None] * ab), axis=1) < radius)
     uu, vv, z = uu[ok], vv[ok], z[ok]
     return np.column_stack([((uu + 0.5) - cam.cx) / cam.fx * z, ((vv + 0.5) - cam.cy) / cam.fy * z, z])
 
@@ -112,7 +133,14 @@ def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, pedun
     length = float(np.linalg.norm(b - a))
     if not 0.01 < length < 0.15:
         return None
-    if peduncle is not None:
+    uv = None
+    if peduncle is not None and "P3" in det.kpts2d and "P4" in det.kpts2d:
+        # the 2D keypoints are far better than the 3D ones (a few px vs a few cm): select the
+        # segmented pixels around the 2D P3 -> P4 and gate their depth by the bunch's depth
+        uv = (np.asarray(det.kpts2d["P3"], float), np.asarray(det.kpts2d["P4"], float))
+        z_ref = float(np.median([p[2] for p in det.kpts3d.values()]))
+        pts = _mask_points_2d(np.asarray(depth), cam, peduncle, uv[0], uv[1], z_ref)
+    elif peduncle is not None:
         pts = _in_tube(_mask_points(np.asarray(depth), cam, peduncle), a, b + KNEE_EXTEND * (b - a))
     else:
         pts = _tube_points(np.asarray(depth), cam, a, b)
@@ -127,11 +155,21 @@ def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, pedun
     cos_tilt = np.cos(np.deg2rad(MAX_TILT_DEG))
     best, best_n = None, 0
     n = len(pts)
+    if uv is not None:
+        px = cam.project(pts)
+        d2 = uv[1] - uv[0]
+        d2 = d2 / max(float(np.linalg.norm(d2)), 1e-9)
     for _ in range(200):
         i, j = rng.integers(n, size=2)
         d = pts[j] - pts[i]
         nd = np.linalg.norm(d)
-        if nd < 0.005 or abs(d @ prior) / nd < cos_tilt:
+        if nd < 0.005:
+            continue
+        if uv is not None:  # the line's image must run along the 2D P3 -> P4
+            e2 = px[j] - px[i]
+            if abs(e2 @ d2) < cos_tilt * max(float(np.linalg.norm(e2)), 1e-9):
+                continue
+        elif abs(d @ prior) / nd < cos_tilt:
             continue
         d = d / nd
         q = pts - pts[i]
@@ -146,7 +184,15 @@ def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, pedun
     c = P.mean(0)
     _, _, vt = np.linalg.svd(P - c, full_matrices=False)
     d = vt[0] if vt[0] @ prior > 0 else -vt[0]
-    if d @ prior < cos_tilt:
+    if uv is not None:
+        e2 = cam.project(np.stack([c, c + 0.01 * d]))
+        e2 = e2[1] - e2[0]
+        if e2 @ d2 < 0:
+            d = -d
+            e2 = -e2
+        if e2 @ d2 < cos_tilt * max(float(np.linalg.norm(e2)), 1e-9):
+            return None
+    elif d @ prior < cos_tilt:
         return None
     # the peduncle root is a curve (it bulges up to ~1 cm): grow the line's support to nearby
     # points and fit x(t) = c + t d + t^2 e (e orthogonal to d), trimming outliers
@@ -170,7 +216,7 @@ def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, pedun
         e = coef[1] - (coef[1] @ d) * d
     t = (pts[near] - c) @ d
     span = float(t.max() - t.min()) if near.any() else 0.0
-    if near.sum() < MIN_INLIERS or span < MIN_SPAN * length:
+    if near.sum() < MIN_INLIERS or (uv is None and span < MIN_SPAN * length):
         return None
     resid = np.linalg.norm((pts[near] - c) - t[:, None] * d - (t**2)[:, None] * e, axis=1)
     # the points are on the camera-facing surface: the axis is one radius further away
@@ -179,11 +225,21 @@ def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, pedun
     if np.linalg.norm(away) > 1e-6:
         c = c + PEDUNCLE_RADIUS * away / np.linalg.norm(away)
     # extrapolating the curvature past the seen part is not trusted: clamp t to the support
-    t3 = float(np.clip((a - c) @ d, t.min() - 0.01, t.max() + 0.01))
-    t4 = float(np.clip((b - c) @ d, t.min() - 0.01, t.max() + 0.01))
-    t3_ext, t4_ext = float((a - c) @ d), float((b - c) @ d)
-    p3 = c + t3_ext * d + t3**2 * e
-    p4 = c + t4_ext * d + t4**2 * e
+    if uv is not None:  # P3, P4: the axis points whose images are nearest the 2D keypoints
+        ts = np.linspace(t.min() - 0.03, t.max() + 0.03, 241)
+        tc = np.clip(ts, t.min() - 0.01, t.max() + 0.01)  # no curvature extrapolated
+        curve = c + ts[:, None] * d + (tc**2)[:, None] * e
+        proj = cam.project(curve)
+        p3 = curve[int(np.argmin(np.linalg.norm(proj - uv[0], axis=1)))]
+        p4 = curve[int(np.argmin(np.linalg.norm(proj - uv[1], axis=1)))]
+        if np.linalg.norm(p4 - p3) < 0.01 or span < MIN_SPAN * float(np.linalg.norm(p4 - p3)):
+            return None
+    else:
+        t3 = float(np.clip((a - c) @ d, t.min() - 0.01, t.max() + 0.01))
+        t4 = float(np.clip((b - c) @ d, t.min() - 0.01, t.max() + 0.01))
+        t3_ext, t4_ext = float((a - c) @ d), float((b - c) @ d)
+        p3 = c + t3_ext * d + t3**2 * e
+        p4 = c + t4_ext * d + t4**2 * e
     best_n = int(near.sum())
     sigma = max(float(np.sqrt(np.mean(resid**2))) * 2.0, SIGMA_BY_METHOD["cut_fit"])
     return CutZoneFit(p3, p4, sigma, best_n, span)
