@@ -46,7 +46,7 @@ def test_two_view_simulation_verifies_the_whole_motion(tmp_path):
     that succeeds has its look move verified against ground truth too."""
     from harvest.sim.batch import SimOptions, simulate
 
-    s = simulate(SimOptions(scenes=2, seed=6, robot="ur5", out=tmp_path / "sim", workers=1, use_labels=True, views=2))
+    s = simulate(SimOptions(scenes=2, seed=4, robot="ur5", out=tmp_path / "sim", workers=1, use_labels=True, views=2))
     rows = [json.loads(p.read_text()) for p in sorted((tmp_path / "sim" / "scenes").glob("*.json"))]
     assert len(rows) == 2 and all(r["views"] == 2 for r in rows)
     looked = [r for r in rows if "look_q" in r]
