@@ -80,19 +80,24 @@ def view_plan(
     return out
 
 
-def _other_frame(plan: PlanFile, frame_dir: str | None) -> Frame | None:
-    """Another view's frame for its cloud and intrinsics; a missing or bad folder is a note."""
-    if frame_dir is None:
-        return None
+def _find_frame(plan: PlanFile, frame_dir: str, prefix: str = "") -> Frame | None | bool:
+    """The frame a plan names (absolute, or relative to the cwd or the plan's folder); a bad
+    folder is a note and None; False when no such folder exists."""
     p = Path(frame_dir)
     for cand in [p] if p.is_absolute() else [p, plan.path.parent / p]:
         if cand.is_dir():
             try:
                 return read_frame(cand, labels=False)
             except HarvestError as e:
-                _note(f"view {frame_dir}: point cloud skipped: {e}")
+                _note(f"{prefix}point cloud skipped: {e}")
                 return None
-    return None
+    return False
+
+
+def _other_frame(plan: PlanFile, frame_dir: str | None) -> Frame | None:
+    """Another view's frame for its cloud and intrinsics; a missing or bad folder is a note."""
+    found = _find_frame(plan, frame_dir, f"view {frame_dir}: ") if frame_dir is not None else None
+    return found if isinstance(found, Frame) else None
 
 
 def _frame(plan: PlanFile, frame_dir: str | Path | None) -> Frame | None:
@@ -100,16 +105,11 @@ def _frame(plan: PlanFile, frame_dir: str | Path | None) -> Frame | None:
         return read_frame(frame_dir, labels=False)
     if plan.frame_dir is None:
         return None
-    p = Path(plan.frame_dir)
-    for cand in [p] if p.is_absolute() else [p, plan.path.parent / p]:
-        if cand.is_dir():
-            try:
-                return read_frame(cand, labels=False)
-            except HarvestError as e:
-                _note(f"point cloud skipped: {e}")
-                return None
-    _note(f"point cloud skipped: frame folder {plan.frame_dir!r} not found")
-    return None
+    found = _find_frame(plan, plan.frame_dir)
+    if found is False:
+        _note(f"point cloud skipped: frame folder {plan.frame_dir!r} not found")
+        return None
+    return found if isinstance(found, Frame) else None
 
 
 def _note(msg: str) -> None:
