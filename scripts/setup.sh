@@ -16,6 +16,6 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip 2>/dev/null
-.venv/bin/python -m pip install -q -e ".[dev,ray]" 2>&1 | grep -v "^WARNING: Location" || true
+.venv/bin/python -m pip install -q -e ".[dev,ray,train]" 2>&1 | grep -v "^WARNING: Location" || true
 .venv/bin/python -c "import harvest, pinocchio, ompl, ruckig, open3d, onnxruntime, meshcat" \
   && echo "setup ok: $(.venv/bin/python --version), harvest $(.venv/bin/python -c 'import harvest; print(harvest.__version__)')"

@@ -170,3 +170,12 @@ def test_coaxiality_is_na_without_fruit_axes():
     assert not d.fruit_axis and metrics.coaxiality_pairs(g, d, axes) == []
     m = metrics.evaluate_detections([(Labels((g,)), (d,), (axes,))], folds=1)
     assert np.isnan(m["coaxiality"])
+
+
+def test_coaxial_cylinder_ends_at_the_true_pose():
+    """TPD's cylinder covers the true tail-to-calyx segment only: a predicted tip 5 mm past the
+    calyx fails, one on it passes."""
+    c, a, r = np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.02
+    assert metrics.coaxial(c, a, r, c, a, r)
+    assert not metrics.coaxial(c, a, r + 0.005, c, a, r)
+    assert metrics.coaxial(c + [0.01, 0, 0], a, r, c, a, r)  # 10 mm off the axis: inside the 15 mm

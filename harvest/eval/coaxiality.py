@@ -68,9 +68,9 @@ def coaxial(
     if not np.isfinite(n) or n < 1e-9:
         return False
     tip = np.asarray(pd_centre, float) + pd_radius * a / n
-    # the cylinder runs from tail to calyx and, like the stick in TPD's Fig. 4, a little beyond:
-    # by the same tolerance as radially, so that a tip on the calyx is not a coin toss
-    half = gt_radius + radius
+    # TPD §2.2: the cylinder is built on the true pose, the stick from the tail to the calyx
+    # centre (on the fruit surface), and nothing beyond it
+    half = gt_radius
     return in_cylinder(pd_centre, gt_centre, gt_axis, half, radius) and in_cylinder(
         tip, gt_centre, gt_axis, half, radius
     )

@@ -21,14 +21,14 @@ Definitions (boxes and keypoints in camera coordinates, like the labels):
 - d_lmk (TPD Eq. 7): mean 2D distance [px] over the predicted keypoints that have a GT match.
 - Coaxiality (TPD §2.2): the true fruit pose is the segment from the tail (c - r a) to the calyx
   (c + r a) of the GT fruit (centre c, radius r, unit axis a towards the calyx); it is wrapped in
-  a cylinder of radius 15 mm that extends 15 mm beyond both ends (TPD's stick pokes out of the
-  fruit; without the margin a tip exactly on the calyx would pass or fail by noise). A predicted
-  pose (segment from the predicted centre to centre + r_pd a_pd) is correct if both ends lie
-  inside that cylinder. Predicted fruits
-  are assigned to GT fruits of the same bunch by minimum total centre distance (TPD scores
-  single fruits, not letters). ``coaxiality`` is over matched fruits (as TPD, which scores
-  detected tomatoes); ``coaxiality_all`` counts every GT fruit of a matched bunch;
-  ``coaxiality_directed`` also requires the axis to point towards the calyx, not the tail.
+  a cylinder of radius 15 mm over exactly that segment (TPD §2.2). A predicted pose (segment
+  from the predicted centre to centre + r_pd a_pd) is correct if both ends lie inside that
+  cylinder. Predicted fruits are assigned to GT fruits of the same bunch by minimum total centre
+  distance (TPD scores single fruits, not letters). ``coaxiality`` is over every GT fruit (with a
+  known axis) of a matched bunch, a fruit without a correct pose failing, as TPD's accuracy is
+  over its samples; ``coaxiality_matched`` only over fruits assigned a prediction;
+  ``coaxiality_directed`` also requires the axis to point towards the calyx, not the tail. A
+  method that estimates no fruit axis gets N/A (NaN), not 0.
 - outliers_50mm: share of GT 3D keypoints of matched bunches off by more than 50 mm (or missing).
 """
 
@@ -280,9 +280,11 @@ def summarise(stats: Sequence[FrameStats]) -> dict[str, float]:
         "pck3d_20mm_global": pck(d3g, PCK3D_MM),
         "pck3d_20mm_local": pck(d3l, PCK3D_MM),
         "outliers_50mm": float(np.mean(np.asarray(d3g) > 50.0)) if d3g else float("nan"),
-        "coaxiality": float(np.mean(coax)) if coax else float("nan"),
+        # TPD's accuracy is over the true fruits (a missed fruit fails); N/A without fruit axes
+        "coaxiality": _ratio(sum(coax), sum(s.gt_fruits for s in stats)) if coax else float("nan"),
+        "coaxiality_matched": float(np.mean(coax)) if coax else float("nan"),
         "coaxiality_directed": float(np.mean(coax_dir)) if coax_dir else float("nan"),
-        "coaxiality_all": _ratio(sum(coax), sum(s.gt_fruits for s in stats)),
+        "coaxiality_all": _ratio(sum(coax), sum(s.gt_fruits for s in stats)) if coax else float("nan"),
         "d_lmk_px": float(np.mean(dl)) if dl else float("nan"),
         "tp": tp,
         "fp": fp,
