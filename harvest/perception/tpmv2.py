@@ -148,11 +148,14 @@ def run_tpmv2(
     for i, ((bb, p3, score), sq) in enumerate(zip(props, squares)):
         out = (k_hm[i], k_off[i], k_3d[i], k_vis[i], k_rad[i])
         b = _decode_bunch(out, sq, bb, p3, k_delta[i], score, depth, cam, mode)
-        mask = None
-        if k_seg is not None:  # the network's peduncle cells, as full-res pixels
-            uu, vv, prob = C.seg_to_pixels(k_seg[i, C.SEG_CLASSES.index("peduncle")], sq, depth.shape)
+        mask = structure = None
+        if k_seg is not None:  # the network's peduncle (and stem) cells, as full-res pixels
+            ped = k_seg[i, C.SEG_CLASSES.index("peduncle")]
+            uu, vv, prob = C.seg_to_pixels(ped, sq, depth.shape)
             mask = (uu[prob >= PEDUNCLE_MIN_PROB], vv[prob >= PEDUNCLE_MIN_PROB])
-        bunches.append(RawBunch(refine_detection(b.detection, depth, cam, mask), b.untrusted))
+            _, _, both = C.seg_to_pixels(ped + k_seg[i, C.SEG_CLASSES.index("stem")], sq, depth.shape)
+            structure = (uu[both >= 0.5], vv[both >= 0.5])
+        bunches.append(RawBunch(refine_detection(b.detection, depth, cam, mask, structure), b.untrusted))
     t5 = time.perf_counter()
     ms = {
         "preprocess": (t1 - t0) * 1e3,
@@ -179,6 +182,32 @@ def _rescale(b: RawBunch, k: np.ndarray) -> RawBunch:
     return RawBunch(det, b.untrusted)
 
 
+SHIFT_MIN_M = 0.05
+"""DC keypoints are re-anchored when the trusted DPs agree they are this far off together."""
+
+
+def _centre_shift(rows, vis) -> np.ndarray:
+    """(3,) correction of the bunch's decoded centre: the median DP - DC over the keypoints with
+    depth, when at least three (and 40 % of them) agree within 3 cm that DC is more than
+    SHIFT_MIN_M off. DC is relative to the RPN's centre, whose depth is referenced to the depth
+    around the RPN cell: on a small or far bunch that window sees the row behind, and every DC
+    keypoint is then off together by up to metres (and the KCU rejects the good DPs as
+    disagreeing). Keypoints the network trusts DP for count double."""
+    d, w = [], []
+    for _, r, c, _, t, _, dc, _, dp, _ in rows:
+        if dp is not None:
+            d.append(dp - dc)
+            w.append(2 if float(vis[t, r, c]) >= 0.5 else 1)
+    if len(d) < 3:
+        return np.zeros(3)
+    d = np.repeat(np.array(d), w, axis=0)
+    med = np.median(d, axis=0)
+    agree = np.linalg.norm(d - med, axis=1) < 0.03
+    if agree.sum() < max(3, 0.4 * len(d)) or np.linalg.norm(med) < SHIFT_MIN_M:
+        return np.zeros(3)
+    return np.median(d[agree], axis=0)
+
+
 def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBunch:
     hm, off, k3, vis, rad = out
     centre = prop3d[:3]
@@ -195,12 +224,16 @@ def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBun
             r, c, s = fruits[i]
             found.append((FRUIT_NAMES[j], r, c, s, 5))
     kp2, kp3, visb, conf, meth, radius, untrusted = {}, {}, {}, {}, {}, {}, set()
+    rows = []
     for name, r, c, s, t in found:
         uv = C.patch_to_pixels(np.array([c, r]) + off[2 * t : 2 * t + 2, r, c], sq)
         dc = centre + k3[3 * t : 3 * t + 3, r, c] * C.XYZ_UNIT
         rr = float(np.clip(rad[0, r, c] * C.XYZ_UNIT, 0.01, 0.05)) if t == 5 else 0.0
         dp, dp_m = deproject(depth, cam, uv, rr)
-        fused = kcu(dp, dp_m, dc, float(vis[t, r, c]), s, mode)
+        rows.append((name, r, c, s, t, uv, dc, rr, dp, dp_m))
+    shift = _centre_shift(rows, vis)
+    for name, r, c, s, t, uv, dc, rr, dp, dp_m in rows:
+        fused = kcu(dp, dp_m, dc + shift, float(vis[t, r, c]), s, mode)
         kp2[name], kp3[name], conf[name], meth[name] = uv, fused.point, s, fused.method
         inside = 0 <= uv[0] < depth.shape[1] and 0 <= uv[1] < depth.shape[0]
         visb[name] = "out_of_view" if not inside else ("visible" if vis[t, r, c] >= 0.5 else "occluded")
@@ -209,6 +242,7 @@ def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBun
         if not fused.trusted:
             untrusted.add(name)
     box3d = prop3d + delta * C.XYZ_UNIT
+    box3d[:3] += shift
     box3d[3:] = np.maximum(box3d[3:], 0.005)
     det = Detection(
         bbox2d=bb,
