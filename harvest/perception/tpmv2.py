@@ -124,6 +124,7 @@ def run_tpmv2(
         )
         puv = (np.array([c, r]) + 0.5) * C.CELL + box3d[0, :2, r, c] * C.WH_UNIT
         z = C.ref_depth(x[0, 3], r, c) + box3d[0, 2, r, c] * C.XYZ_UNIT
+        z = _box_depth_check(depth, bb, float(z))
         centre = cam.deproject(puv, np.float64(z))
         size = np.maximum(box3d[0, 3:, r, c], 0.01) * C.XYZ_UNIT
         props.append((bb, np.concatenate([centre, size]), score))
@@ -183,6 +184,28 @@ def _rescale(b: RawBunch, k: np.ndarray) -> RawBunch:
 
 
 SHIFT_MIN_M = 0.05
+BOX_DEPTH_TOL = 0.12
+"""[m] an RPN centre depth this far from the measured depth inside its own 2D box is replaced."""
+BUNCH_DEPTH = 0.03
+"""[m] a bunch's centre lies about this far behind its front surface (a fruit radius or so)."""
+
+
+def _box_depth_check(depth: np.ndarray, bb: np.ndarray, z: float) -> float:
+    """The RPN's centre depth, or the 30 % quantile of the valid depth inside the 2D box (plus
+    BUNCH_DEPTH) when they disagree by more than BOX_DEPTH_TOL: the KPN was trained on patches
+    zero-centred within a few cm of the bunch, and a centre a metre off (the RPN's depth
+    reference on a far bunch sees the row behind) feeds it coordinates it never saw."""
+    h, w = depth.shape
+    u0, u1 = int(max(bb[0] - bb[2] / 2, 0)), int(min(bb[0] + bb[2] / 2 + 1, w))
+    v0, v1 = int(max(bb[1] - bb[3] / 2, 0)), int(min(bb[1] + bb[3] / 2 + 1, h))
+    if u0 >= u1 or v0 >= v1:
+        return z
+    win = depth[v0:v1, u0:u1]
+    vals = np.sort(win[win > 0])
+    if len(vals) < 20:
+        return z
+    zq = float(vals[int(0.3 * (len(vals) - 1))]) + BUNCH_DEPTH
+    return zq if abs(zq - z) > BOX_DEPTH_TOL else z
 """DC keypoints are re-anchored when the trusted DPs agree they are this far off together."""
 
 
