@@ -33,6 +33,7 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--model", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=Path("runs/splits"))
+    ap.add_argument("--min-score", type=float, default=0.7, help="headline score threshold (paper: 0.7)")
     args = ap.parse_args()
     from harvest.eval.evaluate import evaluate_dataset
 
@@ -42,7 +43,7 @@ def main() -> None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 m = evaluate_dataset(folder, method, args.out / f"{split}_{method}", limit=args.limit,
-                                     model=args.model)
+                                     model=args.model, min_score=args.min_score)
             cz, lat = m["cut_zone_mm"], m["latency_ms"]
             rows.append({"split": split, "method": method, **{k: m[k] for k in COLS},
                          "outliers_50mm": m["outliers_50mm"], "cut_zone_median": cz["median"],

@@ -49,7 +49,7 @@ def test_fit_pulls_a_wrong_cut_zone_onto_the_seen_peduncle():
         out = refine_detection(det, depth, CAM, (uu, vv))
         assert out.method3d["P3"] == out.method3d["P4"] == "cut_fit"
         assert cut_zone_error(truth, out) < 2.5 < cut_zone_error(truth, det) or cut_zone_error(truth, out) < 1.5
-        assert 0 < out.sigma3d["P3"] < 0.01
+        assert SIGMA_BY_METHOD["cut_fit"] <= out.sigma3d["P3"] < 0.05
         # 2D keypoints follow the 3D ones
         assert np.allclose(out.kpts2d["P3"], CAM.project(out.kpts3d["P3"]))
 

@@ -38,7 +38,8 @@ DEPTH_GATE = 0.08
 """[m] candidate peduncle points lie this close in depth to the bunch's median keypoint depth."""
 ANCHOR_PX = 12.0
 """[px] window of segmented structure pixels around a 2D keypoint for its anchored depth."""
-ANCHOR = True
+ANCHOR = False
+"""Off: on held-out frames the anchored depth made P3/P4 worse (cut zone 22.9 -> 35.5 mm median)."""
 CURVE_GROW = 0.01
 """[m] points this close to the RANSAC line seed the curved fit."""
 MIN_SPAN = 0.4
@@ -47,10 +48,12 @@ PEDUNCLE_RADIUS = 0.004
 """[m] surface -> axis offset; the 3-5 mm of greenhouse tomato peduncles."""
 FRUIT_CLEAR = 0.004
 """[m] points this close to a fruit's sphere belong to the fruit."""
-SIGMA_BY_METHOD = {"dp": 0.012, "dp_search": 0.02, "sphere": 0.008, "dc": 0.02, "model": 0.03, "labels": 0.0,
-                   "fused": 0.01, "cut_fit": 0.004, "anchored": 0.015}
-"""[m] 1-sigma 3D error by how a keypoint was obtained (measured medians on the held-out split,
-rounded up); 'cut_fit' is the floor of a fitted cut zone."""
+SIGMA_BY_METHOD = {"dp": 0.056, "dp_search": 0.052, "sphere": 0.05, "dc": 0.085, "model": 0.05, "labels": 0.0,
+                   "fused": 0.03, "cut_fit": 0.025, "anchored": 0.068}
+"""[m] 1-sigma 3D error by how a keypoint was obtained: the 68th percentile of the shipped
+model's errors on 100 held-out-split frames (benchmarks/calibrate_sigma.py, TPMv2; 'sphere' and
+'model' from the geometric method); 'cut_fit' is the floor of a fitted cut zone (its cut-zone
+error's 68th percentile), 'fused' an unmeasured guess between."""
 SIGMA_DEFAULT = 0.03
 
 
