@@ -5,10 +5,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 H=.venv/bin/harvest
-SEED=${SEED:-7}
+# seed 200033 of the held-out split: one of the few frames (1 in 40 there) that today's
+# perception turns into a verified pick; other seeds mostly end in "no plan" with the reason
+SEED=${SEED:-200033}
+SPLIT=${SPLIT:-heldout}
 ROBOT=${ROBOT:-ur5}
 FRAME="demo/frame_$(printf %06d "$SEED")"
-$H render --seed "$SEED" --count 1 --out demo --preview
+$H render --seed "$SEED" --count 1 --split "$SPLIT" --out demo --preview
 # exit 1 means "no plan" (the reason is printed); the viewer still shows the scene and the reason
 $H plan "$FRAME" --robot "$ROBOT" --out demo/plan.json || [ $? -eq 1 ]
 $H plan "$FRAME" --robot "$ROBOT" --use-labels --out demo/plan_labels.json || [ $? -eq 1 ]
