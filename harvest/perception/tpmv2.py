@@ -97,6 +97,8 @@ def run_tpmv2(
     t0 = time.perf_counter()
     rpn_s, kpn_s = load_sessions(model_path)
     rgb, depth, cam = frame.rgb, np.asarray(frame.depth, np.float32), frame.camera
+    if depth.ndim == 2:  # NaN, inf and negative depth (API callers) are no data, as in a PNG
+        depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.float32(0.0))
     if rgb.ndim != 3 or rgb.shape[:2] != depth.shape or min(depth.shape) < 32:
         return DetectionResult(
             DetectStatus.BAD_FRAME, f"rgb {rgb.shape} / depth {depth.shape} unusable", ()

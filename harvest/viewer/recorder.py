@@ -180,6 +180,9 @@ def serve(scene: SceneRecorder, *, block: bool = True, open_browser: bool = Fals
             return web_url
         main = threading.current_thread() is threading.main_thread()
         old = signal.signal(signal.SIGTERM, _interrupt) if main else None
+        # Ctrl-C stops the server even when whoever started us left SIGINT ignored (an ignored
+        # signal is inherited across exec, and Python then installs no handler of its own)
+        old_int = signal.signal(signal.SIGINT, signal.default_int_handler) if main else None
         try:
             while proc.poll() is None:
                 time.sleep(0.25)
@@ -189,6 +192,7 @@ def serve(scene: SceneRecorder, *, block: bool = True, open_browser: bool = Fals
         finally:
             if main:
                 signal.signal(signal.SIGTERM, old)
+                signal.signal(signal.SIGINT, old_int)
     finally:
         if not keep:
             stop_server(proc)
