@@ -72,7 +72,8 @@ D435I = CameraIntrinsics(width=640, height=480, fx=615.0, fy=615.0, cx=320.0, cy
 class Bunch:
     """One tomato bunch in the paper's label format, in camera coordinates.
 
-    Absent fruits are simply missing from the dicts (letters are not re-packed).
+    Fruits are lettered OA, OB, ... from the stem outwards, packed (a bunch with three fruits has
+    OA-OC); a detection may still miss some, which are then absent from the dicts.
     """
 
     bbox2d: np.ndarray
