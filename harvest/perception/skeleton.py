@@ -123,7 +123,7 @@ def build_skeleton(
     kp = {"S1": s1, "S2": s2, "P3": p3, "P4": p4, "P5": p5}
     radius, axis, index = {}, {}, {}
     for k, i in enumerate(order):
-        name = FRUIT_NAMES[min(slots[k], len(FRUIT_NAMES) - 1)]
+        name = FRUIT_NAMES[k] if k < len(FRUIT_NAMES) else FRUIT_NAMES[-1]  # packed letters (the convention)
         if name in kp:
             continue
         kp[name] = C[i]
