@@ -11,7 +11,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from harvest.types import CameraIntrinsics, DetectionResult
+from harvest.types import CameraIntrinsics
 
 
 def sanitize_depth(depth: np.ndarray, min_depth: float = 0.0, max_depth: float = np.inf) -> np.ndarray:
@@ -173,16 +173,3 @@ def frame_problem(rgb: np.ndarray, depth: np.ndarray, camera: CameraIntrinsics) 
         return "no valid depth (all zero or NaN)"
     return None
 
-
-def rescale_detections(res: DetectionResult, small: CameraIntrinsics, full: CameraIntrinsics) -> DetectionResult:
-    """Detections made on a shrunk copy of a capture (intrinsics ``small``) with their 2D
-    outputs in the capture's pixels (intrinsics ``full``); 3D outputs are unchanged."""
-    import dataclasses
-
-    k = np.array([full.width / small.width, full.height / small.height])
-    dets = tuple(
-        dataclasses.replace(d, bbox2d=np.asarray(d.bbox2d) * np.concatenate([k, k]),
-                            kpts2d={n: np.asarray(v) * k for n, v in d.kpts2d.items()})
-        for d in res.detections
-    )
-    return dataclasses.replace(res, detections=dets)

@@ -36,10 +36,6 @@ TUBE_PX = 12.0
 """[px] least half-width of the 2D search tube around the 2D P3 -> P4."""
 DEPTH_GATE = 0.08
 """[m] candidate peduncle points lie this close in depth to the bunch's median keypoint depth."""
-ANCHOR_PX = 12.0
-"""[px] window of segmented structure pixels around a 2D keypoint for its anchored depth."""
-ANCHOR = False
-"""Off: on held-out frames the anchored depth made P3/P4 worse (cut zone 22.9 -> 35.5 mm median)."""
 CURVE_GROW = 0.01
 """[m] points this close to the RANSAC line seed the curved fit."""
 MIN_SPAN = 0.4
@@ -49,7 +45,7 @@ PEDUNCLE_RADIUS = 0.004
 FRUIT_CLEAR = 0.004
 """[m] points this close to a fruit's sphere belong to the fruit."""
 SIGMA_BY_METHOD = {"dp": 0.056, "dp_search": 0.052, "sphere": 0.05, "dc": 0.085, "model": 0.05, "labels": 0.0,
-                   "fused": 0.03, "cut_fit": 0.025, "anchored": 0.068}
+                   "fused": 0.03, "cut_fit": 0.025}
 """[m] 1-sigma 3D error by how a keypoint was obtained: the 68th percentile of the shipped
 model's errors on 100 held-out-split frames (benchmarks/calibrate_sigma.py, TPMv2; 'sphere' and
 'model' from the geometric method); 'cut_fit' is the floor of a fitted cut zone (its cut-zone
@@ -77,7 +73,7 @@ def _mask_points(depth: np.ndarray, cam: CameraIntrinsics, pixels: Pixels) -> np
     z = depth[vv, uu].astype(float)
     ok = z > 0
     uu, vv, z = uu[ok], vv[ok], z[ok]
-    return np.column_stack([((uu + 0.5) - cam.cx) / cam.fx * z, ((vv + 0.5) - cam.cy) / cam.fy * z, z])
+    return cam.deproject(np.column_stack([uu + 0.5, vv + 0.5]), z)
 
 
 def _mask_points_2d(depth: np.ndarray, cam: CameraIntrinsics, pixels: Pixels, uv3: np.ndarray, uv4: np.ndarray,
@@ -94,7 +90,7 @@ def _mask_points_2d(depth: np.ndarray, cam: CameraIntrinsics, pixels: Pixels, uv
     radius = max(TUBE_PX, TUBE * cam.fx / max(z_ref, 0.1))
     ok = (z > 0) & (np.abs(z - z_ref) < DEPTH_GATE) & (np.linalg.norm(p - (uv3 + t[:, None] * ab), axis=1) < radius)
     uu, vv, z = uu[ok], vv[ok], z[ok]
-    return np.column_stack([((uu + 0.5) - cam.cx) / cam.fx * z, ((vv + 0.5) - cam.cy) / cam.fy * z, z])
+    return cam.deproject(np.column_stack([uu + 0.5, vv + 0.5]), z)
 
 
 def _in_tube(pts: np.ndarray, a: np.ndarray, b_ext: np.ndarray) -> np.ndarray:
@@ -123,7 +119,7 @@ def _tube_points(depth: np.ndarray, cam: CameraIntrinsics, a: np.ndarray, b: np.
     if vv.size == 0:
         return np.zeros((0, 3))
     z = win[vv, uu].astype(float)
-    pts = np.column_stack([((uu + u0 + 0.5) - cam.cx) / cam.fx * z, ((vv + v0 + 0.5) - cam.cy) / cam.fy * z, z])
+    pts = cam.deproject(np.column_stack([uu + u0 + 0.5, vv + v0 + 0.5]), z)
     return _in_tube(pts, a, b_ext)
 
 
@@ -256,44 +252,16 @@ def keypoint_sigma(det: Detection) -> dict[str, float]:
     return {k: float(SIGMA_BY_METHOD.get(det.method3d.get(k, ""), SIGMA_DEFAULT)) for k in det.kpts3d}
 
 
-def anchored_depth(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, pixels: Pixels,
-                   name: str) -> np.ndarray | None:
-    """``name``'s 3D point from its 2D keypoint at the depth of the segmented stem/peduncle
-    pixels around it (the nearest third of those within ANCHOR_PX), or None without any.
-    Thin parts lose depth at the keypoint itself, and the nearest valid pixel is often a leaf or
-    the background; the segmented structure next to it is the same object."""
-    if name not in det.kpts2d:
-        return None
-    uv = np.asarray(det.kpts2d[name], float)
-    uu, vv = pixels
-    near = np.hypot(uu + 0.5 - uv[0], vv + 0.5 - uv[1]) < ANCHOR_PX
-    z = depth[vv[near], uu[near]]
-    z_ref = float(np.median([p[2] for p in det.kpts3d.values()]))
-    z = np.sort(z[(z > 0) & (np.abs(z - z_ref) < DEPTH_GATE)])
-    if len(z) < 3:
-        return None
-    return cam.deproject(uv, np.float64(z[: max(1, len(z) // 3)].mean()))
-
-
 def refine_detection(det: Detection, depth: np.ndarray, cam: CameraIntrinsics,
-                     peduncle: Pixels | None = None, structure: Pixels | None = None) -> Detection:
+                     peduncle: Pixels | None = None) -> Detection:
     """``det`` with its cut zone fitted to the depth points (when they support it; only the
-    ``peduncle`` pixels when given) and a 3D uncertainty for every keypoint. Where the fit fails,
-    P3 and P4 take the depth of the segmented ``structure`` (stem + peduncle) pixels around their
-    2D keypoints (``anchored``) when there is any."""
+    ``peduncle`` pixels when given) and a 3D uncertainty for every keypoint."""
     sigma = keypoint_sigma(det)
     if det.source == "labels":
         return dataclasses.replace(det, sigma3d={k: 0.0 for k in det.kpts3d})
     # without a segmentation every depth point in the tube is a candidate, and leaves and stems
     # then pull the fit off more often than they help (measured: worse in 46 % of bunches)
     fit = fit_cut_zone(det, depth, cam, peduncle) if peduncle is not None else None
-    if fit is None and structure is not None and ANCHOR:
-        kp, meth = dict(det.kpts3d), dict(det.method3d)
-        for k in ("P3", "P4"):
-            p = anchored_depth(det, np.asarray(depth), cam, structure, k)
-            if p is not None:
-                kp[k], meth[k], sigma[k] = p, "anchored", SIGMA_BY_METHOD["anchored"]
-        return dataclasses.replace(det, kpts3d=kp, method3d=meth, sigma3d=sigma)
     if fit is None:
         return dataclasses.replace(det, sigma3d=sigma)
     kp, meth = dict(det.kpts3d), dict(det.method3d)

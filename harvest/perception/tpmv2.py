@@ -151,14 +151,11 @@ def run_tpmv2(
     for i, ((bb, p3, score), sq) in enumerate(zip(props, squares)):
         out = (k_hm[i], k_off[i], k_3d[i], k_vis[i], k_rad[i])
         b = _decode_bunch(out, sq, bb, p3, k_delta[i], score, depth, cam, mode)
-        mask = structure = None
-        if k_seg is not None:  # the network's peduncle (and stem) cells, as full-res pixels
-            ped = k_seg[i, C.SEG_CLASSES.index("peduncle")]
-            uu, vv, prob = C.seg_to_pixels(ped, sq, depth.shape)
+        mask = None
+        if k_seg is not None:  # the network's peduncle cells, as full-res pixels
+            uu, vv, prob = C.seg_to_pixels(k_seg[i, C.SEG_CLASSES.index("peduncle")], sq, depth.shape)
             mask = (uu[prob >= PEDUNCLE_MIN_PROB], vv[prob >= PEDUNCLE_MIN_PROB])
-            _, _, both = C.seg_to_pixels(ped + k_seg[i, C.SEG_CLASSES.index("stem")], sq, depth.shape)
-            structure = (uu[both >= 0.5], vv[both >= 0.5])
-        bunches.append(RawBunch(refine_detection(b.detection, depth, cam, mask, structure), b.untrusted))
+        bunches.append(RawBunch(refine_detection(b.detection, depth, cam, mask), b.untrusted))
     t5 = time.perf_counter()
     ms = {
         "preprocess": (t1 - t0) * 1e3,
@@ -169,20 +166,9 @@ def run_tpmv2(
         "total": (t5 - t0) * 1e3,
     }
     if not np.allclose(back, 1.0):
-        bunches = [_rescale(b, back) for b in bunches]  # 2D outputs in the capture's pixels
+        bunches = [RawBunch(C.scale_2d(b.detection, back), b.untrusted) for b in bunches]  # capture pixels
     dets = tuple(b.detection for b in bunches)
     return DetectionResult(DetectStatus.OK, f"{len(dets)} bunch(es)", dets, ms), bunches
-
-
-def _rescale(b: RawBunch, k: np.ndarray) -> RawBunch:
-    """2D outputs of a detection on the canonical frame, in the capture's pixels."""
-    import dataclasses
-
-    d = b.detection
-    det = dataclasses.replace(d, bbox2d=np.asarray(d.bbox2d) * np.concatenate([k, k]),
-                              kpts2d={n: np.asarray(v) * k for n, v in d.kpts2d.items()},
-                              visibility=dict(d.visibility))
-    return RawBunch(det, b.untrusted)
 
 
 SHIFT_MIN_M = 0.05

@@ -65,6 +65,23 @@ def canonical_scale(width: int, height: int) -> float:
     return min(1.0, PAD / max(width, height))
 
 
+def resize_nearest(img: np.ndarray, width: int, height: int) -> np.ndarray:
+    """(H, W) map resampled to (height, width) by nearest pixel centre (depth, class maps)."""
+    h, w = img.shape[:2]
+    ui = np.minimum(((np.arange(width) + 0.5) * w / width).astype(int), w - 1)
+    vi = np.minimum(((np.arange(height) + 0.5) * h / height).astype(int), h - 1)
+    return np.ascontiguousarray(img[vi[:, None], ui[None, :]])
+
+
+def scale_2d(bunch, k: np.ndarray):
+    """A Bunch or Detection with its 2D box and keypoints scaled by ``k`` = (sx, sy)."""
+    import dataclasses
+
+    k = np.asarray(k, float)
+    return dataclasses.replace(bunch, bbox2d=np.asarray(bunch.bbox2d, float) * np.concatenate([k, k]),
+                               kpts2d={n: np.asarray(v, float) * k for n, v in bunch.kpts2d.items()})
+
+
 def canonical(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray,
                                                                                   CameraIntrinsics, float]:
     """(rgb, depth, intrinsics, scale) of the capture resized so that it fits the PAD square.
@@ -79,9 +96,7 @@ def canonical(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics) -> tupl
     nw, nh = max(1, round(w * s)), max(1, round(h * s))
     sx, sy = nw / w, nh / h
     small = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((nw, nh), Image.BILINEAR, reducing_gap=2.0))
-    ui = np.minimum(((np.arange(nw) + 0.5) / sx).astype(int), w - 1)
-    vi = np.minimum(((np.arange(nh) + 0.5) / sy).astype(int), h - 1)
-    d = np.ascontiguousarray(depth[vi[:, None], ui[None, :]])
+    d = resize_nearest(depth, nw, nh)
     c = CameraIntrinsics(width=nw, height=nh, fx=cam.fx * sx, fy=cam.fy * sy,
                          cx=cam.cx * sx, cy=cam.cy * sy, depth_scale=cam.depth_scale)
     return small, d, c, float(s)

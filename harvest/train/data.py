@@ -49,18 +49,11 @@ def canonical_frame(frame: Frame, seg: np.ndarray | None = None) -> tuple[Frame,
     if s == 1.0:
         return frame, seg
     if seg is not None:
-        h, w = seg.shape
-        ui = np.minimum(((np.arange(cam.width) + 0.5) * w / cam.width).astype(int), w - 1)
-        vi = np.minimum(((np.arange(cam.height) + 0.5) * h / cam.height).astype(int), h - 1)
-        seg = seg[vi[:, None], ui[None, :]]
+        seg = C.resize_nearest(seg, cam.width, cam.height)
     labels = frame.labels
     if labels is not None:
-        sx, sy = cam.width / frame.camera.width, cam.height / frame.camera.height
-        k = np.array([sx, sy])
-        labels = dataclasses.replace(labels, bunches=tuple(
-            dataclasses.replace(b, bbox2d=np.asarray(b.bbox2d, float) * np.array([sx, sy, sx, sy]),
-                                kpts2d={n: np.asarray(v, float) * k for n, v in b.kpts2d.items()})
-            for b in labels.bunches))
+        k = np.array([cam.width / frame.camera.width, cam.height / frame.camera.height])
+        labels = dataclasses.replace(labels, bunches=tuple(C.scale_2d(b, k) for b in labels.bunches))
     return dataclasses.replace(frame, rgb=rgb, depth=depth, camera=cam, labels=labels), seg
 
 
