@@ -59,15 +59,34 @@ def test_untrusted_keypoints_come_from_geometric(frame, monkeypatch):
     with pytest.warns(UserWarning, match="neither DP nor DC"):
         res = auto.detect_auto(frame)
     assert res.status == DetectStatus.OK and len(res.detections) == len(raws)
-    geo = auto._geometric(frame).detections
-    for r, d in zip(raws, res.detections):
-        match = auto._best_match(r.detection, geo)
+    parts = auto._geometric_for(frame, [r.detection.bbox2d for r in raws])
+    for r, d, geo in zip(raws, res.detections, parts):
+        match = auto._best_match(r.detection, geo.detections)
         for name, p in d.kpts3d.items():
             if match is not None and name in match.kpts3d:
                 assert np.allclose(p, match.kpts3d[name])
                 assert d.method3d[name] == match.method3d.get(name, "geometric")
             else:
                 assert np.allclose(p, r.detection.kpts3d[name])
+
+
+def test_one_unsure_bunch_runs_the_geometric_method_on_its_region_only(frame, monkeypatch):
+    net, raws = tpmv2.run_tpmv2(frame)
+    if not raws:
+        pytest.skip("the network finds no bunch on this frame")
+    worst = min(raws, key=lambda r: r.detection.score)
+    monkeypatch.setattr(auto, "AUTO_SCORE", worst.detection.score + 1e-6)
+    monkeypatch.setattr(kcu_mod, "TRUST_DP", -1.0)  # every keypoint trusted: only the score decides
+    monkeypatch.setattr(kcu_mod, "TRUST_DC", -1.0)
+    calls = []
+    real = auto._geometric
+    monkeypatch.setattr(auto, "_geometric", lambda f, roi=None: calls.append(roi) or real(f, roi))
+    with pytest.warns(UserWarning, match="scored"):
+        res = auto.detect_auto(frame)
+    assert len(calls) == 1 and calls[0] is not None  # one region, not the whole frame
+    cu, cv, w, h = worst.detection.bbox2d
+    assert calls[0][0] < cu - w / 2 and calls[0][2] > cu + w / 2 and calls[0][1] < cv - h / 2
+    assert len(res.detections) >= len(raws) - 1
 
 
 def test_confident_network_needs_no_geometric(frame):

@@ -198,3 +198,29 @@ def test_rendered_frames_give_back_fruit_centres():
 def _check_detection_invariants_cam(det, cam):
     for k, p in det.kpts3d.items():
         np.testing.assert_allclose(det.kpts2d[k], cam.project(p), atol=1e-6)
+
+
+def test_region_run_finds_the_same_bunch_in_full_frame_pixels():
+    """``roi`` (what auto uses for one unsure bunch) looks only inside the region, on a crop, and
+    reports the bunch as the full-frame run does, in full-frame pixels."""
+    from harvest.eval.metrics import iou_2d
+    from harvest.scene.dataset import make_scene
+
+    f = make_scene(100009)[1].frame
+    full = detect_geometric(f)
+    assert full.status is DetectStatus.OK
+    for d in full.detections[:2]:
+        cu, cv, w, h = d.bbox2d
+        roi = np.array([cu - 0.75 * w, cv - 0.75 * h, cu + 0.75 * w, cv + 0.75 * h])
+        part = detect_geometric(f, roi=roi)
+        best = max(part.detections, key=lambda p: iou_2d(p.bbox2d, d.bbox2d))
+        assert iou_2d(best.bbox2d, d.bbox2d) > 0.7  # auto matches at > 0.3
+        # the same fruits (voting sees fewer candidates near the region's edge: a few mm differ)
+        fruits = [k for k in d.kpts3d if k.startswith("O") and k in best.kpts3d]
+        assert fruits and all(np.linalg.norm(best.kpts3d[k] - d.kpts3d[k]) < 0.02 for k in fruits)
+        for p in part.detections:  # 2D in full-frame pixels, fruits only from inside the region
+            _check_detection_invariants_cam(p, f.camera)
+            uv = np.array([p.kpts2d[k] for k in p.kpts2d if k.startswith("O")])
+            assert np.all((uv >= roi[:2] - 1e-6) & (uv <= roi[2:] + 1e-6))
+    empty = detect_geometric(f, roi=np.array([0.0, 0.0, 0.0, 0.0]))
+    assert empty.status is DetectStatus.NO_BUNCH and "region" in empty.reason

@@ -5,7 +5,9 @@
   geometric detection overlapping it (2D IoU > ``MATCH_IOU``), or dropped if there is none.
 - A keypoint the KCU trusts neither via DP nor DC -> its 3D point is taken from the overlapping
   geometric detection when that has it (method3d from the geometric side).
-The geometric method only runs when one of these happens (it costs far more than the network).
+The geometric method only runs when one of these happens (it costs far more than the network),
+and then only on the unsure bunches' regions (their boxes grown by ``ROI_GROW`` per side, plus the
+stem search window), unless those cover more than ``FULL_FRAME_SHARE`` of the frame.
 Every fallback is a ``warnings.warn`` and a line in ``DetectionResult.warnings``.
 """
 
@@ -26,12 +28,34 @@ from harvest.types import Detection, DetectionResult, DetectStatus, Frame
 AUTO_SCORE = 0.5
 """Bunch score below which auto asks the geometric method."""
 MATCH_IOU = 0.3
+ROI_GROW = 0.25
+"""Share of an unsure bunch's box size added on each side of the geometric method's region (the
+network's box of a bunch it is unsure of is often too small)."""
+FULL_FRAME_SHARE = 0.5
+"""Regions covering more of the frame than this: one full-frame geometric run is cheaper."""
 
 
-def _geometric(frame: Frame) -> DetectionResult:
+def _geometric(frame: Frame, roi: np.ndarray | None = None) -> DetectionResult:
     from harvest.perception.geometric import detect_geometric
 
-    return detect_geometric(frame)
+    return detect_geometric(frame, roi=roi)
+
+
+def _grown(box: np.ndarray) -> np.ndarray:
+    """(cu, cv, w, h) box -> (u0, v0, u1, v1) region, grown by ``ROI_GROW`` of its size per side."""
+    cu, cv, w, h = np.asarray(box, float)[:4]
+    hw, hh = (0.5 + ROI_GROW) * w, (0.5 + ROI_GROW) * h
+    return np.array([cu - hw, cv - hh, cu + hw, cv + hh])
+
+
+def _geometric_for(frame: Frame, boxes: list[np.ndarray]) -> list[DetectionResult]:
+    """The geometric method on the region of each box (the full-frame result for all of them
+    when one full-frame run is cheaper)."""
+    rois = [_grown(b) for b in boxes]
+    area = sum(max(r[2] - r[0], 0) * max(r[3] - r[1], 0) for r in rois)
+    if area > FULL_FRAME_SHARE * frame.camera.width * frame.camera.height:
+        return [_geometric(frame)] * len(boxes)
+    return [_geometric(frame, r) for r in rois]
 
 
 def _warn(msgs: list[str], msg: str) -> None:
@@ -60,20 +84,23 @@ def detect_auto(frame: Frame, model_path: Path | None = None) -> DetectionResult
         _warn(msgs, f"TPMv2 cannot use this frame ({res.reason}); using the geometric method")
         geo = _geometric(frame)
         return dataclasses.replace(geo, warnings=tuple(geo.warnings) + tuple(msgs))
-    low = [r for r in raws if r.detection.score < AUTO_SCORE]
-    shaky = [r for r in raws if r.untrusted and r.detection.score >= AUTO_SCORE]
-    if res.status == DetectStatus.OK and not low and not shaky:
+    unsure = [r for r in raws if r.detection.score < AUTO_SCORE or r.untrusted]
+    if res.status == DetectStatus.OK and not unsure:
         return res
     t0 = time.perf_counter()
-    geo = _geometric(frame)
-    timings = dict(res.timings_ms) | {"geometric": (time.perf_counter() - t0) * 1e3}
     if res.status == DetectStatus.NO_BUNCH:
+        geo = _geometric(frame)
+        timings = dict(res.timings_ms) | {"geometric": (time.perf_counter() - t0) * 1e3}
         _warn(msgs, "TPMv2 found no bunch above its proposal threshold; using the geometric method")
         return dataclasses.replace(geo, timings_ms=timings, warnings=tuple(geo.warnings) + tuple(msgs))
+    parts = _geometric_for(frame, [np.asarray(r.detection.bbox2d) for r in unsure])
+    per_bunch = {id(r): p for r, p in zip(unsure, parts, strict=True)}
+    timings = dict(res.timings_ms) | {"geometric": (time.perf_counter() - t0) * 1e3}
     out: list[Detection] = []
     for r in raws:
         det = r.detection
-        match = _best_match(det, geo.detections)
+        geo_r = per_bunch.get(id(r))
+        match = _best_match(det, geo_r.detections) if geo_r is not None else None
         if det.score < AUTO_SCORE:
             if match is None:
                 _warn(

@@ -17,6 +17,7 @@ Pipeline (no learned model):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from typing import NamedTuple
@@ -53,15 +54,72 @@ def _empty(status: DetectStatus, reason: str, t0: float) -> DetectionResult:
     return DetectionResult(status, reason, (), {"total": 1000.0 * (time.perf_counter() - t0)})
 
 
-def detect_geometric(frame: Frame, config: GeometricConfig | None = None) -> DetectionResult:
-    """Detect every tomato bunch in ``frame`` without a network (see the module docstring)."""
+def detect_geometric(
+    frame: Frame, config: GeometricConfig | None = None, roi: np.ndarray | None = None
+) -> DetectionResult:
+    """Detect every tomato bunch in ``frame`` without a network (see the module docstring).
+
+    ``roi`` (u0, v0, u1, v1) [px]: look only for fruits whose centres project inside it, on a crop
+    of the frame that also holds the stem search window around it (what ``auto`` does for one
+    unsure bunch); 2D outputs stay in full-frame pixels."""
     t0 = time.perf_counter()
     cfg = config if config is not None else _default_config()
     rgb = np.asarray(frame.rgb)
     problem = frame_problem(rgb, np.asarray(frame.depth), frame.camera)
     if problem is not None:
         return _empty(DetectStatus.BAD_FRAME, problem, t0)
+    if roi is not None:
+        return _detect_in_roi(frame, cfg, np.asarray(roi, float), t0)
+    return _detect(rgb, sanitize_depth(frame.depth, cfg.min_range, cfg.max_range), frame, cfg, t0)
+
+
+def _detect_in_roi(frame: Frame, cfg: GeometricConfig, roi: np.ndarray, t0: float) -> DetectionResult:
     depth = sanitize_depth(frame.depth, cfg.min_range, cfg.max_range)
+    W, H = frame.camera.width, frame.camera.height
+    r0 = np.clip(np.round(roi).astype(int), 0, [W, H, W, H])
+    d = depth[r0[1] : r0[3], r0[0] : r0[2]]
+    if r0[2] <= r0[0] or r0[3] <= r0[1] or not np.any(d > 0):
+        return _empty(DetectStatus.NO_BUNCH, f"no depth in the region {r0.tolist()} px", t0)
+    # the crop holds the stem search window (cfg.stem_search_*) at the region's nearest plausible
+    # depth, so the result matches a full-frame run on this bunch
+    z = float(np.percentile(d[d > 0], 10))
+    m = int(np.ceil(frame.camera.fx * (max(cfg.stem_search_up, cfg.stem_search_side) + 0.02) / z))
+    c = np.array([max(r0[0] - m, 0), max(r0[1] - m, 0), min(r0[2] + m, W), min(r0[3] + m, H)])
+    c[:2] -= c[:2] % 2  # even origin: the half-resolution structure maps bin as on the full frame
+    cam = dataclasses.replace(
+        frame.camera,
+        width=int(c[2] - c[0]),
+        height=int(c[3] - c[1]),
+        cx=frame.camera.cx - c[0],
+        cy=frame.camera.cy - c[1],
+    )
+    sub = dataclasses.replace(
+        frame,
+        rgb=np.asarray(frame.rgb)[c[1] : c[3], c[0] : c[2]],
+        depth=depth[c[1] : c[3], c[0] : c[2]],
+        camera=cam,
+    )
+    res = _detect(np.asarray(sub.rgb), np.asarray(sub.depth), sub, cfg, t0, seed_roi=r0 - [c[0], c[1]] * 2)
+    off = np.array([c[0], c[1]], float)
+    dets = tuple(
+        dataclasses.replace(
+            det,
+            bbox2d=np.asarray(det.bbox2d, float) + np.r_[off, 0.0, 0.0],  # (cu, cv, w, h)
+            kpts2d={k: np.asarray(v, float) + off for k, v in det.kpts2d.items()},
+        )
+        for det in res.detections
+    )
+    return dataclasses.replace(res, detections=dets)
+
+
+def _detect(
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    frame: Frame,
+    cfg: GeometricConfig,
+    t0: float,
+    seed_roi: np.ndarray | None = None,
+) -> DetectionResult:
     if not np.any(depth > 0):
         return _empty(DetectStatus.BAD_FRAME, f"no depth between {cfg.min_range} and {cfg.max_range} m", t0)
     idx = colour_index(rgb)
@@ -74,7 +132,18 @@ def detect_geometric(frame: Frame, config: GeometricConfig | None = None) -> Det
     timings = {}
     t = time.perf_counter()
     cloud = organised_cloud(depth, frame.camera)
-    fruits = [f for f in find_fruits(depth, cloud, coloured, frame.camera, cfg) if _fruit_ok(f, hue, cfg)]
+    seeds = coloured
+    if seed_roi is not None:  # fruit centres in the region: seeds within a fruit radius of it
+        pad = int(frame.camera.fx * cfg.fruit_radius[1] / max(float(np.median(depth[depth > 0])), 0.1))
+        seeds = np.zeros_like(coloured)
+        u0, v0, u1, v1 = (int(x) for x in seed_roi)
+        sl = np.s_[max(v0 - pad, 0) : v1 + pad, max(u0 - pad, 0) : u1 + pad]
+        seeds[sl] = coloured[sl]
+    found = find_fruits(depth, cloud, seeds, frame.camera, cfg)
+    if seed_roi is not None:
+        u0, v0, u1, v1 = seed_roi
+        found = [f for f in found if u0 <= f.uv[0] <= u1 and v0 <= f.uv[1] <= v1]
+    fruits = [f for f in found if _fruit_ok(f, hue, cfg)]
     timings["fruits"] = 1000.0 * (time.perf_counter() - t)
     if not fruits:
         return DetectionResult(DetectStatus.NO_BUNCH, "no fruit found", (), {**timings, "total": _ms(t0)})

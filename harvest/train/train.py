@@ -66,6 +66,15 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     ckpt = out_dir / "checkpoint.pt"
     history: list[dict] = []
     start, elapsed = 0, 0.0
+    if config.init and not (resume and ckpt.exists()):
+        init = Path(config.init)
+        if not init.is_file():
+            from harvest.errors import ConfigError
+
+            raise ConfigError(f"no checkpoint at '{init}'", field="init")
+        st = torch.load(init, weights_only=False, map_location=dev)
+        rpn.load_state_dict(st["rpn"])
+        kpn.load_state_dict(st["kpn"])
     if resume and ckpt.exists():
         st = torch.load(ckpt, weights_only=False, map_location=dev)
         rpn.load_state_dict(st["rpn"])

@@ -44,6 +44,9 @@ class TrainConfig:
     """Strength of image-space colour augmentation (0 = off)."""
     aug_depth: float = 1.0
     """Strength of image-space depth noise / hole augmentation (0 = off)."""
+    init: str = ""
+    """A ``checkpoint.pt`` whose RPN/KPN weights start this run (fine-tuning: a fresh optimiser and
+    schedule); empty: random initialisation."""
 
     def validate(self) -> None:
         for name in ("train_seeds", "val_seeds"):
