@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from harvest.errors import MissingDependencyError
+from harvest.errors import ConfigError, MissingDependencyError
 from harvest.train import TrainConfig, train
 from harvest.types import D435I, KEYPOINT_NAMES, Bunch, Frame, Labels
 
@@ -157,7 +157,7 @@ def test_augmentation_keeps_shapes_and_ranges(toy_cache):
 
 
 @pytest.mark.slow
-def test_tiny_training_run_resumes_and_exports(tmp_path):
+def test_tiny_training_run_resumes_exports_and_fine_tunes(tmp_path, monkeypatch):
     import onnxruntime as ort
 
     import harvest.scene.dataset  # noqa: F401
@@ -190,3 +190,18 @@ def test_tiny_training_run_resumes_and_exports(tmp_path):
     )[0]
     assert np.allclose(got, ref, atol=1e-4)
     assert path.with_name("tpmv2_kpn.onnx").is_file()
+    # fine-tuning: a new run starts from these weights, with its own optimiser and schedule
+    ft = tmp_path / "ft"
+    with pytest.raises(ConfigError, match="init"):
+        train(replace(cfg, epochs=1, init=str(tmp_path / "none.pt"), cache=str(out / "train_cache.npz")), ft)
+    seen = {}
+    real_load = RPN.load_state_dict
+
+    def spy(self, sd, *a, **k):
+        seen["w"] = {n: v.clone() for n, v in sd.items()}
+        return real_load(self, sd, *a, **k)
+
+    monkeypatch.setattr(RPN, "load_state_dict", spy)
+    train(replace(cfg, epochs=1, init=str(out / "checkpoint.pt"), cache=str(out / "train_cache.npz")), ft)
+    assert all(torch.equal(seen["w"][n], st["rpn"][n]) for n in st["rpn"])
+    assert [h["epoch"] for h in torch.load(ft / "checkpoint.pt", weights_only=False)["history"]] == [1]
