@@ -58,10 +58,26 @@ def read_yaml(path: str | Path) -> Any:
         raise ConfigError(f"invalid YAML ({e})", source=str(path)) from None
 
 
+_LOADED: dict[tuple[str, int, int, type], Any] = {}
+
+
 def load_config(path: str | Path, cls: type[T]) -> T:
-    """Read a YAML file into dataclass ``cls``."""
+    """Read a YAML file into dataclass ``cls``. Memoised on the file's path, size and mtime (the
+    dataclasses are frozen): a pick loads its configs without parsing YAML again."""
+    try:
+        st = Path(path).stat()
+        key = (str(Path(path).resolve()), st.st_mtime_ns, st.st_size, cls)
+    except OSError:
+        key = None  # read_yaml names the problem
+    if key is not None and key in _LOADED:
+        return _LOADED[key]
     data = read_yaml(path)
-    return from_mapping(cls, data if data is not None else {}, str(path))
+    obj = from_mapping(cls, data if data is not None else {}, str(path))
+    if key is not None:
+        if len(_LOADED) > 64:
+            _LOADED.clear()
+        _LOADED[key] = obj
+    return obj
 
 
 def from_mapping(cls: type[T], data: Any, source: str, prefix: str = "") -> T:

@@ -65,12 +65,27 @@ def segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nda
     return np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
 
 
+def voxel_codes(keys: np.ndarray) -> np.ndarray:
+    """(N,) int64 code per integer voxel key (N, 3), ordered as the keys are lexicographically
+    (a 1D np.unique on these is ~10x faster than np.unique(keys, axis=0), same order)."""
+    lo = keys.min(0)
+    span = keys.max(0) - lo + 1
+    k = keys - lo
+    return (k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2]
+
+
+def unique_voxels(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``np.unique(keys, axis=0, return_inverse=True, return_counts=True)`` for voxel keys."""
+    _, first, inverse, counts = np.unique(voxel_codes(keys), return_index=True, return_inverse=True,
+                                          return_counts=True)
+    return keys[first], inverse.ravel(), counts
+
+
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """One point (the centroid) per occupied voxel of side ``voxel`` [m]; deterministic order."""
     if len(points) == 0:
         return points.reshape(0, 3)
     keys = np.floor(points / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    sums = np.zeros((len(counts), 3))
-    np.add.at(sums, inverse.ravel(), points)
+    _, inverse, counts = unique_voxels(keys)
+    sums = np.stack([np.bincount(inverse, weights=points[:, i], minlength=len(counts)) for i in range(3)], 1)
     return sums / counts[:, None]

@@ -63,9 +63,13 @@ def filter_points(points: np.ndarray, cut: np.ndarray, prims: Sequence[Primitive
     half = np.array([0.0 if p.kind == "sphere" else p.size[1] / 2 for p in prims])
     r = np.array([p.size[0] for p in prims]) + config.points_skeleton_clear
     idx = np.flatnonzero(keep)
-    # candidate pairs: the point within the primitive's bounding sphere; exact distance on those
-    d2 = (pts[idx] ** 2).sum(1)[:, None] + (c**2).sum(1)[None] - 2 * pts[idx] @ c.T
-    i, j = np.nonzero(d2 <= (half + r)[None] ** 2 + 1e-12)
+    # candidate pairs: the point within the primitive's bounding sphere (a k-d tree query, not
+    # the dense points x primitives matrix); exact distance on those
+    from scipy.spatial import cKDTree
+
+    hits = cKDTree(pts[idx]).query_ball_point(c, half + r + 1e-9)
+    j = np.repeat(np.arange(len(prims)), [len(h) for h in hits])
+    i = np.fromiter((k for h in hits for k in h), dtype=np.int64, count=len(j))
     rel = pts[idx[i]] - c[j]
     z = np.clip((rel * ax[j]).sum(1), -half[j], half[j])
     inside = np.linalg.norm(rel - z[:, None] * ax[j], axis=1) <= r[j]

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from harvest.geometry import capsule_between, segment_distance, voxel_downsample
+from harvest.geometry import capsule_between, segment_distance, unique_voxels, voxel_downsample
 from harvest.types import FRUIT_NAMES, BunchSkeleton, Frame, Primitive
 
 _NEIGHBOURS = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
@@ -66,11 +66,11 @@ def depth_points(frame: Frame, voxel: float, min_range: float, max_range: float,
     pts = p_cam @ frame.T_base_camera[:3, :3].T + frame.T_base_camera[:3, 3]
     if min_support > 1:
         keys = np.floor(pts / voxel).astype(np.int64)
-        uk, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+        uk, inverse, counts = unique_voxels(keys)
         # a lone sample beside a real surface borrows that surface's support: it also needs a
         # second sample in its own voxel
         keep = (_support(uk, counts) >= min_support) & (counts >= min(2, min_support))
-        pts = pts[keep[inverse.ravel()]]
+        pts = pts[keep[inverse]]
     return voxel_downsample(pts, voxel)
 
 
