@@ -62,6 +62,7 @@ def solve_ik(
     target = pin.SE3(np.asarray(T_target, float))
     q = np.array(q0, dtype=float)
     eye6 = np.eye(6)
+    checkpoint = np.inf  # error norm 10 iterations ago
     for it in range(max_iter + 1):
         pin.forwardKinematics(model, data, q)
         dM = pin.updateFramePlacement(model, data, fid).actInv(target)
@@ -72,6 +73,11 @@ def solve_ik(
             return IKResult(qw, robot.within_limits(qw), it, pe, re)
         if it == max_iter:
             break
+        if it % 10 == 0:  # a seed that stopped converging (out of reach, at a singularity) gives up
+            e = pe + 0.1 * re
+            if it and e > 0.9 * checkpoint:
+                break
+            checkpoint = e
         J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
         J = pin.Jlog6(dM.inverse()) @ J  # d(err)/dq = -this (pinocchio IK example)
         lam = damping + 0.1 * (pe + 0.1 * re) ** 2  # more damping far from the goal
@@ -80,7 +86,7 @@ def solve_ik(
         if n > max_step:
             dq *= max_step / n
         q = q + dq
-    return IKResult(wrap_into_limits(robot, q), False, max_iter, pe, re)
+    return IKResult(wrap_into_limits(robot, q), False, it, pe, re)
 
 
 def ik_solutions(
