@@ -5,7 +5,8 @@ plant scenes per robot; OMPL planners side by side; Ruckig against TOPP-RA on th
 
 Goal (issue 3): median total planning <= 50 ms per pick (IK + plan + simplify + time +
 validate), p95 <= 150 ms, >= 98 % success on reachable targets; Ruckig duration within 10 %
-of TOPP-RA's on the same path. pyroboplan's RRT is compared when /tmp/pyroboplan-venv exists.
+of TOPP-RA's on the same path. Peers on the same problems: OMPL's planners, TOPP-RA, and
+pyroboplan's RRTConnect when $PYROBOPLAN_VENV (default /tmp/pyroboplan-venv) has it installed.
 """
 
 from __future__ import annotations
@@ -122,6 +123,8 @@ def bench_robot(name, n_scenes, planners, cfg):
     row("trajectory duration", durations, "s")
     row("returned duration / TOPP-RA", ratio, "x", goal=f"<= {GOAL['duration_ratio']:.2f}")
     compare_planners(robot, geos, planners, cfg)
+    pyroboplan_peer(robot, geos, cfg)
+    print(f"    {VAMP_NOTE}")
     compare_timing(robot, geos, cfg)
 
 
@@ -169,13 +172,70 @@ def compare_timing(robot, geos, cfg):
           f" TOPP-RA spline collides: {topp_hit}/{len(topp)}; TOPP-RA max |a|/amax median {pct(topp_over, 50):.2f}")
 
 
-def pyroboplan_peer():
-    venv = Path("/tmp/pyroboplan-venv/bin/python")
-    if not venv.exists():
-        print("\npyroboplan peer: skipped (/tmp/pyroboplan-venv not present; it pulls drake and downgrades pin)")
+PEER_VENV = Path(os.environ.get("PYROBOPLAN_VENV", "/tmp/pyroboplan-venv"))
+VAMP_NOTE = ("VAMP (vamp-planner 0.6.4, an sdist) does not build here: its CMake downloads CPM.cmake and its C++ "
+             "dependencies from GitHub at build time, and this machine reaches only the package registries")
+
+
+def _peer_problems(robot, geos, cfg) -> dict:
+    """harvest's planning problems for an outside planner: the robot as harvest models it (URDF,
+    locked joints, convex collision geometries, self pairs) and, per problem, the inflated
+    obstacles, q_start and the first pre-cut goal."""
+    from harvest.motion.robot import erd_robots
+
+    gm = robot.collision_model
+    geoms = []
+    for g in gm.geometryObjects:
+        geo = g.geometry
+        rec = {"name": g.name, "joint": robot.model.names[g.parentJoint], "placement": g.placement.homogeneous.tolist(),
+               "moving": g.parentJoint != 0}
+        if hasattr(geo, "points") and hasattr(geo, "num_points"):
+            rec.update(kind="convex", points=np.asarray(geo.points()).tolist())
+        else:
+            rec.update(kind="box", size=(2 * np.asarray(geo.halfSide)).tolist())
+        geoms.append(rec)
+    pairs = [(gm.geometryObjects[cp.first].name, gm.geometryObjects[cp.second].name) for cp in gm.collisionPairs]
+    problems = []
+    for geo, q0 in geos:
+        obs = [{"name": p.name, "kind": p.kind, "size": list(p.size), "T": p.T_base_prim.tolist()} for p in geo.scene.primitives]
+        if cfg.floor_z is not None:
+            T = np.eye(4)
+            T[2, 3] = cfg.floor_z - 1.0
+            obs.append({"name": "floor", "kind": "box", "size": [20.0, 20.0, 2.0], "T": T.tolist()})
+        problems.append({"q_start": np.asarray(q0).tolist(), "q_goal": np.asarray(geo.goals[0]).tolist(), "obstacles": obs})
+    return {"urdf": str(erd_robots() / robot.urdf_relpath), "locked": robot.locked_joints, "geoms": geoms,
+            "self_pairs": pairs, "problems": problems, "step": 0.05, "time_limit": 1.0, "seed": cfg.seed}
+
+
+def pyroboplan_peer(robot, geos, cfg):
+    """pyroboplan's RRTConnect + shortcutting on the same problems, in its own venv (it brings other
+    pin/coal versions and drake); every path it returns is re-checked by harvest's dense checker."""
+    import json
+    import tempfile
+
+    py = PEER_VENV / "bin" / "python"
+    if not py.exists():
+        print(f"  pyroboplan peer: skipped ({PEER_VENV} missing; python3.11 -m venv {PEER_VENV} && "
+              f"{PEER_VENV}/bin/pip install pyroboplan)")
         return
-    print("\npyroboplan peer:")
-    subprocess.run([str(venv), "-c", "import pyroboplan; print('pyroboplan', pyroboplan.__file__)"], check=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        src, dst = Path(tmp) / "problems.json", Path(tmp) / "results.json"
+        src.write_text(json.dumps(_peer_problems(robot, geos, cfg)))
+        script = Path(__file__).with_name("peers") / "pyroboplan_peer.py"
+        run = subprocess.run([str(py), str(script), str(src), str(dst)], capture_output=True, text=True, check=False)
+        if run.returncode != 0:
+            print(f"  pyroboplan peer failed: {run.stderr.strip().splitlines()[-1:]}")
+            return
+        res = json.loads(dst.read_text())
+    ok = [r for r in res if r["path"] is not None]
+    valid = sum(path_first_collision(geo.scene, np.asarray(r["path"]), cfg.check_resolution) < 0
+                for (geo, _), r in zip(geos, res) if r["path"] is not None)
+    ms_ = [r["plan_ms"] + r["shortcut_ms"] for r in res]
+    lens = [path_length(np.asarray(r["path"])) for r in ok]
+    n = max(len(res), 1)
+    print(f"    {'pyroboplan RRTConnect':<14} {len(ok) / n:>8.0%} {pct(ms_, 50):>14.1f} ms {pct(ms_, 95):>6.1f} ms "
+          f"{pct(lens, 50):>7.2f} rad   collision-free under harvest's 0.01 rad check: {valid}/{len(ok)} "
+          "(pyroboplan checks edges every 0.05 rad)")
 
 
 def main() -> None:
@@ -188,7 +248,6 @@ def main() -> None:
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machine: read timings as upper bounds)")
     for name in args.robots:
         bench_robot(name, args.scenes, args.planners, cfg)
-    pyroboplan_peer()
     sys.stdout.flush()
 
 
