@@ -124,7 +124,8 @@ def test_metrics_of_hand_made_detections(hand_made, tmp_path):
     assert m["pck2d_40px"] == 0.5  # 30 px in, 50 px out
     assert m["pck3d_20mm_global"] == 0.0  # 25 mm, and a missing P4
     assert m["pck3d_20mm_local"] == 0.5  # 0 mm in the box frame, and a missing P4
-    assert m["d_lmk_px"] == pytest.approx(40.0)  # mean of 30 and 50
+    assert m["kpt2d_mean_px"] == pytest.approx(40.0)  # mean of 30 and 50
+    assert np.isnan(m["d_lmk_px"])  # TPD's d_lmk is on the calyx: N/A without fruit axes
     # 3D box: shifted 25 mm along a 0.1 m side: IoU 0.075 / 0.125 = 0.6; error_c 0.025 / 0.173:
     # qualified; the false positive counts as an unqualified box (TPMv2 counts TP + FP)
     assert m["qualified_3d"] == 0.5

@@ -179,3 +179,27 @@ def test_coaxial_cylinder_ends_at_the_true_pose():
     assert metrics.coaxial(c, a, r, c, a, r)
     assert not metrics.coaxial(c, a, r + 0.005, c, a, r)
     assert metrics.coaxial(c + [0.01, 0, 0], a, r, c, a, r)  # 10 mm off the axis: inside the 15 mm
+
+
+def test_d_lmk_is_the_calyx_landmark_distance():
+    """TPD's d_lmk is on the calyx: GT calyx = centre + r * GT axis, predicted = centre + r *
+    predicted axis, compared in the image. Worked by hand with f = 615 px: a fruit at 0.5 m whose
+    axis is turned from up (-y) to sideways (+x) moves its calyx by r * (1, 1) = 25 mm each way,
+    i.e. 615 * 0.025 / 0.5 = 30.75 px each way; the other fruit's axis is exact."""
+    from harvest.types import CameraIntrinsics
+
+    cam = CameraIntrinsics(640, 480, 615.0, 615.0, 320.0, 240.0)
+    g = _bunch()
+    g.kpts3d["OA"][:] = [0.0, 0.0, 0.5]
+    up, side = np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    axes = {"OA": up, "OB": up}
+    d = _det(g, fruit_axis={"OA": side, "OB": up})
+    dist = metrics.calyx_distances(g, d, axes, cam)
+    assert sorted(dist) == [pytest.approx(0.0), pytest.approx(np.hypot(30.75, 30.75))]
+    m = metrics.evaluate_detections([(Labels((g,)), (d,), (axes,), cam)], folds=1)
+    assert m["d_lmk_px"] == pytest.approx(np.hypot(30.75, 30.75) / 2)
+    assert m["kpt2d_mean_px"] == pytest.approx(0.0)  # every keypoint exact: only the calyx is off
+    # no fruit axis, or no camera: N/A
+    none = metrics.evaluate_detections([(Labels((g,)), (_det(g),), (axes,), cam)], folds=1)
+    assert np.isnan(none["d_lmk_px"])
+    assert np.isnan(metrics.evaluate_detections([(Labels((g,)), (d,), (axes,))], folds=1)["d_lmk_px"])

@@ -10,7 +10,7 @@ from collections.abc import Mapping
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from harvest.types import Bunch, Detection, Labels, SceneGeometry
+from harvest.types import Bunch, CameraIntrinsics, Detection, Labels, SceneGeometry
 
 COAXIAL_RADIUS = 0.015  # [m] TPD's cylinder radius
 
@@ -76,19 +76,24 @@ def coaxial(
     )
 
 
+def _assigned(gt: Bunch, pd: Detection, gt_axes: Mapping[str, np.ndarray]) -> list[tuple[str, str]]:
+    """(GT fruit, predicted fruit) pairs by minimum total centre distance (TPD scores single
+    fruits, not letters); empty when the method estimates no fruit axis (N/A, not 0)."""
+    gk = [k for k in gt_axes if k in gt.kpts3d]
+    pk = [k for k in pd.kpts3d if k.startswith("O")]
+    if not gk or not pk or not pd.fruit_axis:
+        return []
+    cost = np.array([[np.linalg.norm(pd.kpts3d[p] - gt.kpts3d[g]) for p in pk] for g in gk])
+    rows, cols = linear_sum_assignment(cost)
+    return [(gk[r], pk[c]) for r, c in zip(rows, cols)]
+
+
 def coaxiality_pairs(gt: Bunch, pd: Detection, gt_axes: Mapping[str, np.ndarray]) -> list[tuple[bool, bool]]:
     """Per GT fruit (with a known axis) that was assigned a predicted fruit: (coaxial, coaxial and
     pointing the same way). TPD's cylinder is symmetric, so a pose pointing at the tail passes
     its test; the second flag also asks for a positive dot product with the true axis."""
-    gk = [k for k in gt_axes if k in gt.kpts3d]
-    pk = [k for k in pd.kpts3d if k.startswith("O")]
-    if not gk or not pk or not pd.fruit_axis:
-        return []  # a method that estimates no fruit axis is N/A, not 0
-    cost = np.array([[np.linalg.norm(pd.kpts3d[p] - gt.kpts3d[g]) for p in pk] for g in gk])
-    rows, cols = linear_sum_assignment(cost)
     res = []
-    for r, c in zip(rows, cols):
-        g, p = gk[r], pk[c]
+    for g, p in _assigned(gt, pd, gt_axes):
         r_gt = float(gt.fruit_radius.get(g, 0.025))
         if p not in pd.fruit_axis:
             res.append((False, False))
@@ -97,3 +102,22 @@ def coaxiality_pairs(gt: Bunch, pd: Detection, gt_axes: Mapping[str, np.ndarray]
         ok = coaxial(pd.kpts3d[p], pd.fruit_axis[p], r_pd, gt.kpts3d[g], gt_axes[g], r_gt)
         res.append((ok, ok and float(np.dot(pd.fruit_axis[p], gt_axes[g])) > 0))
     return res
+
+
+def calyx_distances(
+    gt: Bunch, pd: Detection, gt_axes: Mapping[str, np.ndarray], camera: CameraIntrinsics
+) -> list[float]:
+    """TPD's d_lmk terms: per assigned fruit with a predicted axis, the image distance [px] between
+    the predicted calyx landmark (centre + r * axis, on the fruit's surface) and the true one
+    (the GT centre + r * the GT axis). Empty (N/A) for a method without fruit axes."""
+    out = []
+    for g, p in _assigned(gt, pd, gt_axes):
+        if p not in pd.fruit_axis:
+            continue
+        r_gt = float(gt.fruit_radius.get(g, 0.025))
+        r_pd = float(pd.fruit_radius.get(p, r_gt))
+        a = np.asarray(pd.fruit_axis[p], float)
+        tip_pd = np.asarray(pd.kpts3d[p], float) + r_pd * a / max(float(np.linalg.norm(a)), 1e-9)
+        tip_gt = np.asarray(gt.kpts3d[g], float) + r_gt * np.asarray(gt_axes[g], float)
+        out.append(float(np.linalg.norm(camera.project(tip_pd) - camera.project(tip_gt))))
+    return out

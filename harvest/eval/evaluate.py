@@ -74,7 +74,8 @@ def format_table(metrics: dict) -> str:
         f"FN {metrics.get('fn', 0)}), 2D box recall {metrics.get('recall_2d', math.nan):.4f} over every GT bunch with a "
         f"keypoint in view, {metrics.get('recall_2d_6kp', math.nan):.4f} over those with >= 6 keypoints in view",
         f"coaxiality over all GT fruits {metrics.get('coaxiality_all', math.nan):.4f}, directed "
-        f"{metrics.get('coaxiality_directed', math.nan):.4f}; d_lmk {metrics.get('d_lmk_px', math.nan):.1f} px; "
+        f"{metrics.get('coaxiality_directed', math.nan):.4f}; d_lmk (calyx) {metrics.get('d_lmk_px', math.nan):.1f} px; "
+        f"mean 2D keypoint distance {metrics.get('kpt2d_mean_px', math.nan):.1f} px; "
         f"3D keypoints > 50 mm: {100 * metrics.get('outliers_50mm', math.nan):.1f} %",
     ]
     alls = metrics.get("all_scores")
@@ -168,7 +169,7 @@ def evaluate_dataset(
             unlabelled.append(str(d))
             continue
         axes = gt_fruit_axes(frame.labels, frame.scene, frame.T_base_camera) if frame.scene else None
-        pairs.append((frame.labels, res.detections, axes))
+        pairs.append((frame.labels, res.detections, axes, frame.camera))
     metrics = evaluate_detections(pairs, min_score=min_score)
     everything = evaluate_detections(pairs, min_score=-math.inf)
     metrics["all_scores"] = {k: everything[k] for k in (*HEADLINE, "tp", "fp", "fn", "detections")}

@@ -18,7 +18,11 @@ Definitions (boxes and keypoints in camera coordinates, like the labels):
   Global frame (GCS) = camera frame; local frame (LCS) = relative to the bunch's own box centre
   (the predicted box centre for predicted points, the GT box centre for GT points).
 - PCK@t = share of GT keypoints of matched bunches with delta < t (40 px in 2D, 20 mm in 3D).
-- d_lmk (TPD Eq. 7): mean 2D distance [px] over the predicted keypoints that have a GT match.
+- d_lmk (TPD Eq. 7) is TPD's landmark error, on the **calyx**: the mean image distance [px]
+  between the predicted calyx (fruit centre + r * its pose axis) and the true one (GT centre +
+  r * the GT axis), over the GT fruits assigned a prediction as for coaxiality; N/A (NaN) for a
+  method without fruit axes or without the camera. ``kpt2d_mean_px`` is the mean 2D distance
+  over all predicted keypoints with a GT match (what d_lmk would be over the 11 keypoints).
 - Coaxiality (TPD §2.2): the true fruit pose is the segment from the tail (c - r a) to the calyx
   (c + r a) of the GT fruit (centre c, radius r, unit axis a towards the calyx); it is wrapped in
   a cylinder of radius 15 mm over exactly that segment (TPD §2.2). A predicted pose (segment
@@ -39,8 +43,15 @@ from typing import NamedTuple
 
 import numpy as np
 
-from harvest.eval.coaxiality import COAXIAL_RADIUS, coaxial, coaxiality_pairs, gt_fruit_axes, in_cylinder
-from harvest.types import KEYPOINT_NAMES, Bunch, Detection, Labels
+from harvest.eval.coaxiality import (
+    COAXIAL_RADIUS,
+    calyx_distances,
+    coaxial,
+    coaxiality_pairs,
+    gt_fruit_axes,
+    in_cylinder,
+)
+from harvest.types import KEYPOINT_NAMES, Bunch, CameraIntrinsics, Detection, Labels
 
 IOU_THRESHOLD = 0.5
 QUALIFIED_ERROR_C = 0.4
@@ -174,8 +185,8 @@ def pck(deltas: Sequence[float] | np.ndarray, threshold: float) -> float:
     return float(np.mean(d < threshold)) if d.size else float("nan")
 
 
-def d_lmk(gt: Bunch, pd: Bunch) -> list[float]:
-    """2D distances [px] of the predicted keypoints that have a GT keypoint (TPD Eq. 7)."""
+def kpt2d_distances(gt: Bunch, pd: Bunch) -> list[float]:
+    """2D distances [px] of the predicted keypoints that have a GT keypoint (all 11 names)."""
     return [float(np.linalg.norm(pd.kpts2d[k] - gt.kpts2d[k])) for k in pd.kpts2d if k in gt.kpts2d]
 
 
@@ -207,7 +218,10 @@ class FrameStats(NamedTuple):
     """Per scored fruit: (coaxial, coaxial and same direction)."""
     gt_fruits: int
     """GT fruits with a known axis in matched bunches."""
-    dlmk: list[float]
+    kpt2d: list[float]
+    """2D distances [px] of every predicted keypoint with a GT match."""
+    dlmk: list[float] = []
+    """Calyx landmark distances [px] (TPD's d_lmk terms)."""
     seen6: tuple[int, int] = (0, 0)
     """(matched, all) GT bunches with >= 6 keypoints in the image: issue 11's recall population."""
 
@@ -219,11 +233,12 @@ def frame_stats(
     *,
     min_score: float = 0.0,
     iou_threshold: float = IOU_THRESHOLD,
+    camera: CameraIntrinsics | None = None,
 ) -> FrameStats:
     dets = [d for d in dets if d.score >= min_score]
     m = match_detections(gt.bunches, dets, iou_threshold)
     seen = [in_view(b) for b in gt.bunches]
-    boxes, deltas, coax, dl, n_fruits = [], [], [], [], 0
+    boxes, deltas, coax, kp2, dl, n_fruits = [], [], [], [], [], 0
     pairs = [(gi, di) for gi, di in m.pairs if seen[gi]]
     fns = [gi for gi in m.false_negatives if seen[gi]]
     for gi, di in pairs:
@@ -237,13 +252,15 @@ def frame_stats(
             )
         )
         deltas.append(keypoint_deltas(g, d))
-        dl += d_lmk(g, d)
+        kp2 += kpt2d_distances(g, d)
         if gt_axes is not None and gi < len(gt_axes):
             coax += coaxiality_pairs(g, d, gt_axes[gi])
+            if camera is not None:
+                dl += calyx_distances(g, d, gt_axes[gi], camera)
             n_fruits += sum(1 for k in gt_axes[gi] if k in g.kpts3d)
     six = [sum(v != "out_of_view" for v in b.visibility.values()) >= 6 for b in gt.bunches]
     seen6 = (sum(six[gi] for gi, _ in pairs), sum(six))
-    return FrameStats(len(pairs), len(m.false_positives), len(fns), boxes, deltas, coax, n_fruits, dl, seen6)
+    return FrameStats(len(pairs), len(m.false_positives), len(fns), boxes, deltas, coax, n_fruits, kp2, dl, seen6)
 
 
 def in_view(b: Bunch) -> bool:
@@ -268,6 +285,7 @@ def summarise(stats: Sequence[FrameStats]) -> dict[str, float]:
     coax = [c[0] for s in stats for c in s.coax]
     coax_dir = [c[1] for s in stats for c in s.coax]
     dl = [v for s in stats for v in s.dlmk]
+    kp2 = [v for s in stats for v in s.kpt2d]
     qualified = (boxes[:, 1] > IOU_THRESHOLD) & (boxes[:, 3] < QUALIFIED_ERROR_C)
     return {
         "precision_2d": _ratio(tp, tp + fp),
@@ -286,6 +304,7 @@ def summarise(stats: Sequence[FrameStats]) -> dict[str, float]:
         "coaxiality_directed": float(np.mean(coax_dir)) if coax_dir else float("nan"),
         "coaxiality_all": _ratio(sum(coax), sum(s.gt_fruits for s in stats)) if coax else float("nan"),
         "d_lmk_px": float(np.mean(dl)) if dl else float("nan"),
+        "kpt2d_mean_px": float(np.mean(kp2)) if kp2 else float("nan"),
         "tp": tp,
         "fp": fp,
         "fn": fn,
@@ -301,9 +320,9 @@ def _finite(v: Sequence[float]) -> list[float]:
 def evaluate_detections(
     pairs, *, min_score: float = 0.0, folds: int = 5, iou_threshold: float = IOU_THRESHOLD
 ) -> dict:
-    """All metrics for an iterable of ``(labels, detections)`` or
-    ``(labels, detections, gt_axes)`` per frame (``gt_axes`` from :func:`gt_fruit_axes`; without
-    it coaxiality is NaN).
+    """All metrics for an iterable of ``(labels, detections)``, ``(labels, detections, gt_axes)``
+    or ``(labels, detections, gt_axes, camera)`` per frame (``gt_axes`` from
+    :func:`gt_fruit_axes`; without it coaxiality is NaN, without the camera d_lmk is).
 
     Returns headline numbers (``summarise``), ``std``: their standard deviation over ``folds``
     contiguous folds of frames (TPMv2 Table 1 reports mean (std)), ``per_keypoint`` PCKs and
@@ -314,7 +333,8 @@ def evaluate_detections(
     for item in pairs:
         labels, dets = item[0], item[1]
         axes = item[2] if len(item) > 2 else None
-        stats.append(frame_stats(labels, dets, axes, min_score=min_score, iou_threshold=iou_threshold))
+        cam = item[3] if len(item) > 3 else None
+        stats.append(frame_stats(labels, dets, axes, min_score=min_score, iou_threshold=iou_threshold, camera=cam))
     out: dict = {"frames": len(stats), **summarise(stats)}
     out["gt_bunches"] = out["tp"] + out["fn"]
     out["detections"] = out["tp"] + out["fp"]
@@ -389,7 +409,8 @@ __all__ = [
     "coaxial",
     "coaxiality_pairs",
     "cut_zone_error",
-    "d_lmk",
+    "calyx_distances",
+    "kpt2d_distances",
     "error_c",
     "evaluate_detections",
     "frame_stats",
