@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 import harvest.sim.scene as sim_scene
@@ -194,3 +195,41 @@ def test_worker_kill9_and_killed_run_resume(tmp_path):
         json.loads(p.read_text())  # atomic: never half-written
     assert subprocess.run([*cmd[:-2], str(out2), "--use-labels"], capture_output=True).returncode == 0
     assert _strip(load_rows(out2)) == _strip(rows)
+
+
+def test_a_plan_aimed_at_no_true_bunch_is_still_checked_against_the_plant(monkeypatch):
+    """A wrong-target plan is executed all the same: its trajectory is verified against the rigid
+    ground truth, and a contact makes the scene a collision, not just a wrong target."""
+    import dataclasses
+
+    import harvest.motion.verify as verify_mod
+    import harvest.pick.pipeline as pipeline
+
+    real = pipeline.plan_pick
+
+    def aimed_off(frame, robot, q_start=None, cfg=None, use_labels=False):
+        plan = real(frame, robot, q_start, cfg, use_labels=True)
+        if plan.target is None:
+            return plan
+        det = plan.detections[plan.target]
+        moved = dataclasses.replace(det, kpts3d={**det.kpts3d, "P3": np.asarray(det.kpts3d["P3"]) + [0.0, 0.3, 0.0]})
+        dets = tuple(moved if i == plan.target else d for i, d in enumerate(plan.detections))
+        return dataclasses.replace(plan, detections=dets)
+
+    monkeypatch.setattr(pipeline, "plan_pick", aimed_off)
+    row = sim_scene.run_scene(200037, "ur5", split="heldout")
+    assert row["status"] == "ok", row["reason"]  # a real, verified plan ...
+    assert row["true_target"] is None and row["wrong_target"] is True  # ... at no true bunch
+    assert row["failure"] in ("wrong_target", "collision") and "collisions" in row
+    calls = []
+    real_verify = verify_mod.verify_trajectory
+
+    def touching(robot, traj, scene, target, cut, *a, **k):
+        calls.append(target)
+        rep = real_verify(robot, traj, scene, target, cut, *a, **k)
+        return dataclasses.replace(rep, ok=False, failures=("collision",), collisions=("cutter|plant0/stem@0.5s",))
+
+    monkeypatch.setattr(verify_mod, "verify_trajectory", touching)
+    row = sim_scene.run_scene(200037, "ur5", split="heldout")
+    assert row["failure"] == "collision" and row["collisions"] == ["cutter|plant0/stem@0.5s"]
+    assert calls and calls[0] < 0  # checked with no bunch's peduncle allowed

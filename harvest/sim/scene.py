@@ -170,11 +170,17 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
     if plan.status != PlanStatus.OK:
         row["failure"] = "wrong_target" if plan.target is not None and true_idx is None else _STATUS_FAILURE.get(plan.status.value, "planner")
         return row
-    if true_idx is None:
-        row["failure"] = "wrong_target"
-        return row
     assert plan.motion is not None and plan.motion.trajectory is not None and plan.motion.cut is not None
     traj = plan.motion.trajectory
+    if true_idx is None:
+        # aimed at no true bunch: the robot would still execute it, so it must touch nothing rigid
+        # (a contact is a collision, worse than a wrong target)
+        rigid = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part not in SOFT_PARTS))
+        rep = verify_trajectory(robot, traj, rigid, -10**6, None, q_start=plan.q_start)
+        row["wrong_target"] = True
+        row["collisions"] = list(rep.collisions)
+        row["failure"] = "collision" if "collision" in rep.failures or "self_collision" in rep.failures else "wrong_target"
+        return row
     truth = plant.bunches[true_idx].keypoints
     cut_true = closest_on_segment(plan.motion.cut.point, truth["P3"], truth["P4"])
     # Leaves are pushed aside, not avoided at all costs: touching one is recorded, not a failure.
