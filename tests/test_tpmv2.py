@@ -136,11 +136,11 @@ def test_bad_frame_is_a_result():
 
 FLOOR_SEEDS = tuple(range(200000, 200012))
 """Held-out parameter-region frames (never trained on) for the shipped model's accuracy floor."""
-FLOOR_RECALL = 0.35
-FLOOR_PCK3D = 0.18
-FLOOR_CUT_ZONE_MM = 65.0
-"""Below (above) what the shipped model measures on FLOOR_SEEDS (recall 0.45, PCK3D@20 0.25,
-cut-zone median 47 mm), so that a model change that regresses it fails here; the full evaluation
+FLOOR_RECALL = 0.45
+FLOOR_PCK3D = 0.24
+FLOOR_CUT_ZONE_MM = 45.0
+"""Below (above) what the shipped model measures on FLOOR_SEEDS (recall 0.52, PCK3D@20 0.30,
+cut-zone median 35 mm; the model before the fine-tune: 0.45, 0.25, 47 mm), so that a model change that regresses it fails here; the full evaluation
 is in harvest/models/MODEL_CARD.md."""
 
 
