@@ -227,9 +227,9 @@ def pyroboplan_peer(robot, geos, cfg):
             print(f"  pyroboplan peer failed: {run.stderr.strip().splitlines()[-1:]}")
             return
         res = json.loads(dst.read_text())
-    ok = [r for r in res if r["path"] is not None]
+    ok = [r for r in res if r["path"]]  # None or [] when it found nothing
     valid = sum(path_first_collision(geo.scene, np.asarray(r["path"]), cfg.check_resolution) < 0
-                for (geo, _), r in zip(geos, res) if r["path"] is not None)
+                for (geo, _), r in zip(geos, res) if r["path"])
     ms_ = [r["plan_ms"] + r["shortcut_ms"] for r in res]
     lens = [path_length(np.asarray(r["path"])) for r in ok]
     n = max(len(res), 1)

@@ -105,29 +105,36 @@ def _obstacle_samples(
     """Spheres (centres (N, 3), radii (N,)) covering the parts of ``prims`` within ``reach`` [m]
     of ``centre``: each primitive's containing capsule (radius r) sampled along its axis every
     max(``step``, r/2), radius grown to hypot(r, spacing/2) (<= 3 % more) so the spheres still
-    cover it."""
+    cover it. All capsules at once (a scene has hundreds of stalk capsules)."""
     centres, radii = [], []
+    forms = []
     for p in prims:
         if p.kind == "box":
             bc, br = _box_samples(p, centre, reach, step * 3)
             centres.append(bc)
             radii.append(br)
-            continue
-        c, d, h, r = _axis_form(p)
+        else:
+            forms.append(_axis_form(p))
+    if forms:
+        c = np.array([f[0] for f in forms])
+        d = np.array([f[1] for f in forms])
+        h = np.array([f[2] for f in forms], float)
+        r = np.array([f[3] for f in forms], float)
         # the axis interval whose points lie within reach + r of the centre
         w = c - centre
-        b = float(np.dot(w, d))
-        disc = b * b - (float(np.dot(w, w)) - (reach + r) ** 2)
-        if disc < 0:
-            continue
-        lo, hi = max(-h, -b - np.sqrt(disc)), min(h, -b + np.sqrt(disc))
-        if lo > hi:
-            continue
-        n = max(1, int(np.ceil((hi - lo) / max(step, r / 2))) + 1)
-        z = np.linspace(lo, hi, n)
-        centres.append(c + z[:, None] * d)
-        gap = (hi - lo) / (n - 1) / 2 if n > 1 else 0.0
-        radii.append(np.full(n, np.hypot(r, gap)))
+        b = np.einsum("ij,ij->i", w, d)
+        disc = b * b - (np.einsum("ij,ij->i", w, w) - (reach + r) ** 2)
+        root = np.sqrt(np.clip(disc, 0.0, None))
+        lo, hi = np.maximum(-h, -b - root), np.minimum(h, -b + root)
+        keep = (disc >= 0) & (lo <= hi)
+        c, d, r, lo, hi = c[keep], d[keep], r[keep], lo[keep], hi[keep]
+        n = np.ceil((hi - lo) / np.maximum(step, r / 2)).astype(int) + 1
+        k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)  # index within each capsule
+        g = np.repeat(np.arange(len(n)), n)
+        spacing = np.where(n > 1, (hi - lo) / np.maximum(n - 1, 1), 0.0)
+        z = lo[g] + k * spacing[g]
+        centres.append(c[g] + z[:, None] * d[g])
+        radii.append(np.hypot(r, spacing / 2)[g])
     if not centres:
         return np.zeros((0, 3)), np.zeros(0)
     return np.concatenate(centres), np.concatenate(radii)
