@@ -134,6 +134,15 @@ def test_bad_frame_is_a_result():
     assert detect_tpmv2(f).status == DetectStatus.BAD_FRAME
 
 
+@pytest.mark.parametrize("level", [0, 255])
+def test_black_or_blown_out_image_is_a_bad_frame_not_a_bunch(level):
+    """A blank image has depth but nothing to see: the network must not propose bunches there."""
+    f = Frame(np.full((D435I.height, D435I.width, 3), level, np.uint8),
+              np.full((D435I.height, D435I.width), 0.5, np.float32), D435I, np.eye(4))
+    res = detect_tpmv2(f)
+    assert res.status == DetectStatus.BAD_FRAME and "saturated or black" in res.reason
+
+
 FLOOR_SEEDS = tuple(range(200000, 200012))
 """Held-out parameter-region frames (never trained on) for the shipped model's accuracy floor."""
 FLOOR_RECALL = 0.45

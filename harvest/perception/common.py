@@ -160,6 +160,15 @@ def ripeness_from_hue(hue_deg: np.ndarray) -> float:
     return float(np.clip((75.0 - np.median(h)) / 65.0, 0.0, 1.0))
 
 
+def exposure_problem(rgb: np.ndarray) -> str | None:
+    """'image is saturated or black (exposure)' when over 90 % of the pixels (every 4th row and
+    column) are blown out or black, else None: no method can see a bunch there."""
+    v = np.asarray(rgb)[::4, ::4].max(axis=-1)
+    if np.mean(v > 247) > 0.9 or np.mean(v < 5) > 0.9:
+        return "image is saturated or black (exposure)"
+    return None
+
+
 def frame_problem(rgb: np.ndarray, depth: np.ndarray, camera: CameraIntrinsics) -> str | None:
     """A reason why a frame cannot be used at all, or None. Checks shapes, dtypes and depth."""
     if rgb.ndim != 3 or rgb.shape[2] != 3:

@@ -30,6 +30,7 @@ from harvest.perception.common import (
     boxes_from_keypoints,
     colour_index,
     depth_at,
+    exposure_problem,
     frame_problem,
     half_resolution,
     hsv_of_index,
@@ -124,8 +125,9 @@ def _detect(
         return _empty(DetectStatus.BAD_FRAME, f"no depth between {cfg.min_range} and {cfg.max_range} m", t0)
     idx = colour_index(rgb)
     hue, sat, val = hsv_of_index(idx)
-    if np.mean(val > 0.97) > 0.9 or np.mean(val < 0.02) > 0.9:
-        return _empty(DetectStatus.BAD_FRAME, "image is saturated or black (exposure)", t0)
+    exposure = exposure_problem(rgb)
+    if exposure is not None:
+        return _empty(DetectStatus.BAD_FRAME, exposure, t0)
     coloured = (sat > cfg.min_saturation) & (val > cfg.min_value)
     if not np.any(coloured & (depth > 0)):
         return _empty(DetectStatus.NO_BUNCH, "no coloured pixels with depth in range", t0)

@@ -18,6 +18,7 @@ from scipy.optimize import linear_sum_assignment
 
 from harvest.errors import ModelError
 from harvest.perception import tpmv2_codec as C
+from harvest.perception.common import exposure_problem
 from harvest.perception.refine import refine_detection
 from harvest.perception.tpmv2_kcu import deproject, kcu
 from harvest.types import FRUIT_NAMES, STRUCTURE_NAMES, Detection, DetectionResult, DetectStatus, Frame
@@ -108,6 +109,9 @@ def run_tpmv2(
             DetectStatus.BAD_FRAME,
             f"intrinsics are for {cam.width}x{cam.height}, the images are {depth.shape[1]}x{depth.shape[0]}", ()
         ), []
+    exposure = exposure_problem(rgb)
+    if exposure is not None:  # the network proposes bunches in a blank image; nothing can be seen
+        return DetectionResult(DetectStatus.BAD_FRAME, exposure, ()), []
     # any capture size: shrink to fit the network's square, map 2D outputs back at the end
     rgb, depth, cam, _ = C.canonical(rgb, depth, cam)
     back = np.array([frame.camera.width / cam.width, frame.camera.height / cam.height])
