@@ -44,12 +44,12 @@ PEDUNCLE_RADIUS = 0.004
 """[m] surface -> axis offset; the 3-5 mm of greenhouse tomato peduncles."""
 FRUIT_CLEAR = 0.004
 """[m] points this close to a fruit's sphere belong to the fruit."""
-SIGMA_BY_METHOD = {"dp": 0.056, "dp_search": 0.052, "sphere": 0.05, "dc": 0.085, "model": 0.05, "labels": 0.0,
+SIGMA_BY_METHOD = {"dp": 0.051, "dp_search": 0.049, "sphere": 0.068, "dc": 0.069, "model": 0.05, "labels": 0.0,
                    "fused": 0.03, "cut_fit": 0.025}
 """[m] 1-sigma 3D error by how a keypoint was obtained: the 68th percentile of the shipped
-model's errors on 100 held-out-split frames (benchmarks/calibrate_sigma.py, TPMv2; 'sphere' and
-'model' from the geometric method); 'cut_fit' is the floor of a fitted cut zone (its cut-zone
-error's 68th percentile), 'fused' an unmeasured guess between."""
+model's errors under ``auto`` on 100 held-out-split frames (benchmarks/calibrate_sigma.py
+data/val; 'sphere' and 'model' from the geometric method); 'cut_fit' is the floor of a fitted
+cut zone (its cut-zone error's 68th percentile), 'fused' an unmeasured guess between."""
 SIGMA_DEFAULT = 0.03
 
 
