@@ -65,13 +65,23 @@ def segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nda
     return np.linalg.norm(points - (a + t[:, None] * ab), axis=1)
 
 
-def voxel_codes(keys: np.ndarray) -> np.ndarray:
+def voxel_codes(keys: np.ndarray, lo: np.ndarray | None = None, span: np.ndarray | None = None) -> np.ndarray:
     """(N,) int64 code per integer voxel key (N, 3), ordered as the keys are lexicographically
-    (a 1D np.unique on these is ~10x faster than np.unique(keys, axis=0), same order)."""
-    lo = keys.min(0)
-    span = keys.max(0) - lo + 1
+    (a 1D np.unique on these is ~10x faster than np.unique(keys, axis=0), same order). ``lo`` and
+    ``span`` fix the grid (default: the keys' own bounding box) so that other keys, e.g.
+    neighbours, can be coded on it; keys outside it alias."""
+    lo = keys.min(0) if lo is None else lo
+    span = keys.max(0) - lo + 1 if span is None else span
     k = keys - lo
     return (k[:, 0] * span[1] + k[:, 1]) * span[2] + k[:, 2]
+
+
+def unique_keys(keys: np.ndarray) -> np.ndarray:
+    """``np.unique(keys, axis=0)`` for integer voxel keys (N, 3), through their codes."""
+    lo = keys.min(0)
+    span = keys.max(0) - lo + 1
+    code = np.unique(voxel_codes(keys, lo, span))
+    return np.stack([code // (span[1] * span[2]), (code // span[2]) % span[1], code % span[2]], -1) + lo
 
 
 def unique_voxels(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -15,7 +15,7 @@ import coal
 import numpy as np
 
 from harvest.errors import HarvestError
-from harvest.geometry import capsule_between, sphere_at
+from harvest.geometry import capsule_between, sphere_at, unique_keys
 from harvest.types import FRUIT_NAMES, BunchSkeleton, Primitive
 
 SUBPEDUNCLE_RADIUS = 0.0025  # [m]
@@ -171,12 +171,6 @@ def point_octree(points: np.ndarray, voxel: float, margin: float) -> coal.OcTree
         r = np.arange(-k, k + 1)
         offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
         keys = (keys[:, None, :] + offsets[None]).reshape(-1, 3)
-    # unique rows through one int64 code per key (np.unique(axis=0) is ~10x slower)
-    lo = keys.min(0)
-    span = keys.max(0) - lo + 1
-    code = ((keys[:, 0] - lo[0]) * span[1] + (keys[:, 1] - lo[1])) * span[2] + (keys[:, 2] - lo[2])
-    code = np.unique(code)
-    keys = np.stack([code // (span[1] * span[2]), (code // span[2]) % span[1], code % span[2]], -1) + lo
-    return coal.makeOctree((keys + 0.5) * voxel, voxel)
+    return coal.makeOctree((unique_keys(keys) + 0.5) * voxel, voxel)
 
 

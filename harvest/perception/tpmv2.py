@@ -18,7 +18,7 @@ from scipy.optimize import linear_sum_assignment
 
 from harvest.errors import ModelError
 from harvest.perception import tpmv2_codec as C
-from harvest.perception.common import exposure_problem
+from harvest.perception.common import exposure_problem, sanitize_depth
 from harvest.perception.refine import refine_detection
 from harvest.perception.tpmv2_kcu import deproject, kcu
 from harvest.types import FRUIT_NAMES, STRUCTURE_NAMES, Detection, DetectionResult, DetectStatus, Frame
@@ -97,9 +97,8 @@ def run_tpmv2(
     """Full inference. ``mode`` chooses the 3D source: 'kcu' (DP + DC fused), 'dc', 'dp'."""
     t0 = time.perf_counter()
     rpn_s, kpn_s = load_sessions(model_path)
-    rgb, depth, cam = frame.rgb, np.asarray(frame.depth, np.float32), frame.camera
-    if depth.ndim == 2:  # NaN, inf and negative depth (API callers) are no data, as in a PNG
-        depth = np.where(np.isfinite(depth) & (depth > 0), depth, np.float32(0.0))
+    # NaN, inf and negative depth (API callers) are no data, as in a PNG
+    rgb, depth, cam = frame.rgb, sanitize_depth(frame.depth), frame.camera
     if rgb.ndim != 3 or rgb.shape[:2] != depth.shape or min(depth.shape) < 32:
         return DetectionResult(
             DetectStatus.BAD_FRAME, f"rgb {rgb.shape} / depth {depth.shape} unusable", ()

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from harvest.geometry import capsule_between, segment_distance, unique_voxels, voxel_downsample
+from harvest.geometry import capsule_between, segment_distance, unique_voxels, voxel_codes, voxel_downsample
 from harvest.types import FRUIT_NAMES, BunchSkeleton, Frame, Primitive
 
 _NEIGHBOURS = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
@@ -32,18 +32,14 @@ _NEIGHBOURS = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).
 
 def _support(keys: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """Samples in each voxel's 3x3x3 neighbourhood (keys (M, 3) unique, counts (M,))."""
-    lo = keys.min(0) - 1
+    lo = keys.min(0) - 1  # the grid holds every neighbour, so no neighbour code aliases
     span = keys.max(0) - lo + 2
-
-    def code(k: np.ndarray) -> np.ndarray:
-        return ((k[..., 0] - lo[0]) * span[1] + (k[..., 1] - lo[1])) * span[2] + (k[..., 2] - lo[2])
-
-    c = code(keys)
+    c = voxel_codes(keys, lo, span)
     order = np.argsort(c)
     cs = c[order]
     total = np.zeros(len(keys), np.int64)
     for off in _NEIGHBOURS:
-        q = code(keys + off)
+        q = voxel_codes(keys + off, lo, span)
         j = np.clip(np.searchsorted(cs, q), 0, len(cs) - 1)
         hit = cs[j] == q
         total[hit] += counts[order[j[hit]]]

@@ -172,10 +172,11 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
         return row
     assert plan.motion is not None and plan.motion.trajectory is not None and plan.motion.cut is not None
     traj = plan.motion.trajectory
+    # Leaves are pushed aside, not avoided at all costs: touching one is recorded, not a failure.
+    rigid = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part not in SOFT_PARTS))
     if true_idx is None:
         # aimed at no true bunch: the robot would still execute it, so it must touch nothing rigid
         # (a contact is a collision, worse than a wrong target)
-        rigid = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part not in SOFT_PARTS))
         rep = verify_trajectory(robot, traj, rigid, -10**6, None, q_start=plan.q_start)
         row["wrong_target"] = True
         row["collisions"] = list(rep.collisions)
@@ -183,8 +184,6 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
         return row
     truth = plant.bunches[true_idx].keypoints
     cut_true = closest_on_segment(plan.motion.cut.point, truth["P3"], truth["P4"])
-    # Leaves are pushed aside, not avoided at all costs: touching one is recorded, not a failure.
-    rigid = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part not in SOFT_PARTS))
     leaves = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part in SOFT_PARTS))
     rep = verify_trajectory(robot, traj, rigid, true_idx, cut_true, q_start=plan.q_start)
     if look_traj is not None:  # the whole executed motion: the look move touches nothing at all

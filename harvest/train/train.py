@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harvest.errors import MissingDependencyError
+from harvest.errors import ConfigError, MissingDependencyError
 from harvest.perception import tpmv2_codec as C
 from harvest.train.train_config import PHASE_WEIGHTS, TrainConfig, phase_of
 
@@ -34,6 +34,10 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     from harvest.train.net import KPN, RPN
 
     out_dir = Path(out_dir)
+    ckpt = out_dir / "checkpoint.pt"
+    resuming = resume and ckpt.exists()
+    if config.init and not resuming and not Path(config.init).is_file():  # before rendering or loading data
+        raise ConfigError(f"no checkpoint at '{config.init}'", field="init")
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
@@ -49,8 +53,6 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
 
     dev = torch.device(config.device)
     if dev.type == "cuda" and not torch.cuda.is_available():
-        from harvest.errors import ConfigError
-
         raise ConfigError("CUDA is not available on this machine (use device: cpu)", field="device")
     rpn, kpn = RPN(config.rpn_width).to(dev), KPN(config.kpn_width, config.kfp).to(dev)
     if config.bf16:
@@ -63,22 +65,14 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min(1.0, (s + 1) / 200) * 0.5 * (1 + math.cos(math.pi * min(s / total, 1.0)))
     )
-    ckpt = out_dir / "checkpoint.pt"
     history: list[dict] = []
     start, elapsed = 0, 0.0
-    if config.init and not (resume and ckpt.exists()):
-        init = Path(config.init)
-        if not init.is_file():
-            from harvest.errors import ConfigError
-
-            raise ConfigError(f"no checkpoint at '{init}'", field="init")
-        st = torch.load(init, weights_only=False, map_location=dev)
+    weights = ckpt if resuming else (Path(config.init) if config.init else None)  # init: fine-tuning
+    if weights is not None:
+        st = torch.load(weights, weights_only=False, map_location=dev)
         rpn.load_state_dict(st["rpn"])
         kpn.load_state_dict(st["kpn"])
-    if resume and ckpt.exists():
-        st = torch.load(ckpt, weights_only=False, map_location=dev)
-        rpn.load_state_dict(st["rpn"])
-        kpn.load_state_dict(st["kpn"])
+    if resuming:
         opt.load_state_dict(st["opt"])
         sched.load_state_dict(st["sched"])
         history, start, elapsed = st["history"], st["epoch"] + 1, st["elapsed"]
