@@ -32,7 +32,8 @@ from harvest.motion.robot import Robot
 from harvest.motion.timing import TimedPath, time_path
 from harvest.types import BunchSkeleton, CutPose, MotionResult, PlanStatus, Primitive
 
-__all__ = ["MotionConfig", "load_motion_config", "plan_motion", "plan_geometric", "GeometricPlan", "filter_points"]
+__all__ = ["MotionConfig", "load_motion_config", "plan_motion", "plan_geometric", "GeometricPlan", "filter_points",
+           "planning_scene"]
 
 
 class _Clock:
@@ -75,6 +76,26 @@ def filter_points(points: np.ndarray, cut: np.ndarray, prims: Sequence[Primitive
     inside = np.linalg.norm(rel - z[:, None] * ax[j], axis=1) <= r[j]
     keep[idx[i[inside]]] = False
     return pts[keep]
+
+
+def planning_scene(
+    robot: Robot,
+    skeletons: Sequence[BunchSkeleton],
+    target: int,
+    config: MotionConfig,
+    obstacles: Sequence[Primitive] = (),
+    points: np.ndarray | None = None,
+) -> tuple[CollisionScene, np.ndarray | None]:
+    """The collision scene ``plan_motion`` plans in (the skeletons' inflated obstacles, the extra
+    ``obstacles`` and the cloud ``points`` after ``filter_points`` around the target's cut point)
+    and those filtered points."""
+    if points is not None:
+        p_cut, _ = cut_point(skeletons[target], config.cut_distance, config.cut_fraction_range)
+        prims = [p for b, s in enumerate(skeletons) for p in skeleton_primitives(s, b, 0.0, config.stem_extension)]
+        points = filter_points(points, p_cut, prims, config)
+    scene = build_scene(robot, skeletons, target, config.margin, config.stem_extension, obstacles, points,
+                        config.points_voxel, config.floor_z, config.workspace_radius, config.target_fruit_margin)
+    return scene, points
 
 
 def _check_input(robot: Robot, skeletons: Sequence[BunchSkeleton], target: int, q_start: np.ndarray) -> np.ndarray:
@@ -181,13 +202,9 @@ def plan_geometric(
         return fail(PlanStatus.START_INVALID, f"q_start outside the joint limits at {bad}")
     skel = skeletons[target]
     # --- scene ---
-    p_cut, _ = cut_point(skel, config.cut_distance, config.cut_fraction_range)
+    scene, points = planning_scene(robot, skeletons, target, config, obstacles, points)
     if points is not None:
-        prims = [p for b, s in enumerate(skeletons) for p in skeleton_primitives(s, b, 0.0, config.stem_extension)]
-        points = filter_points(points, p_cut, prims, config)
         info["n_points"] = int(len(points))
-    scene = build_scene(robot, skeletons, target, config.margin, config.stem_extension, obstacles, points,
-                        config.points_voxel, config.floor_z, config.workspace_radius, config.target_fruit_margin)
     clock.lap("scene")
     escaping = False
     if scene.collides(q0, "transit"):

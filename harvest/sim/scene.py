@@ -61,10 +61,8 @@ def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str 
 
 def _second_look(robot, plant, frame, plan, cfg, seed: int):
     """(LookPose, second frame) for ``plan``'s target, or the reason there is none."""
-    from harvest.motion.collision import build_scene
     from harvest.motion.collision_shapes import skeleton_primitives
-    from harvest.motion.grasp import cut_point
-    from harvest.motion.motion import filter_points, load_motion_config
+    from harvest.motion.motion import load_motion_config, planning_scene
     from harvest.pick.pipeline import cloud_points, is_complete, rank_targets, skeleton_of
     from harvest.scene.render import render_frame
     from harvest.scene.render_config import load_render_config
@@ -80,11 +78,9 @@ def _second_look(robot, plant, frame, plan, cfg, seed: int):
         return "no complete target skeleton to look at"
     csk = [sks[i] for i in complete]
     t = complete.index(target)
+    pts = cloud_points(frame, sks, cfg, robot, robot.q_home, [dict(d.sigma3d) for d in dets]) if cfg.use_cloud else None
+    scene, _ = planning_scene(robot, csk, t, mcfg, (), pts)
     prims = [p for b, s in enumerate(csk) for p in skeleton_primitives(s, b, 0.0, mcfg.stem_extension)]
-    p_cut, _ = cut_point(csk[t], mcfg.cut_distance, mcfg.cut_fraction_range)
-    pts = filter_points(cloud_points(frame, sks, cfg, robot, robot.q_home, [dict(d.sigma3d) for d in dets]), p_cut, prims, mcfg) if cfg.use_cloud else None
-    scene = build_scene(robot, csk, t, mcfg.margin, mcfg.stem_extension, (), pts, mcfg.points_voxel, mcfg.floor_z,
-                        mcfg.workspace_radius, mcfg.target_fruit_margin)
     occluders = [p for p in prims if not (p.bunch == t and p.part == "peduncle")]
     look = plan_look(robot, scene, robot.q_home, csk[t].keypoints["P3"], csk[t].keypoints["P4"], occluders, mcfg)
     if isinstance(look, str):
