@@ -55,6 +55,29 @@ def test_analytic_spheres_give_centres_and_one_bunch():
     _check_detection_invariants(det)
 
 
+def test_touching_fruits_are_all_found():
+    """Vote clusters overlapping a found fruit are skipped; fruits that only touch are not."""
+    r = 0.02
+    centres = [(-0.063 + 0.042 * i, 0.03 + 0.004 * (i % 2), 0.5) for i in range(4)]  # gaps of 2 mm
+    res = detect_geometric(_sphere_frame(centres, [r] * 4))
+    assert res.status is DetectStatus.OK, res.reason
+    found = np.array([d.kpts3d[k] for d in res.detections for k in FRUIT_NAMES if k in d.kpts3d])
+    assert len(found) == 4
+    for c in centres:
+        assert np.linalg.norm(found - c, axis=1).min() < 0.004
+
+
+def test_sphere_candidates_without_usable_windows_are_empty():
+    from harvest.perception.fruits import organised_cloud, sphere_candidates
+
+    cfg = load_geometric_config()
+    depth = np.zeros((D435I.height, D435I.width), np.float32)
+    depth[:, :5] = 0.5  # a sliver of depth: no window around the seeds has enough samples
+    seeds = np.array([[320, 240], [100, 100], [2, 200]])
+    c, r, rms = sphere_candidates(organised_cloud(depth, D435I), seeds, D435I, cfg, 0.3)
+    assert c.shape == (0, 3) and r.shape == (0,) and rms.shape == (0,)
+
+
 def _check_detection_invariants(det):
     assert set(det.kpts3d) <= set(KEYPOINT_NAMES) and set(det.kpts3d) == set(det.kpts2d)
     assert {"S1", "S2", "P3", "P4", "P5"} <= set(det.kpts3d)

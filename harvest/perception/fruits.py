@@ -78,34 +78,31 @@ def sphere_candidates(
     uu = np.clip(su[:, None, None] + du + 0 * dv, 0, W - 1).reshape(len(su), -1)
     vv = np.clip(sv[:, None, None] + dv + 0 * du, 0, H - 1).reshape(len(sv), -1)
     P = cloud[vv, uu]  # (K, n*n, 3) float32
-    p0 = cloud[sv, su]
     ok = (P[..., 2] > 0) & (np.abs(P[..., 2] - z0[:, None]) < cfg.window_depth_gate)
     enough = ok.sum(1) >= cfg.window_min_valid * n * n
     # solve only where the window is usable: |q|^2 = 2 c.q + d, q centred on the seed point
-    Q = ((P[enough] - p0[enough, None]) * ok[enough, ..., None]).astype(np.float64)
+    p0 = cloud[sv[enough], su[enough]]
     w = ok[enough].astype(np.float64)
+    Q = ((P[enough] - p0[:, None]) * ok[enough, ..., None]).astype(np.float64)
+    p0 = p0.astype(np.float64)
     b = np.einsum("kni,kni->kn", Q, Q)
     AtA = np.empty((len(Q), 4, 4))
-    AtA[:, :3, :3] = 4.0 * np.einsum("kni,knj->kij", Q, Q)
+    AtA[:, :3, :3] = 4.0 * (Q.transpose(0, 2, 1) @ Q)  # batched BLAS: faster than einsum
     AtA[:, :3, 3] = AtA[:, 3, :3] = 2.0 * Q.sum(1)
     AtA[:, 3, 3] = w.sum(1)
-    Atb = np.concatenate([2.0 * np.einsum("kni,kn->ki", Q, b), b.sum(1, keepdims=True)], axis=1)
-    sol = np.full((len(su), 4), np.nan)
-    if len(Q):
-        sol[enough] = np.linalg.solve(AtA + 1e-12 * np.eye(4), Atb[..., None])[..., 0]
-    p0 = p0.astype(np.float64)
-    Q_all = np.zeros(P.shape)
-    Q_all[enough] = Q
-    Q, w = Q_all, ok.astype(np.float64)
+    Atb = np.concatenate([2.0 * (Q.transpose(0, 2, 1) @ b[..., None])[..., 0], b.sum(1, keepdims=True)], axis=1)
+    if not len(Q):
+        e = np.zeros((0, 3))
+        return e, e[:, 0], e[:, 0]
+    sol = np.linalg.solve(AtA + 1e-12 * np.eye(4), Atb[..., None])[..., 0]
     c_local = sol[:, :3]
     r = np.sqrt(np.clip(sol[:, 3] + np.sum(c_local**2, 1), 0, None))
-    res = np.abs(np.linalg.norm(Q - c_local[:, None], axis=2) - r[:, None]) * ok
+    res = np.abs(np.linalg.norm(Q - c_local[:, None], axis=2) - r[:, None]) * w
     rms = np.sqrt(np.sum(res**2, 1) / np.maximum(w.sum(1), 1))
     centre = c_local + p0
     lo, hi = cfg.fruit_radius
     good = (
-        enough
-        & np.isfinite(r)
+        np.isfinite(r)
         & (r > 0.8 * lo)
         & (r < 1.25 * hi)
         & (np.linalg.norm(centre, axis=1) > np.linalg.norm(p0, axis=1))
@@ -212,8 +209,8 @@ def find_fruits(
     rng = np.random.default_rng(0)
     for c0, r0, _votes in voted:
         r0 = float(np.clip(r0, lo, hi))
-        if any(np.linalg.norm(c0 - f.centre) < 0.5 * f.radius for f in fruits):
-            continue  # the same fruit again (clusters come in order of votes)
+        if any(np.linalg.norm(c0 - f.centre) < 0.7 * (f.radius + r0) for f in fruits):
+            continue  # overlaps a fruit already found (clusters come in order of votes): solids do not interpenetrate
         uu, vv, _, _ = disc_pixels(c0, r0, camera, depth.shape, scale=1.15)
         if len(uu) < 8:
             continue
