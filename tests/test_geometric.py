@@ -13,8 +13,8 @@ from harvest.perception.geometric_config import GeometricConfig, load_geometric_
 from harvest.types import D435I, FRUIT_NAMES, KEYPOINT_NAMES, DetectStatus, Frame
 
 
-def _sphere_frame(centres, radii, colour=(200, 40, 30), seed=0) -> Frame:
-    """Analytic RGB-D frame: red spheres in front of a grey wall at 2 m, 1 mm depth noise."""
+def _sphere_frame(centres, radii, colour=(200, 40, 30), seed=0, noise=0.001) -> Frame:
+    """Analytic RGB-D frame: red spheres in front of a grey wall at 2 m, ``noise`` [m] depth noise."""
     rng = np.random.default_rng(seed)
     cam = D435I
     v, u = np.mgrid[0 : cam.height, 0 : cam.width]
@@ -31,7 +31,7 @@ def _sphere_frame(centres, radii, colour=(200, 40, 30), seed=0) -> Frame:
         front = hit & (zs < z)
         z = np.where(front, zs, z)
         rgb[front] = colour
-    depth = (z + rng.normal(0, 0.001, z.shape)).astype(np.float32)
+    depth = (z + rng.normal(0, noise, z.shape)).astype(np.float32)
     rgb = np.clip(rgb + rng.normal(0, 3, rgb.shape), 0, 255).astype(np.uint8)
     T = np.eye(4)
     T[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]  # camera looks along base +x, image up = base +z
@@ -65,6 +65,34 @@ def test_touching_fruits_are_all_found():
     assert len(found) == 4
     for c in centres:
         assert np.linalg.norm(found - c, axis=1).min() < 0.004
+
+
+def test_surface_noise_measures_the_sensor_noise():
+    from harvest.perception.fruits import surface_noise
+
+    rng = np.random.default_rng(3)
+    v, u = np.mgrid[0:60, 0:80]
+    depth = 0.5 + 0.001 * u + 0.0005 * v + rng.normal(0, 0.002, u.shape)  # a tilted plane, 2 mm noise
+    pixels = np.stack([u.ravel(), v.ravel()], 1)
+    assert surface_noise(depth, pixels) == pytest.approx(0.002, rel=0.15)
+    assert np.isnan(surface_noise(depth, pixels[:10]))
+    depth[:, 1::2] = 0.0  # every other column without depth: no pixel has both neighbours
+    assert np.isnan(surface_noise(depth, pixels))
+
+
+def test_fruits_on_a_noisier_camera_than_the_noise_model_are_found():
+    """3 mm depth noise at 0.5 m is above the configured model's fit tolerance; the fruit's own
+    measured noise admits the fit."""
+    cfg = load_geometric_config()
+    from harvest.perception.fruits import depth_tolerance
+
+    assert 0.003 > cfg.max_rms_rel * float(depth_tolerance(0.5, cfg))
+    centres = [(0.0, 0.02, 0.5), (0.05, 0.03, 0.5)]
+    res = detect_geometric(_sphere_frame(centres, [0.022, 0.022], noise=0.003))
+    assert res.status is DetectStatus.OK, res.reason
+    found = np.array([d.kpts3d[k] for d in res.detections for k in FRUIT_NAMES if k in d.kpts3d])
+    for c in centres:
+        assert np.linalg.norm(found - c, axis=1).min() < 0.015  # 3 mm noise biases the small cap
 
 
 def test_sphere_candidates_without_usable_windows_are_empty():

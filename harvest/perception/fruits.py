@@ -45,6 +45,32 @@ class Fruit(NamedTuple):
     """Share of the disc's depth pixels on the front surface (occluders included)."""
     embedded: float
     """How far the disc's rim lies in front of the sphere, in depth tolerances (check_free_space)."""
+    noise: float = float("nan")
+    """[m] the depth noise measured on the fruit's own surface pixels (:func:`surface_noise`);
+    NaN with too few samples."""
+
+
+MIN_NOISE_SAMPLES = 20
+
+
+def surface_noise(depth: np.ndarray, pixels: np.ndarray) -> float:
+    """Depth noise [m] (1 sigma) on a smooth surface: the robust spread (MAD) of the row-wise
+    second difference d[u-1] - 2 d[u] + d[u+1] over ``pixels`` (N, 2) (u, v), whose variance is
+    6 sigma^2 for independent noise; the surface's own curvature is far below the noise at a few
+    pixels' spacing. NaN with fewer than MIN_NOISE_SAMPLES pixels with both neighbours valid.
+
+    This lets the shape test compare a fit's residual with the frame's own sensor noise, not with
+    a noise model of one camera."""
+    W = depth.shape[1]
+    u, v = pixels[:, 0], pixels[:, 1]
+    m = (u > 0) & (u < W - 1)
+    u, v = u[m], v[m]
+    a, b, c = depth[v, u - 1], depth[v, u], depth[v, u + 1]
+    ok = (a > 0) & (b > 0) & (c > 0)
+    if ok.sum() < MIN_NOISE_SAMPLES:
+        return float("nan")
+    sd = (a - 2.0 * b + c)[ok]
+    return float(1.4826 * np.median(np.abs(sd - np.median(sd))) / np.sqrt(6.0))
 
 
 def organised_cloud(depth: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
@@ -238,7 +264,8 @@ def find_fruits(
         support, on_px, coverage, embedded = check_free_space(depth, c, r, camera, cfg)
         if support < cfg.min_support or len(on_px) < cfg.min_fruit_pixels or embedded > cfg.max_embedded:
             continue
-        fruits.append(Fruit(c, r, camera.project(c), support, on_px, fit.rms, coverage, embedded))
+        noise = surface_noise(depth, on_px)
+        fruits.append(Fruit(c, r, camera.project(c), support, on_px, fit.rms, coverage, embedded, noise))
     return [_final_fit(f, cloud, camera, cfg) for f in _suppress(fruits)]
 
 

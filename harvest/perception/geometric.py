@@ -177,12 +177,15 @@ def _fruit_hue(f: Fruit, hue: np.ndarray) -> float:
 
 
 def _fruit_ok(f: Fruit, hue: np.ndarray, cfg: GeometricConfig) -> bool:
-    """Shape test, stricter for green fruits (a sphere fitted to a curled leaf is green too)."""
-    rel = f.rms / float(depth_tolerance(f.centre[2], cfg))
-    h = _fruit_hue(f, hue)
-    if hue_in(np.array(h), *cfg.red_hue):
-        return f.support >= cfg.min_support and rel <= cfg.max_rms_rel
-    return f.support >= cfg.green_min_support and rel <= cfg.green_max_rms_rel
+    """Shape test, stricter for green fruits (a sphere fitted to a curled leaf is green too): the
+    fit's residual within the configured noise model at the fruit's range, or within a multiple
+    of the depth noise measured on the fruit's own pixels (a camera noisier than the model)."""
+    red = bool(hue_in(np.array(_fruit_hue(f, hue)), *cfg.red_hue))
+    if f.support < (cfg.min_support if red else cfg.green_min_support):
+        return False
+    if f.rms <= (cfg.max_rms_rel if red else cfg.green_max_rms_rel) * float(depth_tolerance(f.centre[2], cfg)):
+        return True
+    return bool(np.isfinite(f.noise) and f.rms <= (cfg.max_rms_noise if red else cfg.green_max_rms_noise) * f.noise)
 
 
 def group_fruits(fruits: list[Fruit], cfg: GeometricConfig, level: int = 0) -> list[list[Fruit]]:

@@ -69,6 +69,14 @@ class GeometricConfig:
     green_min_support: float = 0.95
     """Stricter support for green fruits (a green sphere could be a curled leaf)."""
     green_max_rms_rel: float = 0.3
+    """max_rms_rel for green fruits. Both apply only where the fruit's own noise cannot be measured."""
+    max_rms_noise: float = 1.8
+    """Max sphere-fit RMS as a multiple of the depth noise measured on the fruit's own pixels
+    (fruits.surface_noise): a sphere's residual is the sensor noise, a curled leaf's is larger.
+    On 60 held-out frames, true fruits have a median ratio 0.95-1.0 (p90 1.4-1.5), spheres off
+    any fruit 1.7 (p90 3.3)."""
+    green_max_rms_noise: float = 1.5
+    """max_rms_noise for green fruits (a green sphere could be a curled leaf)."""
     voxel: float = 0.003
     """[m] voxel grid for the final per-fruit refit (TPD's down-sampling)."""
     outlier_neighbours: int = 16
