@@ -6,6 +6,8 @@ min_range: 0.15  # [m] nearer depth is ignored (a D435 reports nothing below ~0.
 max_range: 1.0  # [m] farther surfaces are ignored: beyond the arm's reach (~0.85 m).
 depth_tol: 0.003  # [m] constant part of the depth agreement tolerance.
 depth_tol_z2: 0.008  # [1/m] z^2 part of the tolerance (stereo noise grows with z^2).
+tol_noise_factor: 1.0  # The z^2 part is at least this multiple of the frame's measured noise s (sigma = s z^2); 1.0 keeps 0.008 up to s = 0.008 (~p90 of the training frames), so it widens only for a noisier camera.
+window_noise_factor: 1.1  # window_rms is at least this multiple of the measured noise at the frame's median depth.
 
 # colour (HSV, hue in degrees; thin structures are classified on a 2x2-binned, 3x3-box
 # filtered image to average the sensor noise out)

@@ -95,6 +95,40 @@ def test_fruits_on_a_noisier_camera_than_the_noise_model_are_found():
         assert np.linalg.norm(found - c, axis=1).min() < 0.015  # 3 mm noise biases the small cap
 
 
+def test_depth_noise_measures_a_stereo_like_noise():
+    from harvest.perception.common import depth_noise
+
+    rng = np.random.default_rng(4)
+    v, u = np.mgrid[0:200, 0:300]
+    z = 0.4 + 0.001 * u  # a slanted wall from 0.4 to 0.7 m
+    depth = (z + rng.normal(0, 1.0, z.shape) * 0.01 * z**2).astype(np.float32)  # sigma = 0.01 z^2
+    assert depth_noise(depth) == pytest.approx(0.01, rel=0.15)
+    assert np.isnan(depth_noise(np.zeros_like(depth)))
+
+
+def test_tolerances_widen_to_a_noisier_frame_and_never_narrow():
+    from harvest.perception.geometric import noise_adapted
+
+    cfg = load_geometric_config()
+    rng = np.random.default_rng(5)
+    z = np.full((120, 160), 0.5, np.float32)
+    quiet = noise_adapted(cfg, z + rng.normal(0, 1e-4, z.shape).astype(np.float32))
+    assert quiet.depth_tol_z2 == cfg.depth_tol_z2 and quiet.window_rms == cfg.window_rms
+    loud = noise_adapted(cfg, z + rng.normal(0, 0.006, z.shape).astype(np.float32))  # s = 0.024
+    assert loud.depth_tol_z2 > 2 * cfg.depth_tol_z2 and loud.window_rms > 1.5 * cfg.window_rms
+
+
+def test_fruits_are_found_on_a_much_noisier_camera():
+    """5 mm depth noise at 0.5 m (a D435 at ~1 m): the local fits' residuals exceed the configured
+    window_rms everywhere unless the tolerances follow the measured noise."""
+    centres = [(0.0, 0.02, 0.5), (0.065, 0.03, 0.5)]
+    res = detect_geometric(_sphere_frame(centres, [0.03, 0.03], noise=0.005))
+    assert res.status is DetectStatus.OK, res.reason
+    found = np.array([d.kpts3d[k] for d in res.detections for k in FRUIT_NAMES if k in d.kpts3d])
+    for c in centres:
+        assert np.linalg.norm(found - c, axis=1).min() < 0.03  # found (within a radius; the fit is biased at this noise)
+
+
 def test_sphere_candidates_without_usable_windows_are_empty():
     from harvest.perception.fruits import organised_cloud, sphere_candidates
 

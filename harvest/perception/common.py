@@ -21,6 +21,21 @@ def sanitize_depth(depth: np.ndarray, min_depth: float = 0.0, max_depth: float =
     return np.where(ok, d, np.float32(0.0)).astype(np.float32)
 
 
+def depth_noise(depth: np.ndarray, step: int = 2) -> float:
+    """The frame's depth noise as a stereo model sigma(z) = s * z^2: returns s [1/m], from the
+    robust spread (MAD) of the row-wise second difference d[u-1] - 2 d[u] + d[u+1] (variance
+    6 sigma^2 for independent noise) over every ``step``-th row, each scaled by 1 / z^2; depth
+    edges are outliers the median ignores. NaN with fewer than 100 valid samples. ``depth`` [m],
+    0 where invalid."""
+    d = np.asarray(depth, dtype=np.float32)[::step]
+    a, b, c = d[:, :-2], d[:, 1:-1], d[:, 2:]
+    ok = (a > 0) & (b > 0) & (c > 0)
+    if ok.sum() < 100:
+        return float("nan")
+    sd = (a - 2.0 * b + c)[ok] / b[ok] ** 2
+    return float(1.4826 * np.median(np.abs(sd)) / np.sqrt(6.0))
+
+
 def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(..., 3) uint8 RGB -> hue [deg, 0..360), saturation [0..1], value [0..1] (float32)."""
     x = np.asarray(rgb)

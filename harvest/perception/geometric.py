@@ -30,6 +30,7 @@ from harvest.perception.common import (
     boxes_from_keypoints,
     colour_index,
     depth_at,
+    depth_noise,
     exposure_problem,
     frame_problem,
     half_resolution,
@@ -69,13 +70,32 @@ def detect_geometric(
     problem = frame_problem(rgb, np.asarray(frame.depth), frame.camera)
     if problem is not None:
         return _empty(DetectStatus.BAD_FRAME, problem, t0)
-    if roi is not None:
-        return _detect_in_roi(frame, cfg, np.asarray(roi, float), t0)
-    return _detect(rgb, sanitize_depth(frame.depth, cfg.min_range, cfg.max_range), frame, cfg, t0)
-
-
-def _detect_in_roi(frame: Frame, cfg: GeometricConfig, roi: np.ndarray, t0: float) -> DetectionResult:
     depth = sanitize_depth(frame.depth, cfg.min_range, cfg.max_range)
+    cfg = noise_adapted(cfg, depth)
+    if roi is not None:
+        return _detect_in_roi(frame, cfg, depth, np.asarray(roi, float), t0)
+    return _detect(rgb, depth, frame, cfg, t0)
+
+
+def noise_adapted(cfg: GeometricConfig, depth: np.ndarray) -> GeometricConfig:
+    """``cfg`` with its depth tolerances widened to the frame's measured depth noise
+    (common.depth_noise) where that is above what the configured model allows: a noisier camera
+    than the one the defaults describe would otherwise lose every fruit (on 60 held-out frames,
+    2 mm more noise at 0.5 m took the recall from 0.23 to 0.05). Never narrows them."""
+    s = depth_noise(depth)
+    if not np.isfinite(s):
+        return cfg
+    z = float(np.median(depth[depth > 0]))
+    return dataclasses.replace(
+        cfg,
+        depth_tol_z2=max(cfg.depth_tol_z2, cfg.tol_noise_factor * s),
+        window_rms=max(cfg.window_rms, cfg.window_noise_factor * s * z * z),
+    )
+
+
+def _detect_in_roi(
+    frame: Frame, cfg: GeometricConfig, depth: np.ndarray, roi: np.ndarray, t0: float
+) -> DetectionResult:
     W, H = frame.camera.width, frame.camera.height
     r0 = np.clip(np.round(roi).astype(int), 0, [W, H, W, H])
     d = depth[r0[1] : r0[3], r0[0] : r0[2]]

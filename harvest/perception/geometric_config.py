@@ -24,6 +24,13 @@ class GeometricConfig:
     """[m] constant part of the depth agreement tolerance."""
     depth_tol_z2: float = 0.008
     """[1/m] z^2 part of the tolerance (stereo noise grows with z^2)."""
+    tol_noise_factor: float = 1.0
+    """The z^2 part is at least this multiple of the frame's measured noise s (sigma = s z^2,
+    common.depth_noise); 1.0 keeps the default 0.008 up to s = 0.008, about the 90th percentile of
+    the training split's frames (median 0.004), so it widens only for a noisier camera."""
+    window_noise_factor: float = 1.1
+    """window_rms is at least this multiple of the measured noise at the frame's median depth
+    (1.1: the default 2.5 mm holds up to s = 0.009 at 0.5 m)."""
     # --- colour (HSV, hue in degrees; thin structures are classified on a 2x2-binned, 3x3-box
     # filtered image to average the sensor noise out)
     min_saturation: float = 0.18
