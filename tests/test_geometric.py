@@ -129,6 +129,19 @@ def test_fruits_are_found_on_a_much_noisier_camera():
         assert np.linalg.norm(found - c, axis=1).min() < 0.03  # found (within a radius; the fit is biased at this noise)
 
 
+def test_fruit_radius_and_depth_are_unbiased_under_noise():
+    """2 mm depth noise at 0.5 m: the local fits' radii fall with noise; the final refit must
+    not inherit that (it used to return r 27-28 mm and centres 3 mm too near for r 30 mm)."""
+    centres = [(0.0, 0.02, 0.5), (0.065, 0.03, 0.5)]
+    res = detect_geometric(_sphere_frame(centres, [0.03, 0.03], noise=0.002))
+    fits = [(d.kpts3d[k], d.fruit_radius[k]) for d in res.detections for k in FRUIT_NAMES if k in d.kpts3d]
+    assert len(fits) == 2
+    for p, r in fits:
+        c = min(centres, key=lambda c: np.linalg.norm(np.asarray(c) - p))
+        assert abs(r - 0.03) < 0.0015, r
+        assert abs(p[2] - c[2]) < 0.002, p
+
+
 def test_sphere_candidates_without_usable_windows_are_empty():
     from harvest.perception.fruits import organised_cloud, sphere_candidates
 
