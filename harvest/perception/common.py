@@ -21,12 +21,13 @@ def sanitize_depth(depth: np.ndarray, min_depth: float = 0.0, max_depth: float =
     return np.where(ok, d, np.float32(0.0)).astype(np.float32)
 
 
-def depth_noise(depth: np.ndarray, step: int = 2) -> float:
+def depth_noise(depth: np.ndarray, step: int = 4) -> float:
     """The frame's depth noise as a stereo model sigma(z) = s * z^2: returns s [1/m], from the
     robust spread (MAD) of the row-wise second difference d[u-1] - 2 d[u] + d[u+1] (variance
     6 sigma^2 for independent noise) over every ``step``-th row, each scaled by 1 / z^2; depth
     edges are outliers the median ignores. NaN with fewer than 100 valid samples. ``depth`` [m],
-    0 where invalid."""
+    0 where invalid. Depth stored in whole millimetres makes it coarse below ~1 mm of noise,
+    which is below what the configured tolerances allow anyway (geometric.noise_adapted)."""
     d = np.asarray(depth, dtype=np.float32)[::step]
     a, b, c = d[:, :-2], d[:, 1:-1], d[:, 2:]
     ok = (a > 0) & (b > 0) & (c > 0)
