@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from harvest.geometry import voxel_downsample
 from harvest.perception.geometric_config import GeometricConfig
 from harvest.perception.sphere import fit_sphere_ransac, refine_sphere
 from harvest.types import CameraIntrinsics
@@ -316,8 +317,8 @@ def _final_fit(f: Fruit, cloud: np.ndarray, camera: CameraIntrinsics, cfg: Geome
         uu, vv, _, _ = disc_pixels(c, r, camera, cloud.shape[:2], scale=REFIT_DISC)
         q = cloud[vv, uu].astype(float)
         q = q[q[:, 2] > 0]
-        q = clean_points(q[np.abs(np.linalg.norm(q - c, axis=1) - r) < REFIT_BAND * tol], cfg.voxel,
-                         cfg.outlier_neighbours, cfg.outlier_std)
+        # the band already gates outliers; a voxel grid keeps the fit's cost bounded
+        q = voxel_downsample(q[np.abs(np.linalg.norm(q - c, axis=1) - r) < REFIT_BAND * tol], cfg.voxel)
         if len(q) < 10:
             break
         c, r = refine_sphere(q, c, r, lo, hi, radius_prior=f.radius, prior_weight=0.5, scale=0.5 * tol)
