@@ -146,8 +146,8 @@ def test_black_or_blown_out_image_is_a_bad_frame_not_a_bunch(level):
 FLOOR_SEEDS = tuple(range(200000, 200012))
 """Held-out parameter-region frames (never trained on) for the shipped model's accuracy floor."""
 FLOOR_RECALL = 0.45
-FLOOR_PCK3D = 0.24
-FLOOR_CUT_ZONE_MM = 45.0
+FLOOR_PCK3D = 0.26
+FLOOR_CUT_ZONE_MM = 40.0
 """Below (above) what the shipped model measures on FLOOR_SEEDS (recall 0.52, PCK3D@20 0.30,
 cut-zone median 35 mm; the model before the fine-tune: 0.45, 0.25, 47 mm), so that a model change that regresses it fails here; the full evaluation
 is in harvest/models/MODEL_CARD.md."""
