@@ -321,7 +321,7 @@ def _final_fit(f: Fruit, cloud: np.ndarray, camera: CameraIntrinsics, cfg: Geome
         q = voxel_downsample(q[np.abs(np.linalg.norm(q - c, axis=1) - r) < REFIT_BAND * tol], cfg.voxel)
         if len(q) < 10:
             break
-        c, r = refine_sphere(q, c, r, lo, hi, radius_prior=f.radius, prior_weight=0.5, scale=0.5 * tol)
+        c, r = refine_sphere(q, c, r, lo, hi, iterations=3, radius_prior=f.radius, prior_weight=0.5, scale=0.5 * tol)
     if not np.all(np.isfinite(c)) or r > REFIT_MAX_GROWTH * r1 or r > 0.98 * hi:
         c, r = c1, r1
     if not np.all(np.isfinite(c)) or np.linalg.norm(c - f.centre) > 0.5 * f.radius:

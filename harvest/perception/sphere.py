@@ -176,7 +176,7 @@ def fit_sphere_ransac(
     best = int(np.argmax(counts))
     c, r = centres[best], float(radii[best])
     inl = np.abs(np.linalg.norm(pts - c, axis=1) - r) < threshold
-    for _ in range(2):  # refit, re-select inliers with a slightly looser gate
+    for k in range(2):  # refit, re-select inliers with a slightly looser gate
         if inl.sum() < 4:
             break
         c, r = refine_sphere(
@@ -185,6 +185,7 @@ def fit_sphere_ransac(
             r,
             r_min,
             r_max,
+            iterations=6 if k == 0 else 3,  # the second pass starts converged
             radius_prior=radius_prior,
             prior_weight=0.5 * threshold / radius_sigma,
             scale=0.5 * threshold,
