@@ -21,20 +21,25 @@ def sanitize_depth(depth: np.ndarray, min_depth: float = 0.0, max_depth: float =
     return np.where(ok, d, np.float32(0.0)).astype(np.float32)
 
 
+def second_difference_sigma(sd: np.ndarray, min_samples: int) -> float:
+    """1-sigma noise from second differences ``sd`` = d[u-1] - 2 d[u] + d[u+1] of independent
+    noise (variance 6 sigma^2), robustly (MAD: depth edges and curvature are outliers). NaN with
+    fewer than ``min_samples`` values."""
+    if len(sd) < min_samples:
+        return float("nan")
+    return float(1.4826 * np.median(np.abs(sd - np.median(sd))) / np.sqrt(6.0))
+
+
 def depth_noise(depth: np.ndarray, step: int = 4) -> float:
     """The frame's depth noise as a stereo model sigma(z) = s * z^2: returns s [1/m], from the
-    robust spread (MAD) of the row-wise second difference d[u-1] - 2 d[u] + d[u+1] (variance
-    6 sigma^2 for independent noise) over every ``step``-th row, each scaled by 1 / z^2; depth
-    edges are outliers the median ignores. NaN with fewer than 100 valid samples. ``depth`` [m],
-    0 where invalid. Depth stored in whole millimetres makes it coarse below ~1 mm of noise,
-    which is below what the configured tolerances allow anyway (geometric.noise_adapted)."""
+    row-wise second differences over every ``step``-th row, each scaled by 1 / z^2
+    (:func:`second_difference_sigma`). NaN with fewer than 100 valid samples. ``depth`` [m], 0
+    where invalid. Depth stored in whole millimetres makes it coarse below ~1 mm of noise, which
+    is below what the configured tolerances allow anyway (geometric.noise_adapted)."""
     d = np.asarray(depth, dtype=np.float32)[::step]
     a, b, c = d[:, :-2], d[:, 1:-1], d[:, 2:]
     ok = (a > 0) & (b > 0) & (c > 0)
-    if ok.sum() < 100:
-        return float("nan")
-    sd = (a - 2.0 * b + c)[ok] / b[ok] ** 2
-    return float(1.4826 * np.median(np.abs(sd)) / np.sqrt(6.0))
+    return second_difference_sigma((a - 2.0 * b + c)[ok] / b[ok] ** 2, 100)
 
 
 def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

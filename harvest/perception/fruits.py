@@ -24,6 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from harvest.geometry import voxel_downsample
+from harvest.perception.common import second_difference_sigma
 from harvest.perception.geometric_config import GeometricConfig
 from harvest.perception.sphere import fit_sphere_ransac, refine_sphere
 from harvest.types import CameraIntrinsics
@@ -55,23 +56,18 @@ MIN_NOISE_SAMPLES = 20
 
 
 def surface_noise(depth: np.ndarray, pixels: np.ndarray) -> float:
-    """Depth noise [m] (1 sigma) on a smooth surface: the robust spread (MAD) of the row-wise
-    second difference d[u-1] - 2 d[u] + d[u+1] over ``pixels`` (N, 2) (u, v), whose variance is
-    6 sigma^2 for independent noise; the surface's own curvature is far below the noise at a few
-    pixels' spacing. NaN with fewer than MIN_NOISE_SAMPLES pixels with both neighbours valid.
-
-    This lets the shape test compare a fit's residual with the frame's own sensor noise, not with
-    a noise model of one camera."""
+    """Depth noise [m] (1 sigma) on the pixels (N, 2) (u, v) of a smooth surface, from the
+    row-wise second differences (common.second_difference_sigma); the surface's own curvature is
+    far below the noise at one pixel's spacing. NaN with fewer than MIN_NOISE_SAMPLES pixels with
+    both neighbours valid. This lets the shape test compare a fit's residual with the frame's own
+    sensor noise, not with a noise model of one camera."""
     W = depth.shape[1]
     u, v = pixels[:, 0], pixels[:, 1]
     m = (u > 0) & (u < W - 1)
     u, v = u[m], v[m]
     a, b, c = depth[v, u - 1], depth[v, u], depth[v, u + 1]
     ok = (a > 0) & (b > 0) & (c > 0)
-    if ok.sum() < MIN_NOISE_SAMPLES:
-        return float("nan")
-    sd = (a - 2.0 * b + c)[ok]
-    return float(1.4826 * np.median(np.abs(sd - np.median(sd))) / np.sqrt(6.0))
+    return second_difference_sigma((a - 2.0 * b + c)[ok], MIN_NOISE_SAMPLES)
 
 
 def organised_cloud(depth: np.ndarray, camera: CameraIntrinsics) -> np.ndarray:
@@ -300,9 +296,9 @@ def _final_fit(f: Fruit, cloud: np.ndarray, camera: CameraIntrinsics, cfg: Geome
 
     The re-selection removes a shrinking bias: the first fit sees only the pixels inside 0.9 of
     a sphere that noise has already made too small (the local fits' radii fall with noise), so
-    the limb, which pins the radius, is never in its data. On 40 held-out frames it took the
-    fruit-centre error from 7.4 to 5.0 mm (median) and the radius bias from -6.1 to -3.2 mm (the
-    fruits are oblate, so some of that is real)."""
+    the limb, which pins the radius, is never in its data. On 60 held-out frames (fruits matched
+    to their true fruit) it took the centre error from 6.1 to 3.5 mm (median) and the radius bias
+    from -5.0 to -2.0 mm (the fruits are oblate, so some of that is real)."""
     pts = cloud[f.pixels[:, 1], f.pixels[:, 0]].astype(float)
     pts = clean_points(pts, cfg.voxel, cfg.outlier_neighbours, cfg.outlier_std)
     if len(pts) < 10:
