@@ -103,6 +103,22 @@ def test_explained_drops_fruit_and_peduncle_points_but_never_stem_points():
     assert (mask[:50] == ~near_stem[:50]).all()  # fruit points go, unless they touch the stem
 
 
+def test_an_uncertain_fruit_does_not_explain_away_its_surroundings():
+    """A fruit with sigma3d 6 cm (a 'sphere' keypoint) explains only its radius + floor + cap: a
+    neighbour's fruit 7 cm from its centre stays an obstacle."""
+    plant = generate_plant(4, load_plant_config())
+    sk = plant.skeletons()[0]
+    fruit = [f for f in sk.fruit_radius][0]
+    c, r = sk.keypoints[fruit], sk.fruit_radius[fruit]
+    others = [sk.keypoints[f] for f in sk.fruit_radius if f != fruit] + [sk.keypoints["P4"]]
+    d = c - np.mean(others, axis=0)  # away from the rest of the bunch
+    d = d / np.linalg.norm(d)
+    pts = np.array([c + d * (r * 0.5), c + d * (r + 0.04)])
+    sig = {k: 0.06 for k in sk.keypoints}
+    assert explained(pts, [sk], [sig], 2.0, 0.012).all()  # uncapped: both are "the fruit"
+    assert explained(pts, [sk], [sig], 2.0, 0.012, 0.02).tolist() == [True, False]
+
+
 def test_fit_stems_follows_a_leaning_bending_stem_the_straight_prior_misses():
     pc = replace(load_plant_config(), stem_lean_deg=(14.0, 16.0), stem_bend=(0.045, 0.05), neighbours=(0, 0))
     rng = np.random.default_rng(3)

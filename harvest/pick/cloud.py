@@ -71,9 +71,10 @@ def depth_points(frame: Frame, voxel: float, min_range: float, max_range: float,
 
 
 def explained(points: np.ndarray, skeletons: Sequence[BunchSkeleton], sigmas: Sequence[dict[str, float]],
-              k: float, floor: float) -> np.ndarray:
+              k: float, floor: float, cap: float = np.inf) -> np.ndarray:
     """(N,) mask of the points (N, 3) the fruits and peduncles model: within a fruit's radius,
-    or the peduncle radius (P3-P4-P5), plus ``floor`` + ``k`` * the keypoints' 1-sigma [m].
+    or the peduncle radius (P3-P4-P5), plus ``floor`` + min(``k`` * the keypoints' 1-sigma,
+    ``cap``) [m].
     Points near a stem axis S1-S2 (within stem radius + ``floor``) are never explained away."""
     pts = np.asarray(points, float).reshape(-1, 3)
     out = np.zeros(len(pts), bool)
@@ -81,11 +82,11 @@ def explained(points: np.ndarray, skeletons: Sequence[BunchSkeleton], sigmas: Se
         kp = sk.keypoints
         for f in FRUIT_NAMES:
             if f in kp:
-                r = sk.fruit_radius.get(f, 0.025) + floor + k * sg.get(f, 0.0)
+                r = sk.fruit_radius.get(f, 0.025) + floor + min(k * sg.get(f, 0.0), cap)
                 out |= np.linalg.norm(pts - kp[f], axis=1) <= r
         for a, b in (("P3", "P4"), ("P4", "P5")):
             if a in kp and b in kp:
-                r = sk.peduncle_radius + floor + k * max(sg.get(a, 0.0), sg.get(b, 0.0))
+                r = sk.peduncle_radius + floor + min(k * max(sg.get(a, 0.0), sg.get(b, 0.0)), cap)
                 out |= segment_distance(pts, kp[a], kp[b]) <= r
     for sk in skeletons:
         kp = sk.keypoints

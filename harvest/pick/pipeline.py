@@ -66,6 +66,10 @@ class PipelineConfig:
     sigma3d of its keypoint are explained by the skeleton and dropped; stem points never are."""
     cloud_explain_floor: float = 0.012
     """[m] depth noise plus the voxel centroid's offset from the surface."""
+    cloud_explain_max: float = 0.02
+    """[m] cap on the k * sigma3d part: a fruit placed 5-7 cm off (sigma3d of a 'sphere' or 'dc'
+    keypoint) would otherwise explain away every point within ~15 cm of it, a neighbour's
+    undetected fruit included."""
     use_cloud: bool = True
     fit_stems: bool = True
     """Follow each detected bunch's stem through the cloud, from stem_z_range[0] (floor) to
@@ -247,7 +251,7 @@ def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConf
         q = robot.q_home if q_start is None else q_start
         pts = pts[~points_in_robot(robot, q, pts, cfg.self_filter_pad)]
     sg = sigmas if sigmas is not None else [{} for _ in skeletons]
-    return pts[~explained(pts, skeletons, sg, cfg.cloud_explain_k, cfg.cloud_explain_floor)]
+    return pts[~explained(pts, skeletons, sg, cfg.cloud_explain_k, cfg.cloud_explain_floor, cfg.cloud_explain_max)]
 
 
 def _margins(det: Detection, others: Sequence[Detection], cfg: PipelineConfig) -> tuple[float, float]:
