@@ -76,3 +76,29 @@ def test_cut_zone_error_by_hand():
     assert np.isclose(cut_zone_error(g, up), 10.0)  # 10 mm parallel offset
     assert np.isclose(cut_zone_error(g, short), 30.0)  # the true 70 % point is 3 cm past the detected P4
     assert cut_zone_error(g, none) == np.inf
+
+
+def test_a_noisy_frame_widens_the_fit_to_its_measured_noise():
+    """3 mm depth noise at 0.5 m and depth on 5 % of the peduncle's pixels (stereo loses thin
+    tubes): the fixed 3 mm inlier distance finds no 12 collinear points; the frame's measured
+    noise widens it and the fit lands on the peduncle."""
+    from harvest.perception.common import depth_noise
+
+    rng = np.random.default_rng(1)
+    p3, p4 = np.array([0.0, 0.02, 0.5]), np.array([0.05, 0.0, 0.49])
+    depth, mask = _peduncle_depth(p3, p4, 0.004)
+    depth = (depth + rng.normal(0, 0.003, depth.shape) * (depth / 0.5) ** 2).astype(np.float32)
+    s = depth_noise(np.where(mask, depth, 0.0), step=1)  # the frame's noise, on its surfaces
+    assert 0.008 < s < 0.016  # sigma / z^2 of 3 mm at 0.5 m is 0.012
+    depth[~mask | (rng.random(depth.shape) > 0.05)] = 0.0
+    vv, uu = np.nonzero(mask)
+    truth = Bunch(np.zeros(4), np.zeros(6), {}, {"P3": p3, "P4": p4}, {})
+    fixed = wide = 0
+    for _ in range(8):
+        det = _detection(p3 + rng.normal(0, 0.008, 3), p4 + rng.normal(0, 0.008, 3))
+        fixed += refine_detection(det, depth, CAM, (uu, vv)).method3d["P3"] == "cut_fit"
+        out = refine_detection(det, depth, CAM, (uu, vv), noise=s)
+        if out.method3d["P3"] == "cut_fit":
+            wide += 1
+            assert cut_zone_error(truth, out) < 5.0
+    assert fixed <= 2 and wide >= 6

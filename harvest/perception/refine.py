@@ -27,6 +27,11 @@ TUBE = 0.025
 """[m] search radius around the detected segment (its typical error)."""
 INLIER = 0.003
 """[m] RANSAC inlier distance to the line (stereo noise at 0.5 m is ~1-2 mm)."""
+NOISE_INLIER_K = 2.0
+"""On a noisier frame the inlier distance is at least this many sigma of its measured depth
+noise at the bunch's range (common.depth_noise) ..."""
+MAX_INLIER = 0.008
+"""[m] ... but never more than this (wider, and any leaf edge lines up)."""
 MAX_TILT_DEG = 35.0
 """Max angle between the fitted line and the detected P3 -> P4 direction."""
 MIN_INLIERS = 12
@@ -124,11 +129,12 @@ def _tube_points(depth: np.ndarray, cam: CameraIntrinsics, a: np.ndarray, b: np.
 
 
 def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, peduncle: Pixels | None = None,
-                 seed: int = 0) -> CutZoneFit | None:
+                 seed: int = 0, inlier: float = INLIER) -> CutZoneFit | None:
     """Fit the peduncle root of ``det`` (camera frame) to ``depth``; None without enough support.
 
     ``peduncle``: the pixels a segmentation calls peduncle; only their depth is used when given
-    (without it, every depth point in the tube is a candidate)."""
+    (without it, every depth point in the tube is a candidate). ``inlier`` [m]: the RANSAC and
+    curve inlier distance."""
     if "P3" not in det.kpts3d or "P4" not in det.kpts3d:
         return None
     a, b = np.asarray(det.kpts3d["P3"], float), np.asarray(det.kpts3d["P4"], float)
@@ -176,7 +182,7 @@ def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, pedun
         d = d / nd
         q = pts - pts[i]
         dist = np.linalg.norm(q - (q @ d)[:, None] * d, axis=1)
-        inl = dist < INLIER
+        inl = dist < inlier
         k = int(inl.sum())
         if k > best_n:
             best, best_n = inl, k
@@ -209,7 +215,7 @@ def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, pedun
         coef, *_ = np.linalg.lstsq(A, perp, rcond=None)  # (2, 3): offset and curvature vectors
         model = coef[0][None] + (t_all**2)[:, None] * coef[1][None]
         resid_all = np.linalg.norm(q - t_all[:, None] * d - model, axis=1)
-        keep = resid_all < INLIER
+        keep = resid_all < inlier
         if keep.sum() < MIN_INLIERS:
             break
         near = keep
@@ -253,15 +259,21 @@ def keypoint_sigma(det: Detection) -> dict[str, float]:
 
 
 def refine_detection(det: Detection, depth: np.ndarray, cam: CameraIntrinsics,
-                     peduncle: Pixels | None = None) -> Detection:
+                     peduncle: Pixels | None = None, noise: float = float("nan")) -> Detection:
     """``det`` with its cut zone fitted to the depth points (when they support it; only the
-    ``peduncle`` pixels when given) and a 3D uncertainty for every keypoint."""
+    ``peduncle`` pixels when given) and a 3D uncertainty for every keypoint. ``noise``: the
+    frame's depth noise s (sigma = s z^2, common.depth_noise), which widens the fit's inlier
+    distance on a noisy frame."""
     sigma = keypoint_sigma(det)
     if det.source == "labels":
         return dataclasses.replace(det, sigma3d={k: 0.0 for k in det.kpts3d})
     # without a segmentation every depth point in the tube is a candidate, and leaves and stems
     # then pull the fit off more often than they help (measured: worse in 46 % of bunches)
-    fit = fit_cut_zone(det, depth, cam, peduncle) if peduncle is not None else None
+    inlier = INLIER
+    if np.isfinite(noise) and det.kpts3d:
+        z = float(np.median([p[2] for p in det.kpts3d.values()]))
+        inlier = float(np.clip(NOISE_INLIER_K * noise * z * z, INLIER, MAX_INLIER))
+    fit = fit_cut_zone(det, depth, cam, peduncle, inlier=inlier) if peduncle is not None else None
     if fit is None:
         return dataclasses.replace(det, sigma3d=sigma)
     kp, meth = dict(det.kpts3d), dict(det.method3d)

@@ -18,7 +18,7 @@ from scipy.optimize import linear_sum_assignment
 
 from harvest.errors import ModelError
 from harvest.perception import tpmv2_codec as C
-from harvest.perception.common import exposure_problem, sanitize_depth
+from harvest.perception.common import depth_noise, exposure_problem, sanitize_depth
 from harvest.perception.refine import refine_detection
 from harvest.perception.tpmv2_kcu import deproject, kcu
 from harvest.types import FRUIT_NAMES, STRUCTURE_NAMES, Detection, DetectionResult, DetectStatus, Frame
@@ -151,6 +151,7 @@ def run_tpmv2(
     k_seg = k_out[6] if len(k_out) > 6 else None  # models before the segmentation head have none
     t4 = time.perf_counter()
     bunches = []
+    noise = depth_noise(depth)
     for i, ((bb, p3, score), sq) in enumerate(zip(props, squares)):
         out = (k_hm[i], k_off[i], k_3d[i], k_vis[i], k_rad[i])
         b = _decode_bunch(out, sq, bb, p3, k_delta[i], score, depth, cam, mode)
@@ -158,7 +159,7 @@ def run_tpmv2(
         if k_seg is not None:  # the network's peduncle cells, as full-res pixels
             uu, vv, prob = C.seg_to_pixels(k_seg[i, C.SEG_CLASSES.index("peduncle")], sq, depth.shape)
             mask = (uu[prob >= PEDUNCLE_MIN_PROB], vv[prob >= PEDUNCLE_MIN_PROB])
-        bunches.append(RawBunch(refine_detection(b.detection, depth, cam, mask), b.untrusted))
+        bunches.append(RawBunch(refine_detection(b.detection, depth, cam, mask, noise), b.untrusted))
     t5 = time.perf_counter()
     ms = {
         "preprocess": (t1 - t0) * 1e3,
