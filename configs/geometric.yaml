@@ -34,7 +34,7 @@ min_support: 0.75  # Min share of disc pixels on the surface (vs. seen behind it
 max_embedded: 0.2  # Max median depth [tolerances] by which the disc's rim lies in front of the sphere (a larger, flatter surface around a sphere hypothesis: a wall or a big leaf, not a fruit).
 max_rms_rel: 0.35  # Max sphere-fit RMS as a fraction of the depth tolerance at the fruit's range.
 green_min_support: 0.95  # Stricter support for green fruits (a green sphere could be a curled leaf).
-green_max_rms_rel: 0.3  # Both rms_rel limits apply only where a fruit's own depth noise cannot be measured.
+green_max_rms_rel: 0.3  # A fit failing the rms_rel limit may still pass the rms_noise one below.
 max_rms_noise: 1.8  # Max sphere-fit RMS as a multiple of the depth noise measured on the fruit's own pixels (a sphere's residual is the sensor noise, a curled leaf's is larger).
 green_max_rms_noise: 1.5
 voxel: 0.003  # [m] voxel grid for the final per-fruit refit (TPD's down-sampling).

@@ -76,7 +76,8 @@ class GeometricConfig:
     green_min_support: float = 0.95
     """Stricter support for green fruits (a green sphere could be a curled leaf)."""
     green_max_rms_rel: float = 0.3
-    """max_rms_rel for green fruits. Both apply only where the fruit's own noise cannot be measured."""
+    """max_rms_rel for green fruits. A fit passing neither may still pass max_rms_noise /
+    green_max_rms_noise (the noise measured on the fruit's own pixels)."""
     max_rms_noise: float = 1.8
     """Max sphere-fit RMS as a multiple of the depth noise measured on the fruit's own pixels
     (fruits.surface_noise): a sphere's residual is the sensor noise, a curled leaf's is larger.
