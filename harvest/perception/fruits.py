@@ -22,11 +22,12 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 from harvest.geometry import voxel_downsample
 from harvest.perception.common import second_difference_sigma
 from harvest.perception.geometric_config import GeometricConfig
-from harvest.perception.sphere import fit_sphere_ransac, refine_sphere
+from harvest.perception.sphere import _solve4, fit_sphere_ransac, refine_sphere
 from harvest.types import CameraIntrinsics
 
 
@@ -84,45 +85,90 @@ def depth_tolerance(z: np.ndarray | float, cfg: GeometricConfig) -> np.ndarray |
     return cfg.depth_tol + cfg.depth_tol_z2 * np.asarray(z) ** 2
 
 
+@njit(cache=True)
+def _window_fits(
+    cloud: np.ndarray,
+    su: np.ndarray,
+    sv: np.ndarray,
+    du: np.ndarray,
+    dv: np.ndarray,
+    gate: float,
+    min_valid: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Algebraic sphere |q|^2 = 2 c.q + d through each seed's window of the organised cloud, q
+    centred on the seed point (conditioning): window pixels (su + du[k, i], sv + dv[k, j]),
+    clipped to the image, with depth within ``gate`` of the seed's. Returns centres (K, 3),
+    radii (K,), rms residuals (K,) and whether the window had ``min_valid`` such pixels (K,)."""
+    H, W = cloud.shape[0], cloud.shape[1]
+    K, n = du.shape
+    centre = np.zeros((K, 3))
+    radius = np.zeros(K)
+    rms = np.zeros(K)
+    usable = np.zeros(K, np.bool_)
+    Q = np.empty((n * n, 3))
+    A = np.empty((4, 4))
+    b = np.empty(4)
+    for k in range(K):
+        p0 = cloud[sv[k], su[k]]
+        m = 0
+        for i in range(n):
+            u = min(max(su[k] + du[k, i], 0), W - 1)
+            for j in range(n):
+                v = min(max(sv[k] + dv[k, j], 0), H - 1)
+                z = cloud[v, u, 2]
+                if z > 0 and abs(z - p0[2]) < gate:
+                    for a in range(3):
+                        Q[m, a] = np.float64(cloud[v, u, a]) - np.float64(p0[a])
+                    m += 1
+        if m < min_valid:
+            continue
+        usable[k] = True
+        A[:] = 0.0
+        b[:] = 0.0
+        for t in range(m):
+            q2 = Q[t, 0] ** 2 + Q[t, 1] ** 2 + Q[t, 2] ** 2
+            for a in range(3):
+                b[a] += 2.0 * Q[t, a] * q2
+                A[a, 3] += 2.0 * Q[t, a]
+                for c in range(a, 3):
+                    A[a, c] += 4.0 * Q[t, a] * Q[t, c]
+            b[3] += q2
+        A[3, 3] = m
+        for a in range(4):
+            A[a, a] += 1e-12
+            for c in range(a):
+                A[a, c] = A[c, a]
+        A[3, 0], A[3, 1], A[3, 2] = A[0, 3], A[1, 3], A[2, 3]
+        if _solve4(A, b) == 0.0:
+            usable[k] = False
+            continue
+        r = np.sqrt(max(b[3] + b[0] ** 2 + b[1] ** 2 + b[2] ** 2, 0.0))
+        e = 0.0
+        for t in range(m):
+            d = np.sqrt((Q[t, 0] - b[0]) ** 2 + (Q[t, 1] - b[1]) ** 2 + (Q[t, 2] - b[2]) ** 2) - r
+            e += d * d
+        radius[k] = r
+        rms[k] = np.sqrt(e / m)
+        for a in range(3):
+            centre[k, a] = b[a] + p0[a]
+    return centre, radius, rms, usable
+
+
 def sphere_candidates(
     cloud: np.ndarray, seeds_uv: np.ndarray, camera: CameraIntrinsics, cfg: GeometricConfig, frac: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Local sphere fits around seed pixels. Returns centres (K, 3), radii (K,), rms (K,) of the
     seeds whose fit is plausible (radius in range, centre behind the surface, small residual)."""
-    H, W, _ = cloud.shape
     n = cfg.window_samples
     su, sv = seeds_uv[:, 0], seeds_uv[:, 1]
     z0 = cloud[sv, su, 2]
     # window half-size ~ half the apparent radius of a mid-size fruit
     half = np.clip(frac * camera.fx * np.mean(cfg.fruit_radius) / np.maximum(z0, 1e-3), 3, 40)
     g = np.linspace(-1.0, 1.0, n)
-    du = (g[None, :, None] * half[:, None, None]).round().astype(int)
-    dv = (g[None, None, :] * half[:, None, None]).round().astype(int)
-    uu = np.clip(su[:, None, None] + du + 0 * dv, 0, W - 1).reshape(len(su), -1)
-    vv = np.clip(sv[:, None, None] + dv + 0 * du, 0, H - 1).reshape(len(sv), -1)
-    P = cloud[vv, uu]  # (K, n*n, 3) float32
-    ok = (P[..., 2] > 0) & (np.abs(P[..., 2] - z0[:, None]) < cfg.window_depth_gate)
-    enough = ok.sum(1) >= cfg.window_min_valid * n * n
-    # solve only where the window is usable: |q|^2 = 2 c.q + d, q centred on the seed point
-    p0 = cloud[sv[enough], su[enough]]
-    w = ok[enough].astype(np.float64)
-    Q = ((P[enough] - p0[:, None]) * ok[enough, ..., None]).astype(np.float64)
-    p0 = p0.astype(np.float64)
-    b = np.einsum("kni,kni->kn", Q, Q)
-    AtA = np.empty((len(Q), 4, 4))
-    AtA[:, :3, :3] = 4.0 * (Q.transpose(0, 2, 1) @ Q)  # batched BLAS: faster than einsum
-    AtA[:, :3, 3] = AtA[:, 3, :3] = 2.0 * Q.sum(1)
-    AtA[:, 3, 3] = w.sum(1)
-    Atb = np.concatenate([2.0 * (Q.transpose(0, 2, 1) @ b[..., None])[..., 0], b.sum(1, keepdims=True)], axis=1)
-    if not len(Q):
-        e = np.zeros((0, 3))
-        return e, e[:, 0], e[:, 0]
-    sol = np.linalg.solve(AtA + 1e-12 * np.eye(4), Atb[..., None])[..., 0]
-    c_local = sol[:, :3]
-    r = np.sqrt(np.clip(sol[:, 3] + np.sum(c_local**2, 1), 0, None))
-    res = np.abs(np.linalg.norm(Q - c_local[:, None], axis=2) - r[:, None]) * w
-    rms = np.sqrt(np.sum(res**2, 1) / np.maximum(w.sum(1), 1))
-    centre = c_local + p0
+    d = (g[None, :] * half[:, None]).round().astype(np.int64)  # (K, n) window offsets [px]
+    centre, r, rms, usable = _window_fits(cloud, su, sv, d, d, cfg.window_depth_gate, cfg.window_min_valid * n * n)
+    p0 = cloud[sv, su].astype(np.float64)
+    centre, r, rms, p0 = centre[usable], r[usable], rms[usable], p0[usable]
     lo, hi = cfg.fruit_radius
     good = (
         np.isfinite(r)
@@ -158,33 +204,46 @@ def vote(centres: np.ndarray, radii: np.ndarray, cfg: GeometricConfig) -> list[t
     return out
 
 
+@njit(cache=True)
+def _disc_pixels(
+    centre: np.ndarray, radius: float, fx: float, fy: float, cx: float, cy: float, H: int, W: int, scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    z = centre[2]
+    pu, pv = fx * centre[0] / z + cx, fy * centre[1] / z + cy
+    r_px = scale * fx * radius / max(z - radius * 0.5, 1e-3)
+    u0, u1 = int(max(pu - r_px, 0)), int(min(pu + r_px + 1, W))
+    v0, v1 = int(max(pv - r_px, 0)), int(min(pv + r_px + 1, H))
+    size = max(u1 - u0, 0) * max(v1 - v0, 0)
+    uu, vv = np.empty(size, np.int64), np.empty(size, np.int64)
+    front, rho = np.empty(size), np.empty(size)
+    c2 = centre[0] ** 2 + centre[1] ** 2 + centre[2] ** 2
+    lim2, r2 = (scale * radius) ** 2, radius**2
+    m = 0
+    for v in range(v0, v1):
+        y = (v + 0.5 - cy) / fy
+        for u in range(u0, u1):
+            x = (u + 0.5 - cx) / fx
+            inv = 1.0 / np.sqrt(x * x + y * y + 1.0)  # the unit ray's z
+            t = (x * centre[0] + y * centre[1] + centre[2]) * inv
+            perp2 = c2 - t * t
+            if perp2 >= lim2:
+                continue
+            uu[m], vv[m] = u, v
+            front[m] = (t - np.sqrt(r2 - perp2)) * inv if perp2 < r2 else np.nan  # z of the entry point
+            rho[m] = np.sqrt(max(perp2, 0.0))
+            m += 1
+    return uu[:m], vv[:m], front[:m], rho[:m]
+
+
 def disc_pixels(
     centre: np.ndarray, radius: float, camera: CameraIntrinsics, shape: tuple[int, int], scale: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Pixels (u, v) whose ray passes within ``scale * radius`` of ``centre``, the sphere's
     front-surface depth along each ray (NaN where the ray misses the sphere) and each ray's
     distance from the centre [m]."""
-    H, W = shape
-    z = centre[2]
-    uv = camera.project(centre)
-    r_px = scale * camera.fx * radius / max(z - radius * 0.5, 1e-3)
-    u0, u1 = int(max(uv[0] - r_px, 0)), int(min(uv[0] + r_px + 1, W))
-    v0, v1 = int(max(uv[1] - r_px, 0)), int(min(uv[1] + r_px + 1, H))
-    if u0 >= u1 or v0 >= v1:
-        e = np.zeros(0, int)
-        return e, e, np.zeros(0), np.zeros(0)
-    x = (np.arange(u0, u1) + 0.5 - camera.cx) / camera.fx  # ray (x, y, 1) / |.| per pixel
-    y = (np.arange(v0, v1) + 0.5 - camera.cy) / camera.fy
-    inv = 1.0 / np.sqrt(x[None, :] ** 2 + y[:, None] ** 2 + 1.0)  # (h, w) = unit ray's z
-    t = (x[None, :] * centre[0] + y[:, None] * centre[1] + centre[2]) * inv
-    perp2 = centre @ centre - t**2
-    inside = perp2 < (scale * radius) ** 2
-    vv, uu = np.nonzero(inside)
-    t, perp2, dz = t[inside], perp2[inside], inv[inside]
-    uu, vv = uu + u0, vv + v0
-    s = np.sqrt(np.clip(radius**2 - perp2, 0, None))
-    front = np.where(perp2 < radius**2, (t - s) * dz, np.nan)  # z of the entry point
-    return uu, vv, front, np.sqrt(np.clip(perp2, 0, None))
+    c = np.asarray(centre, dtype=np.float64).reshape(3)
+    return _disc_pixels(c, float(radius), camera.fx, camera.fy, camera.cx, camera.cy, int(shape[0]), int(shape[1]),
+                        float(scale))
 
 
 def check_free_space(

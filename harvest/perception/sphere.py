@@ -1,4 +1,8 @@
-"""RANSAC sphere fitting for fruit point clouds (TPD §2.12), in numpy.
+"""RANSAC sphere fitting for fruit point clouds (TPD §2.12).
+
+The inner loops (4-point solves, inlier counts, Gauss-Newton) are compiled with numba: as numpy
+calls on a few hundred points they cost 4-8 us of call overhead each, which made these fits 60 %
+of the geometric method's time.
 
 The fit runs in three steps:
 1. Vectorised RANSAC: many random 4-point samples are solved at once (the algebraic sphere
@@ -16,6 +20,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 
 class SphereFit(NamedTuple):
@@ -31,23 +36,65 @@ class SphereFit(NamedTuple):
     """RMS geometric residual of the inliers [m]."""
 
 
+@njit(cache=True)
+def _solve4(A: np.ndarray, b: np.ndarray) -> float:
+    """Solve the 4x4 system A x = b in place (Gaussian elimination, partial pivoting; b becomes
+    x). Returns det(A); 0 when singular (then b is left unsolved)."""
+    det = 1.0
+    for k in range(4):
+        p = k
+        for i in range(k + 1, 4):
+            if abs(A[i, k]) > abs(A[p, k]):
+                p = i
+        if A[p, k] == 0.0:
+            return 0.0
+        if p != k:
+            for j in range(4):
+                A[k, j], A[p, j] = A[p, j], A[k, j]
+            b[k], b[p] = b[p], b[k]
+            det = -det
+        det *= A[k, k]
+        for i in range(k + 1, 4):
+            f = A[i, k] / A[k, k]
+            for j in range(k, 4):
+                A[i, j] -= f * A[k, j]
+            b[i] -= f * b[k]
+    for k in range(3, -1, -1):
+        for j in range(k + 1, 4):
+            b[k] -= A[k, j] * b[j]
+        b[k] /= A[k, k]
+    return det
+
+
+@njit(cache=True)
+def _sphere_through(points: np.ndarray, min_det: float) -> tuple[np.ndarray, np.ndarray]:
+    K = points.shape[0]
+    c = np.full((K, 3), np.nan)
+    r = np.full(K, np.nan)
+    A = np.empty((4, 4))
+    b = np.empty(4)
+    for k in range(K):
+        for i in range(4):
+            for j in range(3):
+                A[i, j] = 2.0 * points[k, i, j]
+            A[i, 3] = 1.0
+            b[i] = points[k, i, 0] ** 2 + points[k, i, 1] ** 2 + points[k, i, 2] ** 2
+        if abs(_solve4(A, b)) <= min_det:
+            continue
+        r2 = b[3] + b[0] ** 2 + b[1] ** 2 + b[2] ** 2
+        c[k, 0], c[k, 1], c[k, 2] = b[0], b[1], b[2]
+        if r2 > 0:
+            r[k] = np.sqrt(r2)
+    return c, r
+
+
 def sphere_through(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Algebraic spheres through batches of 4 points.
 
     points: (K, 4, 3). Returns centres (K, 3) and radii (K,); degenerate (coplanar) samples give
     NaN. Uses |p|^2 = 2 c.p + (r^2 - |c|^2), linear in (c, d).
     """
-    A = np.concatenate([2.0 * points, np.ones(points.shape[:2] + (1,))], axis=2)  # (K, 4, 4)
-    b = np.sum(points**2, axis=2)  # (K, 4)
-    det = np.linalg.det(A)
-    ok = np.abs(det) > 1e-15
-    sol = np.full((len(points), 4), np.nan)
-    if np.any(ok):
-        sol[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
-    c = sol[:, :3]
-    r2 = sol[:, 3] + np.sum(c**2, axis=1)
-    r = np.sqrt(np.where(r2 > 0, r2, np.nan))
-    return c, r
+    return _sphere_through(np.ascontiguousarray(points, dtype=np.float64), 1e-15)
 
 
 def fit_sphere_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -57,6 +104,83 @@ def fit_sphere_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
     sol, *_ = np.linalg.lstsq(A, b, rcond=None)
     c = sol[:3]
     return c, float(np.sqrt(max(sol[3] + c @ c, 0.0)))
+
+
+@njit(cache=True)
+def _gauss_newton(
+    points: np.ndarray,
+    c0: np.ndarray,
+    r0: float,
+    r_min: float,
+    r_max: float,
+    iterations: int,
+    radius_prior: float,
+    prior_w2: float,
+    scale: float,
+) -> tuple[np.ndarray, float]:
+    """refine_sphere's loop, compiled: one pass over the points per iteration accumulates the
+    4x4 normal equations. radius_prior NaN: none; scale <= 0: unweighted."""
+    n_pts = points.shape[0]
+    c = c0.copy()
+    r = min(max(r0, r_min), r_max)
+    A = np.empty((4, 4))
+    g = np.empty(4)
+    J = np.empty(4)
+    for _ in range(iterations):
+        A[:] = 0.0
+        g[:] = 0.0
+        for i in range(n_pts):
+            dx, dy, dz = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
+            n = max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+            res = n - r
+            J[0], J[1], J[2], J[3] = -dx / n, -dy / n, -dz / n, -1.0  # d res / d (c, r)
+            w = 1.0 / (1.0 + (res / scale) ** 2) if scale > 0 else 1.0  # Cauchy weights
+            for a in range(4):
+                g[a] -= w * J[a] * res
+                for b in range(a, 4):
+                    A[a, b] += w * J[a] * J[b]
+        for a in range(4):
+            A[a, a] += 1e-12
+            for b in range(a):
+                A[a, b] = A[b, a]
+        if radius_prior == radius_prior:  # not NaN
+            A[3, 3] += prior_w2
+            g[3] -= prior_w2 * (r - radius_prior)
+        if _solve4(A, g) == 0.0:
+            break
+        for a in range(3):
+            c[a] += g[a]
+        r_free = r + g[3]
+        r_new = min(max(r_free, r_min), r_max)
+        if r_new != r_free:
+            # radius hit a bound: one Gauss-Newton step for the centre alone with r fixed
+            A[:] = 0.0
+            A[3, 3] = 1.0
+            J[:] = 0.0
+            for i in range(n_pts):
+                dx, dy, dz = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
+                n = max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+                res = n - r_new
+                u0, u1, u2 = -dx / n, -dy / n, -dz / n
+                A[0, 0] += u0 * u0
+                A[0, 1] += u0 * u1
+                A[0, 2] += u0 * u2
+                A[1, 1] += u1 * u1
+                A[1, 2] += u1 * u2
+                A[2, 2] += u2 * u2
+                J[0] -= u0 * res
+                J[1] -= u1 * res
+                J[2] -= u2 * res
+            A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+            for a in range(3):
+                A[a, a] += 1e-12
+            if _solve4(A, J) != 0.0:
+                for a in range(3):
+                    c[a] += J[a]
+        r = r_new
+        if g[0] ** 2 + g[1] ** 2 + g[2] ** 2 + g[3] ** 2 < 1e-12:  # [m^2] converged
+            break
+    return c, r
 
 
 def refine_sphere(
@@ -78,41 +202,31 @@ def refine_sphere(
     scale [m], if given, makes it iteratively reweighted with Cauchy weights 1 / (1 + (res/scale)^2),
     so that the few outliers that pass an inlier gate cannot tilt a small cap.
     """
-    c = np.asarray(center, dtype=float).copy()
-    r = float(np.clip(radius, r_min, r_max))
-    J = np.empty((len(points), 4))
-    J[:, 3] = -1.0
-    eye4 = 1e-12 * np.eye(4)
-    for _ in range(iterations):
-        d = points - c
-        n = np.sqrt(np.einsum("ij,ij->i", d, d))
-        np.maximum(n, 1e-9, out=n)
-        res = n - r
-        J[:, :3] = d / -n[:, None]  # d res / d (c, r)
-        if scale is not None:
-            w = 1.0 / (1.0 + (res / scale) ** 2)  # Cauchy weights
-            JtJ, Jtr = (J.T * w) @ J, J.T @ (w * res)
-        else:
-            JtJ, Jtr = J.T @ J, J.T @ res  # normal equations: 4x4, much cheaper than lstsq
-        if radius_prior is not None:
-            JtJ[3, 3] += prior_weight**2
-            Jtr[3] += prior_weight**2 * (r - radius_prior)
-        try:
-            step = np.linalg.solve(JtJ + eye4, -Jtr)
-        except np.linalg.LinAlgError:
-            break
-        c = c + step[:3]
-        r_new = float(np.clip(r + step[3], r_min, r_max))
-        if r_new != r + step[3]:
-            # radius hit a bound: re-solve the centre alone with r fixed
-            d = points - c
-            n = np.maximum(np.sqrt(np.einsum("ij,ij->i", d, d)), 1e-9)
-            J3 = d / -n[:, None]
-            c = c + np.linalg.solve(J3.T @ J3 + 1e-12 * np.eye(3), -J3.T @ (n - r_new))
-        r = r_new
-        if step @ step < 1e-12:  # [m^2] converged
-            break
-    return c, r
+    c, r = _gauss_newton(
+        np.ascontiguousarray(points, dtype=np.float64),
+        np.asarray(center, dtype=np.float64).reshape(3),
+        float(radius),
+        float(r_min),
+        float(r_max),
+        int(iterations),
+        float("nan") if radius_prior is None else float(radius_prior),
+        float(prior_weight) ** 2,
+        -1.0 if scale is None else float(scale),
+    )
+    return c, float(r)
+
+
+@njit(cache=True)
+def _inlier_counts(points: np.ndarray, centres: np.ndarray, radii: np.ndarray, threshold: float) -> np.ndarray:
+    """(K,) number of points within ``threshold`` of each of K spheres' surfaces."""
+    counts = np.zeros(len(centres), np.int64)
+    for k in range(len(centres)):
+        cx, cy, cz, r = centres[k, 0], centres[k, 1], centres[k, 2], radii[k]
+        for i in range(len(points)):
+            d = np.sqrt((points[i, 0] - cx) ** 2 + (points[i, 1] - cy) ** 2 + (points[i, 2] - cz) ** 2)
+            if abs(d - r) < threshold:
+                counts[k] += 1
+    return counts
 
 
 def fit_sphere_ransac(
@@ -168,11 +282,7 @@ def fit_sphere_ransac(
         centres, radii = (pts.mean(axis=0) + ray * r0)[None], np.array([r0])
         ok = np.array([True])
     centres, radii = centres[ok], radii[ok]
-    # score in chunks to bound memory: (K, N) residual matrix
-    counts = np.empty(len(centres), dtype=int)
-    for s in range(0, len(centres), 64):
-        d = np.linalg.norm(pts[None] - centres[s : s + 64, None], axis=2)
-        counts[s : s + 64] = np.sum(np.abs(d - radii[s : s + 64, None]) < threshold, axis=1)
+    counts = _inlier_counts(pts, np.ascontiguousarray(centres), np.ascontiguousarray(radii), threshold)
     best = int(np.argmax(counts))
     c, r = centres[best], float(radii[best])
     inl = np.abs(np.linalg.norm(pts - c, axis=1) - r) < threshold

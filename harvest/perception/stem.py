@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from harvest.types import CameraIntrinsics
@@ -39,6 +40,20 @@ def thin_mask(green: np.ndarray, max_width_px: int) -> np.ndarray:
     return green & ~opened
 
 
+@njit(cache=True)
+def _sheared_column_means(band: np.ndarray, u0: int, u1: int, shift: np.ndarray) -> np.ndarray:
+    """Mean of ``band`` (rows, W) along each line u = u0 + j + shift[row], j in [0, u1 - u0);
+    columns outside the image count 0."""
+    n_rows, W = band.shape
+    out = np.zeros(u1 - u0)
+    for i in range(n_rows):
+        for j in range(u1 - u0):
+            c = u0 + j + shift[i]
+            if 0 <= c < W:
+                out[j] += band[i, c]
+    return out / n_rows
+
+
 def find_stem_2d(
     evidence: np.ndarray,
     rows: tuple[int, int],
@@ -62,14 +77,11 @@ def find_stem_2d(
     band = ndimage.maximum_filter1d(evidence[v0:v1].astype(np.float32), size=2 * band_px + 1, axis=1)
     vs = np.arange(v0, v1)
     best = None
-    rows_idx = np.arange(len(vs))[:, None]
 
     def score(ang: float) -> tuple[float, float, float]:
         a = np.tan(np.arctan(base) + ang)
-        shift = np.round(a * (vs - v0)).astype(int)  # u offset of the line at each row
-        cols_idx = np.arange(u0, u1)[None, :] + shift[:, None]
-        ok = (cols_idx >= 0) & (cols_idx < W)
-        cov = np.where(ok, band[rows_idx, np.clip(cols_idx, 0, W - 1)], 0).mean(axis=0)
+        shift = np.round(a * (vs - v0)).astype(np.int64)  # u offset of the line at each row
+        cov = _sheared_column_means(band, u0, u1, shift)
         j = int(np.argmax(cov))
         return float(u0 + j), float(a), float(cov[j])
 

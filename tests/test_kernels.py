@@ -1,0 +1,84 @@
+"""The compiled (numba) kernels of the geometric method against plain numpy references."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harvest.perception.fruits import _window_fits, disc_pixels, organised_cloud
+from harvest.perception.sphere import _solve4, refine_sphere, sample_sphere_cap
+from harvest.perception.stem import _sheared_column_means
+from harvest.types import D435I
+
+
+def test_solve4_matches_numpy_and_flags_singular_systems():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        A = rng.normal(size=(4, 4))
+        b = rng.normal(size=4)
+        x = b.copy()
+        det = _solve4(A.copy(), x)
+        np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(det, np.linalg.det(A), rtol=1e-9)
+    A = rng.normal(size=(4, 4))
+    A[2] = 0.0
+    assert _solve4(A, rng.normal(size=4)) == 0.0
+
+
+def test_disc_pixels_match_a_ray_sphere_intersection():
+    c, r = np.array([0.03, -0.02, 0.5]), 0.025
+    uu, vv, front, rho = disc_pixels(c, r, D435I, (480, 640), scale=1.2)
+    # every pixel of the image, brute force
+    u, v = np.meshgrid(np.arange(640), np.arange(480))
+    ray = np.stack([(u + 0.5 - D435I.cx) / D435I.fx, (v + 0.5 - D435I.cy) / D435I.fy, np.ones(u.shape)], -1)
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
+    t = ray @ c
+    perp = np.sqrt(np.maximum(c @ c - t**2, 0.0))
+    inside = perp < 1.2 * r
+    assert set(zip(uu.tolist(), vv.tolist())) == set(zip(u[inside].tolist(), v[inside].tolist()))
+    np.testing.assert_allclose(rho, perp[vv, uu], atol=1e-9)
+    hit = perp[vv, uu] < r
+    z_entry = (t[vv, uu] - np.sqrt(np.maximum(r**2 - perp[vv, uu] ** 2, 0))) * ray[vv, uu, 2]
+    np.testing.assert_allclose(front[hit], z_entry[hit], atol=1e-9)
+    assert np.all(np.isnan(front[~hit]))
+
+
+def test_window_fits_recover_a_sphere_and_skip_sparse_windows():
+    c, r = np.array([0.0, 0.0, 0.5]), 0.03
+    u, v = np.meshgrid(np.arange(640) + 0.5, np.arange(480) + 0.5)
+    ray = np.stack([(u - D435I.cx) / D435I.fx, (v - D435I.cy) / D435I.fy, np.ones(u.shape)], -1)
+    rn = ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+    t = rn @ c
+    disc = c @ c - t**2
+    depth = np.where(disc < r**2, (t - np.sqrt(np.abs(r**2 - disc))) * rn[..., 2], 0.0).astype(np.float32)
+    cloud = organised_cloud(depth, D435I)
+    su = np.array([320, 325, 50], np.int64)  # two seeds on the sphere, one on empty background
+    sv = np.array([240, 236, 50], np.int64)
+    d = np.tile(np.round(np.linspace(-1, 1, 7) * 8).astype(np.int64), (3, 1))
+    centre, radius, rms, usable = _window_fits(cloud, su, sv, d, d, 0.05, 0.6 * 49)
+    assert usable.tolist() == [True, True, False]
+    np.testing.assert_allclose(centre[:2], np.broadcast_to(c, (2, 3)), atol=2e-4)
+    np.testing.assert_allclose(radius[:2], r, atol=2e-4)
+    assert np.all(rms[:2] < 1e-4)
+
+
+def test_refine_sphere_converges_with_the_radius_at_its_bound():
+    """A cap whose true radius lies above r_max: the radius is clamped and the centre re-solved
+    for it, so the fitted centre stays behind the surface at r_max from the points' mean."""
+    rng = np.random.default_rng(3)
+    c = np.array([0.0, 0.0, 0.6])
+    pts = sample_sphere_cap(c, 0.04, 300, np.zeros(3), 0.6, rng)
+    cf, rf = refine_sphere(pts, c + 0.002, 0.03, 0.015, 0.03)
+    assert rf == 0.03
+    assert cf[2] > pts[:, 2].mean()
+    assert abs(np.median(np.linalg.norm(pts - cf, axis=1)) - rf) < 0.002
+
+
+def test_sheared_column_means_match_numpy():
+    rng = np.random.default_rng(1)
+    band = rng.random((40, 60)).astype(np.float32)
+    shift = np.round(np.linspace(0, -12, 40)).astype(np.int64)
+    u0, u1 = 5, 50
+    cols = np.arange(u0, u1)[None, :] + shift[:, None]
+    ok = (cols >= 0) & (cols < 60)
+    ref = np.where(ok, band[np.arange(40)[:, None], np.clip(cols, 0, 59)], 0).mean(axis=0)
+    np.testing.assert_allclose(_sheared_column_means(band, u0, u1, shift), ref, rtol=1e-6)
