@@ -78,14 +78,16 @@ def test_one_unsure_bunch_runs_the_geometric_method_on_its_region_only(frame, mo
     monkeypatch.setattr(auto, "AUTO_SCORE", worst.detection.score + 1e-6)
     monkeypatch.setattr(kcu_mod, "TRUST_DP", -1.0)  # every keypoint trusted: only the score decides
     monkeypatch.setattr(kcu_mod, "TRUST_DC", -1.0)
-    calls = []
-    real = auto._geometric
-    monkeypatch.setattr(auto, "_geometric", lambda f, roi=None: calls.append(roi) or real(f, roi))
+    calls, full = [], []
+    real, real_full = auto._geometric_regions, auto._geometric
+    monkeypatch.setattr(auto, "_geometric_regions", lambda f, rois: calls.append(rois) or real(f, rois))
+    monkeypatch.setattr(auto, "_geometric", lambda f: full.append(f) or real_full(f))
     with pytest.warns(UserWarning, match="scored"):
         res = auto.detect_auto(frame)
-    assert len(calls) == 1 and calls[0] is not None  # one region, not the whole frame
+    assert not full and len(calls) == 1 and len(calls[0]) == 1  # one region, not the whole frame
+    roi = calls[0][0]
     cu, cv, w, h = worst.detection.bbox2d
-    assert calls[0][0] < cu - w / 2 and calls[0][2] > cu + w / 2 and calls[0][1] < cv - h / 2
+    assert roi[0] < cu - w / 2 and roi[2] > cu + w / 2 and roi[1] < cv - h / 2
     assert len(res.detections) >= len(raws) - 1
 
 

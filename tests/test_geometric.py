@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -322,3 +324,26 @@ def test_region_run_finds_the_same_bunch_in_full_frame_pixels():
             assert np.all((uv >= roi[:2] - 1e-6) & (uv <= roi[2:] + 1e-6))
     empty = detect_geometric(f, roi=np.array([0.0, 0.0, 0.0, 0.0]))
     assert empty.status is DetectStatus.NO_BUNCH and "region" in empty.reason
+
+
+def test_several_regions_in_one_call_match_one_call_per_region():
+    """``detect_geometric_regions`` (auto's batch of unsure bunches) prepares the frame once and
+    gives, region by region, what separate ``roi`` runs give."""
+    from harvest.perception.geometric import detect_geometric_regions
+    from harvest.scene.dataset import make_scene
+
+    f = make_scene(100009)[1].frame
+    full = detect_geometric(f)
+    rois = [np.r_[d.bbox2d[:2] - 0.75 * d.bbox2d[2:], d.bbox2d[:2] + 0.75 * d.bbox2d[2:]] for d in full.detections[:2]]
+    rois.append(np.zeros(4))
+    batch = detect_geometric_regions(f, rois)
+    assert len(batch) == len(rois)
+    for roi, b in zip(rois, batch, strict=True):
+        one = detect_geometric(f, roi=roi)
+        assert (b.status, b.reason) == (one.status, one.reason)
+        assert len(b.detections) == len(one.detections)
+        for p, q in zip(b.detections, one.detections, strict=True):
+            assert p.kpts3d.keys() == q.kpts3d.keys()
+            assert all(np.allclose(p.kpts3d[k], q.kpts3d[k]) for k in p.kpts3d)
+    bad = dataclasses.replace(f, depth=np.zeros_like(np.asarray(f.depth)))
+    assert all(r.status is DetectStatus.BAD_FRAME for r in detect_geometric_regions(bad, rois))

@@ -35,10 +35,16 @@ FULL_FRAME_SHARE = 0.5
 """Regions covering more of the frame than this: one full-frame geometric run is cheaper."""
 
 
-def _geometric(frame: Frame, roi: np.ndarray | None = None) -> DetectionResult:
+def _geometric(frame: Frame) -> DetectionResult:
     from harvest.perception.geometric import detect_geometric
 
-    return detect_geometric(frame, roi=roi)
+    return detect_geometric(frame)
+
+
+def _geometric_regions(frame: Frame, rois: list[np.ndarray]) -> list[DetectionResult]:
+    from harvest.perception.geometric import detect_geometric_regions
+
+    return detect_geometric_regions(frame, rois)
 
 
 def _grown(box: np.ndarray) -> np.ndarray:
@@ -55,7 +61,7 @@ def _geometric_for(frame: Frame, boxes: list[np.ndarray]) -> list[DetectionResul
     area = sum(max(r[2] - r[0], 0) * max(r[3] - r[1], 0) for r in rois)
     if area > FULL_FRAME_SHARE * frame.camera.width * frame.camera.height:
         return [_geometric(frame)] * len(boxes)
-    return [_geometric(frame, r) for r in rois]
+    return _geometric_regions(frame, rois)
 
 
 def _warn(msgs: list[str], msg: str) -> None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import time
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -64,17 +65,43 @@ def detect_geometric(
     ``roi`` (u0, v0, u1, v1) [px]: look only for fruits whose centres project inside it, on a crop
     of the frame that also holds the stem search window around it (what ``auto`` does for one
     unsure bunch); 2D outputs stay in full-frame pixels."""
+    if roi is None:
+        t0 = time.perf_counter()
+        prep = _prepare(frame, config)
+        if isinstance(prep, DetectionResult):
+            return prep
+        depth, cfg = prep
+        return _detect(np.asarray(frame.rgb), depth, frame, cfg, t0)
+    return detect_geometric_regions(frame, [roi], config)[0]
+
+
+def detect_geometric_regions(
+    frame: Frame, rois: Sequence[np.ndarray], config: GeometricConfig | None = None
+) -> list[DetectionResult]:
+    """:func:`detect_geometric` on each region (u0, v0, u1, v1) [px] of ``frame``: one result
+    per region, in order. The whole-frame work (validation, depth clean-up, the noise
+    measurement that sets the tolerances) is done once for all of them."""
+    t0 = time.perf_counter()
+    prep = _prepare(frame, config)
+    if isinstance(prep, DetectionResult):
+        return [prep] * len(rois)
+    depth, cfg = prep
+    out = []
+    for k, roi in enumerate(rois):
+        t = t0 if k == 0 else time.perf_counter()  # the shared preparation counts for the first
+        out.append(_detect_in_roi(frame, cfg, depth, np.asarray(roi, float), t))
+    return out
+
+
+def _prepare(frame: Frame, config: GeometricConfig | None) -> tuple[np.ndarray, GeometricConfig] | DetectionResult:
+    """(clean depth, config adapted to the frame's noise), or the BAD_FRAME result."""
     t0 = time.perf_counter()
     cfg = config if config is not None else _default_config()
-    rgb = np.asarray(frame.rgb)
-    problem = frame_problem(rgb, np.asarray(frame.depth), frame.camera)
+    problem = frame_problem(np.asarray(frame.rgb), np.asarray(frame.depth), frame.camera)
     if problem is not None:
         return _empty(DetectStatus.BAD_FRAME, problem, t0)
     depth = sanitize_depth(frame.depth, cfg.min_range, cfg.max_range)
-    cfg = noise_adapted(cfg, depth)
-    if roi is not None:
-        return _detect_in_roi(frame, cfg, depth, np.asarray(roi, float), t0)
-    return _detect(rgb, depth, frame, cfg, t0)
+    return depth, noise_adapted(cfg, depth)
 
 
 def noise_adapted(cfg: GeometricConfig, depth: np.ndarray) -> GeometricConfig:
