@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from harvest.types import Primitive
 
@@ -92,10 +93,42 @@ def unique_voxels(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One point (the centroid) per occupied voxel of side ``voxel`` [m]; deterministic order."""
+    """One point (the centroid) per occupied voxel of side ``voxel`` [m]; deterministic order
+    (the voxels' keys, lexicographically)."""
     if len(points) == 0:
         return points.reshape(0, 3)
-    keys = np.floor(points / voxel).astype(np.int64)
-    _, inverse, counts = unique_voxels(keys)
-    sums = np.stack([np.bincount(inverse, weights=points[:, i], minlength=len(counts)) for i in range(3)], 1)
-    return sums / counts[:, None]
+    return _voxel_centroids(np.ascontiguousarray(points, dtype=np.float64), float(voxel))
+
+
+@njit(cache=True)
+def _voxel_centroids(points: np.ndarray, voxel: float) -> np.ndarray:
+    """voxel_downsample, compiled: keys coded as voxel_codes does, then one pass over the points
+    sorted by code."""
+    n_pts = len(points)
+    keys = np.empty((n_pts, 3), np.int64)
+    for i in range(n_pts):
+        for a in range(3):
+            keys[i, a] = np.int64(np.floor(points[i, a] / voxel))
+    lo = np.empty(3, np.int64)
+    span = np.empty(3, np.int64)
+    for a in range(3):
+        lo[a] = keys[:, a].min()
+        span[a] = keys[:, a].max() - lo[a] + 1
+    codes = ((keys[:, 0] - lo[0]) * span[1] + (keys[:, 1] - lo[1])) * span[2] + (keys[:, 2] - lo[2])
+    order = np.argsort(codes, kind="mergesort")
+    out = np.empty((len(codes), 3))
+    m, n, i = 0, 0, 0
+    while i < len(order):
+        c = codes[order[i]]
+        sx = sy = sz = 0.0
+        n = 0
+        while i < len(order) and codes[order[i]] == c:
+            p = points[order[i]]
+            sx += p[0]
+            sy += p[1]
+            sz += p[2]
+            n += 1
+            i += 1
+        out[m, 0], out[m, 1], out[m, 2] = sx / n, sy / n, sz / n
+        m += 1
+    return out[:m]

@@ -82,3 +82,17 @@ def test_sheared_column_means_match_numpy():
     ok = (cols >= 0) & (cols < 60)
     ref = np.where(ok, band[np.arange(40)[:, None], np.clip(cols, 0, 59)], 0).mean(axis=0)
     np.testing.assert_allclose(_sheared_column_means(band, u0, u1, shift), ref, rtol=1e-6)
+
+
+def test_voxel_downsample_gives_each_voxels_centroid_in_key_order():
+    from harvest.geometry import voxel_downsample
+
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-0.02, 0.02, (500, 3)) + [0.1, -0.3, 0.7]
+    out = voxel_downsample(pts, 0.005)
+    keys = np.floor(pts / 0.005).astype(np.int64)
+    uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    ref = np.stack([pts[inv == i].mean(0) for i in range(len(uniq))])
+    np.testing.assert_allclose(out, ref, atol=1e-12)
+    assert voxel_downsample(np.zeros((0, 3)), 0.005).shape == (0, 3)

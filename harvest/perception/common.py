@@ -57,7 +57,9 @@ def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 @functools.cache
-def _hsv_lut() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def hsv_lut() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(32768,) hue [deg], saturation and value of every :func:`colour_index` value: a mask over
+    them, indexed by a frame's colour index, is one lookup per pixel."""
     q = np.arange(32, dtype=np.uint16) * 8 + 4  # bin centres of 5-bit channels
     r, g, b = np.meshgrid(q, q, q, indexing="ij")
     h, s, v = rgb_to_hsv(np.stack([r, g, b], -1).reshape(-1, 3).astype(np.uint8))
@@ -73,7 +75,7 @@ def colour_index(rgb: np.ndarray) -> np.ndarray:
 
 def hsv_of_index(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Hue [deg], saturation, value of :func:`colour_index` values (any shape)."""
-    h, s, v = _hsv_lut()
+    h, s, v = hsv_lut()
     return h[idx], s[idx], v[idx]
 
 

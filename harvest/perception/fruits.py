@@ -254,18 +254,38 @@ def check_free_space(
     depth by which the disc's rim (0.55-0.9 r) lies in front of the sphere, in tolerances: high
     when a small sphere hides under a larger, flatter surface (a wall, a bigger curved leaf)."""
     uu, vv, front, rho = disc_pixels(centre, radius, camera, depth.shape, scale=cfg.disc_scale)
-    d = depth[vv, uu]
-    has = (d > 0) & np.isfinite(front)
-    tol = depth_tolerance(centre[2], cfg)
-    on = has & (np.abs(d - front) <= tol)
-    behind = has & (d > front + tol)
-    n_on, n_behind = int(on.sum()), int(behind.sum())
+    tol = float(depth_tolerance(centre[2], cfg))
+    on, n_behind, n_has, embedded = _free_space(depth, uu, vv, front, rho, tol, float(radius))
+    n_on = int(on.sum())
     support = n_on / max(n_on + n_behind, 1)
-    # rim pixels near the sphere's surface (not far in front: real occluders; not behind): on a
-    # fruit they scatter around it, under a flatter surface they lie systematically in front
-    rim = has & (rho > 0.55 * radius) & (front - d > -tol) & (front - d < 0.5 * radius)
-    embedded = float(np.median(front[rim] - d[rim]) / tol) if rim.sum() >= 10 else 0.0
-    return support, np.stack([uu[on], vv[on]], 1), n_on / max(int(has.sum()), 1), embedded
+    return support, np.stack([uu[on], vv[on]], 1), n_on / max(n_has, 1), embedded
+
+
+@njit(cache=True)
+def _free_space(
+    depth: np.ndarray, uu: np.ndarray, vv: np.ndarray, front: np.ndarray, rho: np.ndarray, tol: float, radius: float
+) -> tuple[np.ndarray, int, int, float]:
+    """check_free_space's pixel pass, compiled: (on-surface mask, pixels behind the surface,
+    pixels with depth, embedded)."""
+    n = len(uu)
+    on = np.zeros(n, np.bool_)
+    rim = np.empty(n)
+    n_behind, n_has, n_rim = 0, 0, 0
+    for i in range(n):
+        d = depth[vv[i], uu[i]]
+        f = front[i]
+        if not (d > 0 and f == f):
+            continue
+        n_has += 1
+        if abs(d - f) <= tol:
+            on[i] = True
+        elif d > f + tol:
+            n_behind += 1
+        if rho[i] > 0.55 * radius and f - d > -tol and f - d < 0.5 * radius:
+            rim[n_rim] = f - d
+            n_rim += 1
+    embedded = np.median(rim[:n_rim]) / tol if n_rim >= 10 else 0.0
+    return on, n_behind, n_has, embedded
 
 
 def find_fruits(

@@ -35,7 +35,7 @@ from harvest.perception.common import (
     exposure_problem,
     frame_problem,
     half_resolution,
-    hsv_of_index,
+    hsv_lut,
     hue_in,
     ripeness_from_hue,
     sanitize_depth,
@@ -171,11 +171,11 @@ def _detect(
     if not np.any(depth > 0):
         return _empty(DetectStatus.BAD_FRAME, f"no depth between {cfg.min_range} and {cfg.max_range} m", t0)
     idx = colour_index(rgb)
-    hue, sat, val = hsv_of_index(idx)
     exposure = exposure_problem(rgb)
     if exposure is not None:
         return _empty(DetectStatus.BAD_FRAME, exposure, t0)
-    coloured = (sat > cfg.min_saturation) & (val > cfg.min_value)
+    _, sat_lut, val_lut = hsv_lut()
+    coloured = ((sat_lut > cfg.min_saturation) & (val_lut > cfg.min_value))[idx]  # one lookup per pixel
     if not np.any(coloured & (depth > 0)):
         return _empty(DetectStatus.NO_BUNCH, "no coloured pixels with depth in range", t0)
     timings = {}
@@ -192,7 +192,7 @@ def _detect(
     if seed_roi is not None:
         u0, v0, u1, v1 = seed_roi
         found = [f for f in found if u0 <= f.uv[0] <= u1 and v0 <= f.uv[1] <= v1]
-    fruits = [f for f in found if _fruit_ok(f, hue, cfg)]
+    fruits = [f for f in found if _fruit_ok(f, idx, cfg)]
     timings["fruits"] = 1000.0 * (time.perf_counter() - t)
     if not fruits:
         return DetectionResult(DetectStatus.NO_BUNCH, "no fruit found", (), {**timings, "total": _ms(t0)})
@@ -204,7 +204,7 @@ def _detect(
     t = time.perf_counter()
     dets = []
     for group in group_fruits(fruits, cfg):
-        dets.append(_bunch_detection(group, frame.camera, up, maps, hue, cfg))
+        dets.append(_bunch_detection(group, frame.camera, up, maps, idx, cfg))
     timings["skeleton"] = _ms(t)
     timings["total"] = _ms(t0)
     dets.sort(key=lambda d: -d.score)
@@ -217,17 +217,22 @@ def _ms(t: float) -> float:
     return 1000.0 * (time.perf_counter() - t)
 
 
-def _fruit_hue(f: Fruit, hue: np.ndarray) -> float:
-    h = hue[f.pixels[:, 1], f.pixels[:, 0]]
+def _hues(idx: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Hue [deg] of the (N, 2) (u, v) ``pixels`` of the colour-index image ``idx``."""
+    return hsv_lut()[0][idx[pixels[:, 1], pixels[:, 0]]]
+
+
+def _fruit_hue(f: Fruit, idx: np.ndarray) -> float:
+    h = _hues(idx, f.pixels)
     h = np.where(h > 300.0, h - 360.0, h)
     return float(np.median(h))
 
 
-def _fruit_ok(f: Fruit, hue: np.ndarray, cfg: GeometricConfig) -> bool:
+def _fruit_ok(f: Fruit, idx: np.ndarray, cfg: GeometricConfig) -> bool:
     """Shape test, stricter for green fruits (a sphere fitted to a curled leaf is green too): the
     fit's residual within the configured noise model at the fruit's range, or within a multiple
     of the depth noise measured on the fruit's own pixels (a camera noisier than the model)."""
-    red = bool(hue_in(np.array(_fruit_hue(f, hue)), *cfg.red_hue))
+    red = bool(hue_in(np.array(_fruit_hue(f, idx)), *cfg.red_hue))
     if f.support < (cfg.min_support if red else cfg.green_min_support):
         return False
     if f.rms <= (cfg.max_rms_rel if red else cfg.green_max_rms_rel) * float(depth_tolerance(f.centre[2], cfg)):
@@ -278,8 +283,8 @@ def structure_maps(
     sensor noise out of dark greens before the hue test."""
     rgb2, depth2, cam2 = half_resolution(rgb, depth, camera)
     rgb2 = ndimage.uniform_filter(rgb2, (3, 3, 1))
-    hue, sat, val = hsv_of_index(colour_index(rgb2))
-    green = hue_in(hue, *cfg.green_hue) & (sat > cfg.min_saturation) & (val > cfg.min_value)
+    h, sat, val = hsv_lut()
+    green = (hue_in(h, *cfg.green_hue) & (sat > cfg.min_saturation) & (val > cfg.min_value))[colour_index(rgb2)]
     for f in fruits:  # fruit surfaces are not stems
         green[f.pixels[:, 1] // 2, f.pixels[:, 0] // 2] = False
     # a green far background (no depth) must not merge with stems into "wide" regions: keep green
@@ -330,7 +335,7 @@ def _bunch_detection(
     camera: CameraIntrinsics,
     up: np.ndarray,
     maps: StructureMaps,
-    hue: np.ndarray,
+    idx: np.ndarray,
     cfg: GeometricConfig,
 ) -> Detection:
     stem = _find_stem(group, up, maps, cfg)
@@ -356,7 +361,7 @@ def _bunch_detection(
     kp3 = {k: kp3[k] for k in names}
     kp2 = {k: camera.project(kp3[k]) for k in names}
     bbox2d, bbox3d = boxes_from_keypoints(kp2, kp3)
-    fruit_hues = np.concatenate([hue[f.pixels[:, 1], f.pixels[:, 0]] for f in group])
+    fruit_hues = np.concatenate([_hues(idx, f.pixels) for f in group])
     score = _score(group, found and stem.coverage >= cfg.stem_sure_coverage, kp2, camera, cfg)
     vis = {k: ("visible" if method[k] in ("dp", "dp_search", "sphere") else "occluded") for k in names}
     return Detection(

@@ -229,6 +229,79 @@ def _inlier_counts(points: np.ndarray, centres: np.ndarray, radii: np.ndarray, t
     return counts
 
 
+@njit(cache=True)
+def _ransac(
+    pts: np.ndarray,
+    idx: np.ndarray,
+    init_c: np.ndarray,
+    init_r: float,
+    r_min: float,
+    r_max: float,
+    radius_prior: float,
+    viewpoint: np.ndarray,
+    threshold: float,
+    prior_w2: float,
+) -> tuple[bool, np.ndarray, float, np.ndarray]:
+    """fit_sphere_ransac after its sampling, compiled: hypotheses through the sampled 4-point
+    sets ``idx`` (K, 4) (plus ``init_c``/``init_r`` unless NaN), the bounds / radius-prior /
+    behind-the-surface tests (``viewpoint`` NaN: none), the best inlier count, then two robust
+    refits re-selecting the inliers. Returns (found, centre, radius, inlier mask)."""
+    n = len(pts)
+    samples = np.empty((len(idx), 4, 3))
+    for k in range(len(idx)):
+        for j in range(4):
+            samples[k, j] = pts[idx[k, j]]
+    hc, hr = _sphere_through(samples, 1e-15)
+    has_init = init_r == init_r
+    K = len(hr) + (1 if has_init else 0)
+    centres = np.empty((K, 3))
+    radii = np.empty(K)
+    off = 0
+    if has_init:
+        centres[0], radii[0] = init_c, init_r
+        off = 1
+    centres[off:], radii[off:] = hc, hr
+    has_vp = viewpoint[0] == viewpoint[0]
+    mean = np.zeros(3)
+    for i in range(n):
+        mean += pts[i]
+    mean /= n
+    mean_range = np.sqrt(np.sum((mean - viewpoint) ** 2)) if has_vp else 0.0
+    ok = np.zeros(K, np.bool_)
+    for k in range(K):
+        rk = radii[k]
+        good = rk == rk and rk >= r_min * 0.8 and rk <= r_max * 1.25
+        if good and radius_prior == radius_prior:
+            good = abs(rk - radius_prior) < 0.4 * radius_prior
+        if good and has_vp:
+            good = np.sqrt(np.sum((centres[k] - viewpoint) ** 2)) > mean_range
+        ok[k] = good
+    if not ok.any():
+        # no valid hypothesis (e.g. a nearly flat patch): start from the centroid pushed back
+        # along the viewing ray by the mid radius, which the refinement then corrects
+        if not has_vp:
+            return False, np.zeros(3), 0.0, np.zeros(n, np.bool_)
+        ray = mean - viewpoint
+        ray /= max(np.sqrt(np.sum(ray**2)), 1e-9)
+        r0 = radius_prior if radius_prior == radius_prior else 0.5 * (r_min + r_max)
+        centres = (mean + ray * r0).reshape(1, 3)
+        radii = np.array([r0])
+    else:
+        centres, radii = centres[ok], radii[ok]
+    counts = _inlier_counts(pts, centres, radii, threshold)
+    best = int(np.argmax(counts))
+    c, r = centres[best].copy(), radii[best]
+    inl = np.abs(np.sqrt(((pts - c) ** 2).sum(1)) - r) < threshold
+    for k in range(2):  # refit, re-select inliers with a slightly looser gate
+        if inl.sum() < 4:
+            break
+        # the second pass starts converged: 3 iterations
+        c, r = _gauss_newton(pts[inl], c, r, r_min, r_max, 6 if k == 0 else 3, radius_prior, prior_w2,
+                             0.5 * threshold)
+        inl = np.abs(np.sqrt(((pts - c) ** 2).sum(1)) - r) < 1.5 * threshold
+    return True, c, r, inl
+
+
 def fit_sphere_ransac(
     points: np.ndarray,
     *,
@@ -253,57 +326,33 @@ def fit_sphere_ransac(
     (the point noise is taken as threshold / 2). initial: an extra (centre, radius) hypothesis.
     Returns None when fewer than 4 points or no hypothesis satisfies the bounds.
     """
-    pts = np.asarray(points, dtype=float)
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    allp = np.asarray(points, dtype=float)
+    finite = np.isfinite(allp).all(axis=1)
+    pts = np.ascontiguousarray(allp if finite.all() else allp[finite])
     n = len(pts)
     if n < 4:
         return None
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     idx = gen.integers(0, n, size=(iterations, 4))
-    centres, radii = sphere_through(pts[idx])
-    if initial is not None:  # a known good guess competes with the random hypotheses
-        centres = np.r_[np.asarray(initial[0], float)[None], centres]
-        radii = np.r_[float(initial[1]), radii]
-    ok = np.isfinite(radii) & (radii >= r_min * 0.8) & (radii <= r_max * 1.25)
-    if radius_prior is not None:
-        ok &= np.abs(radii - radius_prior) < 0.4 * radius_prior
-    if viewpoint is not None:
-        vp = np.asarray(viewpoint, dtype=float)
-        mean_range = np.linalg.norm(pts.mean(axis=0) - vp)
-        ok &= np.linalg.norm(centres - vp, axis=1) > mean_range
-    if not np.any(ok):
-        # no valid hypothesis (e.g. a nearly flat patch): start from the centroid pushed back
-        # along the viewing ray by the mid radius, which the refinement then corrects
-        if viewpoint is None:
-            return None
-        ray = pts.mean(axis=0) - np.asarray(viewpoint, dtype=float)
-        ray /= max(np.linalg.norm(ray), 1e-9)
-        r0 = radius_prior if radius_prior is not None else 0.5 * (r_min + r_max)
-        centres, radii = (pts.mean(axis=0) + ray * r0)[None], np.array([r0])
-        ok = np.array([True])
-    centres, radii = centres[ok], radii[ok]
-    counts = _inlier_counts(pts, np.ascontiguousarray(centres), np.ascontiguousarray(radii), threshold)
-    best = int(np.argmax(counts))
-    c, r = centres[best], float(radii[best])
-    inl = np.abs(np.linalg.norm(pts - c, axis=1) - r) < threshold
-    for k in range(2):  # refit, re-select inliers with a slightly looser gate
-        if inl.sum() < 4:
-            break
-        c, r = refine_sphere(
-            pts[inl],
-            c,
-            r,
-            r_min,
-            r_max,
-            iterations=6 if k == 0 else 3,  # the second pass starts converged
-            radius_prior=radius_prior,
-            prior_weight=0.5 * threshold / radius_sigma,
-            scale=0.5 * threshold,
-        )
-        inl = np.abs(np.linalg.norm(pts - c, axis=1) - r) < 1.5 * threshold
+    nan3 = np.full(3, np.nan)
+    found, c, r, inl = _ransac(
+        pts,
+        idx,
+        nan3 if initial is None else np.asarray(initial[0], float).reshape(3),
+        np.nan if initial is None else float(initial[1]),
+        float(r_min),
+        float(r_max),
+        np.nan if radius_prior is None else float(radius_prior),
+        nan3 if viewpoint is None else np.asarray(viewpoint, float).reshape(3),
+        float(threshold),
+        (0.5 * threshold / radius_sigma) ** 2,
+    )
+    if not found:
+        return None
+    r = float(r)
     # map the inlier mask back to the caller's (unfiltered) indexing
-    full = np.zeros(len(points), dtype=bool)
-    full[np.flatnonzero(np.all(np.isfinite(np.asarray(points, dtype=float)), axis=1))] = inl
+    full = finite.copy()
+    full[finite] = inl
     res = np.linalg.norm(pts[inl] - c, axis=1) - r if inl.any() else np.array([np.inf])
     return SphereFit(center=c, radius=r, inliers=full, rms=float(np.sqrt(np.mean(res**2))))
 
