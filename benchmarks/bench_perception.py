@@ -4,7 +4,7 @@
 
 Renders ``count`` frames (or reads the frame folders in DIR), runs ``detect_geometric`` on each
 and prints median and p95 of wall and CPU time next to the baseline: TPD's point-cloud module,
-28 ms per tomato (our goal: <= 30 ms per bunch). CPU time is printed as well because the
+28 ms per tomato (our goal: <= 20 ms per bunch, issue 12). CPU time is printed as well because the
 2-core machine is shared: wall time includes waiting for the other processes. Also times the
 RANSAC sphere fit on its own (300 points, 30 % outliers).
 """
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 BASELINE_MS = 28.0  # TPD §3.3: point-cloud processing per tomato
-GOAL_MS = 30.0
+GOAL_MS = 20.0  # issue 12
 
 
 def _frames(args):

@@ -78,6 +78,7 @@ def test_one_unsure_bunch_runs_the_geometric_method_on_its_region_only(frame, mo
     monkeypatch.setattr(auto, "AUTO_SCORE", worst.detection.score + 1e-6)
     monkeypatch.setattr(kcu_mod, "TRUST_DP", -1.0)  # every keypoint trusted: only the score decides
     monkeypatch.setattr(kcu_mod, "TRUST_DC", -1.0)
+    monkeypatch.setattr(auto, "_regressed_cut", lambda det: False)  # nor a regressed cut zone
     calls, full = [], []
     real, real_full = auto._geometric_regions, auto._geometric
     monkeypatch.setattr(auto, "_geometric_regions", lambda f, rois: calls.append(rois) or real(f, rois))
@@ -147,3 +148,78 @@ def test_cli_model_option_sets_no_environment(tmp_path, monkeypatch):
     monkeypatch.setattr(warnings, "formatwarning", warnings.formatwarning)  # main() sets its own
     rc = main(["detect", str(tmp_path / "no_frame"), "--model", str(tmp_path / "m_rpn.onnx")])
     assert rc == 2 and "HARVEST_TPMV2_MODEL" not in os.environ
+
+
+def _regressed(frame):
+    """The frame's TPMv2 result with every bunch's P3 and P4 marked as regressed (DC)."""
+    import dataclasses
+
+    res, raws = tpmv2.run_tpmv2(frame)
+    if not raws:
+        pytest.skip("the network finds no bunch on this frame")
+    out = []
+    for r in raws:
+        d = r.detection
+        meth = dict(d.method3d) | {"P3": "dc", "P4": "dc"}
+        out.append(tpmv2.RawBunch(dataclasses.replace(d, method3d=meth, score=max(d.score, 0.9)), frozenset()))
+    return res, out
+
+
+@pytest.mark.parametrize("geo_p3", ["dp", "model"])
+def test_regressed_cut_zone_takes_the_geometric_structure_where_it_measured_the_stem(frame, monkeypatch, geo_p3):
+    """A bunch whose P3/P4 the network could only regress gets S1-P5 in 3D from the geometric
+    detection covering it, if that stands on measured stem depth; its 2D keypoints and box stay
+    the network's, its 3D box and sigma3d follow the new keypoints."""
+    import dataclasses
+
+    from harvest.perception.refine import SIGMA_BY_METHOD
+    from harvest.types import STRUCTURE_NAMES
+
+    res, raws = _regressed(frame)
+    monkeypatch.setattr(auto, "run_tpmv2", lambda f, m=None: (res, raws))
+
+    def fake_regions(f, rois):  # one geometric detection per region: the network's, 3 cm lower
+        out = []
+        for r in raws:
+            d = r.detection
+            k3 = {k: np.asarray(v, float) + [0.0, 0.03, 0.0] for k, v in d.kpts3d.items()}
+            meth = {k: ("sphere" if k.startswith("O") else geo_p3) for k in k3}
+            out.append(dataclasses.replace(d, kpts3d=k3, method3d=meth, source="geometric", sigma3d={}))
+        return [dataclasses.replace(res, detections=(g,)) for g in out][: len(rois)]
+
+    monkeypatch.setattr(auto, "_geometric_regions", fake_regions)
+    monkeypatch.setattr(auto, "FULL_FRAME_SHARE", 10.0)
+    with pytest.warns(UserWarning) if geo_p3 == "dp" else _no_warning():
+        out = auto.detect_auto(frame)
+    assert len(out.detections) == len(raws)
+    for r, d in zip(raws, out.detections, strict=True):
+        net = r.detection
+        for k in STRUCTURE_NAMES:
+            moved = np.asarray(net.kpts3d[k]) + [0.0, 0.03, 0.0]
+            want = moved if geo_p3 == "dp" else np.asarray(net.kpts3d[k])
+            np.testing.assert_allclose(d.kpts3d[k], want)
+            np.testing.assert_allclose(d.kpts2d[k], net.kpts2d[k])
+        if geo_p3 == "dp":
+            assert d.method3d["P3"] == "dp" and d.sigma3d["P3"] == SIGMA_BY_METHOD["dp"]
+            p3 = np.array(list(d.kpts3d.values()))
+            lo, hi = d.bbox3d[:3] - d.bbox3d[3:] / 2, d.bbox3d[:3] + d.bbox3d[3:] / 2
+            assert np.all(p3 >= lo - 1e-9) and np.all(p3 <= hi + 1e-9)
+        else:
+            assert d.method3d["P3"] == "dc"
+        np.testing.assert_allclose(d.bbox2d, net.bbox2d)
+        for k in d.kpts3d:  # fruits stay the network's
+            if k.startswith("O"):
+                np.testing.assert_allclose(d.kpts3d[k], net.kpts3d[k])
+
+
+def _no_warning():
+    import contextlib
+    import warnings
+
+    @contextlib.contextmanager
+    def cm():
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            yield
+
+    return cm()

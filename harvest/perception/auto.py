@@ -5,6 +5,13 @@
   geometric detection overlapping it (2D IoU > ``MATCH_IOU``), or dropped if there is none.
 - A keypoint the KCU trusts neither via DP nor DC -> its 3D point is taken from the overlapping
   geometric detection when that has it (method3d from the geometric side).
+- A cut zone the network could only regress (P3 or P4 by DC, not measured in depth nor fitted)
+  -> the bunch's structure keypoints S1-P5 in 3D come from the overlapping geometric detection
+  when that found the stem in depth (its P3 ``MEASURED``). On the 100 held-out-split validation
+  frames (data/val), for the 30 such bunches the cut-zone error fell from about 46 to 19 mm
+  (median); where the geometric P3 is its fallback model it would rise (33 -> 49 mm), so those
+  keep the network's. The network's 2D keypoints stay (its heatmaps are a few px off; the 3D is
+  what DC lacks).
 The geometric method only runs when one of these happens (it costs far more than the network),
 and then only on the unsure bunches' regions (their boxes grown by ``ROI_GROW`` per side, plus the
 stem search window), unless those cover more than ``FULL_FRAME_SHARE`` of the frame.
@@ -22,8 +29,10 @@ import numpy as np
 
 from harvest.errors import ModelError
 from harvest.eval.metrics import iou_2d
+from harvest.perception.common import boxes_from_keypoints
+from harvest.perception.refine import keypoint_sigma
 from harvest.perception.tpmv2 import run_tpmv2
-from harvest.types import Detection, DetectionResult, DetectStatus, Frame
+from harvest.types import STRUCTURE_NAMES, Detection, DetectionResult, DetectStatus, Frame
 
 AUTO_SCORE = 0.5
 """Bunch score below which auto asks the geometric method."""
@@ -31,6 +40,8 @@ MATCH_IOU = 0.3
 ROI_GROW = 0.25
 """Share of an unsure bunch's box size added on each side of the geometric method's region (the
 network's box of a bunch it is unsure of is often too small)."""
+MEASURED = ("dp", "dp_search")
+"""method3d of a geometric P3 that stands on the stem's measured depth (not its fallback model)."""
 FULL_FRAME_SHARE = 0.5
 """Regions covering more of the frame than this: one full-frame geometric run is cheaper."""
 
@@ -90,7 +101,7 @@ def detect_auto(frame: Frame, model_path: Path | None = None) -> DetectionResult
         _warn(msgs, f"TPMv2 cannot use this frame ({res.reason}); using the geometric method")
         geo = _geometric(frame)
         return dataclasses.replace(geo, warnings=tuple(geo.warnings) + tuple(msgs))
-    unsure = [r for r in raws if r.detection.score < AUTO_SCORE or r.untrusted]
+    unsure = [r for r in raws if r.detection.score < AUTO_SCORE or r.untrusted or _regressed_cut(r.detection)]
     if res.status == DetectStatus.OK and not unsure:
         return res
     t0 = time.perf_counter()
@@ -123,27 +134,39 @@ def detect_auto(frame: Frame, model_path: Path | None = None) -> DetectionResult
                 out.append(match)
             continue
         if r.untrusted:
-            det = _patch_keypoints(det, sorted(r.untrusted), match, msgs)
+            det = _patch_keypoints(det, sorted(r.untrusted), match, msgs, "TPMv2 trusts neither DP nor DC for")
+        if _regressed_cut(det) and match is not None and match.method3d.get("P3") in MEASURED:
+            det = _patch_keypoints(det, list(STRUCTURE_NAMES), match, msgs,
+                                   "TPMv2 could only regress the cut zone (DC) of the bunch's")
         out.append(det)
     status = DetectStatus.OK if out else DetectStatus.NO_BUNCH
     reason = f"{len(out)} bunch(es)" if out else "every TPMv2 bunch was below the score threshold"
     return DetectionResult(status, reason, tuple(out), timings, tuple(res.warnings) + tuple(msgs))
 
 
-def _patch_keypoints(det: Detection, names: list[str], match: Detection | None, msgs: list[str]) -> Detection:
+def _regressed_cut(det: Detection) -> bool:
+    """P3 or P4 came from the network's depth regression (DC): no depth or fit measured them."""
+    return any(det.method3d.get(k) == "dc" for k in ("P3", "P4"))
+
+
+def _patch_keypoints(
+    det: Detection, names: list[str], match: Detection | None, msgs: list[str], why: str
+) -> Detection:
+    """``det`` with the 3D of ``names`` taken from ``match`` (method3d, confidence and sigma3d
+    with them; the 3D box refitted); ``why`` starts the warning."""
     usable = [n for n in names if match is not None and n in match.kpts3d]
     if not usable:
-        _warn(
-            msgs,
-            f"TPMv2 trusts neither DP nor DC for {names} and no geometric detection covers them; "
-            "kept the network's regression",
-        )
+        _warn(msgs, f"{why} {names} and no geometric detection covers them; kept the network's regression")
         return det
     assert match is not None
-    kp3, meth, conf = dict(det.kpts3d), dict(det.method3d), dict(det.confidence)
+    kp3, meth, conf, sig = dict(det.kpts3d), dict(det.method3d), dict(det.confidence), dict(det.sigma3d)
+    match_sigma = match.sigma3d if match.sigma3d else keypoint_sigma(match)
     for n in usable:
         kp3[n] = np.asarray(match.kpts3d[n], float)
         meth[n] = match.method3d.get(n, "geometric")
         conf[n] = float(match.confidence.get(n, match.score))
-    _warn(msgs, f"TPMv2 trusts neither DP nor DC for {usable}; took them from the geometric method")
-    return dataclasses.replace(det, kpts3d=kp3, method3d=meth, confidence=conf)
+        if n in match_sigma:
+            sig[n] = float(match_sigma[n])
+    _warn(msgs, f"{why} {usable}; took their 3D from the geometric method")
+    _, bbox3d = boxes_from_keypoints(det.kpts2d, kp3)  # the 2D keypoints, and so the 2D box, stay
+    return dataclasses.replace(det, kpts3d=kp3, method3d=meth, confidence=conf, sigma3d=sig, bbox3d=bbox3d)
