@@ -5,9 +5,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 H=.venv/bin/harvest
-# seed 200033 of the held-out split: one of the few frames (1 in 40 there) that today's
+# seed 200021 of the held-out split: one of the few frames (3 in 100 there) that today's
 # perception turns into a verified pick; other seeds mostly end in "no plan" with the reason
-SEED=${SEED:-200033}
+SEED=${SEED:-200021}
 SPLIT=${SPLIT:-heldout}
 ROBOT=${ROBOT:-ur5}
 FRAME="demo/frame_$(printf %06d "$SEED")"
