@@ -96,3 +96,25 @@ def test_voxel_downsample_gives_each_voxels_centroid_in_key_order():
     ref = np.stack([pts[inv == i].mean(0) for i in range(len(uniq))])
     np.testing.assert_allclose(out, ref, atol=1e-12)
     assert voxel_downsample(np.zeros((0, 3)), 0.005).shape == (0, 3)
+
+
+def test_compile_kernels_covers_what_a_real_frame_needs():
+    """setup.sh compiles the kernels on tiny inputs; a real frame (full and region runs) must then
+    need no other compiled signature, or its first detection pays seconds of compilation."""
+    from harvest import geometry
+    from harvest.perception import fruits, sphere, stem
+    from harvest.perception.geometric import compile_kernels, detect_geometric, detect_geometric_regions
+    from harvest.scene.dataset import make_scene
+
+    # the kernels Python calls (the others are compiled into these)
+    kernels = [sphere._gauss_newton, sphere._ransac, fruits._window_fits, fruits._disc_pixels, fruits._free_space,
+               stem._sheared_column_means, geometry._voxel_centroids]
+    compile_kernels()
+    before = {k: set(k.signatures) for k in kernels}
+    assert all(before.values())
+    f = make_scene(100009)[1].frame
+    full = detect_geometric(f)
+    assert full.detections
+    d = full.detections[0]
+    detect_geometric_regions(f, [np.r_[d.bbox2d[:2] - d.bbox2d[2:], d.bbox2d[:2] + d.bbox2d[2:]]])
+    assert {k: set(k.signatures) for k in kernels} == before

@@ -160,13 +160,15 @@ def sphere_candidates(
     """Local sphere fits around seed pixels. Returns centres (K, 3), radii (K,), rms (K,) of the
     seeds whose fit is plausible (radius in range, centre behind the surface, small residual)."""
     n = cfg.window_samples
-    su, sv = seeds_uv[:, 0], seeds_uv[:, 1]
+    # contiguous int64 and float arguments: one compiled signature for every caller
+    su, sv = (np.ascontiguousarray(seeds_uv[:, i], dtype=np.int64) for i in (0, 1))
     z0 = cloud[sv, su, 2]
     # window half-size ~ half the apparent radius of a mid-size fruit
     half = np.clip(frac * camera.fx * np.mean(cfg.fruit_radius) / np.maximum(z0, 1e-3), 3, 40)
     g = np.linspace(-1.0, 1.0, n)
     d = (g[None, :] * half[:, None]).round().astype(np.int64)  # (K, n) window offsets [px]
-    centre, r, rms, usable = _window_fits(cloud, su, sv, d, d, cfg.window_depth_gate, cfg.window_min_valid * n * n)
+    centre, r, rms, usable = _window_fits(np.ascontiguousarray(cloud, dtype=np.float32), su, sv, d, d,
+                                          float(cfg.window_depth_gate), float(cfg.window_min_valid * n * n))
     p0 = cloud[sv, su].astype(np.float64)
     centre, r, rms, p0 = centre[usable], r[usable], rms[usable], p0[usable]
     lo, hi = cfg.fruit_radius
@@ -242,8 +244,8 @@ def disc_pixels(
     front-surface depth along each ray (NaN where the ray misses the sphere) and each ray's
     distance from the centre [m]."""
     c = np.asarray(centre, dtype=np.float64).reshape(3)
-    return _disc_pixels(c, float(radius), camera.fx, camera.fy, camera.cx, camera.cy, int(shape[0]), int(shape[1]),
-                        float(scale))
+    return _disc_pixels(c, float(radius), float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
+                        int(shape[0]), int(shape[1]), float(scale))
 
 
 def check_free_space(
@@ -255,7 +257,8 @@ def check_free_space(
     when a small sphere hides under a larger, flatter surface (a wall, a bigger curved leaf)."""
     uu, vv, front, rho = disc_pixels(centre, radius, camera, depth.shape, scale=cfg.disc_scale)
     tol = float(depth_tolerance(centre[2], cfg))
-    on, n_behind, n_has, embedded = _free_space(depth, uu, vv, front, rho, tol, float(radius))
+    on, n_behind, n_has, embedded = _free_space(np.ascontiguousarray(depth, dtype=np.float32), uu, vv, front, rho, tol,
+                                                float(radius))
     n_on = int(on.sum())
     support = n_on / max(n_on + n_behind, 1)
     return support, np.stack([uu[on], vv[on]], 1), n_on / max(n_has, 1), embedded

@@ -81,7 +81,7 @@ def find_stem_2d(
     def score(ang: float) -> tuple[float, float, float]:
         a = np.tan(np.arctan(base) + ang)
         shift = np.round(a * (vs - v0)).astype(np.int64)  # u offset of the line at each row
-        cov = _sheared_column_means(band, u0, u1, shift)
+        cov = _sheared_column_means(band, int(u0), int(u1), shift)
         j = int(np.argmax(cov))
         return float(u0 + j), float(a), float(cov[j])
 
