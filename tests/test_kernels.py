@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from harvest.perception.fruits import _window_fits, disc_pixels, organised_cloud
-from harvest.perception.sphere import _solve4, refine_sphere, sample_sphere_cap
+from harvest.perception.sphere import refine_sphere, sample_sphere_cap, solve4
 from harvest.perception.stem import _sheared_column_means
 from harvest.types import D435I
 
@@ -16,12 +16,12 @@ def test_solve4_matches_numpy_and_flags_singular_systems():
         A = rng.normal(size=(4, 4))
         b = rng.normal(size=4)
         x = b.copy()
-        det = _solve4(A.copy(), x)
+        det = solve4(A.copy(), x)
         np.testing.assert_allclose(x, np.linalg.solve(A, b), rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(det, np.linalg.det(A), rtol=1e-9)
     A = rng.normal(size=(4, 4))
     A[2] = 0.0
-    assert _solve4(A, rng.normal(size=4)) == 0.0
+    assert solve4(A, rng.normal(size=4)) == 0.0
 
 
 def test_disc_pixels_match_a_ray_sphere_intersection():

@@ -2,7 +2,7 @@
 
 Colour alone cannot tell a mature-green fruit from a leaf, so fruits are found by shape:
 1. **Candidates**: on a pixel grid, a small algebraic sphere is fitted to each window of the
-   organised cloud (batched normal equations). Windows on a fruit give a radius in the fruit
+   organised cloud (its normal equations, compiled). Windows on a fruit give a radius in the fruit
    range with a small residual; leaves (flat), stems (thin cylinders) and depth edges do not.
 2. **Voting**: candidate centres that agree (within a fraction of the radius) are merged.
 3. **Refinement**: RANSAC sphere fit (harvest.perception.sphere) on the pixels of the
@@ -27,7 +27,7 @@ from numba import njit
 from harvest.geometry import voxel_downsample
 from harvest.perception.common import second_difference_sigma
 from harvest.perception.geometric_config import GeometricConfig
-from harvest.perception.sphere import _solve4, fit_sphere_ransac, refine_sphere
+from harvest.perception.sphere import fit_sphere_ransac, refine_sphere, solve4
 from harvest.types import CameraIntrinsics
 
 
@@ -139,7 +139,7 @@ def _window_fits(
             for c in range(a):
                 A[a, c] = A[c, a]
         A[3, 0], A[3, 1], A[3, 2] = A[0, 3], A[1, 3], A[2, 3]
-        if _solve4(A, b) == 0.0:
+        if solve4(A, b) == 0.0:
             usable[k] = False
             continue
         r = np.sqrt(max(b[3] + b[0] ** 2 + b[1] ** 2 + b[2] ** 2, 0.0))

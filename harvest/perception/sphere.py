@@ -37,7 +37,7 @@ class SphereFit(NamedTuple):
 
 
 @njit(cache=True)
-def _solve4(A: np.ndarray, b: np.ndarray) -> float:
+def solve4(A: np.ndarray, b: np.ndarray) -> float:
     """Solve the 4x4 system A x = b in place (Gaussian elimination, partial pivoting; b becomes
     x). Returns det(A); 0 when singular (then b is left unsolved)."""
     det = 1.0
@@ -79,7 +79,7 @@ def _sphere_through(points: np.ndarray, min_det: float) -> tuple[np.ndarray, np.
                 A[i, j] = 2.0 * points[k, i, j]
             A[i, 3] = 1.0
             b[i] = points[k, i, 0] ** 2 + points[k, i, 1] ** 2 + points[k, i, 2] ** 2
-        if abs(_solve4(A, b)) <= min_det:
+        if abs(solve4(A, b)) <= min_det:
             continue
         r2 = b[3] + b[0] ** 2 + b[1] ** 2 + b[2] ** 2
         c[k, 0], c[k, 1], c[k, 2] = b[0], b[1], b[2]
@@ -146,7 +146,7 @@ def _gauss_newton(
         if radius_prior == radius_prior:  # not NaN
             A[3, 3] += prior_w2
             g[3] -= prior_w2 * (r - radius_prior)
-        if _solve4(A, g) == 0.0:
+        if solve4(A, g) == 0.0:
             break
         for a in range(3):
             c[a] += g[a]
@@ -174,7 +174,7 @@ def _gauss_newton(
             A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
             for a in range(3):
                 A[a, a] += 1e-12
-            if _solve4(A, J) != 0.0:
+            if solve4(A, J) != 0.0:
                 for a in range(3):
                     c[a] += J[a]
         r = r_new
