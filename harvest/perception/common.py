@@ -68,15 +68,9 @@ def hsv_lut() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def colour_index(rgb: np.ndarray) -> np.ndarray:
     """(H, W) uint16 index of each pixel's colour quantised to 5 bits per channel; look hue,
-    saturation and value up with :func:`hsv_of_index` (10x faster than per-pixel HSV)."""
+    saturation and value up in :func:`hsv_lut` (10x faster than per-pixel HSV)."""
     x = np.asarray(rgb, dtype=np.uint8) >> 3
     return (x[..., 0].astype(np.uint16) << 10) | (x[..., 1].astype(np.uint16) << 5) | x[..., 2]
-
-
-def hsv_of_index(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Hue [deg], saturation, value of :func:`colour_index` values (any shape)."""
-    h, s, v = hsv_lut()
-    return h[idx], s[idx], v[idx]
 
 
 def hue_in(h: np.ndarray, lo: float, hi: float) -> np.ndarray:
