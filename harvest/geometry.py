@@ -97,24 +97,14 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     (the voxels' keys, lexicographically)."""
     if len(points) == 0:
         return points.reshape(0, 3)
-    return _voxel_centroids(np.ascontiguousarray(points, dtype=np.float64), float(voxel))
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    return _centroids_by_code(pts, voxel_codes(np.floor(pts / voxel).astype(np.int64)))
 
 
 @njit(cache=True)
-def _voxel_centroids(points: np.ndarray, voxel: float) -> np.ndarray:
-    """voxel_downsample, compiled: keys coded as voxel_codes does, then one pass over the points
-    sorted by code."""
-    n_pts = len(points)
-    keys = np.empty((n_pts, 3), np.int64)
-    for i in range(n_pts):
-        for a in range(3):
-            keys[i, a] = np.int64(np.floor(points[i, a] / voxel))
-    lo = np.empty(3, np.int64)
-    span = np.empty(3, np.int64)
-    for a in range(3):
-        lo[a] = keys[:, a].min()
-        span[a] = keys[:, a].max() - lo[a] + 1
-    codes = ((keys[:, 0] - lo[0]) * span[1] + (keys[:, 1] - lo[1])) * span[2] + (keys[:, 2] - lo[2])
+def _centroids_by_code(points: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """Mean of the points sharing a code, one row per distinct code in ascending order (one pass
+    over the points sorted by code)."""
     order = np.argsort(codes, kind="mergesort")
     out = np.empty((len(codes), 3))
     m, n, i = 0, 0, 0

@@ -108,7 +108,7 @@ def test_compile_kernels_covers_what_a_real_frame_needs():
 
     # the kernels Python calls (the others are compiled into these)
     kernels = [sphere._gauss_newton, sphere._ransac, fruits._window_fits, fruits._disc_pixels, fruits._free_space,
-               stem._sheared_column_means, geometry._voxel_centroids]
+               stem._sheared_column_means, geometry._centroids_by_code]
     compile_kernels()
     before = {k: set(k.signatures) for k in kernels}
     assert all(before.values())
