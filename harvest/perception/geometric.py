@@ -423,26 +423,24 @@ def _snap_to_depth(
 
 
 def compile_kernels() -> None:
-    """Compile the geometric method's numba kernels now (or load them from their disk cache)
-    on tiny inputs, so that the first frame does not pay for it (about 5 s once per install;
-    ``scripts/setup.sh`` calls this)."""
+    """Compile the geometric method's numba kernels now (or load them from their disk cache), so
+    that the first frame does not pay for it (about 10 s once per install; ``scripts/setup.sh``
+    calls this). Tiny inputs go through the same wrappers a frame's data does, so the compiled
+    signatures are the ones a frame needs."""
     from harvest.geometry import voxel_downsample
-    from harvest.perception.fruits import _free_space, _window_fits, disc_pixels
+    from harvest.perception.fruits import check_free_space, organised_cloud, sphere_candidates
     from harvest.perception.sphere import fit_sphere_ransac, refine_sphere, sample_sphere_cap
-    from harvest.perception.stem import _sheared_column_means
     from harvest.types import D435I
 
+    cfg = _default_config()
     rng = np.random.default_rng(0)
     c = np.array([0.0, 0.0, 0.5])
     pts = sample_sphere_cap(c, 0.03, 40, np.zeros(3), 1.0, rng)
     fit_sphere_ransac(pts, threshold=0.002, r_min=0.02, r_max=0.04, iterations=8, viewpoint=np.zeros(3),
                       radius_prior=0.03, initial=(c, 0.03), rng=rng)
     refine_sphere(pts, c, 0.03, 0.02, 0.04, radius_prior=0.03, scale=0.001)
-    cloud = np.zeros((8, 8, 3), np.float32)
-    cloud[..., 2] = 0.5
-    d = np.zeros((1, 3), np.int64)
-    _window_fits(cloud, d[:, 0].copy(), d[:, 0].copy(), d, d, 0.05, 1.0)
-    uu, vv, front, rho = disc_pixels(c, 0.03, D435I, (480, 640))
-    _free_space(np.full((480, 640), 0.5, np.float32), uu, vv, front, rho, 0.002, 0.03)
-    voxel_downsample(pts, 0.003)
-    _sheared_column_means(np.zeros((4, 6), np.float32), 0, 6, np.zeros(4, np.int64))
+    depth = np.full((D435I.height, D435I.width), 0.5, np.float32)
+    sphere_candidates(organised_cloud(depth, D435I), np.array([[320, 240]]), D435I, cfg, cfg.window_fracs[0])
+    check_free_space(depth, c, 0.03, D435I, cfg)
+    voxel_downsample(pts, cfg.voxel)
+    find_stem_2d(np.zeros((40, 40), np.float32), (0, 40), (0, 40), np.array([0.0, -1.0]), cfg.stem_max_angle, 1)
