@@ -150,3 +150,24 @@ def test_bad_labels_json_names_field(folder):
     (folder / "labels.json").write_text(json.dumps(labels))
     with pytest.raises(FrameError, match=r"labels.json.*bunches\[0\]\.visibility.*S7"):
         read_frame(folder)
+
+
+def test_heldout_regions_name_what_a_heldout_frame_draws_inside():
+    from harvest.scene.dataset import heldout_regions, split_configs
+    from harvest.scene.plant import generate_plant, load_plant_config
+    from harvest.scene.render_config import load_render_config
+
+    pc, rc = load_plant_config(), load_render_config()
+    names = set(pc.heldout) | set(rc.heldout) | {"camera"}
+    seen_fruits = {True: 0, False: 0}
+    for seed in range(200000, 200024):
+        regions = heldout_regions(seed)
+        assert regions and regions <= names
+        plant = generate_plant(seed, split_configs(seed, pc, rc, "heldout")[0])
+        fruits = [sum(1 for p in plant.scene.primitives if p.part == "fruit" and p.bunch == b)
+                  for b in range(len(plant.bunches))]
+        inside = "fruits" in regions
+        seen_fruits[inside] += 1
+        # the held-out fruits region is exactly 8 fruits a bunch; training draws 2-7
+        assert all(n == 8 for n in fruits) if inside else max(fruits) < 8, (seed, fruits)
+    assert min(seen_fruits.values()) > 0

@@ -29,12 +29,25 @@ FRAME_FILES = ("rgb.png", "depth.png", "camera.json", "labels.json", "scene.json
 """What a complete synthetic frame folder holds."""
 
 
+def _chosen(seed: int, pc: PlantConfig, rc: RenderConfig) -> set[tuple[int, str]]:
+    return choose_heldout(np.random.default_rng([int(seed), 9]), split_dims(pc, rc))
+
+
 def split_configs(seed: int, pc: PlantConfig, rc: RenderConfig, split: str = "all") -> tuple[PlantConfig, RenderConfig]:
     """The plant and render configs frame ``seed`` of ``split`` draws from (harvest.scene.split)."""
-    dims = split_dims(pc, rc)
-    chosen = choose_heldout(np.random.default_rng([int(seed), 9]), dims) if split == "heldout" else set()
+    chosen = _chosen(seed, pc, rc) if split == "heldout" else set()
     return (apply_split(pc, split, {n for i, n in chosen if i == 0}),
             apply_split(rc, split, {n for i, n in chosen if i == 1}))
+
+
+def heldout_regions(seed: int, plant_config: PlantConfig | None = None,
+                    render_config: RenderConfig | None = None) -> frozenset[str]:
+    """Names of the held-out parameter regions frame ``seed`` of the 'heldout' split draws inside
+    (plant and render range fields, 'camera' for the held-out camera models); the others it
+    draws as training does. For reporting results region by region."""
+    pc = plant_config if plant_config is not None else load_plant_config()
+    rc = render_config if render_config is not None else load_render_config()
+    return frozenset(n for _, n in _chosen(seed, pc, rc))
 
 
 def make_scene(seed: int, plant_config: PlantConfig | None = None,
