@@ -223,3 +223,56 @@ def _no_warning():
             yield
 
     return cm()
+
+
+@pytest.mark.parametrize("net_cut", ["cut_fit", "dp"])
+def test_a_low_scoring_bunch_keeps_the_networks_fitted_cut_zone_on_the_geometric_detection(frame, monkeypatch, net_cut):
+    """A bunch the network scores below AUTO_SCORE becomes the geometric detection covering it;
+    when the network fitted its cut zone to depth (P3, P4 'cut_fit'), that cut zone (2D and 3D,
+    with its sigma3d) replaces the geometric prior's, everything else stays geometric."""
+    import dataclasses
+
+    from harvest.perception.common import boxes_from_keypoints
+
+    res, raws = tpmv2.run_tpmv2(frame)
+    if not raws:
+        pytest.skip("the network finds no bunch on this frame")
+    low = []
+    for r in raws:
+        d = r.detection
+        meth = dict(d.method3d) | {"P3": net_cut, "P4": net_cut}
+        sig = dict(d.sigma3d) | {"P3": 0.011, "P4": 0.012}
+        low.append(tpmv2.RawBunch(dataclasses.replace(d, method3d=meth, sigma3d=sig, score=0.3), frozenset()))
+    monkeypatch.setattr(auto, "run_tpmv2", lambda f, m=None: (res, low))
+    geos = []
+    for r in low:  # one geometric detection per region: the network's, 3 cm lower, knee a prior
+        d = r.detection
+        k3 = {k: np.asarray(v, float) + [0.0, 0.03, 0.0] for k, v in d.kpts3d.items()}
+        k2 = {k: frame.camera.project(p) for k, p in k3.items()}
+        meth = {k: ("sphere" if k.startswith("O") else "model" if k in ("P4", "P5") else "dp") for k in k3}
+        bbox2d, bbox3d = boxes_from_keypoints(k2, k3)
+        geos.append(dataclasses.replace(d, kpts3d=k3, kpts2d=k2, method3d=meth, source="geometric", sigma3d={},
+                                        score=0.6, bbox2d=bbox2d, bbox3d=bbox3d))
+    monkeypatch.setattr(auto, "_geometric_regions",
+                        lambda f, rois: [dataclasses.replace(res, detections=(g,)) for g in geos][: len(rois)])
+    monkeypatch.setattr(auto, "FULL_FRAME_SHARE", 10.0)
+    with pytest.warns(UserWarning, match="scored"):
+        out = auto.detect_auto(frame)
+    assert len(out.detections) == len(low)
+    for r, g, d in zip(low, geos, out.detections, strict=True):
+        net = r.detection
+        assert d.source == "geometric" and d.score == g.score
+        for k in d.kpts3d:
+            fitted = net_cut == "cut_fit" and k in ("P3", "P4")
+            src = net if fitted else g
+            np.testing.assert_allclose(d.kpts3d[k], src.kpts3d[k])
+            np.testing.assert_allclose(d.kpts2d[k], src.kpts2d[k])
+            assert d.method3d[k] == src.method3d[k]
+        if net_cut == "cut_fit":
+            assert (d.sigma3d["P3"], d.sigma3d["P4"]) == (0.011, 0.012)
+        # the boxes still enclose every keypoint
+        p3 = np.array(list(d.kpts3d.values()))
+        lo, hi = d.bbox3d[:3] - d.bbox3d[3:] / 2, d.bbox3d[:3] + d.bbox3d[3:] / 2
+        assert np.all(p3 >= lo - 1e-9) and np.all(p3 <= hi + 1e-9)
+        p2 = np.array(list(d.kpts2d.values()))
+        assert np.all(np.abs(p2 - d.bbox2d[:2]) <= d.bbox2d[2:] / 2 + 1e-6)

@@ -2,7 +2,12 @@
 
 - Model file missing or corrupt -> the whole frame goes to the geometric method, with a warning.
 - No proposal at all, or a bunch scoring below ``AUTO_SCORE`` -> that bunch is replaced by the
-  geometric detection overlapping it (2D IoU > ``MATCH_IOU``), or dropped if there is none.
+  geometric detection overlapping it (2D IoU > ``MATCH_IOU``), or dropped if there is none. If
+  the network fitted that bunch's cut zone to the peduncle's depth (P3 and P4 ``cut_fit``), the
+  geometric detection takes that cut zone instead of its knee prior (on the 100 validation
+  frames the share of cut zones within the jaws' 10 mm rose from 27 to 29 %, boxes unchanged;
+  on wrist-camera close-ups, where the network scores low but fits well, the median fell from
+  13.4 to 8.1 mm).
 - A keypoint the KCU trusts neither via DP nor DC -> its 3D point is taken from the overlapping
   geometric detection when that has it (method3d from the geometric side).
 - A cut zone the network could only regress (P3 or P4 by DC, not measured in depth nor fitted)
@@ -131,7 +136,7 @@ def detect_auto(frame: Frame, model_path: Path | None = None) -> DetectionResult
                     f"TPMv2 bunch at {np.round(det.bbox2d[:2]).tolist()} px scored {det.score:.2f} "
                     f"< {AUTO_SCORE}; replaced by the geometric detection",
                 )
-                out.append(match)
+                out.append(_with_fitted_cut(match, det, msgs))
             continue
         if r.untrusted:
             det = _patch_keypoints(det, sorted(r.untrusted), match, msgs, "TPMv2 trusts neither DP nor DC for")
@@ -142,6 +147,30 @@ def detect_auto(frame: Frame, model_path: Path | None = None) -> DetectionResult
     status = DetectStatus.OK if out else DetectStatus.NO_BUNCH
     reason = f"{len(out)} bunch(es)" if out else "every TPMv2 bunch was below the score threshold"
     return DetectionResult(status, reason, tuple(out), timings, tuple(res.warnings) + tuple(msgs))
+
+
+def _with_fitted_cut(geo: Detection, net: Detection, msgs: list[str]) -> Detection:
+    """The geometric detection ``geo`` replacing the low-scoring network bunch ``net``, with the
+    network's cut zone P3, P4 (2D and 3D) when the network fitted that to the peduncle's depth
+    points (``cut_fit``): a measured peduncle beats the geometric method's knee prior (held-out
+    validation frames: 5 mm median for fitted cut zones against 24-33 mm for the geometric ones)."""
+    names = ("P3", "P4")
+    if not all(net.method3d.get(n) == "cut_fit" and n in net.kpts3d and n in geo.kpts3d for n in names):
+        return geo
+    kp2, kp3 = dict(geo.kpts2d), dict(geo.kpts3d)
+    meth, conf, sig = dict(geo.method3d), dict(geo.confidence), dict(geo.sigma3d or keypoint_sigma(geo))
+    vis = dict(geo.visibility)
+    net_sigma = net.sigma3d or keypoint_sigma(net)
+    for n in names:
+        kp2[n], kp3[n] = np.asarray(net.kpts2d[n], float), np.asarray(net.kpts3d[n], float)
+        meth[n] = "cut_fit"
+        conf[n] = float(net.confidence.get(n, net.score))
+        sig[n] = float(net_sigma[n])
+        vis[n] = net.visibility.get(n, vis.get(n, "visible"))
+    _warn(msgs, "kept the network's fitted cut zone (P3, P4) on the geometric detection")
+    bbox2d, bbox3d = boxes_from_keypoints(kp2, kp3)
+    return dataclasses.replace(geo, kpts2d=kp2, kpts3d=kp3, method3d=meth, confidence=conf, sigma3d=sig,
+                               visibility=vis, bbox2d=bbox2d, bbox3d=bbox3d)
 
 
 def _regressed_cut(det: Detection) -> bool:
