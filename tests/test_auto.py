@@ -225,11 +225,14 @@ def _no_warning():
     return cm()
 
 
-@pytest.mark.parametrize("net_cut", ["cut_fit", "dp"])
-def test_a_low_scoring_bunch_keeps_the_networks_fitted_cut_zone_on_the_geometric_detection(frame, monkeypatch, net_cut):
+@pytest.mark.parametrize(("net_cut", "offset"), [("cut_fit", 0.03), ("dp", 0.03), ("cut_fit", 0.06)])
+def test_a_low_scoring_bunch_keeps_the_networks_fitted_cut_zone_on_the_geometric_detection(
+    frame, monkeypatch, net_cut, offset
+):
     """A bunch the network scores below AUTO_SCORE becomes the geometric detection covering it;
-    when the network fitted its cut zone to depth (P3, P4 'cut_fit'), that cut zone (2D and 3D,
-    with its sigma3d) replaces the geometric prior's, everything else stays geometric."""
+    when the network fitted its cut zone to depth (P3, P4 'cut_fit') within CUT_AGREE of the
+    geometric P3, that cut zone (2D and 3D, with its sigma3d) replaces the geometric prior's,
+    everything else stays geometric."""
     import dataclasses
 
     from harvest.perception.common import boxes_from_keypoints
@@ -245,9 +248,9 @@ def test_a_low_scoring_bunch_keeps_the_networks_fitted_cut_zone_on_the_geometric
         low.append(tpmv2.RawBunch(dataclasses.replace(d, method3d=meth, sigma3d=sig, score=0.3), frozenset()))
     monkeypatch.setattr(auto, "run_tpmv2", lambda f, m=None: (res, low))
     geos = []
-    for r in low:  # one geometric detection per region: the network's, 3 cm lower, knee a prior
+    for r in low:  # one geometric detection per region: the network's, lower by offset, knee a prior
         d = r.detection
-        k3 = {k: np.asarray(v, float) + [0.0, 0.03, 0.0] for k, v in d.kpts3d.items()}
+        k3 = {k: np.asarray(v, float) + [0.0, offset, 0.0] for k, v in d.kpts3d.items()}
         k2 = {k: frame.camera.project(p) for k, p in k3.items()}
         meth = {k: ("sphere" if k.startswith("O") else "model" if k in ("P4", "P5") else "dp") for k in k3}
         bbox2d, bbox3d = boxes_from_keypoints(k2, k3)
@@ -263,12 +266,12 @@ def test_a_low_scoring_bunch_keeps_the_networks_fitted_cut_zone_on_the_geometric
         net = r.detection
         assert d.source == "geometric" and d.score == g.score
         for k in d.kpts3d:
-            fitted = net_cut == "cut_fit" and k in ("P3", "P4")
+            fitted = net_cut == "cut_fit" and offset <= auto.CUT_AGREE and k in ("P3", "P4")
             src = net if fitted else g
             np.testing.assert_allclose(d.kpts3d[k], src.kpts3d[k])
             np.testing.assert_allclose(d.kpts2d[k], src.kpts2d[k])
             assert d.method3d[k] == src.method3d[k]
-        if net_cut == "cut_fit":
+        if net_cut == "cut_fit" and offset <= auto.CUT_AGREE:
             assert (d.sigma3d["P3"], d.sigma3d["P4"]) == (0.011, 0.012)
         # the boxes still enclose every keypoint
         p3 = np.array(list(d.kpts3d.values()))

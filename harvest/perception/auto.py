@@ -47,6 +47,9 @@ ROI_GROW = 0.25
 network's box of a bunch it is unsure of is often too small)."""
 MEASURED = ("dp", "dp_search")
 """method3d of a geometric P3 that stands on the stem's measured depth (not its fallback model)."""
+CUT_AGREE = 0.04
+"""[m] the network's fitted P3 replaces the geometric one only this close to it (a fit 7 cm off,
+on a bunch cut by the image border, sent a held-out plan into a fruit)."""
 FULL_FRAME_SHARE = 0.5
 """Regions covering more of the frame than this: one full-frame geometric run is cheaper."""
 
@@ -157,6 +160,8 @@ def _with_fitted_cut(geo: Detection, net: Detection, msgs: list[str]) -> Detecti
     names = ("P3", "P4")
     if not all(net.method3d.get(n) == "cut_fit" and n in net.kpts3d and n in geo.kpts3d for n in names):
         return geo
+    if np.linalg.norm(np.asarray(net.kpts3d["P3"], float) - np.asarray(geo.kpts3d["P3"], float)) > CUT_AGREE:
+        return geo  # the two disagree on where the stem is: a fit on another structure
     kp2, kp3 = dict(geo.kpts2d), dict(geo.kpts3d)
     meth, conf, sig = dict(geo.method3d), dict(geo.confidence), dict(geo.sigma3d or keypoint_sigma(geo))
     vis = dict(geo.visibility)
