@@ -3,11 +3,11 @@
 - Model file missing or corrupt -> the whole frame goes to the geometric method, with a warning.
 - No proposal at all, or a bunch scoring below ``AUTO_SCORE`` -> that bunch is replaced by the
   geometric detection overlapping it (2D IoU > ``MATCH_IOU``), or dropped if there is none. If
-  the network fitted that bunch's cut zone to the peduncle's depth (P3 and P4 ``cut_fit``), the
-  geometric detection takes that cut zone instead of its knee prior (on the 100 validation
-  frames the share of cut zones within the jaws' 10 mm rose from 27 to 29 %, boxes unchanged;
-  on wrist-camera close-ups, where the network scores low but fits well, the median fell from
-  13.4 to 8.1 mm).
+  the network fitted that bunch's cut zone to the peduncle's depth (P3 and P4 ``cut_fit``) and
+  its P3 lies within ``CUT_AGREE`` of the geometric one, the geometric detection takes that cut
+  zone instead of its knee prior (on the 100 validation frames the share of cut zones within the
+  jaws' 10 mm rose from 27 to 29 %, boxes unchanged; on wrist-camera close-ups, where the
+  network scores low but fits well, the median fell from 13.4 to 11.0 mm).
 - A keypoint the KCU trusts neither via DP nor DC -> its 3D point is taken from the overlapping
   geometric detection when that has it (method3d from the geometric side).
 - A cut zone the network could only regress (P3 or P4 by DC, not measured in depth nor fitted)
@@ -155,8 +155,9 @@ def detect_auto(frame: Frame, model_path: Path | None = None) -> DetectionResult
 def _with_fitted_cut(geo: Detection, net: Detection, msgs: list[str]) -> Detection:
     """The geometric detection ``geo`` replacing the low-scoring network bunch ``net``, with the
     network's cut zone P3, P4 (2D and 3D) when the network fitted that to the peduncle's depth
-    points (``cut_fit``): a measured peduncle beats the geometric method's knee prior (held-out
-    validation frames: 5 mm median for fitted cut zones against 24-33 mm for the geometric ones)."""
+    points (``cut_fit``) and agrees with the geometric junction: a measured peduncle beats the
+    geometric method's knee prior (held-out frames outside the 8-fruit region: 5 mm median for
+    fitted cut zones against 24-33 mm for the geometric ones)."""
     names = ("P3", "P4")
     if not all(net.method3d.get(n) == "cut_fit" and n in net.kpts3d and n in geo.kpts3d for n in names):
         return geo
