@@ -150,8 +150,9 @@ def test_cli_model_option_sets_no_environment(tmp_path, monkeypatch):
     assert rc == 2 and "HARVEST_TPMV2_MODEL" not in os.environ
 
 
-def _regressed(frame):
-    """The frame's TPMv2 result with every bunch's P3 and P4 marked as regressed (DC)."""
+def _with_cut(frame, how: str, score, sigma: dict | None = None):
+    """The frame's TPMv2 result with every bunch's P3 and P4 obtained by ``how`` (method3d), its
+    score ``score(detection)`` and its sigma3d updated by ``sigma``."""
     import dataclasses
 
     res, raws = tpmv2.run_tpmv2(frame)
@@ -160,9 +161,15 @@ def _regressed(frame):
     out = []
     for r in raws:
         d = r.detection
-        meth = dict(d.method3d) | {"P3": "dc", "P4": "dc"}
-        out.append(tpmv2.RawBunch(dataclasses.replace(d, method3d=meth, score=max(d.score, 0.9)), frozenset()))
+        meth = dict(d.method3d) | {"P3": how, "P4": how}
+        d = dataclasses.replace(d, method3d=meth, score=score(d), sigma3d=dict(d.sigma3d) | (sigma or {}))
+        out.append(tpmv2.RawBunch(d, frozenset()))
     return res, out
+
+
+def _regressed(frame):
+    """The frame's TPMv2 result with every bunch's P3 and P4 marked as regressed (DC)."""
+    return _with_cut(frame, "dc", lambda d: max(d.score, 0.9))
 
 
 @pytest.mark.parametrize("geo_p3", ["dp", "model"])
@@ -237,15 +244,7 @@ def test_a_low_scoring_bunch_keeps_the_networks_fitted_cut_zone_on_the_geometric
 
     from harvest.perception.common import boxes_from_keypoints
 
-    res, raws = tpmv2.run_tpmv2(frame)
-    if not raws:
-        pytest.skip("the network finds no bunch on this frame")
-    low = []
-    for r in raws:
-        d = r.detection
-        meth = dict(d.method3d) | {"P3": net_cut, "P4": net_cut}
-        sig = dict(d.sigma3d) | {"P3": 0.011, "P4": 0.012}
-        low.append(tpmv2.RawBunch(dataclasses.replace(d, method3d=meth, sigma3d=sig, score=0.3), frozenset()))
+    res, low = _with_cut(frame, net_cut, lambda d: 0.3, {"P3": 0.011, "P4": 0.012})
     monkeypatch.setattr(auto, "run_tpmv2", lambda f, m=None: (res, low))
     geos = []
     for r in low:  # one geometric detection per region: the network's, lower by offset, knee a prior
