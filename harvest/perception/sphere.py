@@ -97,15 +97,6 @@ def sphere_through(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return _sphere_through(np.ascontiguousarray(points, dtype=np.float64), 1e-15)
 
 
-def fit_sphere_lsq(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Algebraic least-squares sphere through (N>=4, 3) points."""
-    A = np.c_[2.0 * points, np.ones(len(points))]
-    b = np.sum(points**2, axis=1)
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-    c = sol[:3]
-    return c, float(np.sqrt(max(sol[3] + c @ c, 0.0)))
-
-
 @njit(cache=True)
 def _gauss_newton(
     points: np.ndarray,
