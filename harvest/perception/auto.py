@@ -158,25 +158,13 @@ def _with_fitted_cut(geo: Detection, net: Detection, msgs: list[str]) -> Detecti
     points (``cut_fit``) and agrees with the geometric junction: a measured peduncle beats the
     geometric method's knee prior (held-out frames outside the 8-fruit region: 5 mm median for
     fitted cut zones against 24-33 mm for the geometric ones)."""
-    names = ("P3", "P4")
+    names = ["P3", "P4"]
     if not all(net.method3d.get(n) == "cut_fit" and n in net.kpts3d and n in geo.kpts3d for n in names):
         return geo
     if np.linalg.norm(np.asarray(net.kpts3d["P3"], float) - np.asarray(geo.kpts3d["P3"], float)) > CUT_AGREE:
         return geo  # the two disagree on where the stem is: a fit on another structure
-    kp2, kp3 = dict(geo.kpts2d), dict(geo.kpts3d)
-    meth, conf, sig = dict(geo.method3d), dict(geo.confidence), dict(geo.sigma3d or keypoint_sigma(geo))
-    vis = dict(geo.visibility)
-    net_sigma = net.sigma3d or keypoint_sigma(net)
-    for n in names:
-        kp2[n], kp3[n] = np.asarray(net.kpts2d[n], float), np.asarray(net.kpts3d[n], float)
-        meth[n] = "cut_fit"
-        conf[n] = float(net.confidence.get(n, net.score))
-        sig[n] = float(net_sigma[n])
-        vis[n] = net.visibility.get(n, vis.get(n, "visible"))
-    _warn(msgs, "kept the network's fitted cut zone (P3, P4) on the geometric detection")
-    bbox2d, bbox3d = boxes_from_keypoints(kp2, kp3)
-    return dataclasses.replace(geo, kpts2d=kp2, kpts3d=kp3, method3d=meth, confidence=conf, sigma3d=sig,
-                               visibility=vis, bbox2d=bbox2d, bbox3d=bbox3d)
+    return _patch_keypoints(geo, names, net, msgs, "the network fitted the cut zone", source="the network",
+                            with_2d=True)
 
 
 def _regressed_cut(det: Detection) -> bool:
@@ -185,16 +173,26 @@ def _regressed_cut(det: Detection) -> bool:
 
 
 def _patch_keypoints(
-    det: Detection, names: list[str], match: Detection | None, msgs: list[str], why: str
+    det: Detection,
+    names: list[str],
+    match: Detection | None,
+    msgs: list[str],
+    why: str,
+    *,
+    source: str = "the geometric method",
+    with_2d: bool = False,
 ) -> Detection:
     """``det`` with the 3D of ``names`` taken from ``match`` (method3d, confidence and sigma3d
-    with them; the 3D box refitted); ``why`` starts the warning."""
+    with them; the 3D box refitted); ``why`` starts the warning. ``with_2d``: their 2D keypoints
+    and visibility too, and the 2D box refitted (else the 2D keypoints, and so the 2D box, stay)."""
     usable = [n for n in names if match is not None and n in match.kpts3d]
     if not usable:
         _warn(msgs, f"{why} {names} and no geometric detection covers them; kept the network's regression")
         return det
     assert match is not None
-    kp3, meth, conf, sig = dict(det.kpts3d), dict(det.method3d), dict(det.confidence), dict(det.sigma3d)
+    kp2, kp3, vis = dict(det.kpts2d), dict(det.kpts3d), dict(det.visibility)
+    meth, conf = dict(det.method3d), dict(det.confidence)
+    sig = dict(det.sigma3d or keypoint_sigma(det))
     match_sigma = match.sigma3d if match.sigma3d else keypoint_sigma(match)
     for n in usable:
         kp3[n] = np.asarray(match.kpts3d[n], float)
@@ -202,6 +200,10 @@ def _patch_keypoints(
         conf[n] = float(match.confidence.get(n, match.score))
         if n in match_sigma:
             sig[n] = float(match_sigma[n])
-    _warn(msgs, f"{why} {usable}; took their 3D from the geometric method")
-    _, bbox3d = boxes_from_keypoints(det.kpts2d, kp3)  # the 2D keypoints, and so the 2D box, stay
-    return dataclasses.replace(det, kpts3d=kp3, method3d=meth, confidence=conf, sigma3d=sig, bbox3d=bbox3d)
+        if with_2d:
+            kp2[n] = np.asarray(match.kpts2d[n], float)
+            vis[n] = match.visibility.get(n, vis.get(n, "visible"))
+    _warn(msgs, f"{why} {usable}; took their {'2D and 3D' if with_2d else '3D'} from {source}")
+    bbox2d, bbox3d = boxes_from_keypoints(kp2, kp3)
+    return dataclasses.replace(det, kpts2d=kp2, kpts3d=kp3, visibility=vis, method3d=meth, confidence=conf,
+                               sigma3d=sig, bbox3d=bbox3d, bbox2d=bbox2d if with_2d else det.bbox2d)
