@@ -32,10 +32,12 @@ def _seed(folder: Path) -> int:
     return int(m.group(1))
 
 
-def _score(evaluate, pairs: list, sel, min_score: float) -> dict:
+def _score(pairs: list, sel, min_score: float) -> dict:
     """The metrics of the frames ``sel`` of ``pairs``, one fold."""
+    from harvest.eval.metrics import evaluate_detections
+
     sel = list(sel)
-    metrics = evaluate([pairs[i] for i in sel], min_score=min_score, folds=1)
+    metrics = evaluate_detections([pairs[i] for i in sel], min_score=min_score, folds=1)
     cz = metrics["cut_zone_mm"]
     return {"frames": len(sel), **{k: metrics[k] for k in KEYS}, "cut_zone_median": cz["median"],
             "within_10mm": cz["within_10mm"], "cut_zones": cz["n"]}
@@ -54,14 +56,16 @@ def main() -> None:
 
     from harvest.eval.coaxiality import gt_fruit_axes
     from harvest.eval.evaluate import frame_dirs
-    from harvest.eval.metrics import evaluate_detections
     from harvest.io.frame import read_frame
     from harvest.perception import detect
     from harvest.scene.dataset import heldout_regions
+    from harvest.scene.plant import load_plant_config
+    from harvest.scene.render_config import load_render_config
 
     dirs = frame_dirs(a.frames)[: a.limit]
     seeds = [_seed(d) for d in dirs]
-    regions = [heldout_regions(s) for s in seeds]
+    pc, rc = load_plant_config(), load_render_config()  # once, not per seed
+    regions = [heldout_regions(s, pc, rc) for s in seeds]
     names = sorted(set().union(*regions))
     a.out.mkdir(parents=True, exist_ok=True)
     summary: dict[str, dict] = {}
@@ -74,12 +78,12 @@ def main() -> None:
                 res = detect(frame, method, a.model)
             axes = gt_fruit_axes(frame.labels, frame.scene, frame.T_base_camera) if frame.scene else None
             pairs.append((frame.labels, res.detections, axes, frame.camera))
-        rows = {"all": {"in": _score(evaluate_detections, pairs, range(len(pairs)), a.min_score), "out": None}}
+        rows = {"all": {"in": _score(pairs, range(len(pairs)), a.min_score), "out": None}}
         for n in names:
             inside = [i for i, r in enumerate(regions) if n in r]
             outside = [i for i, r in enumerate(regions) if n not in r]
-            rows[n] = {"in": _score(evaluate_detections, pairs, inside, a.min_score),
-                       "out": _score(evaluate_detections, pairs, outside, a.min_score)}
+            rows[n] = {"in": _score(pairs, inside, a.min_score),
+                       "out": _score(pairs, outside, a.min_score)}
         summary[method] = rows
         _print(method, rows, a.min_score)
         _plot(method, rows, a.out / f"regions_{method}.png")
