@@ -7,7 +7,7 @@ judged against its one promised outcome: 'clear error' (exit 2, one line naming 
 field, no traceback), 'failed result' (exit 1 with the expected reason on one line), 'ok' where
 the input is accepted (unknown camera.json fields and a corrupt model: the unbroken frame's
 outcome plus a warning; NaN/inf/negative depth: the outcome of no data there). Anything else is
-a 'broken promise' (another exit code or message) or a 'crash' (a traceback, exit 3). Prints a
+a 'broken promise' (another exit code or message) or a 'crash' (a traceback, exit 4). Prints a
 table per category.
 """
 
@@ -68,7 +68,7 @@ def _judge(r: subprocess.CompletedProcess, cmd: str, expect: int | str, words: t
     stderr. Otherwise the message line starts as the README says and contains every one of
     ``words`` (the file path, the field, the reason). Anything else is 'broken promise'; a
     traceback or another exit code is a 'crash'."""
-    if "Traceback" in r.stderr or r.returncode not in (0, 1, 2):
+    if "Traceback" in r.stderr or r.returncode not in (0, 1, 2, 3):  # 3: look first (harvest plan)
         return "crash"
     line = message_line(r, cmd)
     if expect == SAME:
@@ -225,7 +225,7 @@ def run(out_dir: Path) -> dict:
     from harvest.io.frame import write_frame
     from harvest.scene.dataset import make_scene
 
-    _, rf = make_scene(7)
+    _, rf = make_scene(6)  # a 640x480 frame with a ripe, reachable truss: the start checks are reached
     base = out_dir / "base"
     write_frame(base, rf.frame)
     results: dict[str, dict[str, int]] = {}

@@ -3,7 +3,10 @@ method: auto                 # perception: auto (TPMv2, geometric fallback) | tp
 max_targets: 3               # candidate bunches tried, best first
 min_score: 0.3               # detections below this are obstacles only
 reach: 1.0                   # [m] bunches farther from the base origin are skipped (IK decides the rest)
-w_ripeness: 1.0              # target ranking weights
+ripe_min: 0.5                # harvest rule: a truss is a target only if ripeness - ripe_k * sigma >= ripe_min
+ripe_k: 1.5                  #   (0 green .. 1 red, 0.5 = half-way; from labels sigma is 0)
+ripe_fruit_min: 0.2          #   and every fruit whose colour was measured is past breaker (>= this)
+w_ripeness: 1.0              # target ranking weights (among ripe trusses)
 w_visibility: 0.5
 w_score: 0.5
 w_facing: 0.5               # peduncle pointing at the robot: easier approach
@@ -31,3 +34,17 @@ keep_verticals_reach: 0.1    # [m] from each candidate's P3
 stem_radius: 0.007           # [m] assumed for detected stems
 peduncle_radius: 0.004       # [m] assumed for detected peduncles
 default_fruit_radius: 0.025  # [m] when a detection has no fruit radius
+look:                        # look, then cut (harvest.pick.look.LookConfig)
+  mode: auto                 # auto: look when the cut zone is unsure | always | never (harvest plan --look)
+  cut_capture: 0.010         # [m] how far off the peduncle the open jaws still close on it
+  sigma_k: 1.5               # cut when max sigma3d(P3, P4) <= cut_capture / sigma_k (6.7 mm), else look
+  max_looks: 2               # looks per pick
+  distances: [0.28, 0.32, 0.24]       # [m] camera to the cut zone (15-35 cm, inside the D405's range), preferred in order
+  azimuths_deg: [0.0, -25.0, 25.0, -50.0, 50.0]   # about the cut zone -> robot direction
+  elevations_deg: [0.0, 20.0, -20.0]
+  max_tries: 8               # look poses tried (best lines of sight first)
+  gate_k: 3.0                # the look frame's target: P3 within clip(gate_k * sigma_far, gate_min, gate_max)
+  gate_min: 0.03             # [m]
+  gate_max: 0.08             # [m]
+  ray_clearance: 0.008       # [m] a cloud point this close to a line of sight blocks it
+  pose_tol: 0.01             # [m] (and 2 deg) look frame's camera pose vs the wrist camera at --q-start

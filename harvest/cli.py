@@ -1,8 +1,9 @@
 """The `harvest` command line. A leaf: nothing imports it.
 
 Exit codes: 0 = done (a plan was made); 1 = no plan / nothing found, with the reason on one
-line; 2 = invalid input (the message names the file and field); 3 = internal error
-(set HARVEST_DEBUG=1 to see its traceback).
+line; 2 = invalid input (the message names the file and field); 3 = look first (``harvest plan``:
+plan.json holds the move to the look pose and a ``look`` object; capture a frame there and plan
+again with it); 4 = internal error (set HARVEST_DEBUG=1 to see its traceback).
 """
 
 from __future__ import annotations
@@ -13,7 +14,10 @@ import sys
 import warnings
 from pathlib import Path
 
-EXIT_OK, EXIT_NO_PLAN, EXIT_INVALID, EXIT_INTERNAL = 0, 1, 2, 3
+EXIT_OK, EXIT_NO_PLAN, EXIT_INVALID, EXIT_LOOK, EXIT_INTERNAL = 0, 1, 2, 3, 4
+VALUE_OPTIONS = ("--q-start", "--q")
+"""Options whose value may start with '-' (joint angles): ``--q-start -0.1,...`` is joined into
+``--q-start=-0.1,...`` before argparse, which would take the value for an option."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -42,6 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--preview", action="store_true", help="also write a PNG mosaic per frame")
     s.add_argument("--split", choices=("all", "train", "heldout"), default="all",
                    help="parameter regions: all (full ranges), train (never the held-out regions), heldout")
+    s.add_argument("--look", type=Path, default=None,
+                   help="plan.json of a 'look' answer: render the wrist camera's frame of scene --seed at its "
+                        "look.q (forward kinematics @ look.T_flange_camera) -> OUT/frame_<seed>_look<index>")
 
     s = _sub(subs, "detect", "Detect tomato bunches and their 11 keypoints in a frame folder.", "harvest detect data/frame_000007 --out detections.json --preview")
     s.add_argument("frame_dir", type=Path)
@@ -55,7 +62,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("frame_dir", type=Path, nargs="+",
                    help="one or more frame folders of the same plant (detections are fused, clouds joined)")
     s.add_argument("--robot", default="ur5", help="ur5 | panda | path to a robot YAML")
-    s.add_argument("--q-start", default=None, help="comma-separated joint angles [rad] (default: home)")
+    s.add_argument("--q-start", default=None,
+                   help="comma-separated joint angles [rad] (default: home); with a look frame: the look's q")
+    s.add_argument("--look", choices=("auto", "always", "never"), default=None,
+                   help="look first with the wrist camera: auto (when the cut zone is unsure; the config's "
+                        "default), always, never")
     s.add_argument("--out", type=Path, default=Path("plan.json"))
     s.add_argument("--use-labels", action="store_true", help="plan from labels.json instead of perception")
     s.add_argument("--method", choices=("auto", "tpmv2", "geometric"), default=None)
@@ -77,8 +88,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--parquet", action="store_true", help="also write results.parquet")
     s.add_argument("--split", choices=("all", "train", "heldout"), default="all",
                    help="generator parameter regions of the scenes (see harvest render --split)")
-    s.add_argument("--views", type=int, choices=(1, 2), default=1,
-                   help="2: a second, closer look with a wrist camera before planning the cut")
+    s.add_argument("--looks", type=int, default=2,
+                   help="at most this many wrist-camera looks per pick (look, then cut; default 2); 0: plan from "
+                        "the far frame alone")
+    s.add_argument("--look", choices=("auto", "always"), default="auto",
+                   help="when to look: auto (the cut zone is unsure) or always (e.g. with --use-labels)")
 
     s = _sub(subs, "view", "Show a plan in meshcat (live), or write a self-contained HTML.", "harvest view plan.json --html plan.html")
     s.add_argument("plan", type=Path)
@@ -127,6 +141,12 @@ def cmd_render(a) -> int:
         from harvest.errors import HarvestError
 
         raise HarvestError(f"must be >= 1, got {a.count}", field="--count")
+    if a.look is not None:
+        from harvest.sim.look_frame import render_look_from_plan
+
+        folder = render_look_from_plan(a.look, a.seed, a.split, a.out)
+        print(f"wrote the look frame {folder}")
+        return EXIT_OK
     paths = render_dataset(a.out, seed=a.seed, count=a.count, workers=a.workers, preview=a.preview, split=a.split)
     print(f"wrote {len(paths)} frame folder(s) under {a.out}")
     return EXIT_OK
@@ -173,10 +193,17 @@ def cmd_plan(a) -> int:
     robot = load_robot(a.robot)
     q0 = _q_start(a.q_start, robot)
     frames = [read_frame(d) for d in a.frame_dir]
+    # with --q-start, the last of several frames is the look frame captured there (checked)
+    look_frame = True if (len(frames) > 1 and q0 is not None and robot.T_flange_camera is not None) else None
     plan = plan_pick(frames[0] if len(frames) == 1 else frames, robot, q0, cfg, use_labels=a.use_labels,
-                     model=a.model)
+                     model=a.model, look=a.look, look_frame=look_frame)
     write_plan(a.out, plan, robot, timings=not a.deterministic)
     t = plan.timings_ms.get("total", 0.0)
+    if plan.status == PlanStatus.LOOK:
+        lk = plan.look
+        print(f"look: {plan.reason}; move {lk.trajectory.duration:.2f} s to look.q = "
+              f"{','.join(f'{x:.5f}' for x in lk.q)} (plan.json -> {a.out})")
+        return EXIT_LOOK
     if plan.status != PlanStatus.OK:
         print(f"no plan: {plan.status.value}: {plan.reason} (plan.json -> {a.out})")
         return EXIT_NO_PLAN
@@ -197,7 +224,8 @@ def cmd_simulate(a) -> int:
         use_labels=a.use_labels,
         method=a.method,
         split=a.split,
-        views=a.views,
+        looks=a.looks,
+        look=a.look,
         backend=a.backend,
         address=a.address,
         parquet=a.parquet,
@@ -361,10 +389,25 @@ COMMANDS = {
 }
 
 
+def _join_values(argv: list[str]) -> list[str]:
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else ""
+        if a in VALUE_OPTIONS and (nxt[:2].replace(".", "-")[1:2].isdigit() or nxt.startswith("-.")) and nxt.startswith("-"):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from harvest.errors import HarvestError
 
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_join_values(list(sys.argv[1:] if argv is None else argv)))
     warnings.simplefilter("default")
     warnings.formatwarning = lambda msg, cat, *_a, **_k: f"warning: {msg}\n"
     try:

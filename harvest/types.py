@@ -88,6 +88,11 @@ class Bunch:
     """name -> one of VISIBILITIES."""
     fruit_radius: Mapping[str, float] = field(default_factory=dict)
     """fruit name -> radius [m]; optional, may be empty."""
+    ripeness: float | None = None
+    """Truss ripeness, 0 (green) .. 1 (red); labels: the truth (optional in labels.json),
+    detections: from fruit colour (harvest.perception.ripeness); None if unknown."""
+    fruit_ripeness: Mapping[str, float] = field(default_factory=dict)
+    """fruit name -> ripeness 0..1; optional, may be empty."""
 
 
 @dataclass(frozen=True)
@@ -104,8 +109,8 @@ class Detection(Bunch):
     """name -> how its 3D point was obtained: 'dp' (deprojected depth), 'dp_search' (nearest
     valid depth within 10 px), 'dc' (network regression), 'sphere' (RANSAC fit), 'model'
     (inferred from the fitted geometry)."""
-    ripeness: float | None = None
-    """0 (green) .. 1 (red), from fruit colour; None if unknown."""
+    ripeness_sigma: float | None = None
+    """1-sigma uncertainty of ``ripeness``; None if unknown."""
     fruit_axis: Mapping[str, np.ndarray] = field(default_factory=dict)
     """fruit name -> (3,) unit vector from the fruit centre towards its calyx (TPD's fruit pose
     axis), camera frame; optional (empty when the method does not estimate it)."""
@@ -207,7 +212,10 @@ class BunchSkeleton:
 
 class PlanStatus(enum.StrEnum):
     OK = "ok"
+    LOOK = "look"
+    """Not a cut yet: move to the look pose, capture a frame, plan again (harvest.pick.look)."""
     NO_DETECTION = "no_detection"
+    NO_RIPE_TARGET = "no_ripe_target"
     NO_CUT_POSE = "no_cut_pose"
     IK_FAILED = "ik_failed"
     START_INVALID = "start_invalid"

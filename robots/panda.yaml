@@ -40,3 +40,22 @@ limits:                     # URDF limits less 0.01 rad; the published Franka ve
   velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
   acceleration: [7.5, 3.75, 5.0, 6.25, 7.5, 10.0, 10.0]
   jerk: [750.0, 375.0, 500.0, 625.0, 750.0, 1000.0, 1000.0]   # 10 % of the published 7500-10000
+wrist_camera:               # D405-like close-look camera (look, then cut: harvest.pick.look)
+  mount:                    # T_flange_camera, OpenCV axes; 6 cm beside the hand and 10 cm behind the TCP, looking along the approach (TCP z)
+    xyz: [-0.042426, 0.042426, 0.07]
+    rpy: [0.0, 0.0, -0.7853981633974483]
+  model: d405
+  width: 640
+  height: 480
+  fx: 385.0
+  fy: 385.0
+  cx: 320.0
+  cy: 240.0
+  depth_scale: 0.0001       # [m] per depth.png unit
+  min_depth: 0.07           # [m]
+  max_depth: 0.5            # [m]
+  baseline: 0.018           # [m] stereo noise model
+  stereo_focal: 385.0       # [px]
+  disparity_noise: [0.03, 0.12]   # [px] std range
+  body_size: [0.042, 0.042, 0.023]  # [m] housing box in the camera frame, a collision object
+  body_pose: {xyz: [0.0, 0.0, -0.0115]}

@@ -37,3 +37,22 @@ limits:
   velocity: [3.0, 3.0, 3.0, 3.0, 3.0, 3.0]                                 # [rad/s], URDF: 3.15-3.2
   acceleration: [6.0, 6.0, 8.0, 10.0, 10.0, 10.0]                          # [rad/s^2]
   jerk: [500.0, 500.0, 650.0, 800.0, 800.0, 800.0]                         # [rad/s^3], ~12 ms ramps
+wrist_camera:               # D405-like close-look camera (look, then cut: harvest.pick.look)
+  mount:                    # T_flange_camera, OpenCV axes; 5 cm beside and 10 cm behind the TCP, looking along the approach (TCP z)
+    xyz: [0.0, 0.05, 0.02]
+    rpy: [0.0, 0.0, -1.5707963267948966]
+  model: d405
+  width: 640
+  height: 480
+  fx: 385.0
+  fy: 385.0
+  cx: 320.0
+  cy: 240.0
+  depth_scale: 0.0001       # [m] per depth.png unit
+  min_depth: 0.07           # [m]
+  max_depth: 0.5            # [m]
+  baseline: 0.018           # [m] stereo noise model
+  stereo_focal: 385.0       # [px]
+  disparity_noise: [0.03, 0.12]   # [px] std range
+  body_size: [0.042, 0.042, 0.023]  # [m] housing box in the camera frame, a collision object
+  body_pose: {xyz: [0.0, 0.0, -0.0115]}

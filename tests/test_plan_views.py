@@ -41,25 +41,6 @@ def test_plan_from_two_views_lists_both_frames(tmp_path):
     assert json.loads(out.read_text())["frames"] == [str(a), str(b)]
 
 
-def test_two_view_simulation_verifies_the_whole_motion(tmp_path):
-    """`harvest simulate --views 2`: a look pose, its motion and the second frame; every scene
-    that succeeds has its look move verified against ground truth too."""
-    from harvest.sim.batch import SimOptions, simulate
-
-    s = simulate(SimOptions(scenes=2, seed=4, robot="ur5", out=tmp_path / "sim", workers=1, use_labels=True, views=2))
-    rows = [json.loads(p.read_text()) for p in sorted((tmp_path / "sim" / "scenes").glob("*.json"))]
-    assert len(rows) == 2 and all(r["views"] == 2 for r in rows)
-    looked = [r for r in rows if "look_q" in r]
-    assert looked, rows
-    for r in looked:
-        assert 0.0 <= r["look_visibility"] <= 1.0 and r["look_duration_s"] > 0
-        T = np.array(r["look_T_base_camera"])
-        assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5)
-    ok = [r for r in rows if r["failure"] == "none"]
-    assert ok and all(r["look_verify_failures"] == [] for r in ok)
-    assert s["success_rate"] == len(ok) / 2
-
-
 def test_viewer_shows_every_view(tmp_path):
     a, b = _views(tmp_path)
     out = tmp_path / "plan.json"

@@ -54,7 +54,7 @@ def test_judge_takes_one_exit_code_and_the_message():
     assert judge(_Run(2, err=line.replace("'fx'", "'fy'")), "detect", 2, words) == "broken promise"
     assert judge(_Run(2, err=line.replace("/f/camera.json: ", "")), "detect", 2, words) == "broken promise"
     assert judge(_Run(2, err="Traceback (most recent call last):\n" + line), "detect", 2, words) == "crash"
-    assert judge(_Run(3, err="harvest detect: internal error: x"), "detect", 2, words) == "crash"
+    assert judge(_Run(4, err="harvest detect: internal error: x"), "detect", 2, words) == "crash"
     plan = "no plan: start_invalid: q_start outside the joint limits at ['wrist_3_joint'] (plan.json -> /f/p.json)"
     assert judge(_Run(1, out=plan), "plan", 1, ("no plan: start_invalid: q_start outside",)) == "failed result"
     assert judge(_Run(1, out=plan.replace("start_invalid", "no_detection")), "plan", 1,

@@ -177,6 +177,10 @@ def bunch_to_json(b: Bunch) -> dict[str, Any]:
         "visibility": dict(b.visibility),
         "fruit_radius": {k: float(v) for k, v in b.fruit_radius.items()},
     }
+    if b.ripeness is not None:
+        out["ripeness"] = float(b.ripeness)
+    if b.fruit_ripeness:
+        out["fruit_ripeness"] = {k: float(v) for k, v in b.fruit_ripeness.items()}
     if isinstance(b, Detection):
         out.update(
             score=float(b.score),
@@ -184,6 +188,7 @@ def bunch_to_json(b: Bunch) -> dict[str, Any]:
             confidence={k: float(v) for k, v in b.confidence.items()},
             method3d=dict(b.method3d),
             ripeness=None if b.ripeness is None else float(b.ripeness),
+            ripeness_sigma=None if b.ripeness_sigma is None else float(b.ripeness_sigma),
             fruit_axis={k: [float(x) for x in v] for k, v in b.fruit_axis.items()},
             sigma3d={k: float(v) for k, v in b.sigma3d.items()},
         )
@@ -239,11 +244,23 @@ def bunch_from_json(data: Any, src: str, fld: str, *, detection: bool = False) -
     kw["fruit_radius"] = {
         k: _number(v, src, f"{fld}.fruit_radius.{k}", positive=True) for k, v in radius.items()
     }
+    ripe = data.get("ripeness")
+    if ripe is not None:
+        kw["ripeness"] = _number(ripe, src, f"{fld}.ripeness")
+        if not 0.0 <= kw["ripeness"] <= 1.0:
+            raise FrameError(f"must lie in [0, 1], got {kw['ripeness']}", source=src, field=f"{fld}.ripeness")
+    fr = data.get("fruit_ripeness") or {}
+    if not isinstance(fr, Mapping):
+        raise FrameError("must be an object", source=src, field=f"{fld}.fruit_ripeness")
+    for k in fr:
+        if k not in FRUIT_NAMES:
+            raise FrameError(f"'{k}' is not a fruit ({', '.join(FRUIT_NAMES)})", source=src, field=f"{fld}.fruit_ripeness")
+    kw["fruit_ripeness"] = {k: _number(v, src, f"{fld}.fruit_ripeness.{k}") for k, v in fr.items()}
     if not detection:
         return Bunch(**kw)
     conf = data.get("confidence") or {}
     method = data.get("method3d") or {}
-    ripe = data.get("ripeness")
+    ripe_sigma = data.get("ripeness_sigma")
     source = data.get("source", "geometric")
     if source not in ("tpmv2", "geometric", "labels"):
         raise FrameError(f"'{source}' is not valid (valid: tpmv2, geometric, labels)", source=src, field=f"{fld}.source")
@@ -253,7 +270,7 @@ def bunch_from_json(data: Any, src: str, fld: str, *, detection: bool = False) -
         source=source,
         confidence={k: _number(v, src, f"{fld}.confidence.{k}") for k, v in conf.items()},
         method3d={str(k): str(v) for k, v in method.items()},
-        ripeness=None if ripe is None else _number(ripe, src, f"{fld}.ripeness"),
+        ripeness_sigma=None if ripe_sigma is None else _number(ripe_sigma, src, f"{fld}.ripeness_sigma"),
         fruit_axis=_points(data.get("fruit_axis") or {}, 3, src, f"{fld}.fruit_axis"),
         sigma3d=_sigmas(data.get("sigma3d") or {}, src, f"{fld}.sigma3d"),
     )

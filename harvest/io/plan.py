@@ -20,11 +20,14 @@ def _r(x: Any, nd: int = 9) -> Any:
 
 
 def tool_primitives(robot: Any) -> tuple[Primitive, ...]:
-    """The cutter's collision primitives in the flange frame."""
-    return tuple(
-        Primitive(c.name, c.kind, robot.T_flange_tcp @ c.pose.matrix(), tuple(c.size), "tool")
-        for c in robot.config.cutter
-    )
+    """The cutter's collision primitives and the wrist camera's housing, in the flange frame."""
+    out = [Primitive(c.name, c.kind, robot.T_flange_tcp @ c.pose.matrix(), tuple(c.size), "tool")
+           for c in robot.config.cutter]
+    cam = robot.config.wrist_camera
+    if cam is not None:
+        out.append(Primitive("wrist_camera", "box", cam.mount.matrix() @ cam.body_pose.matrix(), tuple(cam.body_size),
+                             "camera"))
+    return tuple(out)
 
 
 def plan_to_json(plan: PickPlan, robot: Any) -> dict[str, Any]:
@@ -75,8 +78,24 @@ def plan_to_json(plan: PickPlan, robot: Any) -> dict[str, Any]:
         "attempts": list(plan.attempts),
         "timings_ms": {k: round(float(v), 3) for k, v in plan.timings_ms.items()},
         "info": {} if m is None else {k: v for k, v in m.info.items()},
+        "look": None if plan.look is None else look_to_json(plan.look),
     }
     return out
+
+
+def look_to_json(look: Any) -> dict[str, Any]:
+    """plan.json ``look`` (status ``look``): where to capture the close frame from."""
+    return {
+        "index": int(look.index),
+        "q": _r(look.q),
+        "T_flange_camera": _r(look.T_flange_camera),
+        "T_base_camera": _r(look.T_base_camera),
+        "camera": {k: (float(v) if isinstance(v, float) else v) for k, v in look.camera.items()},
+        "target": {k: _r(v) for k, v in look.target.items()},
+        "visibility": round(float(look.visibility), 4),
+        "distance": round(float(look.distance), 4),
+        "duration_s": round(float(look.trajectory.duration), 4),
+    }
 
 
 def write_plan(path: str | Path, plan: PickPlan, robot: Any, *, timings: bool = True) -> Path:

@@ -28,6 +28,8 @@ from harvest.motion.robot_config import (
 
 __all__ = ["TCP_FRAME", "Robot", "cutter_shape", "erd_robots", "erd_share", "load_robot", "load_robot_config", "robot_names"]
 
+WRIST_CAMERA_GEOMETRY = "wrist_camera"
+"""Name of the wrist camera housing in the collision model."""
 TCP_FRAME = "harvest_tcp"
 
 
@@ -88,6 +90,8 @@ class Robot:
         self.T_flange_tcp = config.tcp.matrix()
         self.T_world_base = config.mount.matrix()
         tcp_placement = flange.placement * pin.SE3(self.T_flange_tcp)
+        self.T_flange_camera = None if config.wrist_camera is None else config.wrist_camera.mount.matrix()
+        """(4, 4) the wrist camera's optical frame (OpenCV axes) on the flange, or None."""
         self.tcp_id = model.addFrame(pin.Frame(TCP_FRAME, flange.parentJoint, self.flange_id, tcp_placement, pin.FrameType.OP_FRAME))
         self.data = model.createData()
 
@@ -148,6 +152,12 @@ class Robot:
         for prim in self.config.cutter:
             placement = tcp_placement * pin.SE3(prim.pose.matrix())
             out.addGeometryObject(pin.GeometryObject(prim.name, joint, link_id, placement, cutter_shape(prim)))
+        cam = self.config.wrist_camera
+        if cam is not None:  # the housing is checked like any link (it is not part of the tool)
+            flange = tcp_placement * pin.SE3(np.linalg.inv(self.T_flange_tcp))
+            placement = flange * pin.SE3(cam.mount.matrix() @ cam.body_pose.matrix())
+            out.addGeometryObject(pin.GeometryObject(WRIST_CAMERA_GEOMETRY, joint, link_id, placement,
+                                                     coal.Box(*cam.body_size)))
         missing = set(self.config.tool_geometries) - {g.name for g in out.geometryObjects}
         if missing:
             raise ConfigError(f"unknown collision objects {sorted(missing)}", source=source, field="tool_geometries")
@@ -160,6 +170,18 @@ class Robot:
         """(4, 4) T_base_tcp at configuration ``q``."""
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         return self.data.oMf[self.tcp_id].homogeneous.copy()
+
+    def fk_flange(self, q: np.ndarray) -> np.ndarray:
+        """(4, 4) T_base_flange at configuration ``q``."""
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return self.data.oMf[self.flange_id].homogeneous.copy()
+
+    def fk_camera(self, q: np.ndarray) -> np.ndarray:
+        """(4, 4) T_base_camera of the wrist camera at ``q`` (FK flange @ T_flange_camera)."""
+        if self.T_flange_camera is None:
+            raise ConfigError("this robot has no wrist camera (add `wrist_camera:` to its YAML)",
+                              source=self.source, field="wrist_camera")
+        return self.fk_flange(q) @ self.T_flange_camera
 
     def tcp_jacobian(self, q: np.ndarray) -> np.ndarray:
         """(6, nq) TCP Jacobian in the LOCAL frame (linear rows first), at ``q``."""

@@ -79,6 +79,57 @@ class CameraMountConfig:
 
 
 @dataclass(frozen=True)
+class WristCameraConfig:
+    """The wrist camera that takes the close look (harvest.pick.look): mount, model, noise, body.
+
+    Intrinsics follow camera.json's convention (pixel centres at integer + 0.5, see the README's
+    Conventions); depth is ``depth.png`` * ``depth_scale`` [m], valid in [min_depth, max_depth]."""
+
+    mount: PoseConfig
+    """T_flange_camera: the optical frame (OpenCV axes: x right, y down, z forward) on the flange."""
+    model: str = "d405"
+    width: int = 640
+    height: int = 480
+    fx: float = 385.0
+    fy: float = 385.0
+    cx: float = 320.0
+    cy: float = 240.0
+    depth_scale: float = 0.0001
+    """[m per depth.png unit]: 0.1 mm, as a D405 at short range."""
+    min_depth: float = 0.07
+    """[m]"""
+    max_depth: float = 0.5
+    """[m] the close look's useful range (D405: ~7-50 cm)."""
+    baseline: float = 0.018
+    """[m] stereo baseline of the depth noise model (D405: 18 mm)."""
+    stereo_focal: float = 385.0
+    """[px] IR focal length of the noise model."""
+    disparity_noise: tuple[float, float] = (0.03, 0.12)
+    """[px] std range of the disparity noise (depth noise = z^2 / (f b) * this)."""
+    body_size: tuple[float, float, float] = (0.042, 0.042, 0.023)
+    """[m] the camera housing as a box (x, y, z in the camera frame), a collision object."""
+    body_pose: PoseConfig = field(default_factory=lambda: PoseConfig((0.0, 0.0, -0.0115)))
+    """T_camera_body: the box centre behind the optical centre."""
+
+    def validate(self) -> None:
+        if self.width < 1 or self.height < 1 or self.fx <= 0 or self.fy <= 0:
+            raise ConfigError("needs width, height >= 1 and fx, fy > 0", field="wrist_camera")
+        if not 0 < self.min_depth < self.max_depth:
+            raise ConfigError(f"needs 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}",
+                              field="wrist_camera.min_depth")
+        if self.depth_scale <= 0 or self.baseline <= 0 or self.stereo_focal <= 0:
+            raise ConfigError("depth_scale, baseline and stereo_focal must be > 0", field="wrist_camera")
+        if any(s <= 0 for s in self.body_size):
+            raise ConfigError(f"must be 3 positive sides, got {list(self.body_size)}", field="wrist_camera.body_size")
+
+    def camera_json(self) -> dict:
+        """The model as camera.json's fields (plan.json's ``look.camera``)."""
+        return {"model": self.model, "width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
+                "cx": self.cx, "cy": self.cy, "depth_scale": self.depth_scale, "min_depth": self.min_depth,
+                "max_depth": self.max_depth}
+
+
+@dataclass(frozen=True)
 class LimitsConfig:
     """Per-joint limits, in the order of ``joint_names``."""
 
@@ -124,7 +175,10 @@ class RobotConfig:
     cutter_link: str = ""
     """Link whose SRDF self-collision exclusions the cutter inherits; empty = ``flange_frame``."""
     camera: CameraMountConfig | None = None
-    """Camera mount; gives T_base_camera by forward kinematics (``harvest import --robot R --q Q``)."""
+    """Camera mount; gives T_base_camera by forward kinematics (``harvest import --robot R --q Q``);
+    without it, the wrist camera's mount on the flange is used."""
+    wrist_camera: WristCameraConfig | None = None
+    """The wrist camera of the close look (look, then cut); its body is a collision object."""
 
     def validate(self) -> None:
         n = len(self.joint_names)
@@ -149,6 +203,8 @@ class RobotConfig:
         overlap = set(self.locked_joints) & set(self.joint_names)
         if overlap:
             raise ConfigError(f"{sorted(overlap)} are both locked and actuated", field="locked_joints")
+        if self.wrist_camera is not None:
+            self.wrist_camera.validate()
         names = [c.name for c in self.cutter]
         if len(set(names)) != len(names):
             raise ConfigError(f"duplicate cutter primitive names {names}", field="cutter")

@@ -15,24 +15,27 @@ def detect(frame: Frame, method: str = "auto", model: str | Path | None = None) 
 
     ``auto`` runs the shipped TPMv2 model and falls back to the geometric method, with a warning,
     when the model is missing or corrupt (per-bunch and per-keypoint fallbacks live in
-    ``harvest.perception.auto``). ``model`` is the TPMv2 RPN ``.onnx`` (its KPN beside it) or a
+    ``harvest.perception.auto``). Every detection's ripeness (truss and fruits, with its sigma)
+    is measured from colour by ``harvest.perception.ripeness``, whatever the method. ``model`` is the TPMv2 RPN ``.onnx`` (its KPN beside it) or a
     folder holding both; ``None`` means the shipped model.
     """
     if method not in METHODS:
         raise HarvestError(
             f"unknown detection method '{method}' (valid: {', '.join(METHODS)})", field="method"
         )
+    from harvest.perception.ripeness import with_ripeness
+
     if method == "geometric":
         from harvest.perception.geometric import detect_geometric
 
-        return detect_geometric(frame)
+        return with_ripeness(frame, detect_geometric(frame))
     if method == "tpmv2":
         from harvest.perception.tpmv2 import detect_tpmv2
 
-        return detect_tpmv2(frame, Path(model) if model is not None else None)
+        return with_ripeness(frame, detect_tpmv2(frame, Path(model) if model is not None else None))
     from harvest.perception.auto import detect_auto
 
-    return detect_auto(frame, Path(model) if model is not None else None)
+    return with_ripeness(frame, detect_auto(frame, Path(model) if model is not None else None))
 
 
 __all__ = ["METHODS", "detect"]

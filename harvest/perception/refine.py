@@ -253,6 +253,24 @@ def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, pedun
     return CutZoneFit(p3, p4, sigma, best_n, span)
 
 
+SIGMA_LOOK_BY_METHOD = {"cut_fit": 0.006}
+"""[m] 1-sigma of a cut zone seen in a wrist-camera look frame (aimed at the cut zone from
+24-32 cm): the 68th percentile of the cut-zone error by how P3 was obtained, measured with
+``benchmarks/calibrate_sigma_look.py`` on validation seeds (cut_fit: 5.8 mm, median 4.9, p90
+6.4 mm, against 25 mm for a far frame's fit). Methods not listed keep ``SIGMA_BY_METHOD``."""
+
+
+def look_view_sigma(det: Detection) -> Detection:
+    """``det``, detected in a look frame, with its cut zone's sigma3d calibrated for that view:
+    the far frames' floor of a fitted cut zone is replaced by the look view's."""
+    sig = dict(det.sigma3d or keypoint_sigma(det))
+    for k in ("P3", "P4"):
+        m = det.method3d.get(k, "")
+        if m in SIGMA_LOOK_BY_METHOD and sig.get(k, 0.0) <= SIGMA_BY_METHOD.get(m, 0.0) + 1e-9:
+            sig[k] = SIGMA_LOOK_BY_METHOD[m]
+    return dataclasses.replace(det, sigma3d=sig)
+
+
 def keypoint_sigma(det: Detection) -> dict[str, float]:
     """[m] 1-sigma per keypoint from how it was obtained (``Detection.method3d``)."""
     return {k: float(SIGMA_BY_METHOD.get(det.method3d.get(k, ""), SIGMA_DEFAULT)) for k in det.kpts3d}

@@ -16,6 +16,7 @@ import numpy as np
 
 from harvest.config import CONFIG_DIR, load_config
 from harvest.errors import HarvestError
+from harvest.pick.look import LookConfig
 from harvest.types import (
     FRUIT_NAMES,
     STRUCTURE_NAMES,
@@ -45,6 +46,13 @@ class PipelineConfig:
     comfort: float = 0.75
     """Bunches farther than this from the base origin rank lower, by w_reach per meter [m]."""
     w_reach: float = 2.0
+    ripe_min: float = 0.5
+    """The harvest rule: a truss is a target only if its ripeness - ripe_k * sigma >= ripe_min
+    (0 green .. 1 red; 0.5 is half-way from green to red, harvest.perception.ripeness) ..."""
+    ripe_k: float = 1.5
+    """... measured with this many sigmas to spare (from labels sigma is 0) ..."""
+    ripe_fruit_min: float = 0.2
+    """... and every fruit whose colour was measured is past the breaker stage (>= this)."""
     w_ripeness: float = 1.0
     w_visibility: float = 0.5
     w_score: float = 0.5
@@ -103,12 +111,18 @@ class PipelineConfig:
     """Radius assumed for detected peduncles [m]."""
     default_fruit_radius: float = 0.025
     """Used when a detection carries no fruit radius [m]."""
+    look: LookConfig = field(default_factory=LookConfig)
+    """Look, then cut: when and how the wrist camera takes a close look (harvest.pick.look)."""
 
     def validate(self) -> None:
         from harvest.perception import METHODS
 
         if self.method not in METHODS:
             raise ValueError(f"method '{self.method}' is not valid (valid: {', '.join(METHODS)})")
+        if not (0.0 <= self.ripe_min <= 1.0 and 0.0 <= self.ripe_fruit_min <= 1.0):
+            raise ValueError("ripe_min and ripe_fruit_min must lie in [0, 1]")
+        if self.ripe_k < 0:
+            raise ValueError(f"ripe_k must be >= 0, got {self.ripe_k}")
         if self.max_targets < 1:
             raise ValueError("max_targets must be >= 1")
         for name in ("reach", "cloud_voxel", "cloud_max_range", "stem_radius", "peduncle_radius", "default_fruit_radius"):
@@ -118,6 +132,7 @@ class PipelineConfig:
             raise ValueError(f"needs 0 <= cloud_min_range < cloud_max_range, got {self.cloud_min_range}, {self.cloud_max_range}")
         if not 0 <= self.margin_lo <= min(self.margin_hi, self.fruit_margin_hi):
             raise ValueError("needs 0 <= margin_lo <= margin_hi, fruit_margin_hi")
+        self.look.validate()
         if not self.cut_candidate_budget or min(self.cut_candidate_budget) < 1:
             raise ValueError(f"cut_candidate_budget needs values >= 1, got {self.cut_candidate_budget}")
 
@@ -152,14 +167,21 @@ class PickPlan:
     """Every frame planned from (the first is ``frame_dir``, the reference for detections)."""
     camera_poses: tuple[np.ndarray, ...] = ()
     """(4, 4) T_base_camera of each frame in ``frame_dirs``."""
+    look: Any = None
+    """With status ``look``: the :class:`harvest.pick.look.Look` to take before the cut (its
+    move is ``motion.trajectory``)."""
 
 
 def labels_as_detections(frame: Frame) -> DetectionResult:
-    """The frame's ground-truth labels dressed as detections (``--use-labels``)."""
+    """The frame's ground-truth labels dressed as detections (``--use-labels``). Labels without
+    ``ripeness`` get it measured from the frame's colour at the labelled fruits, as perception
+    does (harvest.perception.ripeness)."""
+    from harvest.perception.ripeness import estimate_ripeness
+
     if frame.labels is None:
         src = f"{frame.path}/labels.json" if frame.path else "labels.json"
         raise HarvestError("--use-labels needs a labels.json in the frame folder", source=src)
-    dets = tuple(
+    dets = [
         Detection(
             bbox2d=b.bbox2d,
             bbox3d=b.bbox3d,
@@ -171,12 +193,29 @@ def labels_as_detections(frame: Frame) -> DetectionResult:
             source="labels",
             confidence={k: 1.0 for k in b.kpts3d},
             method3d={k: "labels" for k in b.kpts3d},
+            ripeness=b.ripeness,
+            ripeness_sigma=None if b.ripeness is None else 0.0,
+            fruit_ripeness=dict(b.fruit_ripeness),
         )
         for b in frame.labels.bunches
-    )
+    ]
+    for i, d in enumerate(dets):
+        if d.ripeness is None:
+            r = estimate_ripeness(frame, d)
+            dets[i] = replace(d, ripeness=r.truss, ripeness_sigma=r.sigma, fruit_ripeness=r.fruits)
     if not dets:
         return DetectionResult(DetectStatus.NO_BUNCH, "labels.json lists no bunch", ())
-    return DetectionResult(DetectStatus.OK, "", dets)
+    return DetectionResult(DetectStatus.OK, "", tuple(dets))
+
+
+def is_ripe(det: Detection, cfg: PipelineConfig) -> bool:
+    """The harvest rule (PipelineConfig.ripe_min, ripe_k, ripe_fruit_min); unknown is not ripe."""
+    if det.ripeness is None:
+        return False
+    sigma = float(det.ripeness_sigma or 0.0)
+    if det.ripeness - cfg.ripe_k * sigma < cfg.ripe_min:
+        return False
+    return all(v >= cfg.ripe_fruit_min for v in det.fruit_ripeness.values())
 
 
 def to_base(T_base_camera: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -212,13 +251,17 @@ def partial_primitives(sk: BunchSkeleton, index: int) -> list[Primitive]:
     return out
 
 
-def rank_targets(dets: tuple[Detection, ...], skeletons: list[BunchSkeleton], cfg: PipelineConfig) -> list[int]:
-    """Candidate targets, best first: ripe, well seen, confident, and within reach."""
+def rank_targets(dets: tuple[Detection, ...], skeletons: list[BunchSkeleton], cfg: PipelineConfig,
+                 ripe_only: bool = True) -> list[int]:
+    """Candidate targets, best first: ripe by the harvest rule (``ripe_only``), well seen,
+    confident, and within reach."""
     scored = []
     for i, (d, sk) in enumerate(zip(dets, skeletons)):
         if d.score < cfg.min_score or not is_complete(sk):
             continue
         if np.linalg.norm(sk.keypoints["P3"]) > cfg.reach:
+            continue
+        if ripe_only and not is_ripe(d, cfg):
             continue
         n_vis = sum(1 for v in d.visibility.values() if v == "visible")
         visibility = n_vis / max(1, len(d.visibility))
@@ -268,12 +311,16 @@ def _margins(det: Detection, others: Sequence[Detection], cfg: PipelineConfig) -
     return m, mf
 
 
-def _detect_views(frames: Sequence[Frame], method: str, model, use_labels: bool) -> DetectionResult:
-    """Detections of several frames of one plant, fused into the first frame's camera frame."""
+def _detect(frame: Frame, method: str, model, use_labels: bool) -> DetectionResult:
     from harvest.perception import detect
+
+    return labels_as_detections(frame) if use_labels else detect(frame, method, model)
+
+
+def _fuse(results: Sequence[DetectionResult], frames: Sequence[Frame]) -> DetectionResult:
+    """Detections of several frames of one plant, fused into the first frame's camera frame."""
     from harvest.perception.fuse import fuse_detections
 
-    results = [labels_as_detections(f) if use_labels else detect(f, method, model) for f in frames]
     views = [(r.detections, f.T_base_camera) for r, f in zip(results, frames) if r.status == DetectStatus.OK]
     warns = tuple(w for r in results for w in r.warnings)
     if not views:
@@ -283,54 +330,31 @@ def _detect_views(frames: Sequence[Frame], method: str, model, use_labels: bool)
                            fused, {}, warns)
 
 
-def plan_pick(
-    frame: Frame | Sequence[Frame],
-    robot: Any,
-    q_start: np.ndarray | None = None,
-    config: PipelineConfig | None = None,
-    motion_config: Any = None,
-    *,
-    use_labels: bool = False,
-    model: str | Path | None = None,
-) -> PickPlan:
-    """Plan a cut of the best bunch in ``frame`` with ``robot`` (a :class:`harvest.motion.robot.Robot`).
+def _in_reference(det: Detection, T_base_view: np.ndarray, ref: Frame) -> Detection:
+    """``det`` (camera coordinates of a view at ``T_base_view``) in ``ref``'s camera coordinates."""
+    from harvest.geometry import inv_T
+    from harvest.perception.fuse import _to_reference
 
-    ``model`` is the TPMv2 model for perception (see :func:`harvest.perception.detect`; ``None``:
-    the shipped one); it is unused with ``use_labels``.
+    return _to_reference(det, inv_T(np.asarray(ref.T_base_camera, float)) @ np.asarray(T_base_view, float), ref.camera)
 
-    ``frame`` may be several frames of the same plant (each with its own ``T_base_camera``):
-    their detections are fused in the base frame (``harvest.perception.fuse``) and expressed in
-    the first frame's camera coordinates, and the obstacle cloud is the union of their clouds.
-    """
-    frames = [frame] if isinstance(frame, Frame) else list(frame)
-    if not frames:
-        raise HarvestError("needs at least one frame", field="frames")
+
+@dataclass
+class _Scene:
+    """What the motion stage plans against, built from the detections of every frame."""
+
+    dets: tuple[Detection, ...]
+    skeletons: list[BunchSkeleton]
+    complete: list[int]
+    extra: list[Primitive]
+    points: np.ndarray | None
+
+
+def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineConfig, robot: Any,
+           q0: np.ndarray) -> _Scene:
     frame = frames[0]
-    from harvest.motion.motion import load_motion_config, plan_motion
-    from harvest.perception import detect
-
-    cfg = config or load_pipeline_config()
-    mcfg = motion_config or load_motion_config()
-    q0 = np.asarray(robot.q_home if q_start is None else q_start, dtype=float)
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    if len(frames) > 1:
-        res = _detect_views(frames, cfg.method, model, use_labels)
-    else:
-        res = labels_as_detections(frame) if use_labels else detect(frame, cfg.method, model)
-    timings["detect"] = (time.perf_counter() - t0) * 1e3
-    base = dict(robot=robot.name, q_start=q0, T_base_camera=frame.T_base_camera, frame_dir=frame.path,
-                frame_dirs=tuple(f.path for f in frames),
-                camera_poses=tuple(np.asarray(f.T_base_camera, float) for f in frames))
-    if res.status != DetectStatus.OK or not res.detections:
-        timings["total"] = timings["detect"]
-        return PickPlan(PlanStatus.NO_DETECTION, res.reason or "no bunch detected", detections=(), timings_ms=timings, **base)
-    dets = res.detections
-    t1 = time.perf_counter()
     skeletons = [skeleton_of(d, frame.T_base_camera, cfg) for d in dets]
     complete = [i for i, sk in enumerate(skeletons) if is_complete(sk)]
     extra: list[Primitive] = []
-    shown: list[Primitive] = []
     for i, sk in enumerate(skeletons):
         if i not in complete:
             extra.extend(partial_primitives(sk, i))
@@ -351,33 +375,217 @@ def plan_pick(
             up = (k["S1"] - k["P3"]) / max(float(np.linalg.norm(k["S1"] - k["P3"])), 1e-9)
             stems.append((k["P3"] - up * cfg.keep_verticals_reach, k["S1"], skeletons[i].stem_radius + cfg.cloud_explain_floor))
         extra.extend(thin_verticals(points, cut_zones, cfg.keep_verticals_reach, cfg.cloud_voxel, stems))
-    order = rank_targets(dets, skeletons, cfg)
+    return _Scene(dets, skeletons, complete, extra, points)
+
+
+def _no_target(sc: _Scene, cfg: PipelineConfig) -> tuple[PlanStatus, str]:
+    unripe = rank_targets(sc.dets, sc.skeletons, cfg, ripe_only=False)
+    if unripe:
+        seen = ", ".join("?" if sc.dets[i].ripeness is None else f"{sc.dets[i].ripeness:.2f}" for i in unripe)
+        return PlanStatus.NO_RIPE_TARGET, (
+            f"{len(unripe)} reachable bunch(es) detected but none is ripe (ripeness {seen}; the rule: "
+            f"ripeness - {cfg.ripe_k:g} sigma >= {cfg.ripe_min:g}, every fruit >= {cfg.ripe_fruit_min:g})")
+    return PlanStatus.NO_DETECTION, f"{len(sc.dets)} bunch(es) detected but none is a confident, complete, reachable target"
+
+
+def _target_config(sc: _Scene, target: int, mcfg: Any, cfg: PipelineConfig, n: int, use_labels: bool) -> Any:
+    """The motion config for the ``n``-th target tried: its cut-pose budget and perception margins."""
+    budget = cfg.cut_candidate_budget[min(n, len(cfg.cut_candidate_budget) - 1)]
+    tcfg = replace(mcfg, max_cut_candidates=min(mcfg.max_cut_candidates, budget))
+    if not use_labels:
+        m, mf = _margins(sc.dets[target], [sc.dets[i] for i in sc.complete if i != target], cfg)
+        tcfg = replace(tcfg, margin=tcfg.margin + m, target_fruit_margin=tcfg.target_fruit_margin + mf)
+    return tcfg
+
+
+def _look_for(sc: _Scene, target: int, robot: Any, q0: np.ndarray, tcfg: Any, cfg: PipelineConfig,
+              index: int) -> Any:
+    """A Look at ``target``'s cut zone (harvest.pick.look.plan_look), or the reason there is none."""
+    from harvest.motion.collision_shapes import skeleton_primitives
+    from harvest.motion.motion import planning_scene
+    from harvest.pick.look import plan_look
+
+    sks = [sc.skeletons[i] for i in sc.complete]
+    t = sc.complete.index(target)
+    scene, _ = planning_scene(robot, sks, t, tcfg, sc.extra, sc.points)
+    prims = [p for b, s in enumerate(sks) for p in skeleton_primitives(s, b, 0.0, tcfg.stem_extension)]
+    occluders = [p for p in prims if not (p.bunch == t and p.part == "peduncle")] + \
+        [p for p in sc.extra if p.kind in ("sphere", "capsule")]
+    k = sks[t].keypoints
+    return plan_look(robot, scene, q0, k["P3"], k["P4"], occluders, sc.points, tcfg, cfg.look, index)
+
+
+def _looked_at(sc: _Scene, order: list[int], T_base_look: np.ndarray) -> int:
+    """The ranked target whose cut zone lies nearest the look camera's optical axis (the look was
+    aimed at its middle): the protocol is stateless, so the target is re-derived, not remembered."""
+    c, z = T_base_look[:3, 3], T_base_look[:3, 2]
+    best, best_d = order[0], np.inf
+    for i in order:
+        k = sc.skeletons[i].keypoints
+        v = (k["P3"] + k["P4"]) / 2 - c
+        along = float(v @ z)
+        d = float(np.linalg.norm(v - along * z)) if along > 0 else np.inf
+        if d < best_d:
+            best, best_d = i, d
+    return best
+
+
+def plan_pick(
+    frame: Frame | Sequence[Frame],
+    robot: Any,
+    q_start: np.ndarray | None = None,
+    config: PipelineConfig | None = None,
+    motion_config: Any = None,
+    *,
+    use_labels: bool = False,
+    model: str | Path | None = None,
+    look: str | None = None,
+    look_frame: bool | None = None,
+) -> PickPlan:
+    """Plan a cut of the best ripe bunch in ``frame`` with ``robot`` (a :class:`harvest.motion.robot.Robot`),
+    or a look at it first (look, then cut: ``harvest.pick.look``).
+
+    ``model`` is the TPMv2 model for perception (see :func:`harvest.perception.detect`; ``None``:
+    the shipped one); it is unused with ``use_labels``. ``look`` overrides the config's look mode
+    (auto | always | never).
+
+    ``frame`` may be several frames of the same plant (each with its own ``T_base_camera``). The
+    first is the far frame, which chooses the target. When the last one is the wrist camera's
+    look frame taken at ``q_start`` (``look_frame``: True = it must be, and a mismatch is
+    invalid input naming ``--q-start``; None = when its camera pose is the wrist camera's at
+    ``q_start``), the target is found again in it and its cut zone comes from it; every frame's
+    detections and clouds are the obstacle model. Otherwise the frames' detections are fused.
+    """
+    frames = [frame] if isinstance(frame, Frame) else list(frame)
+    if not frames:
+        raise HarvestError("needs at least one frame", field="frames")
+    frame = frames[0]
+    from harvest.motion.motion import load_motion_config, plan_motion
+    from harvest.pick import look as lk
+
+    cfg = config or load_pipeline_config()
+    lcfg = cfg.look if look is None else replace(cfg.look, mode=look)
+    lcfg.validate()
+    mcfg = motion_config or load_motion_config()
+    q0 = np.asarray(robot.q_home if q_start is None else q_start, dtype=float)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    base = dict(robot=robot.name, q_start=q0, T_base_camera=frame.T_base_camera, frame_dir=frame.path,
+                frame_dirs=tuple(f.path for f in frames),
+                camera_poses=tuple(np.asarray(f.T_base_camera, float) for f in frames))
+    if q0.shape != (robot.nq,):
+        raise HarvestError(f"must have shape ({robot.nq},) for {robot.name} ({', '.join(robot.joint_names)}), "
+                           f"got {q0.shape}", field="q_start")
+    if not np.all(np.isfinite(q0)):
+        raise HarvestError(f"must be finite, got {q0.tolist()}", field="q_start")
+    if not robot.within_limits(q0):  # invalid whatever the frame shows: before any target choice
+        bad = [robot.joint_names[j] for j in np.flatnonzero((q0 < robot.lower) | (q0 > robot.upper))]
+        return PickPlan(PlanStatus.START_INVALID, f"q_start outside the joint limits at {bad}", detections=(), **base)
+    with_look = False
+    if len(frames) > 1 and robot.T_flange_camera is not None:
+        if look_frame:
+            lk.check_look_frame(frames[-1], robot, q0, lcfg)
+            with_look = True
+        elif look_frame is None:  # a look frame if it is what the wrist camera saw at q_start
+            with_look = lk.is_look_frame(frames[-1], robot, q0, lcfg.pose_tol)[0]
+    results = [_detect(f, cfg.method, model, use_labels) for f in frames]
+    timings["detect"] = (time.perf_counter() - t0) * 1e3
+    far = results[0]
+    if with_look:
+        res = far
+    else:
+        res = far if len(frames) == 1 else _fuse(results, frames)
+    if res.status != DetectStatus.OK or not res.detections:
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        return PickPlan(PlanStatus.NO_DETECTION, res.reason or "no bunch detected", detections=(), timings_ms=timings, **base)
+    t1 = time.perf_counter()
+    sc = _scene(frames[:1] if with_look else frames, res.detections, cfg, robot, q0)
+    order = rank_targets(sc.dets, sc.skeletons, cfg)
+    looks_taken = 0
+    attempts: list[dict[str, Any]] = []
+    if order and with_look:
+        looks_taken = len(frames) - 1
+        far_target = _looked_at(sc, order, np.asarray(frames[-1].T_base_camera, float))
+        # find the far frame's target in each look frame (an earlier look may have been at another target)
+        pred = sc.skeletons[far_target].keypoints["P3"]
+        sigma = lk.cut_sigma(sc.dets[far_target])
+        drop: dict[int, int] = {0: far_target}
+        idx, why = None, ""
+        for v in range(1, len(frames)):
+            r = results[v]
+            idx, why = lk.associate(pred, sigma, r.detections if r.status == DetectStatus.OK else (),
+                                    frames[v].T_base_camera, frames[v].camera, lcfg)
+            if idx is not None:
+                drop[v] = idx
+        attempts.append({"index": far_target, "status": "look_frame", "reason": why or "found again in the look frame",
+                         "cut_sigma_far": round(lk.cut_sigma(sc.dets[far_target]), 4)})
+        if idx is None:
+            timings["total"] = (time.perf_counter() - t0) * 1e3
+            return PickPlan(PlanStatus.NO_DETECTION, why, detections=sc.dets, target=far_target,
+                            timings_ms=timings, attempts=tuple(attempts), **base)
+        # the close view decides the cut zone; every view's evidence is the obstacle model
+        close_det = results[-1].detections[idx]
+        if not use_labels:  # a close, aimed view: its fitted cut zone is known far better than a far one
+            from harvest.perception.refine import look_view_sigma
+
+            close_det = look_view_sigma(close_det)
+        target_det = _in_reference(close_det, frames[-1].T_base_camera, frame)
+        others = [tuple(d for j, d in enumerate(r.detections) if drop.get(v) != j) for v, r in enumerate(results)]
+        rest = _fuse([replace(r, detections=o) for r, o in zip(results, others)], frames)
+        dets = tuple(rest.detections) + (target_det,)
+        sc = _scene(frames, dets, cfg, robot, q0)
+        target_i = len(dets) - 1
+        if not is_complete(sc.skeletons[target_i]):
+            timings["total"] = (time.perf_counter() - t0) * 1e3
+            return PickPlan(PlanStatus.NO_DETECTION, "the target's cut zone is incomplete in the look frame",
+                            detections=sc.dets, target=target_i, timings_ms=timings, attempts=tuple(attempts), **base)
+        order = [target_i] + [i for i in rank_targets(sc.dets, sc.skeletons, cfg) if i != target_i]
     timings["scene_build"] = (time.perf_counter() - t1) * 1e3
     if not order:
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return PickPlan(
-            PlanStatus.NO_DETECTION,
-            f"{len(dets)} bunch(es) detected but none is a confident, complete, reachable target",
-            detections=dets,
-            obstacles=tuple(extra),
-            timings_ms=timings,
-            **base,
-        )
+        status, why = _no_target(sc, cfg)
+        return PickPlan(status, why, detections=sc.dets, obstacles=tuple(sc.extra), timings_ms=timings, **base)
     from harvest.motion.collision import skeleton_primitives
 
-    for i in complete:
-        shown.extend(skeleton_primitives(skeletons[i], i, mcfg.margin, mcfg.stem_extension))
-    attempts = []
+    shown: list[Primitive] = []
+    for i in sc.complete:
+        shown.extend(skeleton_primitives(sc.skeletons[i], i, mcfg.margin, mcfg.stem_extension))
     motion = None
     target = None
+    sks = [sc.skeletons[i] for i in sc.complete]
     for n, target in enumerate(order[: cfg.max_targets]):
-        sks = [skeletons[i] for i in complete]
-        budget = cfg.cut_candidate_budget[min(n, len(cfg.cut_candidate_budget) - 1)]
-        tcfg = replace(mcfg, max_cut_candidates=min(mcfg.max_cut_candidates, budget))
-        if not use_labels:
-            m, mf = _margins(dets[target], [dets[i] for i in complete if i != target], cfg)
-            tcfg = replace(tcfg, margin=tcfg.margin + m, target_fruit_margin=tcfg.target_fruit_margin + mf)
-        motion = plan_motion(robot, sks, complete.index(target), q0, tcfg, obstacles=extra, points=points)
+        t_i = sc.complete.index(target)
+        tcfg = _target_config(sc, target, mcfg, cfg, n, use_labels)
+        if robot.T_flange_camera is not None and lk.needs_look(sc.dets[target], looks_taken, lcfg):
+            # a look pays only if the cut is possible where the far frame puts the cut zone: probe
+            # it without the perception margins first (a blocked target is not worth a look)
+            t2 = time.perf_counter()
+            probe_cfg = replace(tcfg, margin=mcfg.margin, target_fruit_margin=mcfg.target_fruit_margin)
+            probe = plan_motion(robot, sks, t_i, q0, probe_cfg, obstacles=sc.extra, points=sc.points)
+            if probe.status == PlanStatus.START_INVALID:
+                motion = probe
+                break
+            if probe.status != PlanStatus.OK:
+                attempts.append({"index": target, "status": "look_probe", "reason": f"{probe.status.value}: {probe.reason}"})
+                motion = probe
+                timings["look"] = timings.get("look", 0.0) + (time.perf_counter() - t2) * 1e3
+                continue
+            lp = _look_for(sc, target, robot, q0, tcfg, cfg, looks_taken + 1)
+            timings["look"] = timings.get("look", 0.0) + (time.perf_counter() - t2) * 1e3
+            if not isinstance(lp, str):
+                timings["total"] = (time.perf_counter() - t0) * 1e3
+                sig = lk.cut_sigma(sc.dets[target])
+                why = (f"look {lp.index} of at most {lcfg.max_looks}: the cut zone is known to "
+                       f"{'?' if not np.isfinite(sig) else f'{sig * 1e3:.1f}'} mm (cut at <= {lcfg.sigma_max * 1e3:.1f} mm); "
+                       f"move to look.q, capture a frame, plan again with it and --q-start look.q")
+                motion = MotionResult(PlanStatus.LOOK, why, trajectory=lp.trajectory,
+                                      info={"look_visibility": round(lp.visibility, 3), "look_distance": lp.distance})
+                attempts.append({"index": target, "status": "look", "reason": why})
+                return PickPlan(PlanStatus.LOOK, why, detections=sc.dets, target=target, motion=motion,
+                                obstacles=tuple(shown + sc.extra), timings_ms=timings, attempts=tuple(attempts),
+                                look=lp, **base)
+            attempts.append({"index": target, "status": "no_look", "reason": lp})
+        motion = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points)
         attempts.append({"index": target, "status": motion.status.value, "reason": motion.reason,
                          "margin": round(tcfg.margin, 4), "target_fruit_margin": round(tcfg.target_fruit_margin, 4)})
         for k, v in motion.timings_ms.items():
@@ -387,17 +595,17 @@ def plan_pick(
     timings["total"] = (time.perf_counter() - t0) * 1e3
     assert motion is not None
     reason = motion.reason
-    if motion.status != PlanStatus.OK and len(attempts) > 1:
-        reason = f"{motion.reason} (tried {len(attempts)} bunches)"
+    n_tried = len({a["index"] for a in attempts if a["status"] not in ("look_frame",)})
+    if motion.status != PlanStatus.OK and n_tried > 1:
+        reason = f"{motion.reason} (tried {n_tried} bunches)"
     return PickPlan(
         motion.status,
         reason,
-        detections=dets,
+        detections=sc.dets,
         target=target,
         motion=motion,
-        obstacles=tuple(shown + extra),
+        obstacles=tuple(shown + sc.extra),
         timings_ms=timings,
         attempts=tuple(attempts),
         **base,
     )
-

@@ -60,6 +60,8 @@ class BunchTruth:
     """Direction the bunch hangs from the stem, atan2(y, x) in the base frame [rad]."""
     owners: dict[str, tuple[int, ...]] = field(default_factory=dict)
     """name -> indices into Plant.scene.primitives whose surface shows that keypoint (visibility)."""
+    fruit_ripeness: dict[str, float] = field(default_factory=dict)
+    """fruit name -> 0 green .. 1 red (the colour it is painted with)."""
 
 
 @dataclass(frozen=True)
@@ -255,6 +257,7 @@ def _build_bunch(sb: pp.SceneBuilder, rng, s: _BunchSpec, index: int, stem_ids: 
     owners["P3"] = tuple(stem_ids) + tuple(ped[:2])
     owners["P4"] = owners["P5"] = tuple(ped)
     radius: dict[str, float] = {}
+    fruit_ripe: dict[str, float] = {}
     for j, k in enumerate(s.slots):
         labelled = k < len(FRUIT_NAMES)  # fruits past the sixth hang there but carry no keypoint
         name = FRUIT_NAMES[k] if labelled else f"X{k}"
@@ -272,10 +275,11 @@ def _build_bunch(sb: pp.SceneBuilder, rng, s: _BunchSpec, index: int, stem_ids: 
         if labelled:
             kp[name] = c.copy()
             radius[name] = float(r)
+            fruit_ripe[name] = ripe
             owners[name] = (fid, cid)
     d = np.mean(s.centre, axis=0)[:2] - kp["P3"][:2] if len(s.centre) else kp["P5"][:2] - kp["P3"][:2]
     return BunchTruth(kp, radius, float(s.ripeness), pose_class(d), float(s.stem.radius), float(s.ped_r),
-                      s.plant, float(np.arctan2(d[1], d[0])), owners)
+                      s.plant, float(np.arctan2(d[1], d[0])), owners, fruit_ripe)
 
 
 def _bunch_heights(rng, cfg: PlantConfig, n: int, lo: float, hi: float) -> np.ndarray:

@@ -93,6 +93,8 @@ def _labels(plant: Plant, T_camera_base: np.ndarray, camera: CameraIntrinsics, i
             kpts3d={k: P[i] for i, k in enumerate(names)},
             visibility=vis,
             fruit_radius=dict(b.fruit_radius),
+            ripeness=round(float(b.ripeness), 4),
+            fruit_ripeness={k: round(float(v), 4) for k, v in b.fruit_ripeness.items()},
         ))
     return Labels(tuple(out))
 

@@ -38,16 +38,20 @@ class SimOptions:
     parquet: bool = False
     split: str = "all"
     """Generator split of the scenes (harvest.scene.split): all, train or heldout."""
-    views: int = 1
-    """1: plan from the first frame; 2: take a second, closer look with a wrist camera first."""
+    looks: int = 2
+    """At most this many wrist-camera looks per pick (look, then cut); 0: plan from the far frame alone."""
+    look: str = "auto"
+    """When to look: auto (the cut zone is unsure) or always (at least once), as ``harvest plan --look``."""
 
     def validate(self) -> None:
         if self.scenes < 1:
             raise HarvestError(f"must be >= 1, got {self.scenes}", field="--scenes")
         if self.workers < 1:
             raise HarvestError(f"must be >= 1, got {self.workers}", field="--workers")
-        if self.views not in (1, 2):
-            raise HarvestError(f"must be 1 or 2, got {self.views}", field="--views")
+        if self.look not in ("auto", "always"):
+            raise HarvestError(f"'{self.look}' is not valid (valid: auto, always; --looks 0 never looks)", field="--look")
+        if not 0 <= self.looks <= 4:
+            raise HarvestError(f"must be 0..4, got {self.looks}", field="--looks")
         if self.split not in ("all", "train", "heldout"):
             raise HarvestError(f"'{self.split}' is not valid (valid: all, train, heldout)", field="--split")
         if self.backend not in ("local", "ray"):
@@ -133,7 +137,7 @@ def simulate(opts: SimOptions) -> dict[str, Any]:
         run_ray(todo, opts, done)
     elif opts.workers == 1:
         for s in todo:
-            done(run_scene(s, opts.robot, opts.use_labels, opts.method, opts.split, opts.views))
+            done(run_scene(s, opts.robot, opts.use_labels, opts.method, opts.split, opts.looks, 1, opts.look))
     else:
         _run_pool(todo, opts, done)
     bar.close()
@@ -166,8 +170,8 @@ def _pool_pass(queue: list[int], opts: SimOptions, done, attempt: int = 1) -> li
         while queue or futs:
             while queue and len(futs) < 2 * opts.workers:
                 s = queue.pop(0)
-                futs[pool.submit(run_scene, s, opts.robot, opts.use_labels, opts.method, opts.split, opts.views,
-                                 attempt)] = s
+                futs[pool.submit(run_scene, s, opts.robot, opts.use_labels, opts.method, opts.split, opts.looks,
+                                 attempt, opts.look)] = s
             finished, _ = wait(futs, return_when=FIRST_COMPLETED)
             broken = False
             for f in finished:

@@ -9,7 +9,8 @@ import numpy as np
 
 from harvest.io.frame import write_atomic, write_json
 
-FAILURE_ORDER = ("none", "no_detection", "wrong_target", "ik", "planner", "collision", "limits", "missed_cut", "error")
+FAILURE_ORDER = ("none", "no_detection", "no_ripe_target", "wrong_target", "unripe_cut", "ik", "planner", "collision",
+                 "limits", "missed_cut", "error")
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -40,6 +41,9 @@ def summarise(rows: dict[int, dict[str, Any]], out: Path) -> dict[str, Any]:
             what = what.split("_")[0].rstrip("0123456789")
             hit[what] = hit.get(what, 0) + 1
     dur = [r["duration_s"] for r in rows.values() if r.get("failure") == "none"]
+    # a cut truss that is unripe is a wrong pick however clean the motion
+    cut_ripe = [r["target_ripeness"] for r in rows.values() if "target_ripeness" in r and "cut_error_mm" in r]
+    unripe_cuts = counts.get("unripe_cut", 0)
     summary: dict[str, Any] = {
         "scenes": n,
         "success": ok,
@@ -48,6 +52,9 @@ def summarise(rows: dict[int, dict[str, Any]], out: Path) -> dict[str, Any]:
         "latency_ms": stage_stats,
         "duration_s_median": _pct(dur, 50),
         "touching_trajectories": counts["collision"],
+        "unripe_cuts": unripe_cuts,
+        "cut_ripeness_median": _pct(cut_ripe, 50),
+        "scenes_with_ripe_truss": sum(1 for r in rows.values() if r.get("n_ripe", 0) > 0),
         "collision_with": hit,
     }
     lines = [
@@ -58,6 +65,7 @@ def summarise(rows: dict[int, dict[str, Any]], out: Path) -> dict[str, Any]:
         *[f"| {f} | {c} | {c / n:.1%} |" for f, c in counts.items() if n and c],
         "",
         f"collisions by what was hit first: {hit}" if hit else "collisions: none",
+        f"unripe trusses cut: {unripe_cuts}; scenes with a ripe truss in view: {summary['scenes_with_ripe_truss']}",
         "",
         "| stage | median ms | p95 ms |",
         "|---|---|---|",
@@ -76,7 +84,7 @@ def _plots(rows: dict[int, dict[str, Any]], out: Path, total_ms: list[float]) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4))
     poses: dict[str, list[bool]] = {}
     for r in rows.values():
         poses.setdefault(r.get("pose_class", "unknown"), []).append(r.get("failure") == "none")
@@ -98,6 +106,17 @@ def _plots(rows: dict[int, dict[str, Any]], out: Path, total_ms: list[float]) ->
         axes[2].axvline(np.median(total_ms), color="k", ls="--", label=f"median {np.median(total_ms):.0f} ms")
         axes[2].legend()
     axes[2].set(title="frame -> verified trajectory latency", xlabel="ms")
+    present = [x for r in rows.values() for x in r.get("ripeness_true", []) if x is not None]
+    cut = [r["target_ripeness"] for r in rows.values() if "target_ripeness" in r and "cut_error_mm" in r]
+    bins = np.linspace(0, 1, 11)
+    if present:
+        axes[3].hist(present, bins=bins, color="0.75", label=f"trusses present ({len(present)})")
+    if cut:
+        axes[3].hist(cut, bins=bins, color="tab:red", label=f"trusses cut ({len(cut)})")
+    axes[3].axvline(0.5, color="k", ls="--", lw=1)
+    axes[3].set(title="ripeness: cut vs present (unripe < 0.5)", xlabel="true ripeness (0 green .. 1 red)")
+    if present or cut:
+        axes[3].legend()
     fig.tight_layout()
     tmp = out / ".plots.png.tmp.png"
     fig.savefig(tmp, dpi=90)

@@ -1,0 +1,187 @@
+"""Look, then cut: the decision, the look pose and move, the protocol through the CLI, and a cut
+planned from the close frame verified against ground truth."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from harvest.motion.robot import load_robot
+from harvest.motion.verify import verify_trajectory
+from harvest.pick.look import LookConfig, cut_sigma, needs_look
+from harvest.pick.pipeline import labels_as_detections, plan_pick
+from harvest.scene.dataset import make_scene, write_rendered
+from harvest.sim.look_frame import render_look_frame
+from harvest.sim.scene import CUT_CAPTURE, SOFT_PARTS
+from harvest.types import PlanStatus, SceneGeometry
+
+SEED = 200001  # held-out scene whose ripe target is cut from the look configuration (labels)
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    return load_robot("ur5")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return make_scene(SEED, split="heldout")
+
+
+@pytest.fixture(scope="module")
+def look_plan(ur5, scene):
+    plan = plan_pick(scene[1].frame, ur5, use_labels=True, look="always")
+    assert plan.status == PlanStatus.LOOK, plan.reason
+    return plan
+
+
+def _rigid(plant):
+    return SceneGeometry(tuple(p for p in plant.scene.primitives if p.part not in SOFT_PARTS))
+
+
+def test_decision_rule_both_ways(scene):
+    det = labels_as_detections(scene[1].frame).detections[0]
+    perceived = dataclasses.replace(det, source="geometric")
+    sure = dataclasses.replace(perceived, sigma3d={"P3": 0.002, "P4": 0.003})
+    unsure = dataclasses.replace(perceived, sigma3d={"P3": 0.002, "P4": 0.02})
+    auto = LookConfig()
+    assert cut_sigma(sure) == 0.003 and cut_sigma(det) == 0.0
+    assert not needs_look(sure, 0, auto) and needs_look(unsure, 0, auto)
+    assert needs_look(dataclasses.replace(perceived, sigma3d={}), 0, auto)  # unknown is unsure
+    assert not needs_look(det, 0, auto)  # labels are exact
+    assert needs_look(unsure, 1, auto) and not needs_look(unsure, auto.max_looks, auto)
+    always, never = dataclasses.replace(auto, mode="always"), dataclasses.replace(auto, mode="never")
+    assert needs_look(sure, 0, always) and not needs_look(sure, 1, always)
+    assert not needs_look(unsure, 0, never)
+    # the threshold comes from the jaws' capture width
+    assert auto.sigma_max == pytest.approx(auto.cut_capture / auto.sigma_k)
+    close = dataclasses.replace(perceived, method3d={"P3": "cut_fit", "P4": "cut_fit"}, sigma3d={"P3": 0.025, "P4": 0.025})
+    from harvest.perception.refine import look_view_sigma
+
+    assert needs_look(close, 1, auto) and not needs_look(look_view_sigma(close), 1, auto)  # a look frame's fit is trusted
+
+
+def test_look_pose_sees_the_cut_zone(ur5, scene, look_plan):
+    lk = look_plan.look
+    assert np.allclose(lk.T_base_camera, ur5.fk_camera(lk.q), atol=1e-9)
+    cam = ur5.config.wrist_camera
+    T_cam_base = np.linalg.inv(lk.T_base_camera)
+    for k in ("P3", "P4"):
+        p = T_cam_base[:3, :3] @ lk.target[k] + T_cam_base[:3, 3]
+        assert cam.min_depth < p[2] < cam.max_depth
+        u, v = cam.fx * p[0] / p[2] + cam.cx, cam.fy * p[1] / p[2] + cam.cy
+        assert 0 <= u < cam.width and 0 <= v < cam.height
+    assert 0.15 <= lk.distance <= 0.35
+    # rendered there, the true cut zone is in view
+    plant = scene[0]
+    f2 = render_look_frame(plant, ur5, lk.q, 1).frame
+    target = look_plan.detections[look_plan.target]
+    true = min(f2.labels.bunches, key=lambda b: np.linalg.norm(
+        (lk.T_base_camera[:3, :3] @ b.kpts3d["P3"] + lk.T_base_camera[:3, 3]) - lk.target["P3"]))
+    assert true.visibility["P3"] != "out_of_view" and true.visibility["P4"] != "out_of_view"
+    assert target.source == "labels"
+
+
+def test_look_move_is_validated_and_ends_at_rest(ur5, scene, look_plan):
+    tr = look_plan.motion.trajectory
+    lk = look_plan.look
+    assert np.allclose(tr.q[0], ur5.q_home) and np.allclose(tr.q[-1], lk.q)
+    assert np.allclose(tr.qd[-1], 0.0, atol=1e-9)
+    assert np.all(tr.q >= ur5.lower - 1e-9) and np.all(tr.q <= ur5.upper + 1e-9)
+    assert np.all(np.abs(tr.qd) <= ur5.vmax + 1e-6)
+    rep = verify_trajectory(ur5, tr, _rigid(scene[0]), -10**6, None, q_start=ur5.q_home)
+    assert "collision" not in rep.failures and "self_collision" not in rep.failures
+
+
+def test_cut_from_the_close_frame_is_verified_on_ground_truth(ur5, scene, look_plan):
+    plant, rf = scene
+    f2 = render_look_frame(plant, ur5, look_plan.look.q, 1).frame
+    plan = plan_pick([rf.frame, f2], ur5, look_plan.look.q, use_labels=True, look_frame=True)
+    assert plan.status == PlanStatus.OK, plan.reason
+    assert plan.attempts[0]["status"] == "look_frame"
+    traj = plan.motion.trajectory
+    assert np.allclose(traj.q[0], look_plan.look.q)
+    det = plan.detections[plan.target]
+    true_idx = int(np.argmin([np.linalg.norm(b.kpts3d["P3"] - det.kpts3d["P3"]) for b in rf.frame.labels.bunches]))
+    truth = plant.bunches[true_idx].keypoints
+    from harvest.geometry import closest_on_segment
+
+    cut_true = closest_on_segment(plan.motion.cut.point, truth["P3"], truth["P4"])
+    rep = verify_trajectory(ur5, traj, _rigid(plant), true_idx, cut_true, q_start=look_plan.look.q)
+    assert rep.ok, rep.failures
+    assert rep.cut_error <= CUT_CAPTURE
+    assert plant.bunches[true_idx].ripeness >= 0.5
+
+
+def test_lost_target_answers_a_reason_not_a_cut(ur5, scene, look_plan):
+    plant, rf = scene
+    f2 = render_look_frame(plant, ur5, look_plan.look.q, 1).frame
+    lk = look_plan.look
+    T = np.linalg.inv(lk.T_base_camera)
+    p3 = T[:3, :3] @ lk.target["P3"] + T[:3, 3]
+    kept = tuple(b for b in f2.labels.bunches if np.linalg.norm(b.kpts3d["P3"] - p3) > 0.01)
+    assert len(kept) == len(f2.labels.bunches) - 1
+    f2 = dataclasses.replace(f2, labels=dataclasses.replace(f2.labels, bunches=kept))
+    plan = plan_pick([rf.frame, f2], ur5, lk.q, use_labels=True, look_frame=True)
+    assert plan.status == PlanStatus.NO_DETECTION and plan.motion is None
+    assert "not found again in the look frame" in plan.reason
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "harvest.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=600)
+
+
+def test_protocol_through_the_cli_with_frames_the_renderer_writes(tmp_path, scene):
+    far = write_rendered(tmp_path / "far", scene[1])
+    p1 = tmp_path / "look.json"
+    r = _cli("plan", far, "--robot", "ur5", "--use-labels", "--look", "always", "--out", p1)
+    assert r.returncode == 3, r.stdout + r.stderr
+    data = json.loads(p1.read_text())
+    assert data["status"] == "look" and data["trajectory"] is not None
+    lk = data["look"]
+    assert np.allclose(data["trajectory"]["q"][-1], lk["q"], atol=1e-8)
+    assert {"model", "width", "height", "fx", "fy", "cx", "cy", "depth_scale", "min_depth", "max_depth"} <= set(lk["camera"])
+    assert set(lk["target"]) == {"P3", "P4"} and np.shape(lk["T_flange_camera"]) == (4, 4)
+    # the look frame comes from plan.json alone: FK(look.q) @ look.T_flange_camera
+    r = _cli("render", "--seed", SEED, "--split", "heldout", "--look", p1, "--out", tmp_path)
+    assert r.returncode == 0, r.stderr
+    close = tmp_path / f"frame_{SEED:06d}_look1"
+    q = ",".join(repr(x) for x in lk["q"])
+    p2 = tmp_path / "cut.json"
+    r = _cli("plan", far, close, "--robot", "ur5", "--use-labels", "--q-start", q, "--out", p2)  # '-0.3,...' parses
+    assert r.returncode == 0, r.stdout + r.stderr
+    cut = json.loads(p2.read_text())
+    assert cut["status"] == "ok" and np.allclose(cut["q_start"], lk["q"])
+    assert np.allclose(cut["trajectory"]["q"][0], lk["q"], atol=1e-8)
+    # a q_start that is not the look's is invalid input naming the field
+    wrong = ",".join(repr(x + 0.2) for x in lk["q"])
+    r = _cli("plan", far, close, "--robot", "ur5", "--use-labels", f"--q-start={wrong}", "--out", tmp_path / "x.json")
+    assert r.returncode == 2 and "--q-start" in r.stderr and "does not match the look" in r.stderr
+
+
+def test_render_look_needs_a_look_plan(tmp_path, scene):
+    far = write_rendered(tmp_path / "far", scene[1])
+    p = tmp_path / "p.json"
+    _cli("plan", far, "--robot", "ur5", "--use-labels", "--look", "never", "--out", p)
+    r = _cli("render", "--seed", SEED, "--look", p, "--out", tmp_path)
+    assert r.returncode == 2 and "field 'look'" in r.stderr
+
+
+@pytest.mark.parametrize("look", ["auto", "always"])
+def test_simulation_runs_the_protocol_and_verifies_every_move(tmp_path, look):
+    from harvest.sim.batch import SimOptions, simulate
+
+    s = simulate(SimOptions(scenes=1, seed=SEED, robot="ur5", out=tmp_path / "sim", workers=1, use_labels=True,
+                            split="heldout", look=look))
+    (row,) = [json.loads(p.read_text()) for p in sorted((tmp_path / "sim" / "scenes").glob("*.json"))]
+    assert row["max_looks"] == 2 and row["look_collisions"] == []
+    assert row["failure"] == "none" and s["success_rate"] == 1.0
+    if look == "auto":  # labels are exact: no look, and the cycle is the cut alone
+        assert row["looks"] == 0 and row["cycle_s"] == row["duration_s"]
+    else:  # one look, verified on ground truth; the cycle is both moves
+        assert row["looks"] == 1 and row["cycle_s"] == pytest.approx(row["duration_s"] + row["look_moves"][0]["duration_s"],
+                                                                    abs=1e-3)
