@@ -93,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "the far frame alone")
     s.add_argument("--look", choices=("auto", "always"), default="auto",
                    help="when to look: auto (the cut zone is unsure) or always (e.g. with --use-labels)")
+    s.add_argument("--cycle", action="store_true",
+                   help="a harvest cycle per plant: cut every ripe truss in turn, re-rendering after each cut")
 
     s = _sub(subs, "view", "Show a plan in meshcat (live), or write a self-contained HTML.", "harvest view plan.json --html plan.html")
     s.add_argument("plan", type=Path)
@@ -226,6 +228,7 @@ def cmd_simulate(a) -> int:
         split=a.split,
         looks=a.looks,
         look=a.look,
+        cycle=a.cycle,
         backend=a.backend,
         address=a.address,
         parquet=a.parquet,

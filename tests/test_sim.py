@@ -207,7 +207,7 @@ def test_a_plan_aimed_at_no_true_bunch_is_still_checked_against_the_plant(monkey
 
     real = pipeline.plan_pick
 
-    def aimed_off(frame, robot, q_start=None, cfg=None, use_labels=False):
+    def aimed_off(frame, robot, q_start=None, cfg=None, use_labels=False, **_kw):
         plan = real(frame, robot, q_start, cfg, use_labels=True)
         if plan.target is None:
             return plan

@@ -54,6 +54,8 @@ class LookConfig:
     """... and at most this [m] from the far prediction."""
     ray_clearance: float = 0.008
     """[m] a cloud point this close to a line of sight blocks it."""
+    cloud_clear: float = 0.0
+    """[m] look frames' cloud points this close to the target's cut zone are dropped (0: keep all)."""
     pose_tol: float = 0.01
     """[m] a look frame's camera pose must match the wrist camera at q_start this well (and 2 deg)."""
 

@@ -297,13 +297,15 @@ def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConf
     return pts[~explained(pts, skeletons, sg, cfg.cloud_explain_k, cfg.cloud_explain_floor, cfg.cloud_explain_max)]
 
 
-def _margins(det: Detection, others: Sequence[Detection], cfg: PipelineConfig) -> tuple[float, float]:
+def _margins(det: Detection, others: Sequence[Detection], cfg: PipelineConfig, looked: bool = False) -> tuple[float, float]:
     """(extra margin, extra target-fruit margin) [m] for planning to ``det`` from perception:
-    sized from sigma3d (see PipelineConfig.margin_k), else the fixed perception_margin."""
+    sized from sigma3d (see PipelineConfig.margin_k), else the fixed perception_margin. After a
+    look (``looked``) the cut zone is the close view's, and only its own sigma sizes the margin:
+    the far frame's uncertainty about other bunches no longer closes the corridor."""
     if not det.sigma3d:
         return cfg.perception_margin, cfg.perception_margin
     cut = max(float(det.sigma3d.get(k, 0.0)) for k in ("P3", "P4"))
-    rest = [float(v) for d in others for v in d.sigma3d.values()]
+    rest = [] if looked else [float(v) for d in others for v in d.sigma3d.values()]
     sigma = max(cut, float(np.median(rest)) if rest else 0.0)
     fr = [float(v) for k, v in det.sigma3d.items() if k in FRUIT_NAMES]
     m = float(np.clip(cfg.margin_k * sigma, cfg.margin_lo, cfg.margin_hi))
@@ -338,6 +340,25 @@ def _in_reference(det: Detection, T_base_view: np.ndarray, ref: Frame) -> Detect
     return _to_reference(det, inv_T(np.asarray(ref.T_base_camera, float)) @ np.asarray(T_base_view, float), ref.camera)
 
 
+def _with_cut_zone(far: Detection, close: Detection) -> Detection:
+    """The far detection (the whole truss, its stem and fruits) with the close view's cut zone:
+    P3 and P4 with their 2D points, method and sigma; a close view sees the cut zone, seldom
+    the whole truss."""
+    k3, k2 = dict(far.kpts3d), dict(far.kpts2d)
+    meth, sig, conf = dict(far.method3d), dict(far.sigma3d), dict(far.confidence)
+    for k in ("P3", "P4"):
+        if k in close.kpts3d:
+            k3[k] = np.asarray(close.kpts3d[k], float)
+            if k in close.kpts2d:
+                k2[k] = np.asarray(close.kpts2d[k], float)
+            meth[k] = "look:" + close.method3d.get(k, "?")
+            if k in close.sigma3d:
+                sig[k] = float(close.sigma3d[k])
+            if k in close.confidence:
+                conf[k] = float(close.confidence[k])
+    return replace(far, kpts3d=k3, kpts2d=k2, method3d=meth, sigma3d=sig, confidence=conf)
+
+
 @dataclass
 class _Scene:
     """What the motion stage plans against, built from the detections of every frame."""
@@ -350,7 +371,9 @@ class _Scene:
 
 
 def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineConfig, robot: Any,
-           q0: np.ndarray) -> _Scene:
+           q0: np.ndarray, near_cut: int | None = None) -> _Scene:
+    """``near_cut``: the index (into ``dets``) of a target seen in the look frames: their cloud
+    points within ``cfg.look.cloud_clear`` of its cut zone are dropped (the far frame's stay)."""
     frame = frames[0]
     skeletons = [skeleton_of(d, frame.T_base_camera, cfg) for d in dets]
     complete = [i for i, sk in enumerate(skeletons) if is_complete(sk)]
@@ -360,7 +383,12 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
             extra.extend(partial_primitives(sk, i))
     sigmas = [{k: float(v) for k, v in d.sigma3d.items()} for d in dets]
     # several views: the union of their clouds (each filtered the same way)
-    points = np.vstack([cloud_points(f, skeletons, cfg, robot, q0, sigmas) for f in frames]) if cfg.use_cloud else None
+    clouds = [cloud_points(f, skeletons, cfg, robot, q0, sigmas) for f in frames] if cfg.use_cloud else []
+    if near_cut is not None and cfg.look.cloud_clear > 0 and len(clouds) > 1:
+        k = skeletons[near_cut].keypoints
+        mid = (k["P3"] + k["P4"]) / 2
+        clouds[1:] = [c[np.linalg.norm(c - mid, axis=1) > cfg.look.cloud_clear] for c in clouds[1:]]
+    points = np.vstack(clouds) if cfg.use_cloud else None
     if cfg.use_cloud and cfg.fit_stems and points is not None:
         from harvest.pick.cloud import fit_stems
 
@@ -388,12 +416,13 @@ def _no_target(sc: _Scene, cfg: PipelineConfig) -> tuple[PlanStatus, str]:
     return PlanStatus.NO_DETECTION, f"{len(sc.dets)} bunch(es) detected but none is a confident, complete, reachable target"
 
 
-def _target_config(sc: _Scene, target: int, mcfg: Any, cfg: PipelineConfig, n: int, use_labels: bool) -> Any:
+def _target_config(sc: _Scene, target: int, mcfg: Any, cfg: PipelineConfig, n: int, use_labels: bool,
+                   looked: bool = False) -> Any:
     """The motion config for the ``n``-th target tried: its cut-pose budget and perception margins."""
     budget = cfg.cut_candidate_budget[min(n, len(cfg.cut_candidate_budget) - 1)]
     tcfg = replace(mcfg, max_cut_candidates=min(mcfg.max_cut_candidates, budget))
     if not use_labels:
-        m, mf = _margins(sc.dets[target], [sc.dets[i] for i in sc.complete if i != target], cfg)
+        m, mf = _margins(sc.dets[target], [sc.dets[i] for i in sc.complete if i != target], cfg, looked)
         tcfg = replace(tcfg, margin=tcfg.margin + m, target_fruit_margin=tcfg.target_fruit_margin + mf)
     return tcfg
 
@@ -413,6 +442,15 @@ def _look_for(sc: _Scene, target: int, robot: Any, q0: np.ndarray, tcfg: Any, cf
         [p for p in sc.extra if p.kind in ("sphere", "capsule")]
     k = sks[t].keypoints
     return plan_look(robot, scene, q0, k["P3"], k["P4"], occluders, sc.points, tcfg, cfg.look, index)
+
+
+PICKED_RADIUS = 0.04
+"""[m] a detection whose P3 lies this close to an already-cut truss's P3 is that truss (or its stub)."""
+
+
+def _was_picked(sk: BunchSkeleton, picked: Sequence[np.ndarray]) -> bool:
+    p3 = sk.keypoints.get("P3")
+    return p3 is not None and any(float(np.linalg.norm(p3 - np.asarray(q, float))) < PICKED_RADIUS for q in picked)
 
 
 def _looked_at(sc: _Scene, order: list[int], T_base_look: np.ndarray) -> int:
@@ -441,6 +479,7 @@ def plan_pick(
     model: str | Path | None = None,
     look: str | None = None,
     look_frame: bool | None = None,
+    picked: Sequence[np.ndarray] = (),
 ) -> PickPlan:
     """Plan a cut of the best ripe bunch in ``frame`` with ``robot`` (a :class:`harvest.motion.robot.Robot`),
     or a look at it first (look, then cut: ``harvest.pick.look``).
@@ -455,6 +494,10 @@ def plan_pick(
     invalid input naming ``--q-start``; None = when its camera pose is the wrist camera's at
     ``q_start``), the target is found again in it and its cut zone comes from it; every frame's
     detections and clouds are the obstacle model. Otherwise the frames' detections are fused.
+
+    ``picked``: base-frame P3 of trusses already cut (a harvest cycle's memory,
+    :class:`harvest.pick.cycle.HarvestCycle`): a detection within ``PICKED_RADIUS`` of one is
+    never a target (its stub and neighbours stay obstacles).
     """
     frames = [frame] if isinstance(frame, Frame) else list(frame)
     if not frames:
@@ -500,7 +543,7 @@ def plan_pick(
         return PickPlan(PlanStatus.NO_DETECTION, res.reason or "no bunch detected", detections=(), timings_ms=timings, **base)
     t1 = time.perf_counter()
     sc = _scene(frames[:1] if with_look else frames, res.detections, cfg, robot, q0)
-    order = rank_targets(sc.dets, sc.skeletons, cfg)
+    order = [i for i in rank_targets(sc.dets, sc.skeletons, cfg) if not _was_picked(sc.skeletons[i], picked)]
     looks_taken = 0
     attempts: list[dict[str, Any]] = []
     if order and with_look:
@@ -529,17 +572,31 @@ def plan_pick(
             from harvest.perception.refine import look_view_sigma
 
             close_det = look_view_sigma(close_det)
-        target_det = _in_reference(close_det, frames[-1].T_base_camera, frame)
-        others = [tuple(d for j, d in enumerate(r.detections) if drop.get(v) != j) for v, r in enumerate(results)]
+        target_det = _with_cut_zone(sc.dets[far_target], _in_reference(close_det, frames[-1].T_base_camera, frame))
+        # a look frame's other bunches are partial views (cut by the image border, their stems and
+        # fruits from priors): they join the obstacle model only where the far frame confirms them
+        # (P3 within the fusion's association distance); their depth is in the cloud either way
+        from harvest.perception.fuse import ASSOCIATE
+
+        far_p3 = [to_base(frame.T_base_camera, d.kpts3d["P3"]) for j, d in enumerate(results[0].detections)
+                  if j != far_target and "P3" in d.kpts3d]
+
+        def confirmed(d: Detection, T: np.ndarray) -> bool:
+            return "P3" in d.kpts3d and any(float(np.linalg.norm(to_base(T, d.kpts3d["P3"]) - q)) < ASSOCIATE for q in far_p3)
+
+        others = [tuple(d for j, d in enumerate(r.detections) if drop.get(v) != j
+                        and (v == 0 or confirmed(d, frames[v].T_base_camera)))
+                  for v, r in enumerate(results)]
         rest = _fuse([replace(r, detections=o) for r, o in zip(results, others)], frames)
         dets = tuple(rest.detections) + (target_det,)
-        sc = _scene(frames, dets, cfg, robot, q0)
+        sc = _scene(frames, dets, cfg, robot, q0, near_cut=len(dets) - 1)
         target_i = len(dets) - 1
         if not is_complete(sc.skeletons[target_i]):
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return PickPlan(PlanStatus.NO_DETECTION, "the target's cut zone is incomplete in the look frame",
                             detections=sc.dets, target=target_i, timings_ms=timings, attempts=tuple(attempts), **base)
-        order = [target_i] + [i for i in rank_targets(sc.dets, sc.skeletons, cfg) if i != target_i]
+        order = [target_i] + [i for i in rank_targets(sc.dets, sc.skeletons, cfg)
+                              if i != target_i and not _was_picked(sc.skeletons[i], picked)]
     timings["scene_build"] = (time.perf_counter() - t1) * 1e3
     if not order:
         timings["total"] = (time.perf_counter() - t0) * 1e3
@@ -555,7 +612,7 @@ def plan_pick(
     sks = [sc.skeletons[i] for i in sc.complete]
     for n, target in enumerate(order[: cfg.max_targets]):
         t_i = sc.complete.index(target)
-        tcfg = _target_config(sc, target, mcfg, cfg, n, use_labels)
+        tcfg = _target_config(sc, target, mcfg, cfg, n, use_labels, looked=with_look and n == 0)
         if robot.T_flange_camera is not None and lk.needs_look(sc.dets[target], looks_taken, lcfg):
             # a look pays only if the cut is possible where the far frame puts the cut zone: probe
             # it without the perception margins first (a blocked target is not worth a look)

@@ -24,6 +24,7 @@ from harvest.scene.plant import Plant, PlantConfig, generate_plant, load_plant_c
 from harvest.scene.render import RenderedFrame, render_frame
 from harvest.scene.render_config import RenderConfig, load_render_config
 from harvest.scene.split import apply_split, choose_heldout, split_dims
+from harvest.types import CameraIntrinsics
 
 FRAME_FILES = ("rgb.png", "depth.png", "camera.json", "labels.json", "scene.json", "instance.png", "part.png")
 """What a complete synthetic frame folder holds."""
@@ -50,10 +51,10 @@ def heldout_regions(seed: int, plant_config: PlantConfig | None = None,
     return frozenset(n for _, n in _chosen(seed, pc, rc))
 
 
-def make_scene(seed: int, plant_config: PlantConfig | None = None,
-               render_config: RenderConfig | None = None, split: str = "all") -> tuple[Plant, RenderedFrame]:
-    """One deterministic plant and one frame of it from ``seed``, drawn from ``split``
-    ('all': the configs' full ranges; 'train' / 'heldout': see harvest.scene.split)."""
+def scene_camera(seed: int, split: str = "all", plant_config: PlantConfig | None = None,
+                 render_config: RenderConfig | None = None) -> tuple[Plant, np.ndarray, CameraIntrinsics, RenderConfig]:
+    """What :func:`make_scene` renders, before rendering: (plant, T_base_camera, camera, render
+    config), so the same camera can render the plant again after it changed (a harvest cycle)."""
     pc = plant_config if plant_config is not None else load_plant_config()
     rc = render_config if render_config is not None else load_render_config()
     pc, rc = split_configs(seed, pc, rc, split)
@@ -61,6 +62,14 @@ def make_scene(seed: int, plant_config: PlantConfig | None = None,
     rng = np.random.default_rng([int(seed), 3])
     T = sample_camera_pose(plant, rng, rc)
     camera, rc = sample_camera_model(rng, rc)
+    return plant, T, camera, rc
+
+
+def make_scene(seed: int, plant_config: PlantConfig | None = None,
+               render_config: RenderConfig | None = None, split: str = "all") -> tuple[Plant, RenderedFrame]:
+    """One deterministic plant and one frame of it from ``seed``, drawn from ``split``
+    ('all': the configs' full ranges; 'train' / 'heldout': see harvest.scene.split)."""
+    plant, T, camera, rc = scene_camera(seed, split, plant_config, render_config)
     return plant, render_frame(plant, T, camera, rc, seed)
 
 

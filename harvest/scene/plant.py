@@ -15,6 +15,7 @@ along the rachis outwards (a bunch has 2-8 fruits; those past the sixth carry no
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 
@@ -319,3 +320,24 @@ def generate_plant(seed: int, config: PlantConfig | None = None) -> Plant:
     back_x = add_back_row(sb, rng, cfg, row_x)
     add_greenhouse(sb, rng, cfg, row_x, back_x, floor_z)
     return Plant(SceneGeometry(tuple(sb.prims)), bunches, np.array(sb.albedo), int(seed), float(row_x), float(floor_z))
+
+
+TRUSS_PARTS = ("peduncle", "subpeduncle", "fruit", "calyx")
+"""The parts a cut removes with its truss (the stem stays)."""
+
+
+def remove_bunch(plant: Plant, index: int) -> Plant:
+    """``plant`` after bunch ``index`` was cut: its peduncle, stalks, fruits and calyxes are gone,
+    the bunches after it move down by one (primitive ``bunch`` fields and ``owners`` follow)."""
+    if not 0 <= index < len(plant.bunches):
+        raise ValueError(f"bunch index {index} outside 0..{len(plant.bunches) - 1}")
+    prims = plant.scene.primitives
+    keep = [i for i, p in enumerate(prims) if not (p.bunch == index and p.part in TRUSS_PARTS)]
+    new_index = {old: new for new, old in enumerate(keep)}
+    moved = tuple(dataclasses.replace(prims[i], bunch=prims[i].bunch - (prims[i].bunch > index)) for i in keep)
+    bunches = tuple(
+        dataclasses.replace(b, owners={k: tuple(new_index[o] for o in v if o in new_index) for k, v in b.owners.items()})
+        for j, b in enumerate(plant.bunches) if j != index
+    )
+    return dataclasses.replace(plant, scene=dataclasses.replace(plant.scene, primitives=moved), bunches=bunches,
+                               albedo=plant.albedo[keep])

@@ -18,7 +18,7 @@ from typing import Any
 
 from harvest.errors import HarvestError
 from harvest.io.frame import write_atomic, write_json
-from harvest.sim.scene import error_row, run_scene
+from harvest.sim.scene import error_row, run_cycle, run_scene
 
 RESULTS_EVERY_S = 10.0
 """How often results.jsonl is rebuilt from the per-scene rows during a batch [s]."""
@@ -40,6 +40,8 @@ class SimOptions:
     """Generator split of the scenes (harvest.scene.split): all, train or heldout."""
     looks: int = 2
     """At most this many wrist-camera looks per pick (look, then cut); 0: plan from the far frame alone."""
+    cycle: bool = False
+    """A harvest cycle per plant: every ripe truss in turn (harvest.sim.scene.run_cycle)."""
     look: str = "auto"
     """When to look: auto (the cut zone is unsure) or always (at least once), as ``harvest plan --look``."""
 
@@ -48,6 +50,8 @@ class SimOptions:
             raise HarvestError(f"must be >= 1, got {self.scenes}", field="--scenes")
         if self.workers < 1:
             raise HarvestError(f"must be >= 1, got {self.workers}", field="--workers")
+        if self.cycle and self.backend != "local":
+            raise HarvestError("a harvest cycle runs on the local backend", field="--cycle")
         if self.look not in ("auto", "always"):
             raise HarvestError(f"'{self.look}' is not valid (valid: auto, always; --looks 0 never looks)", field="--look")
         if not 0 <= self.looks <= 4:
@@ -90,6 +94,17 @@ def _write_results(out: Path, rows: dict[int, dict[str, Any]], parquet: bool = F
         tmp = out / ".results.parquet.tmp"
         pq.write_table(pa.Table.from_pylist(flat), tmp)
         tmp.replace(out / "results.parquet")
+
+
+def _one(seed: int, opts: SimOptions, attempt: int) -> dict[str, Any]:
+    """The row of one scene: a pick, or a harvest cycle with ``opts.cycle``."""
+    if opts.cycle:
+        row = run_cycle(seed, opts.robot, opts.use_labels, opts.method, opts.split, opts.looks, opts.look)
+        import os
+
+        row["worker"] = {"pid": os.getpid(), "attempt": attempt}
+        return row
+    return run_scene(seed, opts.robot, opts.use_labels, opts.method, opts.split, opts.looks, attempt, opts.look)
 
 
 def _init_worker(robot: str) -> None:
@@ -137,7 +152,7 @@ def simulate(opts: SimOptions) -> dict[str, Any]:
         run_ray(todo, opts, done)
     elif opts.workers == 1:
         for s in todo:
-            done(run_scene(s, opts.robot, opts.use_labels, opts.method, opts.split, opts.looks, 1, opts.look))
+            done(_one(s, opts, 1))
     else:
         _run_pool(todo, opts, done)
     bar.close()
@@ -170,8 +185,7 @@ def _pool_pass(queue: list[int], opts: SimOptions, done, attempt: int = 1) -> li
         while queue or futs:
             while queue and len(futs) < 2 * opts.workers:
                 s = queue.pop(0)
-                futs[pool.submit(run_scene, s, opts.robot, opts.use_labels, opts.method, opts.split, opts.looks,
-                                 attempt, opts.look)] = s
+                futs[pool.submit(_one, s, opts, attempt)] = s
             finished, _ = wait(futs, return_when=FIRST_COMPLETED)
             broken = False
             for f in finished:

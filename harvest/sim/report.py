@@ -71,6 +71,19 @@ def summarise(rows: dict[int, dict[str, Any]], out: Path) -> dict[str, Any]:
         "|---|---|---|",
         *[f"| {k} | {v['median']:.1f} | {v['p95']:.1f} |" for k, v in stage_stats.items()],
     ]
+    cyc = [r for r in rows.values() if r.get("cycle")]
+    if cyc:
+        present = sum(r.get("ripe_present", 0) for r in cyc)
+        got = sum(r.get("ripe_picked", 0) for r in cyc)
+        summary["cycle"] = {"plants": len(cyc), "ripe_present": present, "ripe_picked": got,
+                            "ripe_recall": got / present if present else float("nan"),
+                            "unripe_cut": sum(r.get("unripe_cut", 0) for r in cyc),
+                            "contacts": sum(r.get("contacts", 0) for r in cyc),
+                            "cycle_s_median": _pct([r["cycle_s"] for r in cyc if r.get("cycle_s")], 50)}
+        c = summary["cycle"]
+        lines += ["", f"harvest cycle: {c['ripe_picked']}/{c['ripe_present']} ripe trusses within reach picked "
+                      f"({c['ripe_recall']:.1%}), unripe cut {c['unripe_cut']}, contacts {c['contacts']}, "
+                      f"cycle {c['cycle_s_median']:.2f} s median"]
     summary["table"] = "\n".join(lines)
     write_json(out / "summary.json", summary)
     write_atomic(out / "summary.md", summary["table"] + "\n")

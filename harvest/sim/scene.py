@@ -82,29 +82,45 @@ def _cut_zone_mm(plan, frame, labels) -> float | None:
     return round(float(cut_zone_error(labels[int(np.argmin(d))], det)), 3)
 
 
-def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None, split: str = "all",
-               looks: int = 2, look_mode: str = "auto") -> dict[str, Any]:
-    from harvest.motion.robot import load_robot
-    from harvest.motion.verify import verify_trajectory
-    from harvest.pick.pipeline import load_pipeline_config, plan_pick
-    from harvest.scene.dataset import make_scene
-    from harvest.sim.look_frame import render_look_frame
-    from harvest.types import PlanStatus
+def _sim_config(method: str | None, looks: int, look_mode: str):
+    from harvest.pick.pipeline import load_pipeline_config
 
-    robot = load_robot(robot_name)
     cfg = load_pipeline_config()
     if method:
         cfg = replace(cfg, method=method)
-    cfg = replace(cfg, look=replace(cfg.look, max_looks=looks, mode=look_mode if looks else "never"))
+    return replace(cfg, look=replace(cfg.look, max_looks=looks, mode=look_mode if looks else "never"))
+
+
+def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None, split: str = "all",
+               looks: int = 2, look_mode: str = "auto") -> dict[str, Any]:
+    from harvest.motion.robot import load_robot
+    from harvest.scene.dataset import make_scene
+
+    robot = load_robot(robot_name)
+    cfg = _sim_config(method, looks, look_mode)
     t0 = time.perf_counter()
     plant, rendered = make_scene(seed, split=split)
     render_ms = (time.perf_counter() - t0) * 1e3
-    frame = rendered.frame
+    row, _ = _pick(seed, robot, cfg, use_labels, plant, rendered.frame, render_ms, seed * 7)
+    return row
+
+
+def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: float, look_seed: int,
+          picked: tuple = ()) -> tuple[dict[str, Any], int | None]:
+    """One pick through the protocol on ``frame`` of ``plant``, verified: (row, the true bunch
+    cut or None)."""
+    from harvest.motion.verify import verify_trajectory
+    from harvest.pick.pipeline import plan_pick
+    from harvest.sim.look_frame import render_look_frame
+    from harvest.types import PlanStatus
+
+    looks, look_mode = cfg.look.max_looks, cfg.look.mode
+    robot_name = robot.name
     labels = frame.labels.bunches if frame.labels else ()
     # the protocol, exactly as `harvest plan` answers it: look -> capture at FK(look.q) -> plan again
     frames = [frame]
     q = robot.q_home
-    plan = plan_pick(frames, robot, q, cfg, use_labels=use_labels)
+    plan = plan_pick(frames, robot, q, cfg, use_labels=use_labels, picked=picked)
     look_rows: list[dict[str, Any]] = []
     look_trajs = []
     plan_ms = [float(plan.timings_ms.get("total", 0.0))]
@@ -112,14 +128,14 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
         lk = plan.look
         look_trajs.append((lk.trajectory, q))
         t1 = time.perf_counter()
-        f2 = render_look_frame(plant, robot, lk.q, seed * 7 + len(frames)).frame
+        f2 = render_look_frame(plant, robot, lk.q, look_seed + len(frames)).frame
         render_ms += (time.perf_counter() - t1) * 1e3
         look_rows.append({"cut_zone_mm_before": _cut_zone_mm(plan, frame, labels), "visibility": round(lk.visibility, 3),
                           "distance": lk.distance, "duration_s": round(lk.trajectory.duration, 4),
                           "q": [round(float(x), 5) for x in lk.q]})
         frames.append(f2)
         q = lk.q
-        plan = plan_pick(frames, robot, q, cfg, use_labels=use_labels, look_frame=True)
+        plan = plan_pick(frames, robot, q, cfg, use_labels=use_labels, look_frame=True, picked=picked)
         plan_ms.append(float(plan.timings_ms.get("total", 0.0)))
     look_row: dict[str, Any] = {"looks": len(look_rows), "look_moves": look_rows,
                                 "cut_zone_mm": _cut_zone_mm(plan, frame, labels)}
@@ -137,7 +153,7 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
         "timings_ms": {"render": round(render_ms, 3), **{k: round(float(v), 3) for k, v in plan.timings_ms.items()},
                        **call_ms},
         "max_looks": looks,
-        "look_mode": look_mode if looks else "never",
+        "look_mode": look_mode,
         "ripeness_true": [None if b.ripeness is None else round(float(b.ripeness), 4) for b in labels],
         "n_ripe": sum(1 for b in labels if b.ripeness is not None and b.ripeness >= RIPE and _in_view(b)),
         **look_row,
@@ -172,10 +188,10 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
     if plan.status != PlanStatus.OK and look_bad:
         row["failure"] = "collision"
         row["collisions"] = look_bad
-        return row
+        return row, None
     if plan.status != PlanStatus.OK:
         row["failure"] = "wrong_target" if plan.target is not None and true_idx is None else _STATUS_FAILURE.get(plan.status.value, "planner")
-        return row
+        return row, None
     assert plan.motion is not None and plan.motion.trajectory is not None and plan.motion.cut is not None
     traj = plan.motion.trajectory
     # Leaves are pushed aside, not avoided at all costs: touching one is recorded, not a failure.
@@ -188,7 +204,7 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
         if look_bad:
             rep = replace(rep, failures=tuple(rep.failures) + ("collision",))
         row["failure"] = "collision" if "collision" in rep.failures or "self_collision" in rep.failures else "wrong_target"
-        return row
+        return row, None
     truth = plant.bunches[true_idx].keypoints
     cut_true = closest_on_segment(plan.motion.cut.point, truth["P3"], truth["P4"])
     leaves = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part in SOFT_PARTS))
@@ -217,4 +233,68 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
         order = ("collision", "self_collision", "limits", "velocity", "acceleration", "missed_cut")
         first = next((f for f in order if f in failures), failures[0])
         row["failure"] = {"self_collision": "collision", "velocity": "limits", "acceleration": "limits"}.get(first, first)
-    return row
+    return row, (true_idx if row["failure"] in ("none", "unripe_cut") else None)
+
+
+def run_cycle(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None,
+              split: str = "all", looks: int = 2, look_mode: str = "auto", max_picks: int = 12) -> dict[str, Any]:
+    """A harvest cycle on scene ``seed``: pick every ripe truss in turn, each from a new frame of
+    the plant as it is now (cut trusses removed, same camera), with the cycle's memory of what
+    was cut; stop at the first answer that is not a cut. Never raises (an 'error' row)."""
+    try:
+        return _run_cycle(seed, robot_name, use_labels, method, split, looks, look_mode, max_picks)
+    except Exception as e:  # a scene that raises must not stop the batch
+        return error_row(seed, robot_name, f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=4), cycle=True)
+
+
+def _run_cycle(seed: int, robot_name: str, use_labels: bool, method: str | None, split: str, looks: int,
+               look_mode: str, max_picks: int) -> dict[str, Any]:
+    from harvest.motion.robot import load_robot
+    from harvest.scene.dataset import scene_camera
+    from harvest.scene.plant import remove_bunch
+    from harvest.scene.render import render_frame
+
+    robot = load_robot(robot_name)
+    cfg = _sim_config(method, looks, look_mode)
+    plant, T, camera, rc = scene_camera(seed, split)
+    ripe0 = [b.ripeness >= RIPE for b in plant.bunches]
+    t0 = time.perf_counter()
+    first = render_frame(plant, T, camera, rc, seed).frame
+    render_ms = (time.perf_counter() - t0) * 1e3
+    in_view = [_in_view(b) for b in first.labels.bunches]
+    reach = [float(np.linalg.norm(b.keypoints["P3"])) <= cfg.reach for b in plant.bunches]
+    alive = list(range(len(plant.bunches)))  # current bunch index -> original index
+    picked: list[np.ndarray] = []
+    steps, cut_orig = [], []
+    frame = first
+    for k in range(max_picks):
+        row, cut = _pick(seed, robot, cfg, use_labels, plant, frame, render_ms, seed * 7 + 100 * k, tuple(picked))
+        steps.append(row)
+        if cut is None:
+            break
+        cut_orig.append(alive[cut])
+        picked.append(plant.bunches[cut].keypoints["P3"].copy())
+        plant = remove_bunch(plant, cut)
+        alive.pop(cut)
+        t0 = time.perf_counter()
+        frame = render_frame(plant, T, camera, rc, seed + 7919 * (k + 1)).frame
+        render_ms = (time.perf_counter() - t0) * 1e3
+    ripe_present = [i for i, r in enumerate(ripe0) if r and in_view[i] and reach[i]]
+    contacts = sum(1 for r in steps if r.get("failure") == "collision")
+    unripe = sum(1 for i in cut_orig if not ripe0[i])
+    complete = all(i in cut_orig for i in ripe_present)
+    return {
+        "seed": seed, "robot": robot_name, "cycle": True, "use_labels": use_labels,
+        "ripe_present": len(ripe_present),
+        "ripe_picked": sum(1 for i in cut_orig if i in ripe_present),
+        "unripe_cut": unripe,
+        "cut": cut_orig,
+        "contacts": contacts,
+        "cycle_s": round(sum(r.get("cycle_s", 0.0) for r in steps), 4),
+        "end": {"status": steps[-1]["status"], "failure": steps[-1].get("failure"), "reason": steps[-1]["reason"]},
+        "steps": steps,
+        # a cycle succeeds when every ripe truss within reach was cut, nothing unripe, no contact
+        "failure": "none" if complete and not unripe and not contacts else steps[-1].get("failure", "error"),
+        "status": steps[-1]["status"],
+        "reason": steps[-1]["reason"],
+    }

@@ -16,7 +16,7 @@ import numpy as np
 
 from harvest.errors import HarvestError
 from harvest.io.frame import bunch_from_json, primitives_from_json, read_json, rigid_transform
-from harvest.types import CutPose, Detection, PlanStatus, Primitive, Trajectory
+from harvest.types import CameraIntrinsics, CutPose, Detection, PlanStatus, Primitive, Trajectory
 
 PLAN_VERSION = 1
 REQUIRED = ("version", "status", "urdf", "joint_names", "flange_frame", "T_world_base", "T_base_camera",
@@ -55,6 +55,10 @@ class PlanFile:
     cameras: tuple[tuple[str | None, np.ndarray], ...] = ()
     """(frame_dir, T_base_camera) of every frame planned from (multi-view plans)."""
     timings_ms: Mapping[str, float] = field(default_factory=dict)
+    look_camera: tuple[np.ndarray, CameraIntrinsics] | None = None
+    """A look plan's wrist camera: T_base_camera at look.q and its intrinsics."""
+    look_target: tuple[np.ndarray, np.ndarray] | None = None
+    """A look plan's predicted P3, P4 (base frame)."""
 
 
 class _Reader:
@@ -175,6 +179,17 @@ def read_plan(path: str | Path) -> PlanFile:
         if fd is not None and not isinstance(fd, str):
             raise r.fail(f"cameras[{i}].frame_dir", f"must be null or a path string, got {fd!r}")
         cameras.append((fd, rigid_transform(c["T_base_camera"], r.src, f"cameras[{i}].T_base_camera")))
+    look_camera = look_target = None
+    lk = data.get("look")
+    if lk is not None:
+        if not isinstance(lk, Mapping) or not isinstance(lk.get("camera"), Mapping) or not isinstance(lk.get("target"), Mapping):
+            raise r.fail("look", "must be null or an object with T_base_camera, camera and target")
+        c = lk["camera"]
+        cam = CameraIntrinsics(int(r.number(c.get("width"), "look.camera.width")), int(r.number(c.get("height"), "look.camera.height")),
+                               r.number(c.get("fx"), "look.camera.fx"), r.number(c.get("fy"), "look.camera.fy"),
+                               r.number(c.get("cx"), "look.camera.cx"), r.number(c.get("cy"), "look.camera.cy"))
+        look_camera = (rigid_transform(lk.get("T_base_camera"), r.src, "look.T_base_camera"), cam)
+        look_target = (r.array(lk["target"].get("P3"), "look.target.P3", (3,)), r.array(lk["target"].get("P4"), "look.target.P4", (3,)))
     return PlanFile(
         path=path,
         status=PlanStatus(data["status"]),
@@ -197,4 +212,6 @@ def read_plan(path: str | Path) -> PlanFile:
         frame_dir=frame_dir,
         cameras=tuple(cameras),
         timings_ms={str(k): r.number(v, f"timings_ms.{k}") for k, v in timings.items()},
+        look_camera=look_camera,
+        look_target=look_target,
     )

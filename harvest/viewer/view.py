@@ -42,6 +42,7 @@ from harvest.viewer.scene import (
 FOV_DEG = 75.0  # [deg] meshcat's default camera, vertical
 HOLD_S = 0.7  # [s] the animation rests on the last pose before it loops
 REPETITIONS = 10_000  # animation loops (meshcat plays nothing with 0)
+LOOK_COLOR = 0x33CCFF  # the wrist camera's lines of sight in a look plan
 
 
 def view_plan(
@@ -168,6 +169,13 @@ def _draw_scene(root, plan: PlanFile, frame: Frame | None, max_points: int) -> N
             P, C = frame_cloud(other, T, max_points // 2)
             if len(P):
                 root[f"cloud_{i}"].set_object(cloud_object(P, C))
+    if plan.look_camera is not None:  # a look plan: where the wrist camera will look from, and at what
+        T, cam = plan.look_camera
+        root["look/camera"].set_object(camera_frustum(T, cam, 0.08))
+        if plan.look_target is not None:
+            p3, p4 = plan.look_target
+            root["look/target"].set_object(lines_object(np.stack([np.stack([p3, p4]), np.stack([T[:3, 3], (p3 + p4) / 2])]),
+                                                        LOOK_COLOR))
     if frame is not None and max_points > 0:
         P, C = frame_cloud(frame, plan.T_base_camera, max_points)
         if len(P):
