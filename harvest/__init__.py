@@ -37,6 +37,7 @@ _LAZY = {
     "plan_motion": ("harvest.motion.motion", "plan_motion"),
     "load_motion_config": ("harvest.motion.motion_config", "load_motion_config"),
     "write_plan": ("harvest.io.plan", "write_plan"),
+    "HarvestCycle": ("harvest.pick.cycle", "HarvestCycle"),
 }
 
 

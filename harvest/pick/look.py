@@ -54,8 +54,9 @@ class LookConfig:
     """... and at most this [m] from the far prediction."""
     ray_clearance: float = 0.008
     """[m] a cloud point this close to a line of sight blocks it."""
-    cloud_clear: float = 0.0
-    """[m] look frames' cloud points this close to the target's cut zone are dropped (0: keep all)."""
+    cloud_clear: float = 0.02
+    """[m] look frames' cloud points this close to the target truss's modelled fruits, rachis and
+    stalks are its own, already modelled (0: keep them all as obstacles)."""
     pose_tol: float = 0.01
     """[m] a look frame's camera pose must match the wrist camera at q_start this well (and 2 deg)."""
 

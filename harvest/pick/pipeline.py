@@ -370,6 +370,34 @@ class _Scene:
     points: np.ndarray | None
 
 
+def _on_truss(points: np.ndarray, sk: BunchSkeleton, pad: float) -> np.ndarray:
+    """(n,) points on the target truss as its model has it: within ``pad`` of a fruit's surface,
+    of the rachis P3 -> P4 -> P5, or of a fruit's stalk (fruit centre -> nearest rachis point).
+    A look frame resolves the target's stalks and calyxes the far frame misses; the skeleton
+    already models them, so as cloud points they would only close the corridor twice."""
+    from harvest.geometry import closest_on_segment
+
+    if not len(points):
+        return np.zeros(0, bool)
+    k = sk.keypoints
+    rachis = [(k["P3"], k["P4"]), (k["P4"], k["P5"])]
+    segs = list(rachis)
+    out = np.zeros(len(points), bool)
+    for name, r in sk.fruit_radius.items():
+        c = k.get(name)
+        if c is None:
+            continue
+        out |= np.linalg.norm(points - c, axis=1) < r + pad
+        near = min((closest_on_segment(c, a, b) for a, b in rachis), key=lambda q: float(np.linalg.norm(q - c)))
+        segs.append((c, near))
+    for a, b in segs:
+        d = b - a
+        L2 = float(d @ d)
+        t = np.clip(((points - a) @ d) / max(L2, 1e-12), 0.0, 1.0)
+        out |= np.linalg.norm(points - (a + t[:, None] * d), axis=1) < sk.peduncle_radius + pad
+    return out
+
+
 def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineConfig, robot: Any,
            q0: np.ndarray, near_cut: int | None = None) -> _Scene:
     """``near_cut``: the index (into ``dets``) of a target seen in the look frames: their cloud
@@ -385,9 +413,7 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
     # several views: the union of their clouds (each filtered the same way)
     clouds = [cloud_points(f, skeletons, cfg, robot, q0, sigmas) for f in frames] if cfg.use_cloud else []
     if near_cut is not None and cfg.look.cloud_clear > 0 and len(clouds) > 1:
-        k = skeletons[near_cut].keypoints
-        mid = (k["P3"] + k["P4"]) / 2
-        clouds[1:] = [c[np.linalg.norm(c - mid, axis=1) > cfg.look.cloud_clear] for c in clouds[1:]]
+        clouds[1:] = [c[~_on_truss(c, skeletons[near_cut], cfg.look.cloud_clear)] for c in clouds[1:]]
     points = np.vstack(clouds) if cfg.use_cloud else None
     if cfg.use_cloud and cfg.fit_stems and points is not None:
         from harvest.pick.cloud import fit_stems

@@ -40,7 +40,7 @@ def summarise(rows: dict[int, dict[str, Any]], out: Path) -> dict[str, Any]:
             what = r["collisions"][0].split("|")[-1].split("@")[0].split("/")[-1]
             what = what.split("_")[0].rstrip("0123456789")
             hit[what] = hit.get(what, 0) + 1
-    dur = [r["duration_s"] for r in rows.values() if r.get("failure") == "none"]
+    dur = [r["duration_s"] for r in rows.values() if r.get("failure") == "none" and "duration_s" in r]
     # a cut truss that is unripe is a wrong pick however clean the motion
     cut_ripe = [r["target_ripeness"] for r in rows.values() if "target_ripeness" in r and "cut_error_mm" in r]
     unripe_cuts = counts.get("unripe_cut", 0)
