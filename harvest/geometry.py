@@ -122,3 +122,30 @@ def _centroids_by_code(points: np.ndarray, codes: np.ndarray) -> np.ndarray:
         out[m, 0], out[m, 1], out[m, 2] = sx / n, sy / n, sz / n
         m += 1
     return out[:m]
+
+
+def _bounds(box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    box = np.asarray(box, dtype=float)
+    k = len(box) // 2
+    c, s = box[:k], np.abs(box[k:])
+    return c - s / 2, c + s / 2
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two axis-aligned boxes given as (centre..., size...): (cu, cv, w, h) or
+    (cx, cy, cz, w, h, l). 0 when the union is empty."""
+    lo_a, hi_a = _bounds(a)
+    lo_b, hi_b = _bounds(b)
+    inter = float(np.prod(np.clip(np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b), 0, None)))
+    union = float(np.prod(hi_a - lo_a) + np.prod(hi_b - lo_b) - inter)
+    return inter / union if union > 0 else 0.0
+
+
+def iou_2d(a: np.ndarray, b: np.ndarray) -> float:
+    """2D IoU of (cu, cv, w, h) boxes [px]."""
+    return box_iou(np.asarray(a)[:4], np.asarray(b)[:4])
+
+
+def iou_3d(a: np.ndarray, b: np.ndarray) -> float:
+    """3D IoU of axis-aligned (cx, cy, cz, w, h, l) boxes [m]."""
+    return box_iou(np.asarray(a)[:6], np.asarray(b)[:6])

@@ -14,6 +14,7 @@ import enum
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -272,3 +273,34 @@ class MotionResult:
     """stage -> wall time [ms]: 'scene', 'cut_pose', 'ik', 'plan', 'simplify', 'time', 'validate'."""
     info: Mapping[str, float | int | str] = field(default_factory=dict)
     """Diagnostics: path length [rad], number of IK solutions, planner name, repairs, ..."""
+
+
+@dataclass(frozen=True)
+class PickPlan:
+    """Everything `harvest plan` knows about one pick."""
+
+    status: PlanStatus
+    reason: str
+    robot: str
+    q_start: np.ndarray
+    """(n,) [rad] in robot.joint_names order."""
+    T_base_camera: np.ndarray
+    detections: tuple[Detection, ...]
+    """Camera frame."""
+    target: int | None = None
+    """Index into detections of the bunch planned for."""
+    motion: MotionResult | None = None
+    obstacles: tuple[Primitive, ...] = ()
+    """The collision primitives planned against (base frame, margins included), for the viewer;
+    the frame's point cloud obstacles are not listed."""
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    attempts: tuple[dict[str, Any], ...] = ()
+    """One entry per target tried: index, status, reason."""
+    frame_dir: Path | None = None
+    frame_dirs: tuple[Path | None, ...] = ()
+    """Every frame planned from (the first is ``frame_dir``, the reference for detections)."""
+    camera_poses: tuple[np.ndarray, ...] = ()
+    """(4, 4) T_base_camera of each frame in ``frame_dirs``."""
+    look: Any = None
+    """With status ``look``: the :class:`harvest.pick.look.Look` to take before the cut (its
+    move is ``motion.trajectory``)."""

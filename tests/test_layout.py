@@ -121,3 +121,46 @@ def test_stage_packages():
         assert f"harvest.{pkg}" in mods, pkg
     flat = sorted(m for m in mods if m.count(".") == 1 and (ROOT / f"{m.split('.')[1]}.py").exists())
     assert flat == ["harvest.cli", "harvest.config", "harvest.errors", "harvest.geometry", "harvest.types"]
+
+
+LAYERS = (
+    ("harvest.io", "harvest.geometry", "harvest.types", "harvest.errors", "harvest.config"),
+    ("harvest.scene", "harvest.perception"),
+    ("harvest.motion",),
+    ("harvest.pick",),
+    ("harvest.sim", "harvest.interop", "harvest.eval", "harvest.train"),
+    ("harvest.viewer", "harvest.cli"),
+)
+"""The layer order, bottom first: a module may import its own layer and those below it, never
+one above (the package root's lazy re-exports aside)."""
+
+
+def _layer(mod: str) -> int:
+    best, depth = -1, -1
+    for i, group in enumerate(LAYERS):
+        for g in group:
+            if _inside(mod, g) and len(g) > depth:
+                best, depth = i, len(g)
+    return best
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[str]:
+    return sorted(f"{m} -> {d}" for m, deps in graph.items() if m != "harvest"
+                  for d in deps if d != "harvest" and _layer(d) > _layer(m))
+
+
+def test_every_module_has_a_layer():
+    assert [m for m in _modules() if m != "harvest" and _layer(m) < 0] == []
+
+
+def test_layers_hold():
+    assert upward_imports(import_graph()) == []
+
+
+def test_layer_check_catches_a_reverted_move():
+    # the two moves of issue 29, undone: PickPlan back in pick.pipeline, box IoU back in eval
+    g = import_graph()
+    g["harvest.io.plan"] = g["harvest.io.plan"] | {"harvest.pick.pipeline"}
+    g["harvest.perception.auto"] = g["harvest.perception.auto"] | {"harvest.eval.metrics"}
+    assert upward_imports(g) == ["harvest.io.plan -> harvest.pick.pipeline",
+                                 "harvest.perception.auto -> harvest.eval.metrics"]

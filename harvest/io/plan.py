@@ -8,8 +8,7 @@ from typing import Any
 import numpy as np
 
 from harvest.io.frame import bunch_to_json, scene_to_json, write_json
-from harvest.pick.pipeline import PickPlan
-from harvest.types import Primitive, SceneGeometry
+from harvest.types import PickPlan, Primitive, SceneGeometry
 
 PLAN_VERSION = 1
 

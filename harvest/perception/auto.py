@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from harvest.errors import ModelError
-from harvest.eval.metrics import iou_2d
+from harvest.geometry import iou_2d
 from harvest.perception.common import boxes_from_keypoints
 from harvest.perception.refine import keypoint_sigma
 from harvest.perception.tpmv2 import run_tpmv2
