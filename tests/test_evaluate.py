@@ -158,3 +158,19 @@ def test_no_detections_at_all(hand_made, tmp_path, monkeypatch):
     assert (m["tp"], m["fp"], m["fn"]) == (0, 0, 2)  # G1 and G2 missed; G3 out of view
     assert m["recall_2d"] == 0.0 and np.isnan(m["precision_2d"]) and np.isnan(m["pck3d_20mm_global"])
     assert m["status_counts"] == {"no_bunch": 2}
+
+
+def test_ripeness_error_against_labels():
+    from harvest.eval.evaluate import ripeness_error
+
+    box = np.array([100.0, 100.0, 50.0, 50.0])
+    g = Bunch(box, np.array([0, 0, 0.5, 0.1, 0.1, 0.1]), {}, {}, {}, ripeness=0.8)
+    g_none = Bunch(box + [200, 0, 0, 0], np.array([0, 0, 0.5, 0.1, 0.1, 0.1]), {}, {}, {})
+    d = Detection(box, g.bbox3d, {}, {}, {}, score=0.9, ripeness=0.7, ripeness_sigma=0.05)
+    d2 = Detection(box + [200, 0, 0, 0], g.bbox3d, {}, {}, {}, score=0.9, ripeness=0.1)
+    r = ripeness_error([(Labels((g, g_none)), (d, d2), None, D435I)])
+    assert r["n"] == 1 and r["median_abs"] == pytest.approx(0.1) and r["within_1sigma"] == 0.0
+    r = ripeness_error([(Labels((g,)), (Detection(box, g.bbox3d, {}, {}, {}, score=0.9),), None, D435I)])
+    assert r == {"n": 0, "missing": 1}
+    assert "truss ripeness" in format_table({"ripeness": {"n": 3, "median_abs": 0.05, "p90_abs": 0.1,
+                                                          "within_1sigma": 0.7, "missing": 0}})

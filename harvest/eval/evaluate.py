@@ -106,6 +106,13 @@ def format_table(metrics: dict) -> str:
             f"<= 5 mm {100 * cz['within_5mm']:.0f} %, <= 10 mm {100 * cz['within_10mm']:.0f} %"
             + (f", P3/P4 missing {cz['missing']}" if cz.get("missing") else "")
         )
+    rp = metrics.get("ripeness")
+    if rp and rp.get("n"):
+        extra.append(
+            f"truss ripeness (0 green .. 1 red) over {rp['n']} matched bunches with a labelled ripeness: median "
+            f"|error| {rp['median_abs']:.3f}, p90 {rp['p90_abs']:.3f}, within 1 sigma {100 * rp['within_1sigma']:.0f} %"
+            + (f", no estimate {rp['missing']}" if rp.get("missing") else "")
+        )
     kp = metrics.get("per_keypoint", {})
     if kp:
         names = list(kp)
@@ -181,6 +188,7 @@ def evaluate_dataset(
         }
         for t in PR_THRESHOLDS
     ]
+    metrics["ripeness"] = ripeness_error(pairs)
     metrics["min_score"] = min_score
     metrics["method"] = method
     metrics["dataset"] = str(dataset_dir)
@@ -200,6 +208,31 @@ def evaluate_dataset(
     if metrics["tp"]:
         plot_metrics(metrics, out_dir, title=f"({method}, {metrics['frames']} frames)")
     return metrics
+
+
+def ripeness_error(pairs) -> dict:
+    """Truss ripeness error against the labels that carry it, over the matched bunches (any
+    score): n, median and p90 of |error|, the share within 1 sigma, and how many matched
+    bunches had no estimate."""
+    from harvest.eval.metrics import match_detections
+
+    err, within, missing = [], [], 0
+    for labels, dets, _axes, _cam in pairs:
+        for gi, di in match_detections(labels.bunches, dets).pairs:
+            g, d = labels.bunches[gi], dets[di]
+            if g.ripeness is None:
+                continue
+            if d.ripeness is None:
+                missing += 1
+                continue
+            e = abs(float(d.ripeness) - float(g.ripeness))
+            err.append(e)
+            if d.ripeness_sigma:
+                within.append(e <= float(d.ripeness_sigma))
+    if not err:
+        return {"n": 0, "missing": missing}
+    return {"n": len(err), "median_abs": float(np.median(err)), "p90_abs": float(np.percentile(err, 90)),
+            "within_1sigma": float(np.mean(within)) if within else math.nan, "missing": missing}
 
 
 def _jsonable(o):
