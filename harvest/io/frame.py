@@ -208,6 +208,17 @@ def _points(value: Any, dim: int, src: str, fld: str) -> dict[str, np.ndarray]:
     return out
 
 
+def _fruit_map(data: Mapping, key: str, src: str, fld: str, positive: bool = False) -> dict[str, float]:
+    """``data[key]``, an optional object mapping fruit letters to numbers, validated."""
+    value = data.get(key) or {}
+    if not isinstance(value, Mapping):
+        raise FrameError("must be an object", source=src, field=f"{fld}.{key}")
+    for k in value:
+        if k not in FRUIT_NAMES:
+            raise FrameError(f"'{k}' is not a fruit ({', '.join(FRUIT_NAMES)})", source=src, field=f"{fld}.{key}")
+    return {k: _number(v, src, f"{fld}.{key}.{k}", positive=positive) for k, v in value.items()}
+
+
 def bunch_from_json(data: Any, src: str, fld: str, *, detection: bool = False) -> Bunch:
     if not isinstance(data, Mapping):
         raise FrameError("must be an object", source=src, field=fld)
@@ -235,27 +246,13 @@ def bunch_from_json(data: Any, src: str, fld: str, *, detection: bool = False) -
                 field=f"{fld}.visibility.{k}",
             )
     kw["visibility"] = dict(vis)
-    radius = data.get("fruit_radius") or {}
-    if not isinstance(radius, Mapping):
-        raise FrameError("must be an object", source=src, field=f"{fld}.fruit_radius")
-    for k in radius:
-        if k not in FRUIT_NAMES:
-            raise FrameError(f"'{k}' is not a fruit ({', '.join(FRUIT_NAMES)})", source=src, field=f"{fld}.fruit_radius")
-    kw["fruit_radius"] = {
-        k: _number(v, src, f"{fld}.fruit_radius.{k}", positive=True) for k, v in radius.items()
-    }
+    kw["fruit_radius"] = _fruit_map(data, "fruit_radius", src, fld, positive=True)
     ripe = data.get("ripeness")
     if ripe is not None:
         kw["ripeness"] = _number(ripe, src, f"{fld}.ripeness")
         if not 0.0 <= kw["ripeness"] <= 1.0:
             raise FrameError(f"must lie in [0, 1], got {kw['ripeness']}", source=src, field=f"{fld}.ripeness")
-    fr = data.get("fruit_ripeness") or {}
-    if not isinstance(fr, Mapping):
-        raise FrameError("must be an object", source=src, field=f"{fld}.fruit_ripeness")
-    for k in fr:
-        if k not in FRUIT_NAMES:
-            raise FrameError(f"'{k}' is not a fruit ({', '.join(FRUIT_NAMES)})", source=src, field=f"{fld}.fruit_ripeness")
-    kw["fruit_ripeness"] = {k: _number(v, src, f"{fld}.fruit_ripeness.{k}") for k, v in fr.items()}
+    kw["fruit_ripeness"] = _fruit_map(data, "fruit_ripeness", src, fld)
     if not detection:
         return Bunch(**kw)
     conf = data.get("confidence") or {}
