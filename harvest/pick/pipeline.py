@@ -476,7 +476,7 @@ def plan_pick(
     look: str | None = None,
     look_frame: bool | None = None,
     picked: Sequence[np.ndarray] = (),
-) -> PickPlan:
+) -> PickPlan:  # the public entry point: everything past `motion_config` is a keyword-only option
     """Plan a cut of the best ripe bunch in ``frame`` with ``robot`` (a :class:`harvest.motion.robot.Robot`),
     or a look at it first (look, then cut: ``harvest.pick.look``).
 

@@ -106,7 +106,7 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
 
 
 def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: float, look_seed: int,
-          picked: tuple = ()) -> tuple[dict[str, Any], int | None]:
+          picked: tuple = ()) -> tuple[dict[str, Any], int | None]:  # one scene's state, shared by a pick and a cycle
     """One pick through the protocol on ``frame`` of ``plant``, verified: (row, the true bunch
     cut or None)."""
     from harvest.motion.verify import verify_trajectory
