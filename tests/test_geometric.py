@@ -347,3 +347,22 @@ def test_several_regions_in_one_call_match_one_call_per_region():
             assert all(np.allclose(p.kpts3d[k], q.kpts3d[k]) for k in p.kpts3d)
     bad = dataclasses.replace(f, depth=np.zeros_like(np.asarray(f.depth)))
     assert all(r.status is DetectStatus.BAD_FRAME for r in detect_geometric_regions(bad, rois))
+
+
+def test_clean_points_matches_open3d():
+    """The numpy/scipy clean-up keeps exactly the points open3d's voxel_down_sample +
+    remove_statistical_outlier keep (open3d is no longer imported on the hot path)."""
+    import open3d as o3d
+
+    from harvest.perception.fruits import clean_points
+
+    rng = np.random.default_rng(3)
+    for n in (15, 200, 2500):
+        P = np.array([0.0, 0.0, 0.5]) + rng.normal(0, 0.02, (n, 3))
+        P[: max(1, n // 20)] += rng.normal(0, 0.1, (max(1, n // 20), 3))  # outliers
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P)).voxel_down_sample(0.004)
+        if len(pc.points) > 20:
+            pc, _ = pc.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.0)
+        a, b = np.asarray(pc.points), clean_points(P, 0.004, 20, 2.0)
+        assert a.shape == b.shape
+        assert np.allclose(a[np.lexsort(a.T)], b[np.lexsort(b.T)], atol=1e-12)

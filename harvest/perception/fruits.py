@@ -14,7 +14,7 @@ Colour alone cannot tell a mature-green fruit from a leaf, so fruits are found b
    lies systematically just *behind* a larger, flatter surface (a wall, a big leaf) is rejected
    too.
 5. **Final fit** (TPD §2.12): the fruit's surface points are voxel down-sampled and cleaned of
-   statistical outliers with open3d, then the sphere is refitted (robust Gauss-Newton).
+   statistical outliers as open3d does them, then the sphere is refitted (robust Gauss-Newton).
 """
 
 from __future__ import annotations
@@ -349,15 +349,32 @@ def find_fruits(
 
 
 def clean_points(points: np.ndarray, voxel: float, neighbours: int, std_ratio: float) -> np.ndarray:
-    """TPD's point-cloud clean-up with open3d: voxel down-sampling, then statistical outlier
-    removal (points whose mean neighbour distance is > std_ratio sigmas above the average)."""
-    import open3d as o3d
+    """TPD's point-cloud clean-up: voxel down-sampling (the mean of each voxel's points, voxels
+    anchored half a voxel below the minimum, as open3d's ``voxel_down_sample``), then statistical
+    outlier removal (a point goes when its mean distance to its ``neighbours`` nearest points,
+    itself included, is ``std_ratio`` sigmas above the cloud's mean, as open3d's
+    ``remove_statistical_outlier``). numpy and scipy's k-d tree: the same points as open3d
+    (``tests/test_geometric.py`` compares them), without open3d's ~1 s import on every
+    ``harvest plan`` call."""
+    from scipy.spatial import cKDTree
 
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    pc = pc.voxel_down_sample(voxel)
-    if len(pc.points) > neighbours:
-        pc, _ = pc.remove_statistical_outlier(nb_neighbors=neighbours, std_ratio=std_ratio)
-    return np.asarray(pc.points)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if not len(pts):
+        return pts
+    key = np.floor((pts - (pts.min(axis=0) - 0.5 * voxel)) / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    down = np.zeros((len(counts), 3))
+    np.add.at(down, inverse, pts)
+    down /= counts[:, None]
+    if len(down) <= neighbours:
+        return down
+    dist, _ = cKDTree(down).query(down, k=neighbours)
+    mean = dist.mean(axis=1)
+    valid = mean > 0
+    mu = float(mean[valid].mean())
+    sd = float(np.sqrt(((mean[valid] - mu) ** 2).sum() / max(int(valid.sum()) - 1, 1)))
+    return down[valid & (mean < mu + std_ratio * sd)]
 
 
 REFIT_ROUNDS = 2
