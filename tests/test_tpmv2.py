@@ -231,3 +231,21 @@ def test_rpn_proposals_decode_to_boxes():
     hm[10, 12], hm[30, 5], hm[11, 13] = 0.9, 0.6, 0.5  # the last is suppressed by its neighbour
     assert [(r, c) for r, c, _ in _peaks(hm, 0.4, 8)] == [(10, 12), (30, 5)]
     assert _peaks(hm, 0.95, 8) == []
+
+
+def test_keypoint_network_on_a_given_box():
+    """detect_at: the keypoint network decodes the box it is given (no RPN proposal needed), and
+    run_tpmv2's extra proposals come after the RPN's."""
+    import numpy as np
+
+    from harvest.perception.tpmv2 import detect_at, run_tpmv2
+    from harvest.scene.dataset import make_scene
+
+    frame = make_scene(200003, split="heldout")[1].frame
+    truth = max(frame.labels.bunches, key=lambda b: sum(v == "visible" for v in b.visibility.values()))
+    det = detect_at(frame, truth.bbox2d, truth.bbox3d)
+    assert det is not None and det.score == 0.0
+    assert np.linalg.norm(det.bbox3d[:3] - truth.bbox3d[:3]) < 0.08
+    plain, raws = run_tpmv2(frame)
+    more, raws2 = run_tpmv2(frame, proposals=((truth.bbox2d, truth.bbox3d),))
+    assert len(raws2) == len(raws) + 1 and raws2[-1].detection.score == 0.0

@@ -92,9 +92,15 @@ def _peaks(hm: np.ndarray, thr: float, k: int) -> list[tuple[int, int, float]]:
 
 
 def run_tpmv2(
-    frame: Frame, model_path: Path | None = None, mode: str = "kcu"
+    frame: Frame, model_path: Path | None = None, mode: str = "kcu",
+    proposals: tuple[tuple[np.ndarray, np.ndarray], ...] = (), rpn: bool = True,
 ) -> tuple[DetectionResult, list[RawBunch]]:
-    """Full inference. ``mode`` chooses the 3D source: 'kcu' (DP + DC fused), 'dc', 'dp'."""
+    """Full inference. ``mode`` chooses the 3D source: 'kcu' (DP + DC fused), 'dc', 'dp'.
+
+    ``proposals``: extra boxes for the keypoint network, each (bbox2d (cu, cv, w, h) in the
+    frame's pixels, bbox3d (cx, cy, cz, w, h, l) in its camera frame [m]), e.g. where a bunch
+    is predicted; their detections come after the RPN's (score 0: nothing proposed them but the
+    caller), or alone with ``rpn=False``."""
     t0 = time.perf_counter()
     rpn_s, kpn_s = load_sessions(model_path)
     # NaN, inf and negative depth (API callers) are no data, as in a PNG
@@ -133,6 +139,13 @@ def run_tpmv2(
         centre = cam.deproject(puv, np.float64(z))
         size = np.maximum(box3d[0, 3:, r, c], 0.01) * C.XYZ_UNIT
         props.append((bb, np.concatenate([centre, size]), score))
+    if not rpn:
+        props = []
+    for bb2, bb3 in proposals:  # capture pixels -> the network's canonical pixels
+        bb2 = np.asarray(bb2, float).copy()
+        bb2[:2] /= back
+        bb2[2:] /= back
+        props.append((bb2, np.asarray(bb3, float), 0.0))
     if not props:
         ms = {
             "preprocess": (t1 - t0) * 1e3,
@@ -272,6 +285,15 @@ def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBun
         method3d=meth,
     )
     return RawBunch(det, frozenset(untrusted))
+
+
+def detect_at(frame: Frame, bbox2d: np.ndarray, bbox3d: np.ndarray, model_path: Path | None = None) -> Detection | None:
+    """The keypoint network's detection of the bunch predicted at ``bbox2d`` / ``bbox3d`` (frame
+    pixels, camera frame), its cut zone fitted to depth where the peduncle shows; None when the
+    model cannot run on the frame. The RPN still runs (the keypoint network reads its features),
+    but only the given box is decoded."""
+    res, raws = run_tpmv2(frame, model_path, proposals=((bbox2d, bbox3d),), rpn=False)
+    return raws[-1].detection if res.status == DetectStatus.OK and raws else None
 
 
 def detect_tpmv2(frame: Frame, model_path: Path | None = None) -> DetectionResult:

@@ -259,6 +259,11 @@ def check_look_frame(frame: Frame, robot, q: np.ndarray, cfg: LookConfig) -> Non
             f"{src}'s T_base_camera (pass the look's q, and capture the look frame there)", field="--q-start")
 
 
+def gate(sigma: float, cfg: LookConfig) -> float:
+    """[m] how far from the far prediction the target may be found in a look frame."""
+    return float(np.clip(cfg.gate_k * (sigma if np.isfinite(sigma) else cfg.gate_max), cfg.gate_min, cfg.gate_max))
+
+
 def associate(pred_p3: np.ndarray, sigma: float, close: Sequence[Detection], T_base_close: np.ndarray,
               camera: CameraIntrinsics, cfg: LookConfig) -> tuple[int | None, str]:
     """The close frame's detection of the target predicted at ``pred_p3`` (base frame) with
@@ -270,7 +275,7 @@ def associate(pred_p3: np.ndarray, sigma: float, close: Sequence[Detection], T_b
     u, v = camera.project(p)
     if not (0 <= u < camera.width and 0 <= v < camera.height):
         return None, f"the predicted cut zone projects outside the look frame ({u:.0f}, {v:.0f} px)"
-    gate = float(np.clip(cfg.gate_k * (sigma if np.isfinite(sigma) else cfg.gate_max), cfg.gate_min, cfg.gate_max))
+    gate_m = gate(sigma, cfg)
     best, best_d = None, np.inf
     for i, d in enumerate(close):
         q = np.asarray(d.kpts3d["P3"] if "P3" in d.kpts3d else d.bbox3d[:3], float)
@@ -279,7 +284,7 @@ def associate(pred_p3: np.ndarray, sigma: float, close: Sequence[Detection], T_b
             best, best_d = i, dist
     if best is None:
         return None, "no bunch detected in the look frame"
-    if best_d > gate:
+    if best_d > gate_m:
         return None, (f"the target was not found again in the look frame: the nearest detection is "
-                      f"{best_d * 1e3:.0f} mm from the predicted cut zone (gate {gate * 1e3:.0f} mm)")
+                      f"{best_d * 1e3:.0f} mm from the predicted cut zone (gate {gate_m * 1e3:.0f} mm)")
     return best, ""
