@@ -449,33 +449,6 @@ def _was_picked(sk: BunchSkeleton, picked: Sequence[np.ndarray]) -> bool:
     return p3 is not None and any(float(np.linalg.norm(p3 - np.asarray(q, float))) < PICKED_RADIUS for q in picked)
 
 
-def _aimed_detection(sk: BunchSkeleton, frame: Frame, model: Any) -> Detection | None:
-    """TPMv2's keypoint network on the box where ``sk`` (base frame) projects into ``frame``
-    (harvest.perception.tpmv2.detect_at), if its cut zone was fitted to depth; else None."""
-    from harvest.errors import ModelError
-    from harvest.geometry import inv_T
-    from harvest.perception.tpmv2 import detect_at
-
-    T = inv_T(np.asarray(frame.T_base_camera, float))
-    P = np.stack([T[:3, :3] @ p + T[:3, 3] for p in sk.keypoints.values()])
-    if np.any(P[:, 2] <= 0.02):
-        return None
-    cam = frame.camera
-    uv = cam.project(P)
-    lo, hi = np.maximum(uv.min(0), 0.0), np.minimum(uv.max(0), [cam.width - 1.0, cam.height - 1.0])
-    if np.any(hi - lo < 8):
-        return None
-    lo3, hi3 = P.min(0), P.max(0)
-    try:
-        det = detect_at(frame, np.concatenate([(lo + hi) / 2, hi - lo]), np.concatenate([(lo3 + hi3) / 2, hi3 - lo3]),
-                        None if model is None else Path(model))
-    except ModelError:
-        return None
-    if det is None or det.method3d.get("P3") != "cut_fit" or det.method3d.get("P4") != "cut_fit":
-        return None
-    return det
-
-
 def _looked_at(sc: _Scene, order: list[int], T_base_look: np.ndarray) -> int:
     """The ranked target whose cut zone lies nearest the look camera's optical axis (the look was
     aimed at its middle): the protocol is stateless, so the target is re-derived, not remembered."""
@@ -583,23 +556,14 @@ def plan_pick(
                                     frames[v].T_base_camera, frames[v].camera, lcfg)
             if idx is not None:
                 drop[v] = idx
-        # not found again: the keypoint network aimed at the predicted truss (it needs no RPN
-        # proposal); its cut zone counts only when fitted to the peduncle's own depth points. Only
-        # as a rescue: given the true box on look frames it was less precise than `auto`'s match
-        aimed = None if use_labels or idx is not None else _aimed_detection(sc.skeletons[far_target], frames[-1], model)
-        if aimed is not None:
-            d_aim = float(np.linalg.norm(to_base(frames[-1].T_base_camera, aimed.kpts3d["P3"]) - pred))
-            if d_aim > lk.gate(sigma, lcfg):
-                aimed = None
-        attempts.append({"index": far_target, "status": "look_frame",
-                         "reason": "aimed keypoint network" if aimed is not None else (why or "found again in the look frame"),
+        attempts.append({"index": far_target, "status": "look_frame", "reason": why or "found again in the look frame",
                          "cut_sigma_far": round(lk.cut_sigma(sc.dets[far_target]), 4)})
-        if idx is None and aimed is None:
+        if idx is None:
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return PickPlan(PlanStatus.NO_DETECTION, why, detections=sc.dets, target=far_target,
                             timings_ms=timings, attempts=tuple(attempts), **base)
         # the close view decides the cut zone; every view's evidence is the obstacle model
-        close_det = results[-1].detections[idx] if idx is not None else aimed
+        close_det = results[-1].detections[idx]
         if not use_labels:  # a close, aimed view: its fitted cut zone is known far better than a far one
             from harvest.perception.refine import look_view_sigma
 
