@@ -495,6 +495,7 @@ def plan_pick(
     :class:`harvest.pick.cycle.HarvestCycle`): a detection within ``PICKED_RADIUS`` of one is
     never a target (its stub and neighbours stay obstacles).
     """
+    t0 = time.perf_counter()  # timings_ms.total counts from the call's entry, lazy imports included
     frames = [frame] if isinstance(frame, Frame) else list(frame)
     if not frames:
         raise HarvestError("needs at least one frame", field="frames")
@@ -507,8 +508,8 @@ def plan_pick(
     lcfg.validate()
     mcfg = motion_config or load_motion_config()
     q0 = np.asarray(robot.q_home if q_start is None else q_start, dtype=float)
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
+    timings: dict[str, float] = {"startup": (time.perf_counter() - t0) * 1e3}
+    t_detect = time.perf_counter()
     base = dict(robot=robot.name, q_start=q0, T_base_camera=frame.T_base_camera, frame_dir=frame.path,
                 frame_dirs=tuple(f.path for f in frames),
                 camera_poses=tuple(np.asarray(f.T_base_camera, float) for f in frames))
@@ -528,7 +529,7 @@ def plan_pick(
         elif look_frame is None:  # a look frame if it is what the wrist camera saw at q_start
             with_look = lk.is_look_frame(frames[-1], robot, q0, lcfg.pose_tol)[0]
     results = [_detect(f, cfg.method, model, use_labels) for f in frames]
-    timings["detect"] = (time.perf_counter() - t0) * 1e3
+    timings["detect"] = (time.perf_counter() - t_detect) * 1e3
     far = results[0]
     if with_look:
         res = far
