@@ -18,7 +18,7 @@ margin_k: 1.0                # with sigma3d: extra margin = clip(margin_k * sigm
 margin_lo: 0.002             # [m]
 margin_hi: 0.01              # [m]
 fruit_margin_hi: 0.006       # [m] cap for the target's own fruits (clip(margin_k * their median sigma))
-cut_candidate_budget: [8, 3, 2]  # cut poses searched for the 1st, 2nd, 3rd.. target tried (fail fast)
+cut_candidate_budget: [16, 6, 4]  # cut poses searched for the 1st, 2nd, 3rd.. target tried (fail fast)
 cloud_voxel: 0.02            # [m]
 cloud_min_range: 0.16        # [m] sensor minimum range: nearer depth is junk (per camera: set it here)
 cloud_max_range: 1.2         # [m] depth beyond this is background

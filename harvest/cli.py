@@ -95,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="when to look: auto (the cut zone is unsure) or always (e.g. with --use-labels)")
     s.add_argument("--cycle", action="store_true",
                    help="a harvest cycle per plant: cut every ripe truss in turn, re-rendering after each cut")
+    s.add_argument("--rail", action="store_true",
+                   help="a pick out of reach moves the platform along the rail by the plan's rail_shift and "
+                        "plans again (the row keeps the fixed-base answer)")
 
     s = _sub(subs, "view", "Show a plan in meshcat (live), or write a self-contained HTML.", "harvest view plan.json --html plan.html")
     s.add_argument("plan", type=Path)
@@ -229,6 +232,7 @@ def cmd_simulate(a) -> int:
         looks=a.looks,
         look=a.look,
         cycle=a.cycle,
+        rail=a.rail,
         backend=a.backend,
         address=a.address,
         parquet=a.parquet,

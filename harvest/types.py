@@ -219,6 +219,9 @@ class PlanStatus(enum.StrEnum):
     NO_RIPE_TARGET = "no_ripe_target"
     NO_CUT_POSE = "no_cut_pose"
     IK_FAILED = "ik_failed"
+    OUT_OF_REACH = "out_of_reach"
+    """No free cut pose is reachable from this base; ``motion.info['rail_shift']`` [m] is the
+    shortest platform move along the rail after which one is (absent: none within range)."""
     START_INVALID = "start_invalid"
     PLANNER_FAILED = "planner_failed"
     TIMING_FAILED = "timing_failed"

@@ -16,6 +16,7 @@ tcp:                        # T_flange_tcp: the cutter's jaws, 6.6 cm beyond pan
   rpy: [0.0, 0.0, -0.7853981633974483]
 tool_geometries: [panda_leftfinger_0, panda_leftfinger_1, panda_leftfinger_2, panda_leftfinger_3,
                   panda_rightfinger_0, panda_rightfinger_1, panda_rightfinger_2, panda_rightfinger_3]
+jaws: [cutter_blade_a, cutter_blade_b]   # the blades: only they must never touch a fruit stalk of the target
 cutter:                     # a slim scissor head on an arm, poses in the TCP frame [m]
   - name: cutter_blade_a      # blade plates in the cutting plane (y-z), 3 mm thick along x; open jaws
     kind: box                 # with a 16 mm inner gap, a 25 mm deep throat, tips 6 mm past the TCP

@@ -13,6 +13,7 @@ tcp:                        # T_flange_tcp: the cutter's jaws, 6 cm beyond the f
   xyz: [0.0, 0.0, 0.12]
   rpy: [0.0, 0.0, -1.5707963267948966]   # TCP y = tool0 x (the fingers' opening axis)
 tool_geometries: [tool0_0, tool0_1, tool0_2]   # fingers and palm of the URDF gripper
+jaws: [cutter_blade_a, cutter_blade_b]   # the blades: only they must never touch a fruit stalk of the target
 cutter:                     # a slim scissor head on an arm, poses in the TCP frame [m]
   - name: cutter_blade_a      # blade plates in the cutting plane (y-z), 3 mm thick along x; open jaws
     kind: box                 # with a 16 mm inner gap, a 25 mm deep throat, tips 6 mm past the TCP

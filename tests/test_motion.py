@@ -64,7 +64,8 @@ def test_expected_failures_are_statuses(cfg):
     far = type(ms.skeletons[0])({k: v + [2.0, 0, 0] for k, v in ms.skeletons[0].keypoints.items()},
                                 ms.skeletons[0].fruit_radius)
     res = plan_motion(robot, [far], 0, robot.q_home, cfg)
-    assert res.status in (PlanStatus.IK_FAILED, PlanStatus.NO_CUT_POSE) and res.reason
+    # 2 m out along x: no shift along the rail (base y) brings it within reach
+    assert res.status == PlanStatus.OUT_OF_REACH and "none within" in res.reason and "rail_shift" not in res.info
     # a planner with no time: a failure status (or a straight line), never an exception
     tight = replace(cfg, planner_time=1e-4)
     res = plan_motion(robot, ms.skeletons, ms.targets[0], robot.q_home, tight)
@@ -80,7 +81,7 @@ def scenes():
 @pytest.mark.parametrize("name", ["ur5", "panda"])
 def test_sweep_every_trajectory_is_verified(name, cfg, scenes):
     """Over 50 seeded plant scenes: every returned trajectory is collision-free against the
-    exact ground truth, within position/velocity/acceleration limits, starts at q_start and
+    exact ground truth (the back of the tool may brush the target's thin stalks), within position/velocity/acceleration limits, starts at q_start and
     puts the TCP within 5 mm of the cut point (which lies on the true peduncle)."""
     robot = load_robot(name)
     statuses, bad = {}, []
@@ -91,7 +92,9 @@ def test_sweep_every_trajectory_is_verified(name, cfg, scenes):
         if res.status != PlanStatus.OK:
             assert res.trajectory is None and res.reason
             continue
-        rep = verify_trajectory(robot, res.trajectory, ms.scene, target, res.cut.point, q_start=robot.q_home)
+        # the pedicel rule holds in both: the tool's back may brush the target's thin stalks
+        rep = verify_trajectory(robot, res.trajectory, ms.scene, target, res.cut.point, q_start=robot.q_home,
+                                brush_diameter=cfg.pedicel_brush_diameter)
         if not rep.ok:
             bad.append((seed, rep.failures, rep.collisions))
         assert rep.cut_error <= CUT_TOLERANCE

@@ -13,6 +13,8 @@ Two checks ("modes"):
     peduncle, which is the cutter's final contact with the plant;
   - 'escape': 'transit' without the soft obstacles the robot already overlaps at q_start
     (see ``set_escape``); used only on the bounded first motion out of the start.
+In 'transit' and 'approach', the back of the tool (all but its jaws) may brush the target's thin
+fruit stalks (the pedicel rule, ``brushable``); the arm and the jaws may not.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import pinocchio as pin
 from harvest.errors import HarvestError
 from harvest.geometry import closest_on_segment, cross3, segment_pose  # noqa: F401  (re-exported)
 from harvest.motion.collision_shapes import (  # noqa: F401  (re-exported: the scene's building blocks)
+    SUBPEDUNCLE_RADIUS,
     bounding_radius,
     coal_shape,
     inflate,
@@ -60,10 +63,13 @@ class CollisionScene:
         target: int = -1,
         octree: coal.OcTree | None = None,
         floor_z: float | None = None,
+        brush_diameter: float = 0.0,
     ):
         self.robot = robot
         self.primitives = tuple(primitives)
         self.target = target
+        self.brush = tuple(brushable(p, target, brush_diameter) for p in self.primitives)
+        """Per primitive: whether the tool's back may brush it (the pedicel rule)."""
         self._octree, self._floor_z = octree, floor_z
         self.model, self.data = robot.model, robot.model.createData()
         gm = robot.collision_model
@@ -71,22 +77,31 @@ class CollisionScene:
         self._self_manager = pin.BroadPhaseManager_DynamicAABBTreeCollisionManager(self.model, gm, self._gd)
         live = self._self_manager.getCollisionObjects()  # updated in place by the manager
         tool = set(robot.tool_geometry_ids)
+        back = tool - set(robot.jaw_geometry_ids)
         self._movers = coal.DynamicAABBTreeCollisionManager()
         self._arm = coal.DynamicAABBTreeCollisionManager()
+        self._rigid = coal.DynamicAABBTreeCollisionManager()  # everything but the tool's back
         for i in range(gm.ngeoms):
             if gm.geometryObjects[i].parentJoint == 0:
                 continue
             self._movers.registerObject(live[i])
             if i not in tool:
                 self._arm.registerObject(live[i])
+            if i not in back:
+                self._rigid.registerObject(live[i])
         self._live = live  # keep the objects alive with the managers
         # static trees: everything; everything but the target's peduncle; only that peduncle
         self._objects = []
+        # "all" and "soft" (all but the target peduncle) hold no brushable stalk: those are in
+        # "brush", which only the rigid movers (arm + jaws) are checked against
         trees = {"all": coal.DynamicAABBTreeCollisionManager(), "soft": coal.DynamicAABBTreeCollisionManager(),
-                 "target": coal.DynamicAABBTreeCollisionManager()}
-        for p in self.primitives:
+                 "target": coal.DynamicAABBTreeCollisionManager(), "brush": coal.DynamicAABBTreeCollisionManager()}
+        for p, soft in zip(self.primitives, self.brush):
             o = coal.CollisionObject(coal_shape(p), coal.Transform3s(p.T_base_prim[:3, :3], p.T_base_prim[:3, 3]))
             self._objects.append(o)
+            if soft:
+                trees["brush"].registerObject(o)
+                continue
             trees["all"].registerObject(o)
             trees["target" if (p.bunch == target and p.part == "peduncle") else "soft"].registerObject(o)
         extra = []
@@ -101,6 +116,7 @@ class CollisionScene:
         for t in trees.values():
             t.setup()
         self._trees = trees
+        self._has_brush = any(self.brush)
         self._names = [p.name for p in self.primitives] + (["points"] if octree is not None else []) + (
             ["floor"] if floor_z is not None else [])
         self.escape_ignored: tuple[str, ...] = ()
@@ -130,16 +146,23 @@ class CollisionScene:
         if pin.computeCollisions(self._self_manager, True):
             return True
         self._movers.update()
-        if mode == "transit":
-            return self._hit(self._trees["all"], self._movers)
-        if mode == "escape":
-            return self._hit(self._trees.get("escape", self._trees["all"]), self._movers)
-        if mode != "approach":
-            self._mode(mode)
-        if self._hit(self._trees["soft"], self._movers):
-            return True
-        self._arm.update()
-        return self._hit(self._trees["target"], self._arm)
+        if mode == "escape" and "escape" in self._trees:
+            return self._hit(self._trees["escape"], self._movers)
+        if mode in ("transit", "escape"):
+            if self._hit(self._trees["all"], self._movers):
+                return True
+        else:
+            if mode != "approach":
+                self._mode(mode)
+            if self._hit(self._trees["soft"], self._movers):
+                return True
+            self._arm.update()
+            if self._hit(self._trees["target"], self._arm):
+                return True
+        if not self._has_brush:
+            return False
+        self._rigid.update()
+        return self._hit(self._trees["brush"], self._rigid)
 
     def soft_at_start(self, name: str) -> bool:
         """Whether obstacle ``name`` is soft or perceived: cloud voxels, leaves, and fruits (with
@@ -193,13 +216,21 @@ class CollisionScene:
             gm.setCollisionPairs(pair_map)
             tool = set(self.robot.tool_geometry_ids)
             allowed = {n_robot + k for k, p in enumerate(self.primitives) if p.bunch == self.target and p.part == "peduncle"}
+            brushed = {n_robot + k for k, b in enumerate(self.brush) if b}
             gds = {"transit": pin.GeometryData(gm), "approach": pin.GeometryData(gm)}
             gds["escape"] = gds["transit"]
-            for i in tool:
-                for j in allowed:
-                    k = gm.findCollisionPair(pin.CollisionPair(i, j))
-                    if k < len(gm.collisionPairs):
-                        gds["approach"].deactivateCollisionPair(k)
+
+            def off(gd: pin.GeometryData, robot_ids: set[int], scene_ids: set[int]) -> None:
+                for i in robot_ids:
+                    for j in scene_ids:
+                        k = gm.findCollisionPair(pin.CollisionPair(i, j))
+                        if k < len(gm.collisionPairs):
+                            gd.deactivateCollisionPair(k)
+
+            off(gds["approach"], tool, allowed)
+            back = tool - set(self.robot.jaw_geometry_ids)
+            for gd in (gds["transit"], gds["approach"]):
+                off(gd, back, brushed)
             self._pin_scene = (gm, gds)
         return self._pin_scene
 
@@ -228,6 +259,18 @@ class CollisionScene:
         return float(best), names
 
 
+def brushable(p: Primitive, target: int, max_diameter: float, thickness: float | None = None) -> bool:
+    """The pedicel rule: a fruit stalk of the target bunch no thicker than ``max_diameter`` [m]
+    may be brushed by the back of the tool (everything but the jaws), which pushes it aside as
+    a picker's hand does; the jaws never touch one (they close on the peduncle only), and
+    stalks of other bunches, thicker stalks, fruits, stems and peduncles are hard.
+    ``thickness`` [m] is the stalk's diameter; default: the skeleton's prior
+    (2 * SUBPEDUNCLE_RADIUS), since a stalk cover's radius holds where it may be, not how thick."""
+    if max_diameter <= 0 or p.part != "subpeduncle" or p.bunch != target or target < 0:
+        return False
+    return (2 * SUBPEDUNCLE_RADIUS if thickness is None else thickness) <= max_diameter
+
+
 def build_scene(
     robot: Robot,
     skeletons: Sequence[BunchSkeleton],
@@ -240,11 +283,13 @@ def build_scene(
     floor_z: float | None = None,
     workspace_radius: float = np.inf,
     target_fruit_margin: float | None = None,
+    brush_diameter: float = 0.0,
 ) -> CollisionScene:
     """The planning scene: all skeletons and extra primitives inflated by ``margin``, plus the
     (already filtered) point cloud as a dilated voxel octree. Primitives and points farther
     than ``workspace_radius`` [m] from the base origin (beyond any link's reach) are dropped.
-    ``target_fruit_margin`` (default ``margin``) applies to the target bunch's own fruits."""
+    ``target_fruit_margin`` (default ``margin``) applies to the target bunch's own fruits.
+    ``brush_diameter`` > 0 applies the pedicel rule (:func:`brushable`)."""
     prims: list[Primitive] = []
     for b, skel in enumerate(skeletons):
         prims += skeleton_primitives(skel, b, margin, stem_extension, target_fruit_margin if b == target else None,
@@ -259,7 +304,7 @@ def build_scene(
         points = np.asarray(points, float).reshape(-1, 3)
         points = points[np.linalg.norm(points, axis=1) < workspace_radius + voxel]
     octree = point_octree(points, voxel, margin) if points is not None else None
-    return CollisionScene(robot, prims, target, octree, floor_z)
+    return CollisionScene(robot, prims, target, octree, floor_z, brush_diameter)
 
 
 def points_in_robot(robot: Robot, q: np.ndarray, points: np.ndarray, pad: float) -> np.ndarray:

@@ -20,19 +20,27 @@ from harvest.types import FRUIT_NAMES, BunchSkeleton, Primitive
 
 SUBPEDUNCLE_RADIUS = 0.0025  # [m]
 SUBPEDUNCLE_REACH = 0.025  # [m] longest stalk the skeleton may hide (beyond the fruit radius)
-FAN_STEP = 0.006  # [m] spacing of the stalk-cover capsules along the rachis
-RACHIS_BOW = 0.005  # [m] how far the real rachis may bow off the straight P4-P5 line
+FAN_STEP = 0.004  # [m] spacing of the stalk-cover capsules along the rachis
+RACHIS_BOW = 0.005  # [m] how far the real rachis may bow off the straight P4-P5 line (mid-way)
 
 
-def _rachis_points_within(k: dict[str, np.ndarray], c: np.ndarray, reach: float) -> list[np.ndarray]:
+def _rachis_points_within(k: dict[str, np.ndarray], c: np.ndarray, reach: float) -> tuple[list[np.ndarray], list[float]]:
     """Points every FAN_STEP along the fruit-bearing rachis P4-P5 (fruits hang beyond the knee
-    P4, by the keypoint definition) that lie within ``reach`` of ``c``, or the nearest one."""
+    P4, by the keypoint definition) that lie within ``reach`` of ``c``, or the nearest one; and
+    how far the real rachis may bow off each. The rachis passes through both ends, so its
+    bow grows from 0 there to RACHIS_BOW mid-way (4 u (1 - u) for a quadratic curve, u in 0..1
+    along it): near the knee, where the cut is, the cover hugs the line."""
     a, b = k["P4"], k["P5"]
     n = max(1, int(np.ceil(np.linalg.norm(b - a) / FAN_STEP)))
-    allp = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+    u = np.linspace(0.0, 1.0, n + 1)
+    allp = a + u[:, None] * (b - a)
+    h = FAN_STEP / 2 / max(float(np.linalg.norm(b - a)), 1e-9)  # an attachment lies within h of a fan point
+    bow = RACHIS_BOW * np.minimum(1.0, 4 * (u + h) * (1 - u + h))
     d = np.linalg.norm(allp - c, axis=1)
-    near = allp[d <= reach]
-    return list(near) if len(near) else [allp[int(np.argmin(d))]]
+    near = np.flatnonzero(d <= reach)
+    if not len(near):
+        near = np.array([int(np.argmin(d))])
+    return [allp[i] for i in near], [float(bow[i]) for i in near]
 
 
 _CACHE: dict[tuple, tuple[Primitive, ...]] = {}
@@ -89,14 +97,14 @@ def _skeleton_primitives(
         # the fruit's stalk: it leaves the rachis somewhere within reach (stalk length + the
         # fruit's polar radius) and may hang at a slant, so cover every attachment point
         # that could be with a fan of capsules, one every ``FAN_STEP`` along the rachis
-        fan = _rachis_points_within(k, k[f], rf + SUBPEDUNCLE_REACH)
-        r_fan = FAN_STEP / 2 + RACHIS_BOW + SUBPEDUNCLE_RADIUS + fm
+        fan, bows = _rachis_points_within(k, k[f], rf + SUBPEDUNCLE_REACH)
+        r_fan = FAN_STEP / 2 + SUBPEDUNCLE_RADIUS + fm
         if fine_stalks:
-            for i, q in enumerate(fan):
-                out.append(capsule_between(f"b{bunch}_{f}_sub{i}", k[f], q, r_fan, "subpeduncle", bunch))
+            for i, (q, bow) in enumerate(zip(fan, bows)):
+                out.append(capsule_between(f"b{bunch}_{f}_sub{i}", k[f], q, r_fan + bow, "subpeduncle", bunch))
         else:  # one capsule to the fan's middle, wide enough to hold every fan capsule
             mid = np.mean(fan, axis=0)
-            spread = max(float(np.linalg.norm(q - mid)) for q in fan)
+            spread = max(float(np.linalg.norm(q - mid)) + bow for q, bow in zip(fan, bows))
             out.append(capsule_between(f"b{bunch}_{f}_sub", k[f], mid, r_fan + spread, "subpeduncle", bunch))
     return out
 

@@ -163,6 +163,18 @@ def _free_mask(p, A, X, Y, centres, radii, swept, hull, reach) -> np.ndarray:
     return ~blocked
 
 
+def _swept(boxes: np.ndarray, backoff: float) -> tuple[np.ndarray, np.ndarray]:
+    """Tool piece boxes (M, 2, 3) swept back along the approach (TCP -z) by ``backoff`` to the
+    pre-cut pose, together with their half turn about z (x = +-tangent are both offered); and
+    the union box (2, 3) of them all."""
+    swept = boxes.copy()
+    swept[:, 0, 2] -= backoff
+    turned = swept * np.array([-1.0, -1.0, 1.0])
+    turned = np.stack([np.minimum(turned[:, 0], turned[:, 1]), np.maximum(turned[:, 0], turned[:, 1])], 1)
+    swept = np.unique(np.round(np.concatenate([swept, turned]), 9), axis=0)
+    return swept, np.array([swept[:, 0].min(0), swept[:, 1].max(0)])
+
+
 def cut_candidates(
     robot: Robot,
     skel: BunchSkeleton,
@@ -179,6 +191,8 @@ def cut_candidates(
     distance_offsets: Sequence[float] = (0.0,),
     offset_weight: float = 30.0,
     max_candidates: int = 8,
+    brush_diameter: float = 0.0,
+    min_separation_deg: float = 0.0,
 ) -> tuple[list[CutPose], dict[str, int]]:
     """Up to ``max_candidates`` free cut poses, best first, and counts of what was dropped.
 
@@ -189,22 +203,26 @@ def cut_candidates(
     slides along P3-P4 by ``distance_offsets`` [m] when fruits or the stem crowd it).
     Cut points are taken in order of their offset cost, and all approaches at one cut point
     are checked at once (vectorised); later cut points are skipped once they cannot beat the
-    candidates already found.
+    candidates already found. ``brush_diameter`` > 0 applies the pedicel rule
+    (:func:`harvest.motion.collision.brushable`): the target's thin fruit stalks block only the
+    jaws, not the back of the tool. ``min_separation_deg`` > 0 spreads the candidates: each
+    next one is the cheapest free approach at least that far from every one taken (the rest by
+    cost after), since an arm that cannot reach one approach rarely reaches its neighbour.
     """
+    from harvest.motion.collision import brushable
+
     boxes = tool_boxes(robot)
-    swept = boxes.copy()
-    swept[:, 0, 2] -= backoff  # each tool piece swept back along the approach to the pre-cut pose
-    # x = +-tangent are both offered below; check the union of the tool and its half turn about z
-    turned = swept * np.array([-1.0, -1.0, 1.0])
-    turned = np.stack([np.minimum(turned[:, 0], turned[:, 1]), np.maximum(turned[:, 0], turned[:, 1])], 1)
-    swept = np.unique(np.round(np.concatenate([swept, turned]), 9), axis=0)
-    hull = np.array([swept[:, 0].min(0), swept[:, 1].max(0)])
+    is_jaw = np.isin(np.asarray(robot.tool_geometry_ids), np.asarray(robot.jaw_geometry_ids))
+    swept_all, hull = _swept(boxes, backoff)
+    swept_jaw, hull_jaw = _swept(boxes[is_jaw], backoff)
     p0, _ = cut_point(skel, cut_distance, fraction_range)
     # only obstacles that can reach the swept tool matter: cull by distance before sampling
-    tool_reach = float(np.linalg.norm(np.maximum(np.abs(swept[:, 0]), np.abs(swept[:, 1])), axis=1).max())
+    tool_reach = float(np.linalg.norm(np.maximum(np.abs(swept_all[:, 0]), np.abs(swept_all[:, 1])), axis=1).max())
     reach = tool_reach + max(np.abs(distance_offsets), default=0.0)
     blockers = [q for q in prims if not (q.bunch == target and q.part == "peduncle")]
-    centres, radii = _obstacle_samples(blockers, p0, reach)
+    soft = [brushable(q, target, brush_diameter) for q in blockers]
+    centres, radii = _obstacle_samples([q for q, b in zip(blockers, soft) if not b], p0, reach)
+    s_centres, s_radii = _obstacle_samples([q for q, b in zip(blockers, soft) if b], p0, reach)
     counts = {"outside_cone": 0, "corridor_blocked": 0, "unchecked": 0}
     cos_cone = np.cos(np.radians(cone_deg))
     tilts = np.radians(np.unique(np.concatenate([tilts_deg, np.negative(tilts_deg)])))
@@ -237,18 +255,28 @@ def cut_candidates(
     groups.sort(key=lambda g: g[0])
     found: list[tuple[float, int, np.ndarray, np.ndarray, np.ndarray]] = []
     need = (max_candidates + 1) // 2  # each free approach gives two poses
+    pool = need * (4 if min_separation_deg > 0 else 1)  # free approaches to choose the spread ones from
     for gi, (base, p, a, x, cost) in enumerate(groups):
-        if len(found) >= need and base >= found[need - 1][0]:
+        if len(found) >= pool and base >= found[pool - 1][0]:
             counts["unchecked"] += 2 * sum(len(g[2]) for g in groups[gi:])
             break
         if not len(a):
             continue
         y = np.cross(a, x)
-        free = _free_mask(p, a, x, y, centres, radii, swept, hull, tool_reach)
+        free = _free_mask(p, a, x, y, centres, radii, swept_all, hull, tool_reach)
+        if len(s_radii) and free.any():
+            free &= _free_mask(p, a, x, y, s_centres, s_radii, swept_jaw, hull_jaw, tool_reach)
         counts["corridor_blocked"] += 2 * int((~free).sum())
         for k in np.flatnonzero(free):
             found.append((float(cost[k]), len(found), p, a[k], np.column_stack([x[k], y[k], a[k]])))
         found.sort(key=lambda f: f[:2])
+    if min_separation_deg > 0:
+        cos_sep = np.cos(np.radians(min_separation_deg))
+        spread: list[int] = []
+        for i, f in enumerate(found):
+            if len(spread) < need and all(float(f[3] @ found[j][3]) < cos_sep for j in spread):
+                spread.append(i)
+        found = [found[i] for i in spread] + [f for i, f in enumerate(found) if i not in set(spread)]
     out: list[CutPose] = []
     for _, _, p, a, R in found:
         # the tool is symmetric under a half turn about the approach (checked as a union above):

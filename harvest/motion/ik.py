@@ -97,15 +97,19 @@ def ik_solutions(
     valid: Callable[[np.ndarray], bool] | None = None,
     max_solutions: int = 4,
     distinct_tol: float = 0.1,
+    stats: dict[str, int] | None = None,
     **solve_kwargs,
 ) -> list[np.ndarray]:
     """Distinct solutions (max |dq| > ``distinct_tol`` [rad] apart) that pass ``valid``
-    (e.g. a collision check), in seed order, at most ``max_solutions``."""
+    (e.g. a collision check), in seed order, at most ``max_solutions``. ``stats['solved']``
+    counts the seeds that reached the pose before ``valid`` (kinematic reach)."""
     out: list[np.ndarray] = []
     for seed in seeds:
         res = solve_ik(robot, T_target, seed, **solve_kwargs)
         if not res.success:
             continue
+        if stats is not None:
+            stats["solved"] = stats.get("solved", 0) + 1
         if any(np.abs(res.q - s).max() < distinct_tol for s in out):
             continue
         if valid is not None and not valid(res.q):

@@ -33,7 +33,7 @@ from harvest.motion.timing import TimedPath, time_path
 from harvest.types import BunchSkeleton, CutPose, MotionResult, PlanStatus, Primitive
 
 __all__ = ["MotionConfig", "load_motion_config", "plan_motion", "plan_geometric", "GeometricPlan", "filter_points",
-           "planning_scene"]
+           "planning_scene", "rail_shift"]
 
 
 class _Clock:
@@ -94,7 +94,8 @@ def planning_scene(
         prims = [p for b, s in enumerate(skeletons) for p in skeleton_primitives(s, b, 0.0, config.stem_extension)]
         points = filter_points(points, p_cut, prims, config)
     scene = build_scene(robot, skeletons, target, config.margin, config.stem_extension, obstacles, points,
-                        config.points_voxel, config.floor_z, config.workspace_radius, config.target_fruit_margin)
+                        config.points_voxel, config.floor_z, config.workspace_radius, config.target_fruit_margin,
+                        config.pedicel_brush_diameter)
     return scene, points
 
 
@@ -161,6 +162,27 @@ def _escape(scene: CollisionScene, q0: np.ndarray, targets: Sequence[np.ndarray]
     return None
 
 
+def rail_shift(robot: Robot, cands: Sequence[CutPose], seeds: np.ndarray, config: MotionConfig) -> float | None:
+    """The shortest platform shift s [m] along ``config.rail_axis`` (nearest first, every
+    ``rail_step`` up to ``rail_range``) after which one of ``cands`` is kinematically reachable:
+    its pre-cut and cut poses both solve. The base moving by s moves the plant by -s in it.
+    Collisions are not checked: after the move the robot looks and plans again."""
+    axis = np.asarray(config.rail_axis, float)
+    axis = axis / np.linalg.norm(axis)
+    n = int(np.floor(config.rail_range / config.rail_step + 1e-9))
+    for k in range(1, n + 1):
+        for s in (k * config.rail_step, -k * config.rail_step):
+            for cand in cands:
+                moved = []
+                for T in (cand.T_base_precut, cand.T_base_tcp):
+                    T = T.copy()
+                    T[:3, 3] -= s * axis
+                    moved.append(T)
+                if ik_solutions(robot, moved[0], seeds, max_solutions=1) and ik_solutions(robot, moved[1], seeds, max_solutions=1):
+                    return round(float(s), 4)
+    return None
+
+
 class GeometricPlan(NamedTuple):
     """Everything before timing: the checked polyline and how to check it again."""
 
@@ -224,7 +246,8 @@ def plan_geometric(
         n_angles=config.approach_angles, backoff=config.backoff,
         tilts_deg=config.approach_tilts_deg, tilt_weight=config.tilt_weight,
         distance_offsets=config.cut_distance_offsets, offset_weight=config.offset_weight,
-        max_candidates=config.max_cut_candidates,
+        max_candidates=config.max_cut_candidates, brush_diameter=config.pedicel_brush_diameter,
+        min_separation_deg=config.cut_separation_deg,
     )
     info["n_cut_candidates"] = len(cands)
     clock.lap("cut_pose")
@@ -237,10 +260,12 @@ def plan_geometric(
     goals: list[tuple[CutPose, np.ndarray]] = []
     tried, line_ms, direct = 0, 0.0, -1
     found: list[np.ndarray] = []  # earlier solutions seed the next, nearby cut poses first
+    stats: dict[str, int] = {}
     for cand in cands[: config.max_cut_candidates]:
         tried += 1
         sols = ik_solutions(robot, cand.T_base_precut, np.vstack([*found[-2:], seeds]) if found else seeds,
-                            valid=lambda q: not scene.collides(q, "transit"), max_solutions=config.ik_max_solutions)
+                            valid=lambda q: not scene.collides(q, "transit"), max_solutions=config.ik_max_solutions,
+                            stats=stats)
         found += sols
         for qp in sols:
             chain = cartesian_path(robot, qp, cand.T_base_precut, cand.T_base_tcp, config.approach_step)
@@ -261,6 +286,14 @@ def plan_geometric(
     info["n_goals"] = len(goals)
     clock.lap("ik")
     clock.ms["ik"] -= line_ms
+    if not goals and not stats.get("solved"):
+        shift = rail_shift(robot, cands[:2], seeds, config)
+        clock.lap("rail")
+        where = "none within" if shift is None else f"after a rail shift of {shift:+.2f} m of at most"
+        if shift is not None:
+            info["rail_shift"] = shift
+        return fail(PlanStatus.OUT_OF_REACH, f"none of the {tried} free cut poses is within the arm's reach from this "
+                    f"base; {where} {config.rail_range:g} m along the rail", cands[0])
     if not goals:
         return fail(PlanStatus.IK_FAILED, f"no collision-free IK with a free straight approach for {tried} cut poses", cands[0])
     # --- plan (out of the soft start overlap first, when there is one) ---

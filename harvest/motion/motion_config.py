@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +29,11 @@ class MotionConfig:
     """[m] margin of the target bunch's own fruits and sub-peduncles, which crowd the cut: the
     fruit spheres (equatorial radius) already contain the oblate fruits by 2-5 mm at the top,
     and a 5 mm margin there leaves half of the bunches without a free cut (see README)."""
+    pedicel_brush_diameter: float = 0.006
+    """[m] the pedicel rule: the target's own fruit stalks no thicker than this may be brushed by
+    the back of the tool (all but its jaws, which never touch one); thicker ones, every other
+    bunch's stalks, fruits, stems and peduncles are hard. Real pedicels are 2-5 mm thick and
+    bend aside. 0: every stalk is hard."""
     stem_extension: float = 0.6
     """[m] how far the stem capsule continues beyond S1 and below the junction (bunches that
     share a stem are also joined S1 -> next P3)."""
@@ -67,6 +74,15 @@ class MotionConfig:
     """[m] the approach's joint-space segments keep the TCP this close to the straight line
     (IK waypoints are merged while they do; 0.01 rad of orientation)."""
     max_cut_candidates: int = 8
+    rail_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    """Direction of the platform's rail (along the plant row) in the base frame."""
+    rail_range: float = 0.6
+    """[m] farthest rail shift searched when no cut pose is reachable (0: no search)."""
+    rail_step: float = 0.05
+    """[m] spacing of the rail shifts tried, nearest first."""
+    cut_separation_deg: float = 0.0
+    """[deg] the cut poses given to IK are spread: each next one is the cheapest free approach at
+    least this far from those taken (0: by cost alone)."""
     """Cut poses tried with IK, best first."""
     retreat: bool = True
     """Back out along the approach to the pre-cut pose after the cut."""
@@ -114,6 +130,8 @@ class MotionConfig:
     def validate(self) -> None:
         if self.margin_repair < 0:
             raise ConfigError(f"must be >= 0, got {self.margin_repair}", field="margin_repair")
+        if self.pedicel_brush_diameter < 0:
+            raise ConfigError(f"must be >= 0 [m], got {self.pedicel_brush_diameter}", field="pedicel_brush_diameter")
         if self.target_fruit_margin < 0:
             raise ConfigError(f"must be >= 0, got {self.target_fruit_margin}", field="target_fruit_margin")
         positive = ("margin", "points_voxel", "backoff", "approach_step", "planner_time", "check_resolution",
@@ -131,6 +149,11 @@ class MotionConfig:
         for name in ("approach_angles", "max_cut_candidates", "ik_max_solutions", "max_goals"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
+        if self.rail_range < 0 or self.rail_step <= 0:
+            raise ConfigError(f"needs rail_range >= 0 and rail_step > 0 [m], got {self.rail_range}, {self.rail_step}",
+                              field="rail_range")
+        if float(np.linalg.norm(self.rail_axis)) < 1e-9:
+            raise ConfigError(f"must be a nonzero direction, got {list(self.rail_axis)}", field="rail_axis")
         if self.start_escape < 0:
             raise ConfigError(f"must be >= 0, got {self.start_escape}", field="start_escape")
         for name in ("ik_random_seeds", "repairs", "timing_repairs"):

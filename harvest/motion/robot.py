@@ -101,6 +101,12 @@ class Robot:
             if g.name in set(config.tool_geometries) | {c.name for c in config.cutter}
         )
         """Indices (in ``collision_model``) of the tool: cutter primitives + gripper fingers."""
+        jaws = set(config.jaws)
+        self.jaw_geometry_ids = tuple(i for i in self.tool_geometry_ids
+                                      if not jaws or self.collision_model.geometryObjects[i].name in jaws)
+        """The tool's jaws (blades), which may close on the target peduncle and nothing else;
+        the rest of the tool may brush the target's thin fruit stalks. All of the tool when
+        the robot YAML names no ``jaws``."""
 
         self.joint_names: tuple[str, ...] = config.joint_names
         self.locked_joints: dict[str, float] = dict(config.locked_joints)

@@ -172,6 +172,10 @@ class RobotConfig:
     ``cutter`` they form the tool, the only part allowed to touch the target peduncle."""
     cutter: tuple[CutterPrimitive, ...] = ()
     """Collision primitives of the cutter, added to the flange."""
+    jaws: tuple[str, ...] = ()
+    """The cutter primitives that close on the peduncle (the blades). Only they must never touch
+    the target's own fruit stalks; the rest of the tool (its back) may brush thin ones (the
+    pedicel rule, ``MotionConfig.pedicel_brush_diameter``). Empty: the whole tool counts as jaws."""
     cutter_link: str = ""
     """Link whose SRDF self-collision exclusions the cutter inherits; empty = ``flange_frame``."""
     camera: CameraMountConfig | None = None
@@ -208,6 +212,9 @@ class RobotConfig:
         names = [c.name for c in self.cutter]
         if len(set(names)) != len(names):
             raise ConfigError(f"duplicate cutter primitive names {names}", field="cutter")
+        unknown = sorted(set(self.jaws) - set(names))
+        if unknown:
+            raise ConfigError(f"{unknown} are not cutter primitives (valid: {', '.join(names) or 'none'})", field="jaws")
 
 
 def robot_names() -> tuple[str, ...]:

@@ -3,9 +3,10 @@
 The scene's primitives are used as they are (spheres, capsules, cylinders, ellipsoids, boxes;
 no inflation), the robot as its convex-hull collision model (slightly conservative), and the
 trajectory is checked at every sample plus linear in-between points so that no joint moves
-more than ``resolution`` [rad] between checks. The only contact allowed is the tool (cutter and
+more than ``resolution`` [rad] between checks. The only contacts allowed are the tool (cutter and
 fingers) touching the target bunch's peduncle while the TCP is within ``CONTACT_WINDOW`` of the
-cut (where the cutter closes on it).
+cut (where the cutter closes on it), and, with ``brush_diameter``, the back of the tool brushing
+the target's thin fruit stalks (the pedicel rule).
 """
 
 from __future__ import annotations
@@ -74,9 +75,12 @@ def verify_trajectory(
     q_start: np.ndarray | None = None,
     resolution: float = 0.01,
     distance_samples: int = 40,
+    brush_diameter: float = 0.0,
 ) -> VerifyReport:
     """Check ``trajectory`` against the exact ``scene`` (base frame); ``margin`` [m] > 0 also
-    fails any approach closer than that."""
+    fails any approach closer than that. ``brush_diameter`` > 0 applies the pedicel rule
+    (:func:`harvest.motion.collision.brushable`, with each stalk's true thickness): the back of
+    the tool may touch the target bunch's stalks that thin, at any time; its jaws may not."""
     tr = trajectory
     q = np.asarray(tr.q, float)
     failures: list[str] = []
@@ -104,10 +108,18 @@ def verify_trajectory(
     model, data = robot.model, robot.model.createData()
     tool = set(robot.tool_geometry_ids)
     allowed = {n_robot + k for k, p in enumerate(scene.primitives) if p.bunch == target_bunch and p.part == "peduncle"}
+    from harvest.motion.collision import brushable
+
+    back = tool - set(robot.jaw_geometry_ids)
+    brushed = {n_robot + k for k, p in enumerate(scene.primitives)
+               if p.kind == "capsule" and brushable(p, target_bunch, brush_diameter, 2 * float(p.size[0]))}
     strict, lenient = pin.GeometryData(gm), pin.GeometryData(gm)
     for k, cp in enumerate(gm.collisionPairs):
         if (cp.first in tool and cp.second in allowed) or (cp.second in tool and cp.first in allowed):
             lenient.deactivateCollisionPair(k)
+        if (cp.first in back and cp.second in brushed) or (cp.second in back and cp.first in brushed):
+            lenient.deactivateCollisionPair(k)
+            strict.deactivateCollisionPair(k)
     if margin > 0:
         for gd in (strict, lenient):
             for k in range(n_self, len(gm.collisionPairs)):

@@ -432,7 +432,8 @@ def _look_for(sc: _Scene, target: int, robot: Any, q0: np.ndarray, tcfg: Any, cf
 
     sks = [sc.skeletons[i] for i in sc.complete]
     t = sc.complete.index(target)
-    scene, _ = planning_scene(robot, sks, t, tcfg, sc.extra, sc.points)
+    # a look move brushes nothing: the pedicel rule holds for the cut's approach only
+    scene, _ = planning_scene(robot, sks, t, replace(tcfg, pedicel_brush_diameter=0.0), sc.extra, sc.points)
     prims = [p for b, s in enumerate(sks) for p in skeleton_primitives(s, b, 0.0, tcfg.stem_extension)]
     occluders = [p for p in prims if not (p.bunch == t and p.part == "peduncle")] + \
         [p for p in sc.extra if p.kind in ("sphere", "capsule")]

@@ -341,3 +341,22 @@ def remove_bunch(plant: Plant, index: int) -> Plant:
     )
     return dataclasses.replace(plant, scene=dataclasses.replace(plant.scene, primitives=moved), bunches=bunches,
                                albedo=plant.albedo[keep])
+
+
+def shift_plant(plant: Plant, offset: np.ndarray) -> Plant:
+    """``plant`` moved by ``offset`` (3,) [m] in the base frame: what the robot sees after its
+    platform moved by -offset (a rail shift along the row). Everything moves: plants,
+    structure and greenhouse."""
+    off = np.asarray(offset, float).reshape(3)
+
+    def moved(T: np.ndarray) -> np.ndarray:
+        T = np.array(T, float)
+        T[:3, 3] += off
+        return T
+
+    prims = tuple(dataclasses.replace(p, T_base_prim=moved(p.T_base_prim)) for p in plant.scene.primitives)
+    bunches = tuple(dataclasses.replace(b, keypoints={k: np.asarray(v, float) + off for k, v in b.keypoints.items()})
+                    for b in plant.bunches)
+    return dataclasses.replace(plant, scene=dataclasses.replace(plant.scene, primitives=prims), bunches=bunches,
+                               row_x=plant.row_x + float(off[0]), floor_z=plant.floor_z + float(off[2]))
+

@@ -44,6 +44,8 @@ class SimOptions:
     """A harvest cycle per plant: every ripe truss in turn (harvest.sim.scene.run_cycle)."""
     look: str = "auto"
     """When to look: auto (the cut zone is unsure) or always (at least once), as ``harvest plan --look``."""
+    rail: bool = False
+    """A pick out of reach moves the platform along the rail by the plan's ``rail_shift`` and picks again."""
 
     def validate(self) -> None:
         if self.scenes < 1:
@@ -104,7 +106,8 @@ def _one(seed: int, opts: SimOptions, attempt: int) -> dict[str, Any]:
 
         row["worker"] = {"pid": os.getpid(), "attempt": attempt}
         return row
-    return run_scene(seed, opts.robot, opts.use_labels, opts.method, opts.split, opts.looks, attempt, opts.look)
+    return run_scene(seed, opts.robot, opts.use_labels, opts.method, opts.split, opts.looks, attempt, opts.look,
+                     opts.rail)
 
 
 def _init_worker(robot: str) -> None:

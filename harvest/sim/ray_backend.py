@@ -37,7 +37,8 @@ def run_ray(todo: list[int], opts: Any, done: Callable[[dict[str, Any]], None]) 
         started = True
     try:
         task = ray.remote(num_cpus=1, max_retries=1)(_scene_task)
-        pending = {task.remote(s, opts.robot, opts.use_labels, opts.method, opts.split, opts.looks, opts.look): s for s in todo}
+        pending = {task.remote(s, opts.robot, opts.use_labels, opts.method, opts.split, opts.looks, opts.look,
+                               opts.rail): s for s in todo}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
@@ -54,10 +55,10 @@ def run_ray(todo: list[int], opts: Any, done: Callable[[dict[str, Any]], None]) 
 
 
 def _scene_task(seed: int, robot: str, use_labels: bool, method: str | None, split: str = "all",
-                looks: int = 2, look: str = "auto") -> dict[str, Any]:
+                looks: int = 2, look: str = "auto", rail: bool = False) -> dict[str, Any]:
     import os
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from harvest.sim.scene import run_scene
 
-    return run_scene(seed, robot, use_labels, method, split, looks, 1, look)
+    return run_scene(seed, robot, use_labels, method, split, looks, 1, look, rail)

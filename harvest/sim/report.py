@@ -71,6 +71,14 @@ def summarise(rows: dict[int, dict[str, Any]], out: Path) -> dict[str, Any]:
         "|---|---|---|",
         *[f"| {k} | {v['median']:.1f} | {v['p95']:.1f} |" for k, v in stage_stats.items()],
     ]
+    moved = [r for r in rows.values() if r.get("rail_moved") is not None]
+    if moved:  # --rail: the fixed-base row beside the one with the platform moved
+        fixed_ok = sum(1 for r in rows.values() if r.get("failure") == "none" and r.get("rail_moved") is None)
+        reach = sum(1 for r in rows.values() if (r.get("fixed_base") or r).get("status") == "out_of_reach")
+        summary["rail"] = {"fixed_base_success": fixed_ok, "rail_success": ok, "moved": len(moved),
+                           "out_of_reach_fixed_base": reach}
+        lines += ["", f"rail: {fixed_ok}/{n} at a fixed base, {ok}/{n} with the rail; {reach} out of reach at the "
+                      f"fixed base, {len(moved)} moved (shifts {sorted(r['rail_moved'] for r in moved)} m)"]
     cyc = [r for r in rows.values() if r.get("cycle")]
     if cyc:
         present = sum(r.get("ripe_present", 0) for r in cyc)

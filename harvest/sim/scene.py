@@ -24,6 +24,7 @@ _STATUS_FAILURE = {
     "no_ripe_target": "no_ripe_target",
     "no_cut_pose": "ik",
     "ik_failed": "ik",
+    "out_of_reach": "ik",
     "start_invalid": "planner",
     "planner_failed": "planner",
     "timing_failed": "planner",
@@ -53,17 +54,20 @@ def error_row(seed: int, robot: str, reason: str, **extra: Any) -> dict[str, Any
 
 
 def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None,
-              split: str = "all", looks: int = 2, attempt: int = 1, look_mode: str = "auto") -> dict[str, Any]:
+              split: str = "all", looks: int = 2, attempt: int = 1, look_mode: str = "auto",
+              rail: bool = False) -> dict[str, Any]:
     """One simulated pick on the generator's scene ``seed`` of ``split``, run through the look,
     then cut protocol with at most ``looks`` looks (0: plan from the far frame alone; ``look_mode``
-    auto | always as ``harvest plan --look``). Never
-    raises: a crash becomes an 'error' row.
+    auto | always as ``harvest plan --look``). With ``rail``, a pick that answers ``out_of_reach``
+    with a rail shift moves the platform by it (the plant moves by minus the shift, the far
+    camera rides along), renders the far frame again and picks once more; the row keeps the
+    fixed-base answer in ``fixed_base``. Never raises: a crash becomes an 'error' row.
 
     ``row["worker"]`` says where it ran: the process id and the attempt (1, or 2 for a scene
     rerun alone after its worker died). Like ``timings_ms`` it is run metadata, not a result:
     the same seed gives the same row apart from these two."""
     try:
-        row = _run_scene(seed, robot_name, use_labels, method, split, looks, look_mode)
+        row = _run_scene(seed, robot_name, use_labels, method, split, looks, look_mode, rail)
     except Exception as e:  # a scene that raises must not stop the batch
         row = error_row(seed, robot_name, f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=4))
     row["worker"] = {"pid": os.getpid(), "attempt": attempt}
@@ -92,17 +96,31 @@ def _sim_config(method: str | None, looks: int, look_mode: str):
 
 
 def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None, split: str = "all",
-               looks: int = 2, look_mode: str = "auto") -> dict[str, Any]:
+               looks: int = 2, look_mode: str = "auto", rail: bool = False) -> dict[str, Any]:
+    from harvest.motion.motion_config import load_motion_config
     from harvest.motion.robot import load_robot
-    from harvest.scene.dataset import make_scene
+    from harvest.scene.dataset import scene_camera
+    from harvest.scene.plant import shift_plant
+    from harvest.scene.render import render_frame
 
     robot = load_robot(robot_name)
     cfg = _sim_config(method, looks, look_mode)
     t0 = time.perf_counter()
-    plant, rendered = make_scene(seed, split=split)
+    plant, T, camera, rc = scene_camera(seed, split)
+    rendered = render_frame(plant, T, camera, rc, seed)  # what make_scene renders
     render_ms = (time.perf_counter() - t0) * 1e3
     row, _ = _pick(seed, robot, cfg, use_labels, plant, rendered.frame, render_ms, seed * 7)
-    return row
+    shift = row.get("rail_shift")
+    if not rail or row.get("status") != "out_of_reach" or shift is None:
+        return row
+    axis = np.asarray(load_motion_config().rail_axis, float)
+    moved = shift_plant(plant, -float(shift) * axis / np.linalg.norm(axis))
+    t0 = time.perf_counter()
+    again = render_frame(moved, T, camera, rc, seed)
+    row2, _ = _pick(seed, robot, cfg, use_labels, moved, again.frame, (time.perf_counter() - t0) * 1e3, seed * 7)
+    row2["rail_moved"] = shift
+    row2["fixed_base"] = {k: row.get(k) for k in ("status", "reason", "failure")}
+    return row2
 
 
 def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: float, look_seed: int,
@@ -154,6 +172,7 @@ def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: floa
                        **call_ms},
         "max_looks": looks,
         "look_mode": look_mode,
+        "rail_shift": None if plan.motion is None else plan.motion.info.get("rail_shift"),
         "ripeness_true": [None if b.ripeness is None else round(float(b.ripeness), 4) for b in labels],
         "n_ripe": sum(1 for b in labels if b.ripeness is not None and b.ripeness >= RIPE and _in_view(b)),
         **look_row,
@@ -208,11 +227,18 @@ def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: floa
     truth = plant.bunches[true_idx].keypoints
     cut_true = closest_on_segment(plan.motion.cut.point, truth["P3"], truth["P4"])
     leaves = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part in SOFT_PARTS))
-    rep = verify_trajectory(robot, traj, rigid, true_idx, cut_true, q_start=plan.q_start)
+    from harvest.motion.motion_config import load_motion_config
+
+    brush = load_motion_config().pedicel_brush_diameter
+    rep = verify_trajectory(robot, traj, rigid, true_idx, cut_true, q_start=plan.q_start, brush_diameter=brush)
     if look_bad:  # the whole executed motion: the look moves touch nothing at all
         rep = replace(rep, ok=False, failures=tuple(rep.failures) + ("collision",), collisions=tuple(rep.collisions) + tuple(look_bad))
     leaf = verify_trajectory(robot, traj, leaves, true_idx, None) if leaves.primitives else None
     row["leaf_contact"] = bool(leaf is not None and "collision" in leaf.failures)
+    # the pedicel rule: the tool's back may brush the target's thin stalks (recorded, no failure)
+    stalks = SceneGeometry(tuple(p for p in rigid.primitives if p.bunch == true_idx and p.part == "subpeduncle"))
+    brushed = verify_trajectory(robot, traj, stalks, true_idx, None) if brush > 0 and stalks.primitives else None
+    row["pedicel_brush"] = bool(brushed is not None and "collision" in brushed.failures)
     row.update(
         duration_s=round(traj.duration, 4),
         cycle_s=round(traj.duration + sum(lt.duration for lt, _ in look_trajs), 4),
