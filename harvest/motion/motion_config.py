@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from harvest.config import CONFIG_DIR, load_config
 from harvest.errors import ConfigError
