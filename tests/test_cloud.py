@@ -144,3 +144,21 @@ def test_fit_stems_follows_a_leaning_bending_stem_the_straight_prior_misses():
         worst_fit, worst_prior = max(worst_fit, d_fit.max()), max(worst_prior, d_prior.max())
     assert worst_fit < 0.004, worst_fit  # the true axis lies within the fitted radius, less most of the motion margin
     assert worst_prior > 0.02  # the reason for the fit
+
+
+def test_fit_stems_keeps_one_chain_for_all_bunches_of_a_bending_stem():
+    """Bunches up a leaning, bending stem share one fitted chain: each joins the chain whose
+    bunch nearest in height has it on its stem line. Joined by the lowest bunch's line alone, a
+    second chain started at the upper bunches and crossed the first one's junction as a widening,
+    extrapolated capsule (it closed every cut corridor there)."""
+    pc = replace(load_plant_config(), stem_lean_deg=(14.0, 16.0), stem_bend=(0.045, 0.05), neighbours=(0, 0),
+                 bunches=(4, 4))
+    for seed in range(4):
+        plant = generate_plant(seed, pc)
+        sks = [s for s, b in zip(plant.skeletons(), plant.bunches) if b.plant == 0]
+        stems = [p for p in plant.scene.primitives if p.part == "stem" and p.plant == 0]
+        axis = np.vstack([np.linspace(p.T_base_prim[:3, 3] - p.size[1] / 2 * p.T_base_prim[:3, 2],
+                                      p.T_base_prim[:3, 3] + p.size[1] / 2 * p.T_base_prim[:3, 2], 10) for p in stems])
+        fit = fit_stems(axis, sks, (-0.35, 1.25))
+        chains = {p.name.split("_")[0] for p in fit}
+        assert chains == {"stem0"}, (seed, chains)

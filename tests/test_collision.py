@@ -152,3 +152,37 @@ def test_unknown_mode_raises(scene_ur5):
     _, sc = scene_ur5
     with pytest.raises(HarvestError, match="transit"):
         sc.collides(sc.robot.q_home, "sideways")
+
+
+def _stalk_through(robot, q, piece, bunch=0, r=0.0018):
+    """A thin stalk (capsule along the TCP x axis) through the centre of tool piece ``piece`` at ``q``."""
+    from harvest.geometry import capsule_between
+
+    gm = robot.collision_model
+    i = next(j for j in robot.tool_geometry_ids if gm.geometryObjects[j].name == piece)
+    import pinocchio as pin
+
+    data, gd = robot.model.createData(), pin.GeometryData(gm)
+    pin.updateGeometryPlacements(robot.model, data, gm, gd, q)
+    c = gd.oMg[i].translation
+    x = robot.fk_tcp(q)[:3, 0]
+    return capsule_between("stalk", c - 0.015 * x, c + 0.015 * x, r, "subpeduncle", bunch)
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_pedicel_rule_in_the_scene(name):
+    """The target's thin stalk through the cutter's back is no collision under the rule (in
+    transit and approach), one without it; through a jaw it is one always, and so is another
+    bunch's stalk, and the arm links never brush."""
+    robot = load_robot(name)
+    q = robot.q_home
+    back = _stalk_through(robot, q, "cutter_arm")
+    for mode in ("transit", "approach"):
+        assert not build_scene(robot, [], 0, 0.0, obstacles=[back], brush_diameter=0.006).collides(q, mode)
+        assert build_scene(robot, [], 0, 0.0, obstacles=[back], brush_diameter=0.0).collides(q, mode)
+        assert build_scene(robot, [], 1, 0.0, obstacles=[back], brush_diameter=0.006).collides(q, mode)
+        jaw = _stalk_through(robot, q, "cutter_blade_a")
+        assert build_scene(robot, [], 0, 0.0, obstacles=[jaw], brush_diameter=0.006).collides(q, mode)
+    sc = build_scene(robot, [], 0, 0.0, obstacles=[back], brush_diameter=0.006)
+    assert sc.colliding_pairs(q, "transit") == []  # the diagnostics apply the same rule
+    assert build_scene(robot, [], 0, 0.0, obstacles=[back]).colliding_pairs(q, "transit")

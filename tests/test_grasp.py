@@ -1,10 +1,12 @@
 """Cut pose: point on P3-P4, cutter frame perpendicular to the tangent, cone, corridor."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from harvest.motion.collision import skeleton_primitives
-from harvest.motion.grasp import cut_candidates, cut_point
+from harvest.motion.grasp import cut_candidates, cut_point, tool_boxes
 from harvest.motion.motion_scenes import motion_scene, simple_plant
 from harvest.motion.robot import load_robot
 from harvest.types import BunchSkeleton, Primitive
@@ -169,3 +171,118 @@ def test_simple_plant_has_candidates():
         cands, _ = cut_candidates(robot, ms.skeletons[0], 0, prims, **KW)
         n += bool(cands)
     assert n >= 3
+
+
+# ---------------------------------------------------------------------------------------------
+# the pedicel rule and crowded approaches
+
+def _capsule(name, a, b, r, part, bunch):
+    from harvest.geometry import capsule_between
+
+    return capsule_between(name, np.asarray(a, float), np.asarray(b, float), r, part, bunch)
+
+
+def _through_piece(robot, cand, piece, offset=(0.0, 0.0, 0.0)):
+    """A short capsule across the tool piece ``piece`` at the cut pose ``cand`` (base frame)."""
+    i = [robot.collision_model.geometryObjects[j].name for j in robot.tool_geometry_ids].index(piece)
+    lo, hi = tool_boxes(robot)[i]
+    c = cand.T_base_tcp @ np.r_[(lo + hi) / 2 + np.asarray(offset), 1.0]
+    x = cand.T_base_tcp[:3, 0]
+    return c[:3] - 0.02 * x, c[:3] + 0.02 * x
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_pedicel_rule_back_may_brush_jaws_never(name):
+    """The target's thin stalk across the cutter's back leaves that cut pose free under the
+    rule and blocks it without; across a jaw it blocks always, and so does a stalk of another
+    bunch or a neighbour's peduncle there; a rule thinner than the stalk makes it hard."""
+    robot = load_robot(name)
+    sk = _lone_skeleton()
+    prims = skeleton_primitives(sk, 0, 0.005, 0.1)
+    kw = {**KW, "max_candidates": 400}
+    base, _ = cut_candidates(robot, sk, 0, prims, **kw)
+    best = base[0]
+
+    def offered(extra, brush):
+        cands, _ = cut_candidates(robot, sk, 0, prims + extra, brush_diameter=brush, **kw)
+        return any(np.allclose(c.T_base_tcp, best.T_base_tcp) for c in cands)
+
+    a, b = _through_piece(robot, best, "cutter_arm")
+    stalk = _capsule("stalk", a, b, 0.0018, "subpeduncle", 0)
+    assert offered([stalk], 0.006)
+    assert not offered([stalk], 0.0)
+    assert not offered([stalk], 0.004)  # the rule's limit below the stalk prior (5 mm): hard
+    assert not offered([replace(stalk, bunch=1)], 0.006)  # another bunch's stalk
+    a, b = _through_piece(robot, best, "cutter_blade_a")
+    assert not offered([_capsule("stalk", a, b, 0.0018, "subpeduncle", 0)], 0.006)
+    assert not offered([_capsule("ped", a, b, 0.004, "peduncle", 1)], 0.006)
+
+
+def _walled(sk, below: bool):
+    """Boxes around the lone skeleton's cut zone: a slab over it (no approach from above or
+    from the front at its height) and, with ``below``, a post right under it (no straight
+    approach from below)."""
+    p, _ = cut_point(sk, KW["cut_distance"], KW["fraction_range"])
+    out = []
+    T = np.eye(4)
+    T[:3, 3] = p + [-0.075, 0.0, 0.03]  # a 1 cm plate 3 cm over the cut, out to 20 cm in front
+    out.append(Primitive("plate", "box", T, (0.25, 0.5, 0.01), "background", -1))
+    if below:
+        T = np.eye(4)
+        T[:3, 3] = p + [0.0, 0.0, -0.06 - 0.1]  # a 2 cm post from 6 cm under the cut down
+        out.append(Primitive("post", "box", T, (0.02, 0.02, 0.2), "background", -1))
+    return out
+
+
+@pytest.mark.parametrize("below", [False, True])
+def test_a_peduncle_reachable_only_from_below_or_rolled_is_cut(below):
+    """With the front and the top walled off, the cut comes from below (the approach points up);
+    with a post under the cut too, only the cutter rolled about the peduncle (a slanted approach
+    from below-front) is free. Either way the plan is OK and verified on that geometry."""
+    from harvest.motion.motion import load_motion_config, plan_motion
+    from harvest.motion.verify import verify_trajectory
+    from harvest.types import PlanStatus, SceneGeometry
+
+    robot = load_robot("ur5")
+    sk = _lone_skeleton()
+    walls = _walled(sk, below)
+    prims = skeleton_primitives(sk, 0, 0.005, 0.1) + walls
+    cands, _ = cut_candidates(robot, sk, 0, prims, **{**KW, "tilts_deg": (0.0,), "max_candidates": 400})
+    assert cands
+    for c in cands:
+        assert c.approach[2] > 0.2  # moving up: from below
+        if below:
+            assert c.approach[0] > 0.3  # and rolled towards the robot side: not straight up
+    assert any(c.approach[2] > 0.9 for c in cands) != below  # straight up is free without the post only
+    cfg = load_motion_config()
+    res = plan_motion(robot, [sk], 0, robot.q_home, cfg, obstacles=walls)
+    assert res.status == PlanStatus.OK, res.reason
+    assert res.cut.approach[2] > 0.2
+    scene = SceneGeometry(tuple(skeleton_primitives(sk, 0, 0.0, 0.1)) + tuple(walls))
+    rep = verify_trajectory(robot, res.trajectory, scene, 0, res.cut.point, q_start=robot.q_home)
+    assert rep.ok, rep
+
+
+def test_out_of_reach_gives_the_shortest_rail_shift():
+    """A truss 1 m to the side of the UR5 answers out_of_reach with the shortest rail shift
+    after which one of its free cut poses is reachable; moved by it (the truss by minus the
+    shift), the plan is OK."""
+    from harvest.motion.motion import load_motion_config, plan_motion
+    from harvest.types import PlanStatus
+
+    robot = load_robot("ur5")
+    sk = _lone_skeleton()
+    side = np.array([-0.15, 0.95, 0.0])
+    far = BunchSkeleton({k: v + side for k, v in sk.keypoints.items()}, {}, 0.006, 0.004)
+    cfg = load_motion_config()
+    res = plan_motion(robot, [far], 0, robot.q_home, cfg)
+    assert res.status == PlanStatus.OUT_OF_REACH, res.reason
+    shift = res.info["rail_shift"]
+    assert 0.0 < shift <= cfg.rail_range
+    moved = BunchSkeleton({k: v - shift * np.asarray(cfg.rail_axis) for k, v in far.keypoints.items()}, {}, 0.006, 0.004)
+    again = plan_motion(robot, [moved], 0, robot.q_home, cfg)
+    assert again.status == PlanStatus.OK, again.reason
+    # the shortest: searched no farther than one step less, there is none
+    if shift > cfg.rail_step:
+        short = plan_motion(robot, [far], 0, robot.q_home, replace(cfg, rail_range=shift - cfg.rail_step))
+        assert short.status == PlanStatus.OUT_OF_REACH and "rail_shift" not in short.info

@@ -99,3 +99,30 @@ def test_self_collision(robot):
     q_bad[2] = 3.0  # elbow folded into the upper arm
     tr = _traj(robot, [robot.q_home, q_bad])
     assert "self_collision" in verify_trajectory(robot, tr, SceneGeometry(()), 0, None).failures
+
+
+def test_pedicel_rule(robot):
+    """The back of the tool may touch the target bunch's stalks no thicker than the rule's
+    limit (their true thickness); the jaws may not, nor another bunch's, nor thicker ones."""
+    import pinocchio as pin
+
+    from harvest.geometry import capsule_between
+
+    g = _goal(robot)
+    gm = robot.collision_model
+    data, gd = robot.model.createData(), pin.GeometryData(gm)
+    pin.updateGeometryPlacements(robot.model, data, gm, gd, g)
+    x = robot.fk_tcp(g)[:3, 0]
+
+    def stalk(piece, bunch=2, r=0.0018):
+        i = next(j for j in robot.tool_geometry_ids if gm.geometryObjects[j].name == piece)
+        c = gd.oMg[i].translation
+        return SceneGeometry((capsule_between("s", c - 0.015 * x, c + 0.015 * x, r, "subpeduncle", bunch),))
+
+    tr = _traj(robot, [robot.q_home, g])
+    cut = robot.fk_tcp(g)[:3, 3]
+    assert verify_trajectory(robot, tr, stalk("cutter_arm"), 2, cut, brush_diameter=0.006).ok
+    assert "collision" in verify_trajectory(robot, tr, stalk("cutter_arm"), 2, cut).failures
+    assert "collision" in verify_trajectory(robot, tr, stalk("cutter_arm", bunch=1), 2, cut, brush_diameter=0.006).failures
+    assert "collision" in verify_trajectory(robot, tr, stalk("cutter_arm", r=0.004), 2, cut, brush_diameter=0.006).failures
+    assert "collision" in verify_trajectory(robot, tr, stalk("cutter_blade_a"), 2, cut, brush_diameter=0.006).failures

@@ -287,7 +287,7 @@ def plan_geometric(
     clock.lap("ik")
     clock.ms["ik"] -= line_ms
     if not goals and not stats.get("solved"):
-        shift = rail_shift(robot, cands[:2], seeds, config)
+        shift = rail_shift(robot, cands[:4], seeds, config)
         clock.lap("rail")
         where = "none within" if shift is None else f"after a rail shift of {shift:+.2f} m of at most"
         if shift is not None:

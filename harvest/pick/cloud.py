@@ -129,8 +129,8 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
               min_points: int = 2, tolerance: float = 0.004, near: float = 0.03,
               merge_tol: float = 0.002) -> list[Primitive]:
     """Stem capsules (base frame, uninflated, part 'stem') of the skeletons with S1 and S2,
-    one chain per stem (bunches whose S2 lies within ``search`` [m] of the stem line of the
-    chain's bunch nearest in height share it), followed through ``points`` slab by slab (``slab`` [m] high) from the lowest
+    one chain per stem (a bunch shares one when it and the chain's bunch nearest in height lie
+    within ``search`` [m] of each other's stem line), followed through ``points`` slab by slab (``slab`` [m] high) from the lowest
     S2 up and down to ``z_range`` (floor, wire) [m]. In each slab the stem is the median of
     the points within ``search`` of where it was heading (radius + ``tolerance`` [m]: the
     median of one side's surface points, a bow between slab centres); within a bunch's S2-S1
@@ -148,11 +148,13 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
         if s1[2] - s2[2] <= 1e-6:
             continue
         up = (s1 - s2) / (s1[2] - s2[2])
-        # the same stem when S2 lies on the line of the chain's member nearest in height (a
-        # leaning, bending stem drifts off its lowest member's line within a few bunches)
+        # the same stem when the chain's member nearest in height and this bunch lie on each
+        # other's stem line, either way round (a leaning, bending stem drifts off its lowest
+        # member's line within a few bunches, and a 9 cm S2-S1 span gives a direction that
+        # is only roughly right 15 cm away)
         for st in stems:
             o2, oup, _, _ = min(st, key=lambda m: abs(float(m[0][2] - s2[2])))
-            if np.linalg.norm(o2 + oup * (s2[2] - o2[2]) - s2) < search:
+            if min(np.linalg.norm(o2 + oup * (s2[2] - o2[2]) - s2), np.linalg.norm(s2 + up * (o2[2] - s2[2]) - o2)) < search:
                 st.append((s2, up, sk.stem_radius, float(s1[2])))
                 break
         else:
