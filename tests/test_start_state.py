@@ -74,3 +74,40 @@ def test_no_escape_when_disabled(ur5):
     plant = generate_plant(0, load_plant_config())
     res = plan_motion(ur5, plant.skeletons(), 0, ur5.q_home, replace(CFG, start_escape=0.0), obstacles=[leaf])
     assert res.status == PlanStatus.START_INVALID and "leaf_at_home" in res.reason
+
+
+def test_a_start_inside_a_hard_obstacle_only_by_the_margin_escapes(ur5):
+    """A short post 3 mm from the tool at q_start overlaps it only by the 5 mm margin: the plan leaves
+    the margin (never entering the post itself) and is verified on the exact geometry; the same
+    post through the tool is real contact and refuses."""
+    import pinocchio as pin
+
+    gm = ur5.collision_model
+    data, gd = ur5.model.createData(), pin.GeometryData(gm)
+    pin.updateGeometryPlacements(ur5.model, data, gm, gd, ur5.q_home)
+    import coal
+
+    i = next(j for j in ur5.tool_geometry_ids if gm.geometryObjects[j].name == "cutter_arm")
+    M = gd.oMg[i]
+    # a vertical post beside the cutter arm: the offset (horizontal, across the jaws) where it clears by 3 mm
+    x = ur5.fk_tcp(ur5.q_home)[:3, 1] * [1.0, 1.0, 0.0]
+    x /= np.linalg.norm(x)
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    for off in np.linspace(0.0, 0.05, 501):
+        c = M.translation + off * x
+        post = capsule_between("post_near_home", c - [0, 0, 0.04], c + [0, 0, 0.04], 0.004, "structure")
+        res.clear()
+        d = coal.distance(gm.geometryObjects[i].geometry, coal.Transform3s(M.rotation, M.translation), coal.Capsule(0.004, 0.08),
+                          coal.Transform3s(post.T_base_prim[:3, :3], post.T_base_prim[:3, 3]), req, res)
+        if d > 0.003:
+            break
+    plant, obs, res_ok = _first_ok_plant(ur5, lambda p: [post])
+    assert "post_near_home" in res_ok.info["start_margin_overlap"]
+    rigid = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part != "leaf") + (post,))
+    t = plant.bunches[0].keypoints
+    a, b = t["P3"], t["P4"]
+    s = np.clip((res_ok.cut.point - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+    assert verify_trajectory(ur5, res_ok.trajectory, rigid, 0, a + s * (b - a), q_start=ur5.q_home).ok
+    through = capsule_between("post_at_home", M.translation - [0, 0, 0.04], M.translation + [0, 0, 0.04], 0.004, "structure")
+    res_bad = plan_motion(ur5, plant.skeletons(), 0, ur5.q_home, CFG, obstacles=[through])
+    assert res_bad.status == PlanStatus.START_INVALID and "post_at_home" in res_bad.reason

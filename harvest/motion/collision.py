@@ -175,13 +175,19 @@ class CollisionScene:
                 return p.part in SOFT_START_PARTS and (p.bunch != self.target or p.part == "leaf")
         return False
 
-    def set_escape(self, ignored: Sequence[str]) -> None:
-        """Build the 'escape' check: 'transit' without the obstacles named in ``ignored``."""
+    def set_escape(self, ignored: Sequence[str], exact: Sequence[Primitive] = ()) -> None:
+        """Build the 'escape' check: 'transit' without the obstacles named in ``ignored``, plus
+        ``exact`` (the margin-free shapes of obstacles the robot overlaps only by the margin: it
+        leaves their margin but never enters them)."""
         tree = coal.DynamicAABBTreeCollisionManager()
         skip = set(ignored)
         for name, o in zip(self._names, self._objects):
             if name not in skip:
                 tree.registerObject(o)
+        for p in exact:
+            o = coal.CollisionObject(coal_shape(p), coal.Transform3s(p.T_base_prim[:3, :3], p.T_base_prim[:3, 3]))
+            self._objects.append(o)  # kept alive with the scene
+            tree.registerObject(o)
         tree.setup()
         self._trees["escape"] = tree
         self.escape_ignored = tuple(sorted(skip))

@@ -255,7 +255,7 @@ def cut_candidates(
     groups.sort(key=lambda g: g[0])
     found: list[tuple[float, int, np.ndarray, np.ndarray, np.ndarray]] = []
     need = (max_candidates + 1) // 2  # each free approach gives two poses
-    pool = need * (4 if min_separation_deg > 0 else 1)  # free approaches to choose the spread ones from
+    pool = need * (2 if min_separation_deg > 0 else 1)  # free approaches to choose the spread ones from
     for gi, (base, p, a, x, cost) in enumerate(groups):
         if len(found) >= pool and base >= found[pool - 1][0]:
             counts["unchecked"] += 2 * sum(len(g[2]) for g in groups[gi:])

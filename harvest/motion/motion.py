@@ -145,21 +145,26 @@ def _validate(scene: CollisionScene, timed: TimedPath, modes: list[str], robot: 
 
 
 def _escape(scene: CollisionScene, q0: np.ndarray, targets: Sequence[np.ndarray], max_dq: float, res: float) -> np.ndarray | None:
-    """The first configuration free of every obstacle on a straight joint line from ``q0``
-    towards one of ``targets`` (tried in order), reached within ``max_dq`` [rad] of ``q0``
-    while touching nothing but the soft start overlap ('escape' mode); None if none is."""
-    for t in targets:
-        d = np.asarray(t, float) - q0
+    """The nearest configuration free of every obstacle on a straight joint line from ``q0``,
+    towards one of ``targets`` or along +-each joint, reached within ``max_dq`` [rad] of ``q0``
+    while touching nothing but the start overlap ('escape' mode): the shortest way out (ties:
+    the targets first, in order); None if there is none."""
+    eye = np.eye(len(q0))
+    dirs = [np.asarray(t, float) - q0 for t in targets] + [s * e for e in eye for s in (1.0, -1.0)]
+    best, best_n = None, np.inf
+    for d in dirs:
         n = float(np.abs(d).max())
         if n < 1e-9:
             continue
         line = densify(np.stack([q0, q0 + d * min(1.0, max_dq / n)]), res)
         for q in line[1:]:
-            if scene.collides(q, "escape"):
+            step = float(np.abs(q - q0).max())
+            if step >= best_n - 1e-12 or scene.collides(q, "escape"):
                 break
             if not scene.collides(q, "transit"):
-                return q
-    return None
+                best, best_n = q, step
+                break
+    return best
 
 
 def rail_shift(robot: Robot, cands: Sequence[CutPose], seeds: np.ndarray, config: MotionConfig) -> float | None:
@@ -232,9 +237,20 @@ def plan_geometric(
     if scene.collides(q0, "transit"):
         pairs = scene.colliding_pairs(q0, "transit")
         hard = [pq for pq in pairs if not scene.soft_at_start(pq[1])]
+        exact: list[Primitive] = []
+        if hard and pairs and config.start_escape > 0:
+            # only real contact refuses: a hard obstacle the robot overlaps by the margin alone
+            # (not at margin 0) is left like a soft one, its margin-free shape still checked
+            bare, _ = planning_scene(robot, skeletons, target, replace(config, margin=0.0, target_fruit_margin=0.0),
+                                     obstacles, points)
+            real = {b for _, b in bare.colliding_pairs(q0, "transit")}
+            names = {b for _, b in hard}
+            exact = [p for p in bare.primitives if p.name in names]
+            hard = [pq for pq in hard if pq[1] in real]
+            info["start_margin_overlap"] = ", ".join(sorted(names - real))
         if hard or not pairs or config.start_escape <= 0:
             return fail(PlanStatus.START_INVALID, f"q_start is in collision (with the margin): {(hard or pairs)[:3]}")
-        scene.set_escape({b for _, b in pairs})
+        scene.set_escape({b for _, b in pairs}, exact)
         if scene.collides(q0, "escape"):
             return fail(PlanStatus.START_INVALID, f"q_start is in collision (with the margin): {pairs[:3]}")
         escaping = True
