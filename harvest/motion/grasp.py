@@ -137,7 +137,18 @@ def _obstacle_samples(
         radii.append(np.hypot(r, spacing / 2)[g])
     if not centres:
         return np.zeros((0, 3)), np.zeros(0)
-    return np.concatenate(centres), np.concatenate(radii)
+    c, r = np.concatenate(centres), np.concatenate(radii)
+    # a sample inside one of the spheres (a fruit) adds nothing: every stalk cover starts
+    # at its fruit's centre, so this drops a third of the samples of a crowded truss
+    balls = [(p.T_base_prim[:3, 3], p.size[0]) for p in prims if p.kind == "sphere"]
+    if balls and len(r):
+        bc = np.array([b[0] for b in balls])
+        br = np.array([b[1] for b in balls])
+        inside = np.zeros(len(r), bool)
+        for k in range(len(br)):  # few spheres, many samples
+            inside |= np.linalg.norm(c - bc[k], axis=1) + r < br[k] - 1e-9  # not the sphere itself
+        c, r = c[~inside], r[~inside]
+    return c, r
 
 
 def _free_mask(p, A, X, Y, centres, radii, swept, hull, reach) -> np.ndarray:
@@ -161,6 +172,10 @@ def _free_mask(p, A, X, Y, centres, radii, swept, hull, reach) -> np.ndarray:
     blocked = np.zeros(B, bool)
     blocked[b[hit]] = True
     return ~blocked
+
+
+GROUPS_ENOUGH = 3
+"""Cut points searched at most once the candidate pool is full (each costs ~2 ms)."""
 
 
 def _swept(boxes: np.ndarray, backoff: float) -> tuple[np.ndarray, np.ndarray]:
@@ -257,7 +272,9 @@ def cut_candidates(
     need = (max_candidates + 1) // 2  # each free approach gives two poses
     pool = need * (2 if min_separation_deg > 0 else 1)  # free approaches to choose the spread ones from
     for gi, (base, p, a, x, cost) in enumerate(groups):
-        if len(found) >= pool and base >= found[pool - 1][0]:
+        # enough spread approaches in hand: stop once later cut points cannot beat the best
+        # ``need``, or after GROUPS_ENOUGH cut points (the budget: nearer cut points rank first)
+        if len(found) >= pool and (base >= found[need - 1][0] or gi >= GROUPS_ENOUGH):
             counts["unchecked"] += 2 * sum(len(g[2]) for g in groups[gi:])
             break
         if not len(a):
