@@ -13,6 +13,8 @@ w_facing: 0.5               # peduncle pointing at the robot: easier approach
 comfort: 0.75               # [m] farther bunches rank lower by w_reach per meter
 w_reach: 2.0
 use_cloud: true              # add the frame's own point cloud as obstacles (leaves, wires, neighbours)
+push_leaves: true            # no way in with every cloud point hard: plan again with the non-line-like points (leaves) pushed aside
+leaf_speed: 0.5              # fraction of the velocity/acceleration limits while pushing through leaves
 perception_margin: 0.01      # [m] fallback extra motion margin from perception when detections carry no sigma3d
 margin_k: 1.0                # with sigma3d: extra margin = clip(margin_k * sigma(P3, P4 of the target; median of the rest), margin_lo, margin_hi)
 margin_lo: 0.002             # [m]

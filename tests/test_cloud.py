@@ -162,3 +162,20 @@ def test_fit_stems_keeps_one_chain_for_all_bunches_of_a_bending_stem():
         fit = fit_stems(axis, sks, (-0.35, 1.25))
         chains = {p.name.split("_")[0] for p in fit}
         assert chains == {"stem0"}, (seed, chains)
+
+
+def test_linear_mask_keeps_stems_and_twine_hard_and_lets_leaves_go():
+    """Points along a line (a stem, a twine) are line-like and stay hard; a leaf-like patch
+    (a bent sheet) is not; a lone point has too few neighbours to tell and stays hard."""
+    from harvest.pick.cloud import linear_mask
+
+    rng = np.random.default_rng(0)
+    z = np.arange(0.0, 0.4, 0.02)
+    stem = np.column_stack([0.5 + rng.normal(0, 0.002, len(z)), rng.normal(0, 0.002, len(z)), z])
+    u, v = np.meshgrid(np.arange(0.0, 0.16, 0.02), np.arange(0.0, 0.12, 0.02))
+    leaf = np.column_stack([0.3 + u.ravel(), 0.3 + v.ravel(), 0.5 + 0.3 * u.ravel() ** 2])
+    lone = np.array([[1.0, -1.0, 1.0]])
+    m = linear_mask(np.vstack([stem, leaf, lone]))
+    assert m[: len(stem)].all()
+    assert not m[len(stem) : len(stem) + len(leaf)].any()
+    assert m[-1]

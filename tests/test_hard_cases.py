@@ -3,6 +3,7 @@
 leaning and bent stems, a neighbour stem close to the approach, flying pixels and near-range
 junk, twine next to the cut. (A leaf touching the home pose: tests/test_start_state.py.)"""
 
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -144,7 +145,11 @@ def test_lower_ranked_targets_get_a_smaller_search(ur5):
             break
     else:
         pytest.skip("no scene with a second attempt")
-    for n, a in enumerate(plan.attempts):
-        if "cut poses" in a["reason"]:
-            k = int(a["reason"].split(" for ")[1].split()[0])
-            assert k <= (3 if n == 0 else 1)
+    ranks: list[int] = []  # the n-th target tried (an attempt with the leaves pushed is the same target)
+    for a in plan.attempts:
+        if a["index"] not in ranks:
+            ranks.append(a["index"])
+        n = ranks.index(a["index"])
+        m = re.search(r"(?:for|of the) (\d+) (?:free )?cut poses", a["reason"])
+        if m:
+            assert int(m.group(1)) <= (3 if n == 0 else 1), a

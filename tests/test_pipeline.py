@@ -78,3 +78,38 @@ def test_rank_targets_skips_far_and_incomplete():
         assert np.linalg.norm(sks[i].keypoints["P3"]) <= cfg.reach
         assert all(k in sks[i].keypoints for k in ("S1", "S2", "P3", "P4", "P5"))
     assert len(set(order)) == len(order)
+
+
+def test_leaves_are_pushed_at_reduced_speed_only_when_there_is_no_other_way():
+    """A labelled held-out frame whose cloud (leaves) leaves no collision-free IK: with the
+    leaves pushed aside the plan is OK, says so, keeps to the leaf speed, and touches no rigid
+    part of the true plant; with pushing off it is ik_failed."""
+    from dataclasses import replace as _replace
+
+    from harvest.motion.motion import load_motion_config
+    from harvest.motion.robot import load_robot
+    from harvest.motion.verify import verify_trajectory
+    from harvest.pick.pipeline import load_pipeline_config, plan_pick
+    from harvest.scene.dataset import make_scene
+    from harvest.types import PlanStatus, SceneGeometry
+
+    robot = load_robot("ur5")
+    plant, rendered = make_scene(200013, split="heldout")
+    cfg = load_pipeline_config()
+    cfg = _replace(cfg, look=_replace(cfg.look, max_looks=0, mode="never"))
+    off = plan_pick(rendered.frame, robot, robot.q_home, _replace(cfg, push_leaves=False), use_labels=True)
+    assert off.status == PlanStatus.IK_FAILED
+    plan = plan_pick(rendered.frame, robot, robot.q_home, cfg, use_labels=True)
+    assert plan.status == PlanStatus.OK, plan.reason
+    info = plan.motion.info
+    assert info["speed_scale"] == cfg.leaf_speed and info["leaf_voxels"] > 0 and "pushes_leaves" in info
+    tr = plan.motion.trajectory
+    assert np.all(np.abs(tr.qd) <= cfg.leaf_speed * robot.vmax * (1 + 1e-6) + 1e-9)
+    rigid = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part != "leaf"))
+    d = [np.linalg.norm(b.keypoints["P3"] - plan.motion.cut.point) for b in plant.bunches]
+    t = int(np.argmin(d))
+    a, b = plant.bunches[t].keypoints["P3"], plant.bunches[t].keypoints["P4"]
+    s = np.clip((plan.motion.cut.point - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+    rep = verify_trajectory(robot, tr, rigid, t, a + s * (b - a), q_start=robot.q_home,
+                            brush_diameter=load_motion_config().pedicel_brush_diameter)
+    assert rep.ok, rep

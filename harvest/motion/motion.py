@@ -407,7 +407,8 @@ def _plan_and_time(
     for attempt in range(config.timing_repairs + 1):
         if attempt == config.timing_repairs:
             stop[:] = True
-        timed = time_path(path, robot.lower, robot.upper, robot.vmax, robot.amax, robot.jmax, config.dt,
+        k = config.speed_scale
+        timed = time_path(path, robot.lower, robot.upper, robot.vmax * k, robot.amax * k, robot.jmax * k, config.dt,
                           robot.joint_names, blend=config.blend, stop=stop, scale=scale)
         clock.lap("time")
         if timed is None:

@@ -80,6 +80,9 @@ class MotionConfig:
     """[m] farthest rail shift searched when no cut pose is reachable (0: no search)."""
     rail_step: float = 0.05
     """[m] spacing of the rail shifts tried, nearest first."""
+    speed_scale: float = 1.0
+    """Fraction of the robot's velocity and acceleration limits the trajectory is timed with
+    (< 1 when the arm pushes through leaves, ``PipelineConfig.leaf_speed``)."""
     cut_separation_deg: float = 0.0
     """[deg] the cut poses given to IK are spread: each next one is the cheapest free approach at
     least this far from those taken (0: by cost alone)."""
@@ -149,6 +152,8 @@ class MotionConfig:
         for name in ("approach_angles", "max_cut_candidates", "ik_max_solutions", "max_goals"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
+        if not 0 < self.speed_scale <= 1:
+            raise ConfigError(f"must be in (0, 1], got {self.speed_scale}", field="speed_scale")
         if self.rail_range < 0 or self.rail_step <= 0:
             raise ConfigError(f"needs rail_range >= 0 and rail_step > 0 [m], got {self.rail_range}, {self.rail_step}",
                               field="rail_range")

@@ -235,3 +235,24 @@ def thin_verticals(points: np.ndarray, centres: Sequence[np.ndarray], reach: flo
             out.append(capsule_between(f"vertical{k}_hi", p, b, voxel / 2, "wire", -1))
     return out
 
+
+
+def linear_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 5, linearity: float = 0.8) -> np.ndarray:
+    """(N,) True for cloud points that lie on something line-like: the points within
+    ``radius`` [m] (at least ``min_neighbours``) spread along one direction, (l1 - l2) / l1 >=
+    ``linearity`` for the eigenvalues l1 >= l2 of their covariance. Stems, twine and wires are
+    line-like at this scale; leaves, fruits and clutter are not. Too few neighbours: True
+    (unknown stays hard)."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, float).reshape(-1, 3)
+    out = np.ones(len(pts), bool)
+    if len(pts) < min_neighbours:
+        return out
+    for i, nb in enumerate(cKDTree(pts).query_ball_point(pts, radius)):
+        if len(nb) < min_neighbours:
+            continue
+        x = pts[nb] - pts[nb].mean(0)
+        ev = np.linalg.eigvalsh(x.T @ x)  # ascending
+        out[i] = (ev[2] - ev[1]) >= linearity * max(ev[2], 1e-12)
+    return out

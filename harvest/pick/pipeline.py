@@ -80,6 +80,13 @@ class PipelineConfig:
     keypoint) would otherwise explain away every point within ~15 cm of it, a neighbour's
     undetected fruit included."""
     use_cloud: bool = True
+    push_leaves: bool = True
+    """When the arm finds no way in with every cloud point hard (IK or planner failure), plan
+    once more with the cloud points that are not line-like (leaves and clutter, not stems,
+    twine or wires: ``harvest.pick.cloud.linear_mask``) pushed aside, at ``leaf_speed``; the
+    plan says so (``motion.info['pushes_leaves']``)."""
+    leaf_speed: float = 0.5
+    """Fraction of the velocity and acceleration limits when pushing through leaves."""
     fit_stems: bool = True
     """Follow each detected bunch's stem through the cloud, from stem_z_range[0] (floor) to
     stem_z_range[1] (wire); the fitted capsules are obstacles beside the straight prior."""
@@ -120,6 +127,8 @@ class PipelineConfig:
 
         if self.method not in METHODS:
             raise ValueError(f"method '{self.method}' is not valid (valid: {', '.join(METHODS)})")
+        if not 0.0 < self.leaf_speed <= 1.0:
+            raise ValueError(f"leaf_speed must lie in (0, 1], got {self.leaf_speed}")
         if not (0.0 <= self.ripe_min <= 1.0 and 0.0 <= self.ripe_fruit_min <= 1.0):
             raise ValueError("ripe_min and ripe_fruit_min must lie in [0, 1]")
         if self.ripe_k < 0:
@@ -441,6 +450,30 @@ def _look_for(sc: _Scene, target: int, robot: Any, q0: np.ndarray, tcfg: Any, cf
     return plan_look(robot, scene, q0, k["P3"], k["P4"], occluders, sc.points, tcfg, cfg.look, index)
 
 
+def _through_leaves(failed: MotionResult, robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tcfg: Any,
+                    sc: _Scene, attempts: list[dict[str, Any]], target: int) -> MotionResult:
+    """The pick planned again with the cloud's leaves (its points that are not line-like) pushed
+    aside, timed at ``tcfg.speed_scale``; ``failed`` when that fails too. The plan's info says
+    how many leaf voxels it was allowed through and whether its trajectory touches them."""
+    from harvest.motion.collision import build_scene
+    from harvest.motion.motion import plan_motion
+    from harvest.pick.cloud import linear_mask
+
+    assert sc.points is not None
+    hard = linear_mask(sc.points)
+    if hard.all():
+        return failed
+    attempts.append({"index": target, "status": failed.status.value, "reason": failed.reason, "leaves": "hard"})
+    again = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points[hard])
+    ms = {k: failed.timings_ms.get(k, 0.0) + again.timings_ms.get(k, 0.0) for k in {*failed.timings_ms, *again.timings_ms}}
+    if again.status != PlanStatus.OK or again.trajectory is None:
+        return replace(failed, timings_ms=ms)
+    leaves = build_scene(robot, [], -1, tcfg.margin, points=sc.points[~hard], voxel=tcfg.points_voxel)
+    touched = leaves.first_collision(again.trajectory.q[::5]) >= 0
+    info = {**again.info, "pushes_leaves": bool(touched), "leaf_voxels": int((~hard).sum()), "speed_scale": tcfg.speed_scale}
+    return replace(again, info=info, timings_ms=ms)
+
+
 PICKED_RADIUS = 0.04
 """[m] a detection whose P3 lies this close to an already-cut truss's P3 is that truss (or its stub)."""
 
@@ -641,6 +674,8 @@ def plan_pick(
                                 look=lp, **base)
             attempts.append({"index": target, "status": "no_look", "reason": lp})
         motion = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points)
+        if motion.status in (PlanStatus.IK_FAILED, PlanStatus.PLANNER_FAILED) and cfg.push_leaves and sc.points is not None:
+            motion = _through_leaves(motion, robot, sks, t_i, q0, replace(tcfg, speed_scale=cfg.leaf_speed), sc, attempts, target)
         attempts.append({"index": target, "status": motion.status.value, "reason": motion.reason,
                          "margin": round(tcfg.margin, 4), "target_fruit_margin": round(tcfg.target_fruit_margin, 4)})
         for k, v in motion.timings_ms.items():
