@@ -650,6 +650,9 @@ def plan_pick(
             t2 = time.perf_counter()
             probe_cfg = replace(tcfg, margin=mcfg.margin, target_fruit_margin=mcfg.target_fruit_margin)
             probe = plan_motion(robot, sks, t_i, q0, probe_cfg, obstacles=sc.extra, points=sc.points)
+            if probe.status in (PlanStatus.IK_FAILED, PlanStatus.PLANNER_FAILED) and cfg.push_leaves and sc.points is not None:
+                probe = _through_leaves(probe, robot, sks, t_i, q0, replace(probe_cfg, speed_scale=cfg.leaf_speed), sc,
+                                        [], target)
             if probe.status == PlanStatus.START_INVALID:
                 motion = probe
                 break
