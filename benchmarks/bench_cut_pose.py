@@ -19,7 +19,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from harvest.motion import grasp
+from harvest.motion import cut_pose
 from harvest.motion.motion import load_motion_config, planning_scene
 from harvest.motion.robot import load_robot
 from harvest.pick import pipeline as pp
@@ -38,7 +38,7 @@ def pct(x, q):
 def search(robot, cfg, job) -> tuple[float, int]:
     sk, ti, prims = job
     t0 = time.perf_counter()
-    cands, _ = grasp.cut_candidates(
+    cands, _ = cut_pose.cut_candidates(
         robot, sk, ti, prims, cut_distance=cfg.cut_distance, fraction_range=cfg.cut_fraction_range,
         cone_deg=cfg.approach_cone_deg, n_angles=cfg.approach_angles, backoff=cfg.backoff,
         tilts_deg=cfg.approach_tilts_deg, tilt_weight=cfg.tilt_weight, distance_offsets=cfg.cut_distance_offsets,

@@ -17,7 +17,7 @@ import numpy as np
 
 from harvest.errors import HarvestError
 from harvest.motion.collision import CollisionScene, build_scene, skeleton_primitives
-from harvest.motion.grasp import cut_candidates, cut_point
+from harvest.motion.cut_pose import cut_candidates, cut_point
 from harvest.motion.ik import cartesian_path, ik_solutions, random_seeds, simplify_chain
 from harvest.motion.motion_config import MotionConfig, load_motion_config
 from harvest.motion.planning import (

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from harvest.motion.collision import skeleton_primitives
-from harvest.motion.grasp import cut_candidates, cut_point, tool_boxes
+from harvest.motion.cut_pose import cut_candidates, cut_point, tool_boxes
 from harvest.motion.motion_scenes import motion_scene, simple_plant
 from harvest.motion.robot import load_robot
 from harvest.types import BunchSkeleton, Primitive
