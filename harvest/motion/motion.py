@@ -205,58 +205,38 @@ class GeometricPlan(NamedTuple):
     info: dict[str, float | int | str]
 
 
-def plan_geometric(
-    robot: Robot,
-    skeletons: Sequence[BunchSkeleton],
-    target: int,
-    q_start: np.ndarray,
-    config: MotionConfig,
-    obstacles: Sequence[Primitive] = (),
-    points: np.ndarray | None = None,
-) -> GeometricPlan | MotionResult:
-    """Scene, cut pose, IK and path of ``plan_motion``: a GeometricPlan, or the failure."""
-    q0 = _check_input(robot, skeletons, target, q_start)
-    clock = _Clock()
-    info: dict[str, float | int | str] = {"planner": config.planner}
+def _start_state(scene: CollisionScene, robot: Robot, skeletons: Sequence[BunchSkeleton], target: int, q0: np.ndarray,
+                 config: MotionConfig, obstacles: Sequence[Primitive], points: np.ndarray | None,
+                 info: dict[str, float | int | str]) -> tuple[bool, str]:
+    """Whether the plan starts by escaping an overlap at ``q0`` (and builds the scene's
+    'escape' check), or the reason q_start is invalid ('' when it is not)."""
+    if not scene.collides(q0, "transit"):
+        return False, ""
+    pairs = scene.colliding_pairs(q0, "transit")
+    hard = [pq for pq in pairs if not scene.soft_at_start(pq[1])]
+    exact: list[Primitive] = []
+    if hard and pairs and config.start_escape > 0:
+        # only real contact refuses: a hard obstacle the robot overlaps by the margin alone
+        # (not at margin 0) is left like a soft one, its margin-free shape still checked
+        bare, _ = planning_scene(robot, skeletons, target, replace(config, margin=0.0, target_fruit_margin=0.0),
+                                 obstacles, points)
+        real = {b for _, b in bare.colliding_pairs(q0, "transit")}
+        names = {b for _, b in hard}
+        exact = [p for p in bare.primitives if p.name in names]
+        hard = [pq for pq in hard if pq[1] in real]
+        info["start_margin_overlap"] = ", ".join(sorted(names - real))
+    if hard or not pairs or config.start_escape <= 0:
+        return False, f"q_start is in collision (with the margin): {(hard or pairs)[:3]}"
+    scene.set_escape({b for _, b in pairs}, exact)
+    if scene.collides(q0, "escape"):
+        return False, f"q_start is in collision (with the margin): {pairs[:3]}"
+    info["start_overlap"] = ", ".join(scene.escape_ignored)
+    return True, ""
 
-    def fail(status: PlanStatus, reason: str, cut: CutPose | None = None) -> MotionResult:
-        return MotionResult(status, reason, None, cut, dict(clock.ms), info)
 
-    if not skeletons:
-        return fail(PlanStatus.NO_DETECTION, "no bunch skeleton given")
-    if not robot.within_limits(q0):
-        bad = [robot.joint_names[j] for j in np.flatnonzero((q0 < robot.lower) | (q0 > robot.upper))]
-        return fail(PlanStatus.START_INVALID, f"q_start outside the joint limits at {bad}")
-    skel = skeletons[target]
-    # --- scene ---
-    scene, points = planning_scene(robot, skeletons, target, config, obstacles, points)
-    if points is not None:
-        info["n_points"] = int(len(points))
-    clock.lap("scene")
-    escaping = False
-    if scene.collides(q0, "transit"):
-        pairs = scene.colliding_pairs(q0, "transit")
-        hard = [pq for pq in pairs if not scene.soft_at_start(pq[1])]
-        exact: list[Primitive] = []
-        if hard and pairs and config.start_escape > 0:
-            # only real contact refuses: a hard obstacle the robot overlaps by the margin alone
-            # (not at margin 0) is left like a soft one, its margin-free shape still checked
-            bare, _ = planning_scene(robot, skeletons, target, replace(config, margin=0.0, target_fruit_margin=0.0),
-                                     obstacles, points)
-            real = {b for _, b in bare.colliding_pairs(q0, "transit")}
-            names = {b for _, b in hard}
-            exact = [p for p in bare.primitives if p.name in names]
-            hard = [pq for pq in hard if pq[1] in real]
-            info["start_margin_overlap"] = ", ".join(sorted(names - real))
-        if hard or not pairs or config.start_escape <= 0:
-            return fail(PlanStatus.START_INVALID, f"q_start is in collision (with the margin): {(hard or pairs)[:3]}")
-        scene.set_escape({b for _, b in pairs}, exact)
-        if scene.collides(q0, "escape"):
-            return fail(PlanStatus.START_INVALID, f"q_start is in collision (with the margin): {pairs[:3]}")
-        escaping = True
-        info["start_overlap"] = ", ".join(scene.escape_ignored)
-    # --- cut pose ---
-    cands, counts = cut_candidates(
+def _cut_poses(robot: Robot, skel: BunchSkeleton, target: int, scene: CollisionScene,
+               config: MotionConfig) -> tuple[list[CutPose], dict[str, int]]:
+    return cut_candidates(
         robot, skel, target, scene.primitives, cut_distance=config.cut_distance,
         fraction_range=config.cut_fraction_range, cone_deg=config.approach_cone_deg,
         n_angles=config.approach_angles, backoff=config.backoff,
@@ -265,14 +245,23 @@ def plan_geometric(
         max_candidates=config.max_cut_candidates, brush_diameter=config.pedicel_brush_diameter,
         min_separation_deg=config.cut_separation_deg,
     )
-    info["n_cut_candidates"] = len(cands)
-    clock.lap("cut_pose")
-    if not cands:
-        return fail(PlanStatus.NO_CUT_POSE, f"no approach in the cone is free: {counts}")
-    # --- IK: pre-cut goals, each with a straight approach to the cut; stop at the first goal
-    # the straight joint line reaches (the common case), else collect up to max_goals ---
-    rng = np.random.default_rng(config.seed)
-    seeds = np.vstack([q0[None], robot.q_home[None], random_seeds(robot, config.ik_random_seeds, rng)])
+
+
+class _Goals(NamedTuple):
+    goals: list[tuple[CutPose, np.ndarray]]
+    """(cut pose, its approach chain pre-cut -> cut) with a collision-free pre-cut."""
+    direct: int
+    """Index of the goal the straight joint line from q_start reaches, or -1."""
+    tried: int
+    line_ms: float
+    solved: int
+    """IK solutions found before the collision check (0: nothing within reach)."""
+
+
+def _ik_goals(robot: Robot, scene: CollisionScene, q0: np.ndarray, cands: Sequence[CutPose], seeds: np.ndarray,
+              config: MotionConfig) -> _Goals:
+    """Pre-cut goals, each with a straight approach to the cut; stop at the first goal the
+    straight joint line reaches (the common case), else collect up to max_goals."""
     goals: list[tuple[CutPose, np.ndarray]] = []
     tried, line_ms, direct = 0, 0.0, -1
     found: list[np.ndarray] = []  # earlier solutions seed the next, nearby cut poses first
@@ -299,10 +288,69 @@ def plan_geometric(
                 break
         if direct >= 0 or len(goals) >= config.max_goals:
             break
+    return _Goals(goals, direct, tried, line_ms, stats.get("solved", 0))
+
+
+def _polyline(path: np.ndarray, chain: np.ndarray, retreat: bool, escaping: bool) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """The full polyline q_start -> pre-cut -> cut (-> pre-cut), its segments' collision modes
+    and the waypoints where the robot rests (the cut)."""
+    parts = [path, chain[1:]]
+    if retreat:
+        parts.append(chain[::-1][1:])
+    full = np.concatenate(parts)
+    n_transit = len(path) - 1  # segments
+    modes = ["transit"] * n_transit + ["approach"] * (len(full) - 1 - n_transit)
+    if escaping:
+        modes[0] = "escape"
+    stop = np.zeros(len(full), bool)
+    stop[n_transit + len(chain) - 1] = True  # at rest at the cut
+    return full, modes, stop
+
+
+def plan_geometric(
+    robot: Robot,
+    skeletons: Sequence[BunchSkeleton],
+    target: int,
+    q_start: np.ndarray,
+    config: MotionConfig,
+    obstacles: Sequence[Primitive] = (),
+    points: np.ndarray | None = None,
+) -> GeometricPlan | MotionResult:
+    """Scene, start state, cut pose, IK and path of ``plan_motion``: a GeometricPlan, or the failure."""
+    q0 = _check_input(robot, skeletons, target, q_start)
+    clock = _Clock()
+    info: dict[str, float | int | str] = {"planner": config.planner}
+
+    def fail(status: PlanStatus, reason: str, cut: CutPose | None = None) -> MotionResult:
+        return MotionResult(status, reason, None, cut, dict(clock.ms), info)
+
+    if not skeletons:
+        return fail(PlanStatus.NO_DETECTION, "no bunch skeleton given")
+    if not robot.within_limits(q0):
+        bad = [robot.joint_names[j] for j in np.flatnonzero((q0 < robot.lower) | (q0 > robot.upper))]
+        return fail(PlanStatus.START_INVALID, f"q_start outside the joint limits at {bad}")
+    # --- scene and start state ---
+    scene, points = planning_scene(robot, skeletons, target, config, obstacles, points)
+    if points is not None:
+        info["n_points"] = int(len(points))
+    clock.lap("scene")
+    escaping, invalid = _start_state(scene, robot, skeletons, target, q0, config, obstacles, points, info)
+    if invalid:
+        return fail(PlanStatus.START_INVALID, invalid)
+    # --- cut pose ---
+    cands, counts = _cut_poses(robot, skeletons[target], target, scene, config)
+    info["n_cut_candidates"] = len(cands)
+    clock.lap("cut_pose")
+    if not cands:
+        return fail(PlanStatus.NO_CUT_POSE, f"no approach in the cone is free: {counts}")
+    # --- IK ---
+    rng = np.random.default_rng(config.seed)
+    seeds = np.vstack([q0[None], robot.q_home[None], random_seeds(robot, config.ik_random_seeds, rng)])
+    goals, direct, tried, line_ms, solved = _ik_goals(robot, scene, q0, cands, seeds, config)
     info["n_goals"] = len(goals)
     clock.lap("ik")
     clock.ms["ik"] -= line_ms
-    if not goals and not stats.get("solved"):
+    if not goals and not solved:
         shift = rail_shift(robot, cands[:4], seeds, config)
         clock.lap("rail")
         where = "none within" if shift is None else f"after a rail shift of {shift:+.2f} m of at most"
@@ -340,17 +388,7 @@ def plan_geometric(
     if out.path is None:
         return fail(PlanStatus.PLANNER_FAILED, out.reason, goals[0][0])
     cut, chain = goals[out.goal_index]
-    # --- the full polyline and its collision modes ---
-    parts = [out.path, chain[1:]]
-    if config.retreat:
-        parts.append(chain[::-1][1:])
-    path = np.concatenate(parts)
-    n_transit = len(out.path) - 1  # segments
-    modes = ["transit"] * n_transit + ["approach"] * (len(path) - 1 - n_transit)
-    if escaping:
-        modes[0] = "escape"
-    stop = np.zeros(len(path), bool)
-    stop[n_transit + len(chain) - 1] = True  # at rest at the cut
+    path, modes, stop = _polyline(out.path, chain, config.retreat, escaping)
     info["path_length"] = path_length(path)
     info["n_waypoints"] = len(path)
     return GeometricPlan(scene, path, modes, stop, cut, [g[1][0] for g in goals], clock, info)
