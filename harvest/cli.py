@@ -13,6 +13,7 @@ import os
 import sys
 import warnings
 from pathlib import Path
+from typing import NoReturn
 
 EXIT_OK, EXIT_NO_PLAN, EXIT_INVALID, EXIT_LOOK, EXIT_INTERNAL = 0, 1, 2, 3, 4
 VALUE_OPTIONS = ("--q-start", "--q")
@@ -21,7 +22,7 @@ VALUE_OPTIONS = ("--q-start", "--q")
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse's own exit code 2 matches EXIT_INVALID
+    def error(self, message: str) -> NoReturn:  # argparse's own exit code 2 matches EXIT_INVALID
         self.exit(EXIT_INVALID, f"harvest: error: {message}\n")
 
 
@@ -361,7 +362,7 @@ def cmd_export(a) -> int:
         print(f"no trajectory in {a.plan}: {plan.get('status')}: {plan.get('reason')}")
         return EXIT_NO_PLAN
     data = export_plan(a.plan, a.format, rate=a.rate)
-    if a.format == "csv":
+    if isinstance(data, str):  # csv
         text = data
     elif a.out is not None and a.out.suffix in (".yaml", ".yml"):
         import yaml

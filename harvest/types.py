@@ -56,7 +56,7 @@ class CameraIntrinsics:
         z = p[..., 2]
         return np.stack([self.fx * p[..., 0] / z + self.cx, self.fy * p[..., 1] / z + self.cy], -1)
 
-    def deproject(self, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+    def deproject(self, uv: np.ndarray, z: np.ndarray | float) -> np.ndarray:
         """(..., 2) pixels and (...) depths [m] -> (..., 3) camera-frame points [m]."""
         uv = np.asarray(uv, dtype=float)
         z = np.asarray(z, dtype=float)

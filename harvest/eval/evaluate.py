@@ -158,7 +158,9 @@ def evaluate_dataset(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     pairs, unreadable, unlabelled = [], [], []
-    frame_ms, bunch_ms, status = [], [], {}
+    frame_ms: list[float] = []
+    bunch_ms: list[float] = []
+    status: dict[str, int] = {}
     for d in tqdm(dirs, desc=f"eval {method}", unit="frame"):
         try:
             frame = read_frame(d)

@@ -314,9 +314,9 @@ def evaluate_detections(
     out["detections"] = out["tp"] + out["fp"]
     if folds > 1 and len(stats) >= folds:
         parts = [
-            summarise(p)
-            for p in np.array_split(np.arange(len(stats)), folds)
-            for p in [[stats[i] for i in p]]
+            summarise(fold)
+            for ix in np.array_split(np.arange(len(stats)), folds)
+            for fold in [[stats[i] for i in ix]]
         ]
         out["std"] = {k: float(np.nanstd([p[k] for p in parts])) for k in HEADLINE}
     else:

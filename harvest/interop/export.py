@@ -82,16 +82,21 @@ def base_frame(plan: dict[str, Any], src: str) -> str:
     except (OSError, ET.ParseError) as e:
         raise HarvestError(f"cannot read the URDF {urdf}: {e}", source=src, field="urdf") from None
     joints = [j for j in root.iter("joint") if j.find("parent") is not None and j.find("child") is not None]
-    children = {j.find("child").get("link") for j in joints}
+
+    def link(j: ET.Element, end: str) -> str:
+        e = j.find(end)
+        return "" if e is None else str(e.get("link"))
+
+    children = {link(j, "child") for j in joints}
     roots = [link.get("name") for link in root.iter("link") if link.get("name") not in children]
     frame = roots[0] if roots else "base_link"
     while True:
-        below = [j for j in joints if j.find("parent").get("link") == frame]
+        below = [j for j in joints if link(j, "parent") == frame]
         origin = below[0].find("origin") if len(below) == 1 else None
         zero = origin is None or all(float(v) == 0.0 for k in ("xyz", "rpy") for v in origin.get(k, "0 0 0").split())
         if len(below) != 1 or below[0].get("type") != "fixed" or not zero:
-            return frame
-        frame = below[0].find("child").get("link")
+            return str(frame)
+        frame = link(below[0], "child")
 
 
 def quintic_resample(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, times: np.ndarray):

@@ -103,6 +103,7 @@ class RealSenseRecording:
         for name, p in (("Color", color), ("Depth", depth)):
             if p is None:
                 raise RecordingError("the recording has no such stream", source=self.path, topic=name)
+        assert color is not None and depth is not None  # both checked just above
         if depth.format() != rs.format.z16:
             raise RecordingError(f"unsupported depth format {depth.format()} (valid: z16)", source=self.path, topic="Depth")
         cc = intrinsics_from_rs(color.get_intrinsics(), scale)
@@ -120,7 +121,7 @@ class RealSenseRecording:
         """Number of colour images, when known (the progress bar's length)."""
 
     def samples(self) -> Iterator[Sample]:
-        rs, q = self.rs, queue.Queue()
+        rs, q = self.rs, queue.Queue[Any]()
 
         def callback(f: Any) -> None:
             try:

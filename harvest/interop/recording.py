@@ -134,8 +134,10 @@ def import_recording(
             if count is not None and len(frames) >= count:
                 break
     finally:
-        pairs.close()
-        samples.close()
+        for it in (pairs, samples):  # generators: close them; other iterators have nothing to close
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()
         bar.close()
     return ImportResult(frames=tuple(frames), skipped=tuple(skipped), reader=kind, color_topic=s.color_topic,
                         depth_topic=s.depth_topic, registered=not s.aligned, warnings=tuple(warnings))

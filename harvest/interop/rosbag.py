@@ -83,10 +83,11 @@ def choose_topics(reader: Any, path: str, topics: tuple[str, str, str] | None) -
     for name, t in (("colour", color), ("depth", depth)):
         if t is None:
             raise RecordingError(f"no {name} image topic among {', '.join(images)} (use --topics COLOR,DEPTH,INFO)", source=path)
+    assert color is not None and depth is not None  # both checked just above
     info = color.rsplit("/", 1)[0] + "/camera_info"
     if info not in infos:
         raise RecordingError(f"no sensor_msgs/CameraInfo for {color} (valid: {', '.join(infos) or 'none'})", source=path, topic=info)
-    return color, depth, info  # type: ignore[return-value]
+    return color, depth, info
 
 
 def _stamp(msg: Any, log_ns: int) -> float:

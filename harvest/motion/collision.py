@@ -19,7 +19,7 @@ fruit stalks (the pedicel rule, ``brushable``); the arm and the jaws may not.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import coal
 import numpy as np
@@ -175,7 +175,7 @@ class CollisionScene:
                 return p.part in SOFT_START_PARTS and (p.bunch != self.target or p.part == "leaf")
         return False
 
-    def set_escape(self, ignored: Sequence[str], exact: Sequence[Primitive] = ()) -> None:
+    def set_escape(self, ignored: Iterable[str], exact: Sequence[Primitive] = ()) -> None:
         """Build the 'escape' check: 'transit' without the obstacles named in ``ignored``, plus
         ``exact`` (the margin-free shapes of obstacles the robot overlaps only by the margin: it
         leaves their margin but never enters them)."""

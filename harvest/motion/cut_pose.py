@@ -51,11 +51,11 @@ def tool_boxes(robot: Robot) -> np.ndarray:
 def _box_distance2(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Squared distance from points (..., 3) to the boxes [lo, hi] (0 inside); axis by axis, so
     broadcasting builds (...) arrays, not (..., 3) ones (8x faster on the cut-pose batches)."""
-    out = None
+    out = np.zeros(np.broadcast_shapes(p.shape[:-1], lo.shape[:-1]))
     for i in range(3):
         pi = p[..., i]
         d = np.maximum(np.maximum(lo[..., i] - pi, pi - hi[..., i]), 0.0)
-        out = d * d if out is None else out + d * d
+        out = out + d * d
     return out
 
 

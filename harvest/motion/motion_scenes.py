@@ -133,7 +133,7 @@ def surface_points(prims: tuple[Primitive, ...] | list[Primitive], spacing: floa
 def motion_scene(seed: int) -> MotionScene:
     """The plant generator's scene if available, else ``simple_plant(seed)``."""
     try:
-        from harvest.scene.plant import generate_plant  # type: ignore[import-not-found]
+        from harvest.scene.plant import generate_plant
     except ImportError:
         return simple_plant(seed)
     plant = generate_plant(seed)

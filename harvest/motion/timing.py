@@ -10,7 +10,7 @@ little off the polyline, so the caller re-checks the sampled trajectory and call
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, Synchronization
@@ -132,7 +132,7 @@ def time_path(
     inp = InputParameter(n)
     inp.max_velocity, inp.max_acceleration, inp.max_jerk = vmax, amax, jmax
     inp.min_position, inp.max_position = lower, upper
-    segs = []
+    segs: list[Any] = []
     for i in range(K - 1):
         exact = not v[i].any() and not v[i + 1].any()
         traj = _segment(otg, inp, path[i], v[i], path[i + 1], v[i + 1], exact)

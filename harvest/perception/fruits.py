@@ -250,7 +250,7 @@ def disc_pixels(
 
 def check_free_space(
     depth: np.ndarray, centre: np.ndarray, radius: float, camera: CameraIntrinsics, cfg: GeometricConfig
-) -> tuple[float, np.ndarray, float]:
+) -> tuple[float, np.ndarray, float, float]:
     """(support, on-surface pixels (N, 2), coverage, embedded) for a sphere hypothesis: support
     is on / (on + behind), coverage on / all disc pixels with depth, and embedded the median
     depth by which the disc's rim (0.55-0.9 r) lies in front of the sphere, in tolerances: high

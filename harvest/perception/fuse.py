@@ -112,12 +112,12 @@ def _fuse_group(group: list[Detection], cam_ref: CameraIntrinsics) -> Detection:
                 per_fruit[names[i]].append((np.asarray(d.kpts3d[b]), _weight(d, b),
                                             float(d.sigma3d.get(b, SIGMA_DEFAULT)), d, b))
     radius, axis = {}, {}
-    for k, ests in per_fruit.items():
-        k3[k], sig[k] = _combine([e[:3] for e in ests])
-        meth[k] = "fused" if len(ests) > 1 else base.method3d.get(k, "dc")
-        conf[k] = max(float(e[3].confidence.get(e[4], e[3].score)) for e in ests)
-        vis[k] = "visible" if any(e[3].visibility.get(e[4]) == "visible" for e in ests) else "occluded"
-        rs = [float(e[3].fruit_radius[e[4]]) for e in ests if e[4] in e[3].fruit_radius]
+    for k, fe in per_fruit.items():
+        k3[k], sig[k] = _combine([(e[0], e[1], e[2]) for e in fe])
+        meth[k] = "fused" if len(fe) > 1 else base.method3d.get(k, "dc")
+        conf[k] = max(float(e[3].confidence.get(e[4], e[3].score)) for e in fe)
+        vis[k] = "visible" if any(e[3].visibility.get(e[4]) == "visible" for e in fe) else "occluded"
+        rs = [float(e[3].fruit_radius[e[4]]) for e in fe if e[4] in e[3].fruit_radius]
         if rs:
             radius[k] = float(np.median(rs))
         if k in base.fruit_axis:
@@ -145,7 +145,7 @@ def fuse_detections(views: Sequence[tuple[Sequence[Detection], np.ndarray]], cam
     for dets in moved:  # greedy: each view's bunches join the nearest group not yet holding that view
         taken: set[int] = set()
         for d in sorted(dets, key=lambda d: -d.score):
-            dist = [np.linalg.norm(_anchor(g[0]) - _anchor(d)) if i not in taken else np.inf
+            dist = [float(np.linalg.norm(_anchor(g[0]) - _anchor(d))) if i not in taken else np.inf
                     for i, g in enumerate(groups)]
             i = int(np.argmin(dist)) if dist else -1
             if i >= 0 and dist[i] < ASSOCIATE:

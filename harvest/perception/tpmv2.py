@@ -228,29 +228,29 @@ def _centre_shift(rows, vis) -> np.ndarray:
             w.append(2 if float(vis[t, r, c]) >= 0.5 else 1)
     if len(d) < 3:
         return np.zeros(3)
-    d = np.repeat(np.array(d), w, axis=0)
-    med = np.median(d, axis=0)
-    agree = np.linalg.norm(d - med, axis=1) < 0.03
-    if agree.sum() < max(3, 0.4 * len(d)) or np.linalg.norm(med) < SHIFT_MIN_M:
+    shifts = np.repeat(np.array(d), w, axis=0)
+    med = np.median(shifts, axis=0)
+    agree = np.linalg.norm(shifts - med, axis=1) < 0.03
+    if agree.sum() < max(3, 0.4 * len(shifts)) or np.linalg.norm(med) < SHIFT_MIN_M:
         return np.zeros(3)
-    return np.median(d[agree], axis=0)
+    return np.median(shifts[agree], axis=0)
 
 
 def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBunch:
     hm, off, k3, vis, rad = out
     centre = prop3d[:3]
-    found = []  # (name, cell row, col, score, channel)
+    found: list[tuple[str, int, int, float, int]] = []  # (name, cell row, col, score, channel)
     for t, name in enumerate(STRUCTURE_NAMES):
-        r, c = np.unravel_index(int(np.argmax(hm[t])), hm[t].shape)
-        found.append((name, int(r), int(c), float(hm[t, r, c]), t))
+        r0, c0 = np.unravel_index(int(np.argmax(hm[t])), hm[t].shape)
+        found.append((name, int(r0), int(c0), float(hm[t, r0, c0]), t))
     fruits = _peaks(hm[5], FRUIT_MIN_SCORE, C.MAX_FRUITS)
     if fruits:  # the slot regression says which of OA..OF each peak is; assign one-to-one
         slots = np.array([rad[1, r, c] * 5 for r, c, _ in fruits])
         cost = np.abs(slots[:, None] - np.arange(C.MAX_FRUITS)[None, :])
         rows, cols = linear_sum_assignment(cost)
         for i, j in zip(rows, cols):
-            r, c, s = fruits[i]
-            found.append((FRUIT_NAMES[j], r, c, s, 5))
+            fr, fc, fs = fruits[i]
+            found.append((FRUIT_NAMES[j], int(fr), int(fc), float(fs), 5))
     kp2, kp3, visb, conf, meth, radius, untrusted = {}, {}, {}, {}, {}, {}, set()
     rows = []
     for name, r, c, s, t in found:

@@ -95,7 +95,7 @@ def canonical(rgb: np.ndarray, depth: np.ndarray, cam: CameraIntrinsics) -> tupl
         return rgb, depth, cam, 1.0
     nw, nh = max(1, round(w * s)), max(1, round(h * s))
     sx, sy = nw / w, nh / h
-    small = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((nw, nh), Image.BILINEAR, reducing_gap=2.0))
+    small = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((nw, nh), Image.Resampling.BILINEAR, reducing_gap=2.0))
     d = resize_nearest(depth, nw, nh)
     c = CameraIntrinsics(width=nw, height=nh, fx=cam.fx * sx, fy=cam.fy * sy,
                          cx=cam.cx * sx, cy=cam.cy * sy, depth_scale=cam.depth_scale)
@@ -111,7 +111,7 @@ def rpn_arrays(rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarr
     # resizing before padding (same scale) is 3x cheaper than padding first; antialiased bilinear
     # for colour, nearest for depth (averaging across edges creates flying pixels)
     small = np.zeros((S, S, 3), np.uint8)
-    small[:sh, :sw] = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((sw, sh), Image.BILINEAR))
+    small[:sh, :sw] = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((sw, sh), Image.Resampling.BILINEAR))
     idx = ((np.arange(S) + 0.5) * PAD / S).astype(int)
     d = np.zeros((S, S), np.float32)
     d[:sh, :sw] = depth[np.minimum(idx[:sh], h - 1)[:, None], np.minimum(idx[:sw], w - 1)[None, :]]

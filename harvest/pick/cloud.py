@@ -187,9 +187,9 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
                 w = np.linspace(0.0, 1.0, b - a + 1)[1:-1, None]
                 cs[a + 1 : b] = (1 - w) * cs[a] + w * cs[b]
                 gr[a + 1 : b] = tolerance + np.minimum(np.minimum(w, 1 - w)[:, 0] * abs(cs[b, 2] - cs[a, 2]) * growth, max_growth)
-        for k in range(len(cs)):  # beyond the evidence at either end: extrapolated, widening
-            if k < idx[0] or k > idx[-1]:
-                gr[k] = tolerance + min(abs(cs[k, 2] - cs[idx[0] if k < idx[0] else idx[-1], 2]) * growth, max_growth)
+        for j in range(len(cs)):  # beyond the evidence at either end: extrapolated, widening
+            if j < idx[0] or j > idx[-1]:
+                gr[j] = tolerance + min(abs(cs[j, 2] - cs[idx[0] if j < idx[0] else idx[-1], 2]) * growth, max_growth)
         # greedy merge: one capsule over consecutive slabs while their centres stay within
         # ``merge_tol`` [m] of its axis and their radii agree; the radius grows by that deviation
         i, n = 0, 0

@@ -681,8 +681,8 @@ def plan_pick(
             motion = _through_leaves(motion, robot, sks, t_i, q0, replace(tcfg, speed_scale=cfg.leaf_speed), sc, attempts, target)
         attempts.append({"index": target, "status": motion.status.value, "reason": motion.reason,
                          "margin": round(tcfg.margin, 4), "target_fruit_margin": round(tcfg.target_fruit_margin, 4)})
-        for k, v in motion.timings_ms.items():
-            timings[k] = timings.get(k, 0.0) + float(v)
+        for stage, ms in motion.timings_ms.items():
+            timings[stage] = timings.get(stage, 0.0) + float(ms)
         if motion.status == PlanStatus.OK or motion.status == PlanStatus.START_INVALID:
             break
     timings["total"] = (time.perf_counter() - t0) * 1e3

@@ -200,9 +200,13 @@ def _relax(specs: list[_BunchSpec], stems: list[pp.Stem], iters: int = 150) -> N
     seg_a, seg_b, seg_r = [], [], []
     for st in stems:
         pts = st.segments(0.05)
-        seg_a.append(pts[:-1]), seg_b.append(pts[1:]), seg_r.append(np.full(len(pts) - 1, st.radius))
+        seg_a.append(pts[:-1])
+        seg_b.append(pts[1:])
+        seg_r.append(np.full(len(pts) - 1, st.radius))
     for s in specs:
-        seg_a.append(s.rachis[:-1]), seg_b.append(s.rachis[1:]), seg_r.append(np.full(len(s.rachis) - 1, s.ped_r))
+        seg_a.append(s.rachis[:-1])
+        seg_b.append(s.rachis[1:])
+        seg_r.append(np.full(len(s.rachis) - 1, s.ped_r))
     sa, sb, sr = np.vstack(seg_a), np.vstack(seg_b), np.concatenate(seg_r)
     # only segments a fruit can reach while swinging on its sub-peduncle matter
     reach = (np.abs((sa + sb)[None] / 2 - A[:, None]).max(2) < (hang + r)[:, None] + 0.06).any(0)

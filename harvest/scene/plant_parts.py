@@ -183,7 +183,7 @@ class Stem:
         self.pts = self.at(self.z)
         self.arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.pts, axis=0), axis=1))])
 
-    def at(self, z: np.ndarray) -> np.ndarray:
+    def at(self, z: np.ndarray | float) -> np.ndarray:
         z = np.atleast_1d(np.asarray(z, float))
         dz = z - self.z_ref
         w = self.amp * (np.sin(2 * np.pi * dz / self.wave + self.phase) - np.sin(self.phase))

@@ -77,10 +77,10 @@ def batch_preview(folders: list[Path], columns: int = 3) -> np.ndarray:
     # captures differ in size: every tile gets the first one's half-size width, aspect kept
     w = tiles[0].width // 2
     h = max(round(t.height * w / t.width) for t in tiles)
-    tiles = [np.asarray(t.resize((w, round(t.height * w / t.width)), Image.Resampling.BILINEAR)) for t in tiles]
-    rows = (len(tiles) + columns - 1) // columns
-    out = np.zeros((rows * h, min(columns, len(tiles)) * w, 3), dtype=np.uint8)
-    for i, t in enumerate(tiles):
+    arrays = [np.asarray(t.resize((w, round(t.height * w / t.width)), Image.Resampling.BILINEAR)) for t in tiles]
+    rows = (len(arrays) + columns - 1) // columns
+    out = np.zeros((rows * h, min(columns, len(arrays)) * w, 3), dtype=np.uint8)
+    for i, a in enumerate(arrays):
         r, c = divmod(i, columns)
-        out[r * h : r * h + t.shape[0], c * w : (c + 1) * w] = t
+        out[r * h : r * h + a.shape[0], c * w : (c + 1) * w] = a
     return out

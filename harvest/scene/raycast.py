@@ -111,7 +111,7 @@ def _coefficients(it: Items) -> np.ndarray:
 
 
 def _ellipsoid(g: _Grid, sl, k, du, dv):
-    A = _quad(g, sl, *k[:6], du, dv)
+    A = _quad(g, sl, k[0], k[1], k[2], k[3], k[4], k[5], du, dv)
     X = _lin(k[9], k[10], k[11], du, dv)
     disc = A - X * X
     X = _lin(k[12], k[13], k[14], du, dv)
@@ -122,7 +122,7 @@ def _ellipsoid(g: _Grid, sl, k, du, dv):
 
 
 def _tube(g: _Grid, sl, k, du, dv):
-    A = _quad(g, sl, *k[:6], du, dv)
+    A = _quad(g, sl, k[0], k[1], k[2], k[3], k[4], k[5], du, dv)
     X = _lin(k[9], k[10], k[11], du, dv)
     disc = A * k[12]
     disc -= X * X

@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -172,7 +173,7 @@ def render_frame(plant: Plant, T_base_camera: np.ndarray, camera: CameraIntrinsi
                      prm.uniform(*cfg.shot_noise), prm.uniform(*cfg.vignetting))
     sw.lap("rgb")
     # --- depth sensor
-    part_img = np.zeros(H * W, dtype=np.uint8)
+    part_img: np.ndarray = np.zeros(H * W, dtype=np.uint8)
     part_img[flat] = part
     part_img = part_img.reshape(H, W)
     drop_table = np.zeros(len(PART_IDS), dtype=np.float32)
@@ -200,7 +201,7 @@ def render_frame(plant: Plant, T_base_camera: np.ndarray, camera: CameraIntrinsi
     return RenderedFrame(frame, inst.reshape(H, W), part_img, depth_true, ibuf, info)
 
 
-def _prim_meta(plant: Plant) -> dict[str, np.ndarray]:
+def _prim_meta(plant: Plant) -> dict[str, Any]:
     """Per-primitive lookup tables (cached on the plant)."""
     cached = plant.__dict__.get("_render_meta")
     if cached is not None:

@@ -82,7 +82,7 @@ def _cut_zone_mm(plan, frame, labels) -> float | None:
     det = plan.detections[plan.target]
     if "P3" not in det.kpts3d:
         return None
-    d = [np.linalg.norm(b.kpts3d["P3"] - det.kpts3d["P3"]) if "P3" in b.kpts3d else np.inf for b in labels]
+    d = [float(np.linalg.norm(b.kpts3d["P3"] - det.kpts3d["P3"])) if "P3" in b.kpts3d else np.inf for b in labels]
     return round(float(cut_zone_error(labels[int(np.argmin(d))], det)), 3)
 
 
@@ -182,7 +182,7 @@ def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: floa
     if plan.target is not None and labels:
         p3 = plan.detections[plan.target].kpts3d.get("P3")
         if p3 is not None:
-            d = [np.linalg.norm(b.kpts3d["P3"] - p3) if "P3" in b.kpts3d else np.inf for b in labels]
+            d = [float(np.linalg.norm(b.kpts3d["P3"] - p3)) if "P3" in b.kpts3d else np.inf for b in labels]
             true_idx = int(np.argmin(d))
             row["target_p3_error_mm"] = round(float(d[true_idx]) * 1e3, 3)
             if d[true_idx] > WRONG_TARGET_DIST:
@@ -287,7 +287,7 @@ def _run_cycle(seed: int, robot_name: str, use_labels: bool, method: str | None,
     t0 = time.perf_counter()
     first = render_frame(plant, T, camera, rc, seed).frame
     render_ms = (time.perf_counter() - t0) * 1e3
-    in_view = [_in_view(b) for b in first.labels.bunches]
+    in_view = [_in_view(b) for b in (first.labels.bunches if first.labels is not None else ())]
     reach = [float(np.linalg.norm(b.keypoints["P3"])) <= cfg.reach for b in plant.bunches]
     alive = list(range(len(plant.bunches)))  # current bunch index -> original index
     picked: list[np.ndarray] = []

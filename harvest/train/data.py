@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -66,7 +67,8 @@ def encode_frame(frame: Frame, rng: np.random.Generator, part: np.ndarray | None
     rgb, dep = rpn_arrays(frame)
     boxes = np.zeros((MAX_BOXES, 13), np.float32)  # mask, bbox2d(4), proj centre(2), bbox3d(6)
     patches, targets = [], []
-    for i, b in enumerate([b for b in frame.labels.bunches if _in_view(b)][:MAX_BOXES]):
+    labelled = frame.labels.bunches if frame.labels is not None else ()
+    for i, b in enumerate([b for b in labelled if _in_view(b)][:MAX_BOXES]):
         box3d = np.asarray(b.bbox3d, float)
         boxes[i] = [1, *b.bbox2d, *cam.project(box3d[:3]), *box3d]
         for _ in range(JITTERS):
@@ -137,7 +139,7 @@ def _kpt_targets(b, frame: Frame, sq: np.ndarray, prop: np.ndarray) -> np.ndarra
     return row
 
 
-def _render_one(args: tuple[int, object, object, str]) -> dict[str, np.ndarray]:
+def _render_one(args: tuple[int, Any, Any, str]) -> dict[str, np.ndarray]:
     seed, plant_cfg, render_fn, split = args
     from harvest.scene.dataset import make_scene
 
@@ -183,7 +185,7 @@ def save_cache(path: Path, frames: list[dict[str, np.ndarray]]) -> Path:
     arrays["p_frame"] = np.repeat(np.arange(len(frames)), counts)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)
+    np.savez(tmp, **arrays)  # type: ignore[arg-type]  # numpy's stubs take **kwds as allow_pickle
     tmp.replace(path)
     return path
 
@@ -195,7 +197,7 @@ def merge_caches(paths: list[Path], path: Path) -> Path:
     arrays = {k: np.concatenate([c[k] for c in parts]) for k in parts[0] if k != "p_frame"}
     arrays["p_frame"] = np.concatenate([c["p_frame"] + o for c, o in zip(parts, offsets)])
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **arrays)
+    np.savez(tmp, **arrays)  # type: ignore[arg-type]  # numpy's stubs take **kwds as allow_pickle
     tmp.replace(path)
     return path
 

@@ -55,6 +55,7 @@ class Hourglass(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.down is None:
             return self.skip(x)
+        assert self.up is not None and self.inner is not None  # built together with down
         y = self.down(F.max_pool2d(x, 2))
         y = self.up(self.inner(y))
         return self.skip(x) + F.interpolate(y, scale_factor=2.0, mode="nearest")
@@ -62,12 +63,15 @@ class Hourglass(nn.Module):
 
 def head(cin: int, cout: int, bias: float = 0.0) -> nn.Sequential:
     h = nn.Sequential(nn.Conv2d(cin, cin, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(cin, cout, 1))
-    nn.init.constant_(h[-1].bias, bias)
+    last = h[-1]
+    assert isinstance(last, nn.Conv2d) and last.bias is not None
+    nn.init.constant_(last.bias, bias)
     return h
 
 
 def conv1(cin: int, cout: int, bias: float = 0.0) -> nn.Conv2d:
     c = nn.Conv2d(cin, cout, 1)
+    assert c.bias is not None
     nn.init.constant_(c.bias, bias)
     return c
 

@@ -6,6 +6,7 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -56,7 +57,9 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
         raise ConfigError("CUDA is not available on this machine (use device: cpu)", field="device")
     rpn, kpn = RPN(config.rpn_width).to(dev), KPN(config.kpn_width, config.kfp).to(dev)
     if config.bf16:
-        rpn, kpn = rpn.to(memory_format=torch.channels_last), kpn.to(memory_format=torch.channels_last)
+        # torch's stubs lack Module.to's memory_format keyword
+        rpn = rpn.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        kpn = kpn.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     params = list(rpn.parameters()) + list(kpn.parameters())
     opt = torch.optim.AdamW(params, lr=config.lr, weight_decay=config.weight_decay)
     n = len(data["rgb"])
@@ -107,7 +110,7 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
             for k, v in {**terms, "box": box, "kpt": kpt, "total": loss}.items():
                 sums[k] = sums.get(k, 0.0) + float(v.detach())
             bar.set_postfix(loss=f"{sums['total'] / (step + 1):.3f}")
-        rec = {k: v / steps_per_epoch for k, v in sums.items()}
+        rec: dict[str, Any] = {k: v / steps_per_epoch for k, v in sums.items()}
         rec.update(epoch=epoch + 1, phase=phase + 1, seconds=time.time() - t0)
         rec["val"] = _validate(torch, rpn, kpn, vtensors, config, rpn_loss, kpn_loss)
         elapsed += rec["seconds"]

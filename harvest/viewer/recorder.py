@@ -23,6 +23,7 @@ import time
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import umsgpack
 
@@ -122,7 +123,8 @@ _PRCTL = ctypes.CDLL(None).prctl if sys.platform.startswith("linux") else None  
 
 def _pdeathsig() -> None:  # runs in the child between fork and exec: die with the parent
     with contextlib.suppress(Exception):
-        _PRCTL(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        if _PRCTL is not None:
+            _PRCTL(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 def start_server(timeout: float = 30.0) -> tuple[subprocess.Popen, str, str]:
@@ -161,7 +163,7 @@ def serve(scene: SceneRecorder, *, block: bool = True, open_browser: bool = Fals
     proc, zmq_url, web_url = start_server()
     keep = False  # True once the server is handed to atexit
     try:
-        sock = zmq.Context.instance().socket(zmq.REQ)
+        sock: Any = zmq.Context.instance().socket(zmq.REQ)
         sock.connect(zmq_url)
         for kind, path, data in scene.commands():
             sock.send_multipart([kind.encode(), path.encode(), data])

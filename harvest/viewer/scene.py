@@ -117,7 +117,7 @@ def skeleton_meshes(det: Detection, T_base_camera: np.ndarray) -> tuple[Mesh | N
     parts: list[Mesh] = [_place(_UNIT["sphere"], [0.006] * 3, _at(p)) for k, p in kp.items() if k not in FRUIT_NAMES]
     for a, b in BONES:
         if a in kp and b in kp and np.linalg.norm(kp[b] - kp[a]) > 1e-6:
-            parts.append(_place(_UNIT["cylinder"], [0.0025, 0.0025, np.linalg.norm(kp[b] - kp[a])], _segment(kp[a], kp[b])))
+            parts.append(_place(_UNIT["cylinder"], [0.0025, 0.0025, float(np.linalg.norm(kp[b] - kp[a]))], _segment(kp[a], kp[b])))
     fruits = [_place(_UNIT["sphere"], [det.fruit_radius.get(k, 0.025)] * 3, _at(p)) for k, p in kp.items() if k in FRUIT_NAMES]
     return (merge(parts) if parts else None), (merge(fruits) if fruits else None)
 
