@@ -28,8 +28,8 @@ import pinocchio as pin
 from harvest.errors import HarvestError
 from harvest.geometry import closest_on_segment, cross3, segment_pose  # noqa: F401  (re-exported)
 from harvest.motion.collision_shapes import (  # noqa: F401  (re-exported: the scene's building blocks)
-    SUBPEDUNCLE_RADIUS,
     bounding_radius,
+    brushable,
     coal_shape,
     inflate,
     point_octree,
@@ -43,6 +43,11 @@ MODES = ("transit", "approach", "escape")
 SOFT_START_PARTS = ("leaf", "fruit", "subpeduncle")
 """Parts of non-target bunches (and leaves) that may overlap the robot at q_start: soft or
 perceived, so the robot may move out of them (see ``CollisionScene.set_escape``)."""
+
+
+def _coal_object(p: Primitive) -> coal.CollisionObject:
+    """A static obstacle for coal's broad phase, placed in the base frame."""
+    return coal.CollisionObject(coal_shape(p), coal.Transform3s(p.T_base_prim[:3, :3], p.T_base_prim[:3, 3]))
 
 
 class CollisionScene:
@@ -97,7 +102,7 @@ class CollisionScene:
         trees = {"all": coal.DynamicAABBTreeCollisionManager(), "soft": coal.DynamicAABBTreeCollisionManager(),
                  "target": coal.DynamicAABBTreeCollisionManager(), "brush": coal.DynamicAABBTreeCollisionManager()}
         for p, soft in zip(self.primitives, self.brush):
-            o = coal.CollisionObject(coal_shape(p), coal.Transform3s(p.T_base_prim[:3, :3], p.T_base_prim[:3, 3]))
+            o = _coal_object(p)
             self._objects.append(o)
             if soft:
                 trees["brush"].registerObject(o)
@@ -185,7 +190,7 @@ class CollisionScene:
             if name not in skip:
                 tree.registerObject(o)
         for p in exact:
-            o = coal.CollisionObject(coal_shape(p), coal.Transform3s(p.T_base_prim[:3, :3], p.T_base_prim[:3, 3]))
+            o = _coal_object(p)
             self._objects.append(o)  # kept alive with the scene
             tree.registerObject(o)
         tree.setup()
@@ -263,18 +268,6 @@ class CollisionScene:
                 if d < best:
                     best, names = d, (gm.geometryObjects[cp.first].name, gm.geometryObjects[cp.second].name)
         return float(best), names
-
-
-def brushable(p: Primitive, target: int, max_diameter: float, thickness: float | None = None) -> bool:
-    """The pedicel rule: a fruit stalk of the target bunch no thicker than ``max_diameter`` [m]
-    may be brushed by the back of the tool (everything but the jaws), which pushes it aside as
-    a picker's hand does; the jaws never touch one (they close on the peduncle only), and
-    stalks of other bunches, thicker stalks, fruits, stems and peduncles are hard.
-    ``thickness`` [m] is the stalk's diameter; default: the skeleton's prior
-    (2 * SUBPEDUNCLE_RADIUS), since a stalk cover's radius holds where it may be, not how thick."""
-    if max_diameter <= 0 or p.part != "subpeduncle" or p.bunch != target or target < 0:
-        return False
-    return (2 * SUBPEDUNCLE_RADIUS if thickness is None else thickness) <= max_diameter
 
 
 def build_scene(

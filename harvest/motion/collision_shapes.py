@@ -24,6 +24,18 @@ FAN_STEP = 0.004  # [m] spacing of the stalk-cover capsules along the rachis
 RACHIS_BOW = 0.005  # [m] how far the real rachis may bow off the straight P4-P5 line (mid-way)
 
 
+def brushable(p: Primitive, target: int, max_diameter: float, thickness: float | None = None) -> bool:
+    """The pedicel rule: a fruit stalk of the target bunch no thicker than ``max_diameter`` [m]
+    may be brushed by the back of the tool (everything but the jaws), which pushes it aside as
+    a picker's hand does; the jaws never touch one (they close on the peduncle only), and
+    stalks of other bunches, thicker stalks, fruits, stems and peduncles are hard.
+    ``thickness`` [m] is the stalk's diameter; default: the skeleton's prior
+    (2 * SUBPEDUNCLE_RADIUS), since a stalk cover's radius holds where it may be, not how thick."""
+    if max_diameter <= 0 or p.part != "subpeduncle" or p.bunch != target or target < 0:
+        return False
+    return (2 * SUBPEDUNCLE_RADIUS if thickness is None else thickness) <= max_diameter
+
+
 def _rachis_points_within(k: dict[str, np.ndarray], c: np.ndarray, reach: float) -> tuple[list[np.ndarray], list[float]]:
     """Points every FAN_STEP along the fruit-bearing rachis P4-P5 (fruits hang beyond the knee
     P4, by the keypoint definition) that lie within ``reach`` of ``c``, or the nearest one; and

@@ -1,12 +1,14 @@
 """Cut pose: where on the peduncle to cut and how the cutter comes in.
 
-The cut point lies on P3-P4 at ``cut_distance`` from the stem (P3), kept inside the segment.
-The TCP frame at the cut has x along the local peduncle tangent (so the blades close in the
-plane perpendicular to it), z along the approach and y across the open jaws. Approach
-directions are sampled around the tangent and kept inside a cone about the horizontal
-robot-to-plant direction (the plant faces the robot). A candidate is rejected when the tool's
-bounding box, swept from the pre-cut pose to the cut, hits a fruit, a stem or another bunch's
-peduncle; the target's own peduncle is what the cutter closes on and is exempt.
+The cut point lies on P3-P4 near ``cut_distance`` from the stem (P3), slid along it when
+crowded and kept inside the segment. The TCP frame at the cut has x along the local peduncle
+tangent (so the blades close in the plane perpendicular to it), z along the approach and y
+across the open jaws. Approach directions are the cutter's rolls about the tangent (leaned
+towards it by the tilts), kept inside a cone about the horizontal robot-to-plant direction (the
+plant faces the robot). A candidate is rejected when a tool piece's box, swept from the pre-cut
+pose to the cut, hits a fruit, a stem or another bunch's peduncle; the target's own peduncle is
+what the cutter closes on and is exempt, and under the pedicel rule its thin stalks block only
+the jaws.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from harvest.motion.collision_shapes import brushable
 from harvest.motion.robot import Robot
 from harvest.types import BunchSkeleton, CutPose, Primitive
 
@@ -224,8 +227,6 @@ def cut_candidates(
     next one is the cheapest free approach at least that far from every one taken (the rest by
     cost after), since an arm that cannot reach one approach rarely reaches its neighbour.
     """
-    from harvest.motion.collision import brushable
-
     boxes = tool_boxes(robot)
     is_jaw = np.isin(np.asarray(robot.tool_geometry_ids), np.asarray(robot.jaw_geometry_ids))
     swept_all, hull = _swept(boxes, backoff)

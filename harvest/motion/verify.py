@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from harvest.motion.collision import coal_shape
+from harvest.motion.collision_shapes import brushable, coal_shape
 from harvest.motion.planning import densify
 from harvest.motion.robot import Robot
 from harvest.types import SceneGeometry, Trajectory
@@ -108,8 +108,6 @@ def verify_trajectory(
     model, data = robot.model, robot.model.createData()
     tool = set(robot.tool_geometry_ids)
     allowed = {n_robot + k for k, p in enumerate(scene.primitives) if p.bunch == target_bunch and p.part == "peduncle"}
-    from harvest.motion.collision import brushable
-
     back = tool - set(robot.jaw_geometry_ids)
     brushed = {n_robot + k for k, p in enumerate(scene.primitives)
                if p.kind == "capsule" and brushable(p, target_bunch, brush_diameter, 2 * float(p.size[0]))}

@@ -450,6 +450,18 @@ def _look_for(sc: _Scene, target: int, robot: Any, q0: np.ndarray, tcfg: Any, cf
     return plan_look(robot, scene, q0, k["P3"], k["P4"], occluders, sc.points, tcfg, cfg.look, index)
 
 
+def _plan_cut(robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tcfg: Any, sc: _Scene,
+              cfg: PipelineConfig, attempts: list[dict[str, Any]], target: int) -> MotionResult:
+    """plan_motion on the scene, then, when it finds no way in (IK or planner) and leaves may be
+    pushed, once more through them (``_through_leaves``)."""
+    from harvest.motion.motion import plan_motion
+
+    motion = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points)
+    if motion.status in (PlanStatus.IK_FAILED, PlanStatus.PLANNER_FAILED) and cfg.push_leaves and sc.points is not None:
+        motion = _through_leaves(motion, robot, sks, t_i, q0, replace(tcfg, speed_scale=cfg.leaf_speed), sc, attempts, target)
+    return motion
+
+
 def _through_leaves(failed: MotionResult, robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tcfg: Any,
                     sc: _Scene, attempts: list[dict[str, Any]], target: int) -> MotionResult:
     """The pick planned again with the cloud's leaves (its points that are not line-like) pushed
@@ -534,7 +546,7 @@ def plan_pick(
     if not frames:
         raise HarvestError("needs at least one frame", field="frames")
     frame = frames[0]
-    from harvest.motion.motion import load_motion_config, plan_motion
+    from harvest.motion.motion import load_motion_config
     from harvest.pick import look as lk
 
     cfg = config or load_pipeline_config()
@@ -649,10 +661,7 @@ def plan_pick(
             # it without the perception margins first (a blocked target is not worth a look)
             t2 = time.perf_counter()
             probe_cfg = replace(tcfg, margin=mcfg.margin, target_fruit_margin=mcfg.target_fruit_margin)
-            probe = plan_motion(robot, sks, t_i, q0, probe_cfg, obstacles=sc.extra, points=sc.points)
-            if probe.status in (PlanStatus.IK_FAILED, PlanStatus.PLANNER_FAILED) and cfg.push_leaves and sc.points is not None:
-                probe = _through_leaves(probe, robot, sks, t_i, q0, replace(probe_cfg, speed_scale=cfg.leaf_speed), sc,
-                                        [], target)
+            probe = _plan_cut(robot, sks, t_i, q0, probe_cfg, sc, cfg, [], target)
             if probe.status == PlanStatus.START_INVALID:
                 motion = probe
                 break
@@ -676,9 +685,7 @@ def plan_pick(
                                 obstacles=tuple(shown + sc.extra), timings_ms=timings, attempts=tuple(attempts),
                                 look=lp, **base)
             attempts.append({"index": target, "status": "no_look", "reason": lp})
-        motion = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points)
-        if motion.status in (PlanStatus.IK_FAILED, PlanStatus.PLANNER_FAILED) and cfg.push_leaves and sc.points is not None:
-            motion = _through_leaves(motion, robot, sks, t_i, q0, replace(tcfg, speed_scale=cfg.leaf_speed), sc, attempts, target)
+        motion = _plan_cut(robot, sks, t_i, q0, tcfg, sc, cfg, attempts, target)
         attempts.append({"index": target, "status": motion.status.value, "reason": motion.reason,
                          "margin": round(tcfg.margin, 4), "target_fruit_margin": round(tcfg.target_fruit_margin, 4)})
         for stage, ms in motion.timings_ms.items():
