@@ -20,6 +20,19 @@ auto_exposure: true  # Scale the exposure so that the mean image level is mid-gr
 white_balance: 0.12  # Per-channel gain jitter (uniform +-).
 colour_jitter: 0.15  # Per-frame hue/brightness jitter of every albedo (uniform +-).
 texture: [0.05, 0.35]  # Strength of surface texture noise.
+# Appearance styles (issue 26): frames that leave the one look above; 0 = every frame as above.
+style_share: 0.0  # Probability that a frame draws a random style (its own random stream).
+shading_modes: [smooth, flat, matte, toon]  # smooth: sun, sky, highlights; flat: constant light; matte: no highlights; toon: 3 bands.
+heldout_shading: [toon]  # Shading modes only the 'style' split draws (--split style).
+part_colour: 0.6  # Styled frames: per-part, per-channel albedo gain exp(U(-x, x)); fruits brightness only.
+styled_texture: [0.0, 1.0]  # Texture strength of styled frames.
+# Close views (a wrist camera's look at the cut zone; harvest render --view close).
+close_share: 0.0  # Probability that a frame is a close view.
+close_distance: [0.12, 0.35]  # Camera distance to the target's P3-P4 midpoint [m].
+close_yaw_deg: 50.0  # Max sideways angle off the aisle direction [deg].
+close_elevation_deg: 35.0  # Max angle above or below the horizontal [deg].
+close_roll_deg: 90.0  # Max roll about the optical axis [deg].
+close_cameras: [d405, d405_848]  # Camera models of close views.
 background_brightness: [0.3, 2.2]  # Gain of the greenhouse background (walls, floor, far glass).
 shadows: true  # Cast sun shadows (low-resolution shadow map).
 rgb_noise: [0.002, 0.035]  # Read-noise std (fraction of full scale, linear signal; the gamma amplifies it in shadows).

@@ -45,8 +45,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True)
     s.add_argument("--workers", type=int, default=2)
     s.add_argument("--preview", action="store_true", help="also write a PNG mosaic per frame")
-    s.add_argument("--split", choices=("all", "train", "heldout"), default="all",
-                   help="parameter regions: all (full ranges), train (never the held-out regions), heldout")
+    s.add_argument("--split", choices=("all", "train", "heldout", "style"), default="all",
+                   help="parameter regions: all (full ranges), train (never the held-out regions), heldout; "
+                        "style: train's ranges in the held-out shading modes")
+    s.add_argument("--view", choices=("far", "close", "mix"), default="far",
+                   help="far: the working distance (default); close: a wrist camera's look at the cut zone, "
+                        "12-35 cm (render.yaml close_*); mix: close with the training share (0.35)")
+    s.add_argument("--style-share", type=float, default=None,
+                   help="share of frames in a random appearance style (render.yaml style_share, default 0)")
     s.add_argument("--look", type=Path, default=None,
                    help="plan.json of a 'look' answer: render the wrist camera's frame of scene --seed at its "
                         "look.q (forward kinematics @ look.T_flange_camera) -> OUT/frame_<seed>_look<index>")
@@ -153,7 +159,23 @@ def cmd_render(a) -> int:
         folder = render_look_from_plan(a.look, a.seed, a.split, a.out)
         print(f"wrote the look frame {folder}")
         return EXIT_OK
-    paths = render_dataset(a.out, seed=a.seed, count=a.count, workers=a.workers, preview=a.preview, split=a.split)
+    rc = None
+    if a.view != "far" or a.style_share is not None:
+        from dataclasses import replace
+
+        from harvest.scene.render_config import load_render_config
+
+        rc = load_render_config()
+        if a.view != "far":
+            rc = replace(rc, close_share=1.0 if a.view == "close" else 0.35)
+        if a.style_share is not None:
+            if not 0 <= a.style_share <= 1:
+                from harvest.errors import HarvestError
+
+                raise HarvestError(f"must lie in [0, 1], got {a.style_share}", field="--style-share")
+            rc = replace(rc, style_share=a.style_share)
+    paths = render_dataset(a.out, seed=a.seed, count=a.count, workers=a.workers, preview=a.preview, split=a.split,
+                           render_config=rc)
     print(f"wrote {len(paths)} frame folder(s) under {a.out}")
     return EXIT_OK
 

@@ -1,4 +1,4 @@
-"""``auto``: TPMv2 with geometric fallbacks (whole frame, per bunch, per keypoint)."""
+"""``auto``: both proposal sources, the keypoint head on every box, geometric patches, one score."""
 
 from __future__ import annotations
 
@@ -36,66 +36,101 @@ def test_corrupt_model_falls_back_to_geometric(frame, tmp_path, monkeypatch):
     assert all(d.source == "geometric" for d in res.detections)
 
 
-def test_low_score_bunches_go_to_geometric(frame, monkeypatch):
-    net, _ = tpmv2.run_tpmv2(frame)
-    if not net.detections:
-        pytest.skip("the network finds no bunch on this frame")
-    monkeypatch.setattr(auto, "AUTO_SCORE", 1.01)  # every bunch is now 'below threshold'
-    with pytest.warns(UserWarning, match="scored"):
-        res = auto.detect_auto(frame)
-    assert all(d.source == "geometric" for d in res.detections)
-    assert len(res.warnings) >= len(net.detections)
-    assert "geometric" in res.timings_ms
+def _cfg(**kw):
+    import dataclasses
+
+    from harvest.perception.auto_config import load_auto_config
+
+    return dataclasses.replace(load_auto_config(), **kw)
+
+
+def test_uncovered_geometric_bunches_reach_the_keypoint_head(frame, monkeypatch):
+    """Every geometric bunch box that no RPN box covers is proposed to the head; the covered
+    ones are not proposed twice."""
+    from harvest.geometry import iou_2d
+
+    geo = auto._geometric(frame)
+    assert geo.detections, "the geometric method finds bunches on this frame"
+    seen = {}
+    real = tpmv2.run_tpmv2
+
+    def spy(f, m=None, **k):
+        res, raws = real(f, m, **k)
+        rpn = [r.detection.bbox2d for r in raws if r.detection.score > 0]
+        seen["extra"] = k["extra"](rpn)
+        seen["rpn"], seen["raws"] = rpn, raws
+        return res, raws
+
+    monkeypatch.setattr(auto, "run_tpmv2", spy)
+    monkeypatch.setattr(auto, "_geometric", lambda f: geo)
+    cfg = _cfg()
+    _, cands, _, _ = auto.candidates(frame, config=cfg)
+    want = [g for g in geo.detections if all(iou_2d(np.asarray(g.bbox2d), b) <= cfg.proposal_iou for b in seen["rpn"])]
+    assert len(seen["extra"]) == len(want)
+    for (bb2, _), g in zip(seen["extra"], want, strict=True):
+        np.testing.assert_allclose(bb2, g.bbox2d)
+    assert len(cands) == len(seen["rpn"]) + len(want)  # one head pass per proposal
 
 
 def test_untrusted_keypoints_come_from_geometric(frame, monkeypatch):
     monkeypatch.setattr(kcu_mod, "TRUST_DP", 2.0)  # DP never trusted ...
     monkeypatch.setattr(kcu_mod, "TRUST_DC", 2.0)  # ... nor DC: every keypoint needs the fallback
-    monkeypatch.setattr(auto, "AUTO_SCORE", 0.0)
-    net, raws = tpmv2.run_tpmv2(frame)
+    cfg = _cfg(head_min_conf=0.0, keep_score=0.0, nms_iou=1.0)
+    _, raws = tpmv2.run_tpmv2(frame)
     if not raws:
         pytest.skip("the network finds no bunch on this frame")
-    assert all(r.untrusted == frozenset(r.detection.kpts3d) for r in raws)
+    geo = auto._geometric(frame)
+    monkeypatch.setattr(auto, "_geometric", lambda f: geo)
     with pytest.warns(UserWarning, match="neither DP nor DC"):
-        res = auto.detect_auto(frame)
-    assert res.status == DetectStatus.OK and len(res.detections) == len(raws)
-    parts = auto._geometric_for(frame, [r.detection.bbox2d for r in raws])
-    for r, d, geo in zip(raws, res.detections, parts):
-        match = auto._best_match(r.detection, geo.detections)
-        for name, p in d.kpts3d.items():
-            if match is not None and name in match.kpts3d:
-                assert np.allclose(p, match.kpts3d[name])
-                assert d.method3d[name] == match.method3d.get(name, "geometric")
-            else:
-                assert np.allclose(p, r.detection.kpts3d[name])
+        _, cands, _, _ = auto.candidates(frame, config=cfg)
+    patched = 0
+    for c in cands:
+        match = auto._best_match(c.detection, geo.detections, cfg.match_iou)
+        if match is None:
+            continue
+        for name in c.detection.kpts3d:
+            if name in match.kpts3d:
+                np.testing.assert_allclose(c.detection.kpts3d[name], match.kpts3d[name])
+                assert c.detection.method3d[name] == match.method3d.get(name, "geometric")
+                patched += 1
+    assert patched > 0
 
 
-def test_one_unsure_bunch_runs_the_geometric_method_on_its_region_only(frame, monkeypatch):
-    net, raws = tpmv2.run_tpmv2(frame)
-    if not raws:
-        pytest.skip("the network finds no bunch on this frame")
-    worst = min(raws, key=lambda r: r.detection.score)
-    monkeypatch.setattr(auto, "AUTO_SCORE", worst.detection.score + 1e-6)
-    monkeypatch.setattr(kcu_mod, "TRUST_DP", -1.0)  # every keypoint trusted: only the score decides
-    monkeypatch.setattr(kcu_mod, "TRUST_DC", -1.0)
-    monkeypatch.setattr(auto, "_regressed_cut", lambda det: False)  # nor a regressed cut zone
-    calls, full = [], []
-    real, real_full = auto._geometric_regions, auto._geometric
-    monkeypatch.setattr(auto, "_geometric_regions", lambda f, rois: calls.append(rois) or real(f, rois))
-    monkeypatch.setattr(auto, "_geometric", lambda f: full.append(f) or real_full(f))
-    with pytest.warns(UserWarning, match="scored"):
-        res = auto.detect_auto(frame)
-    assert not full and len(calls) == 1 and len(calls[0]) == 1  # one region, not the whole frame
-    roi = calls[0][0]
-    cu, cv, w, h = worst.detection.bbox2d
-    assert roi[0] < cu - w / 2 and roi[2] > cu + w / 2 and roi[1] < cv - h / 2
-    assert len(res.detections) >= len(raws) - 1
+def test_a_patch_the_head_does_not_recognise_gives_way_to_the_geometric_detection(frame, monkeypatch):
+    cfg = _cfg(head_min_conf=1.01, keep_score=0.0, nms_iou=1.0)  # the head recognises nothing
+    geo = auto._geometric(frame)
+    monkeypatch.setattr(auto, "_geometric", lambda f: geo)
+    _, cands, _, _ = auto.candidates(frame, config=cfg)
+    matched = [c for c in cands if auto._best_match(c.detection, geo.detections, cfg.match_iou) is not None]
+    assert matched and all(c.detection.source == "geometric" for c in matched)
 
 
-def test_confident_network_needs_no_geometric(frame):
-    res = auto.detect_auto(frame)
-    if not res.warnings:
-        assert "geometric" not in res.timings_ms and all(d.source == "tpmv2" for d in res.detections)
+def test_the_fitted_score_and_operating_point_decide(frame):
+    everything = auto.detect_auto(frame, config=_cfg(keep_score=0.0, nms_iou=1.0))
+    _, cands, _, _ = auto.candidates(frame)
+    assert len(everything.detections) == len(cands)
+    assert all(0.0 <= d.score <= 1.0 for d in everything.detections)
+    none = auto.detect_auto(frame, config=_cfg(keep_score=1.0))
+    assert none.status == DetectStatus.NO_BUNCH and "keep_score" in none.reason
+    suppressed = auto.detect_auto(frame, config=_cfg(keep_score=0.0))
+    from harvest.geometry import iou_2d
+
+    boxes = [np.asarray(d.bbox2d) for d in suppressed.detections]
+    assert all(iou_2d(a, b) <= 0.5 for i, a in enumerate(boxes) for b in boxes[i + 1:])
+    scores = [d.score for d in suppressed.detections]
+    assert scores == sorted(scores, reverse=True)
+
+
+def test_bad_auto_config_names_field(tmp_path):
+    from harvest.errors import ConfigError
+    from harvest.perception.auto_config import load_auto_config
+
+    (tmp_path / "auto.yaml").write_text("score_weights: [1.0, 2.0]\n")
+    with pytest.raises(ConfigError, match="score_weights"):
+        load_auto_config(tmp_path / "auto.yaml")
+    (tmp_path / "auto.yaml").write_text("keep_score: 1.5\n")
+    with pytest.raises(ConfigError, match="keep_score"):
+        load_auto_config(tmp_path / "auto.yaml")
 
 
 def test_any_capture_size_reaches_the_network_as_the_same_image():
@@ -183,23 +218,18 @@ def test_regressed_cut_zone_takes_the_geometric_structure_where_it_measured_the_
     from harvest.types import STRUCTURE_NAMES
 
     res, raws = _regressed(frame)
-    monkeypatch.setattr(auto, "run_tpmv2", lambda f, m=None: (res, raws))
-
-    def fake_regions(f, rois):  # one geometric detection per region: the network's, 3 cm lower
-        out = []
-        for r in raws:
-            d = r.detection
-            k3 = {k: np.asarray(v, float) + [0.0, 0.03, 0.0] for k, v in d.kpts3d.items()}
-            meth = {k: ("sphere" if k.startswith("O") else geo_p3) for k in k3}
-            out.append(dataclasses.replace(d, kpts3d=k3, method3d=meth, source="geometric", sigma3d={}))
-        return [dataclasses.replace(res, detections=(g,)) for g in out][: len(rois)]
-
-    monkeypatch.setattr(auto, "_geometric_regions", fake_regions)
-    monkeypatch.setattr(auto, "FULL_FRAME_SHARE", 10.0)
+    monkeypatch.setattr(auto, "run_tpmv2", lambda f, m=None, **k: (res, raws))
+    geos = []  # one geometric detection per bunch: the network's, 3 cm lower
+    for r in raws:
+        d = r.detection
+        k3 = {k: np.asarray(v, float) + [0.0, 0.03, 0.0] for k, v in d.kpts3d.items()}
+        meth = {k: ("sphere" if k.startswith("O") else geo_p3) for k in k3}
+        geos.append(dataclasses.replace(d, kpts3d=k3, method3d=meth, source="geometric", sigma3d={}))
+    monkeypatch.setattr(auto, "_geometric", lambda f: dataclasses.replace(res, detections=tuple(geos)))
     with pytest.warns(UserWarning) if geo_p3 == "dp" else _no_warning():
-        out = auto.detect_auto(frame)
-    assert len(out.detections) == len(raws)
-    for r, d in zip(raws, out.detections, strict=True):
+        _, cands, _, _ = auto.candidates(frame, config=_cfg(head_min_conf=0.0))
+    assert len(cands) == len(raws)
+    for r, d in zip(raws, [c.detection for c in cands], strict=True):
         net = r.detection
         for k in STRUCTURE_NAMES:
             moved = np.asarray(net.kpts3d[k]) + [0.0, 0.03, 0.0]
@@ -233,19 +263,19 @@ def _no_warning():
 
 
 @pytest.mark.parametrize(("net_cut", "offset"), [("cut_fit", 0.03), ("dp", 0.03), ("cut_fit", 0.06)])
-def test_a_low_scoring_bunch_keeps_the_networks_fitted_cut_zone_on_the_geometric_detection(
+def test_an_unrecognised_bunch_keeps_the_heads_fitted_cut_zone_on_the_geometric_detection(
     frame, monkeypatch, net_cut, offset
 ):
-    """A bunch the network scores below AUTO_SCORE becomes the geometric detection covering it;
-    when the network fitted its cut zone to depth (P3, P4 'cut_fit') within CUT_AGREE of the
-    geometric P3, that cut zone (2D and 3D, with its sigma3d) replaces the geometric prior's,
-    everything else stays geometric."""
+    """A bunch the head does not recognise (structure confidence below head_min_conf) becomes
+    the geometric detection covering it; when the head fitted its cut zone to depth (P3, P4
+    'cut_fit') within cut_agree of the geometric P3, that cut zone (2D and 3D, with its sigma3d)
+    replaces the geometric prior's, everything else stays geometric."""
     import dataclasses
 
     from harvest.perception.common import boxes_from_keypoints
 
     res, low = _with_cut(frame, net_cut, lambda d: 0.3, {"P3": 0.011, "P4": 0.012})
-    monkeypatch.setattr(auto, "run_tpmv2", lambda f, m=None: (res, low))
+    monkeypatch.setattr(auto, "run_tpmv2", lambda f, m=None, **k: (res, low))
     geos = []
     for r in low:  # one geometric detection per region: the network's, lower by offset, knee a prior
         d = r.detection
@@ -255,22 +285,20 @@ def test_a_low_scoring_bunch_keeps_the_networks_fitted_cut_zone_on_the_geometric
         bbox2d, bbox3d = boxes_from_keypoints(k2, k3)
         geos.append(dataclasses.replace(d, kpts3d=k3, kpts2d=k2, method3d=meth, source="geometric", sigma3d={},
                                         score=0.6, bbox2d=bbox2d, bbox3d=bbox3d))
-    monkeypatch.setattr(auto, "_geometric_regions",
-                        lambda f, rois: [dataclasses.replace(res, detections=(g,)) for g in geos][: len(rois)])
-    monkeypatch.setattr(auto, "FULL_FRAME_SHARE", 10.0)
-    with pytest.warns(UserWarning, match="scored"):
-        out = auto.detect_auto(frame)
-    assert len(out.detections) == len(low)
-    for r, g, d in zip(low, geos, out.detections, strict=True):
+    monkeypatch.setattr(auto, "_geometric", lambda f: dataclasses.replace(res, detections=tuple(geos)))
+    cfg = _cfg(head_min_conf=1.01)
+    _, cands, _, _ = auto.candidates(frame, config=cfg)
+    assert len(cands) == len(low)
+    for r, g, d in zip(low, geos, [c.detection for c in cands], strict=True):
         net = r.detection
-        assert d.source == "geometric" and d.score == g.score
+        assert d.source == "geometric"
         for k in d.kpts3d:
-            fitted = net_cut == "cut_fit" and offset <= auto.CUT_AGREE and k in ("P3", "P4")
+            fitted = net_cut == "cut_fit" and offset <= cfg.cut_agree and k in ("P3", "P4")
             src = net if fitted else g
             np.testing.assert_allclose(d.kpts3d[k], src.kpts3d[k])
             np.testing.assert_allclose(d.kpts2d[k], src.kpts2d[k])
             assert d.method3d[k] == src.method3d[k]
-        if net_cut == "cut_fit" and offset <= auto.CUT_AGREE:
+        if net_cut == "cut_fit" and offset <= cfg.cut_agree:
             assert (d.sigma3d["P3"], d.sigma3d["P4"]) == (0.011, 0.012)
         # the boxes still enclose every keypoint
         p3 = np.array(list(d.kpts3d.values()))

@@ -185,3 +185,46 @@ def test_simulation_runs_the_protocol_and_verifies_every_move(tmp_path, look):
     else:  # one look, verified on ground truth; the cycle is both moves
         assert row["looks"] == 1 and row["cycle_s"] == pytest.approx(row["duration_s"] + row["look_moves"][0]["duration_s"],
                                                                     abs=1e-3)
+
+
+def test_a_target_no_proposal_found_in_the_look_frame_is_looked_for_where_the_far_frame_puts_it(
+        ur5, scene, look_plan, monkeypatch):
+    """The close frame's detector proposes nothing; the keypoint head is then run on the box
+    where the far frame puts the target, and what it finds there is associated like any
+    detection (here the head is stood in for by the close frame's labels of that bunch)."""
+    import harvest.perception.tpmv2 as tpmv2
+    import harvest.pick.pipeline as pipeline
+    from harvest.types import DetectionResult, DetectStatus
+
+    plant, rf = scene
+    f2 = render_look_frame(plant, ur5, look_plan.look.q, 1).frame
+    calls, boxes = [], []
+
+    def fake(frame, method, model, use_labels):  # far: the labels; close: nothing at all
+        calls.append(frame)
+        if len(calls) == 1:
+            return labels_as_detections(frame)
+        return DetectionResult(DetectStatus.NO_BUNCH, "no proposal", ())
+
+    truth = labels_as_detections(f2).detections
+    lk = look_plan.look
+    T = np.linalg.inv(lk.T_base_camera)
+    p3 = T[:3, :3] @ lk.target["P3"] + T[:3, 3]
+    target = min(truth, key=lambda d: np.linalg.norm(d.kpts3d["P3"] - p3))
+
+    def head(frame, bbox2d, bbox3d, model=None):
+        boxes.append((np.asarray(bbox2d), np.asarray(bbox3d)))
+        return target
+
+    monkeypatch.setattr(pipeline, "_detect", fake)
+    monkeypatch.setattr(tpmv2, "detect_at", head)
+    plan = plan_pick([rf.frame, f2], ur5, lk.q, look_frame=True)
+    assert len(boxes) == 1
+    bb2, bb3 = boxes[0]
+    uv = f2.camera.project(p3)
+    assert np.all(np.abs(uv - bb2[:2]) <= bb2[2:] / 2 + 2.0)  # the box covers the predicted cut zone
+    assert np.all(np.abs(p3 - bb3[:3]) <= bb3[3:] / 2 + 1e-3)
+    assert plan.attempts[0]["reason"] == "found again in the look frame", plan.attempts[0]
+    det = plan.detections[plan.target]
+    far_truth = min((b.kpts3d["P3"] for b in rf.frame.labels.bunches), key=lambda p: np.linalg.norm(p - det.kpts3d["P3"]))
+    assert np.linalg.norm(det.kpts3d["P3"] - far_truth) < 0.003

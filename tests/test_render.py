@@ -282,3 +282,57 @@ def test_holes_at_depth_edges_and_thin_structures():
     assert (out[:60, 100:104] == 0).mean() > 0.9
     assert 0.05 < (out[60:, 100:104] == 0).mean() < 0.6
     assert (out[:, 10:70] > 0).mean() > 0.97
+
+
+# --- appearance styles and close views (issue 26) ------------------------------------------------
+
+
+def test_styles_change_appearance_not_geometry():
+    from dataclasses import replace
+
+    rc = load_render_config()
+    _, plain = make_scene(3, render_config=rc)
+    _, styled = make_scene(3, render_config=replace(rc, style_share=1.0))
+    assert styled.info["shading"] in rc.shading_modes and plain.info["shading"] == "smooth"
+    assert np.array_equal(plain.part, styled.part) and np.array_equal(plain.depth_true, styled.depth_true)
+    for a, b in zip(plain.frame.labels.bunches, styled.frame.labels.bunches, strict=True):
+        assert a.kpts2d.keys() == b.kpts2d.keys()
+        assert all(np.array_equal(a.kpts2d[k], b.kpts2d[k]) for k in a.kpts2d)
+    assert np.abs(plain.frame.rgb.astype(int) - styled.frame.rgb.astype(int)).mean() > 5
+
+
+def test_style_split_draws_only_the_heldout_shading():
+    from harvest.scene.dataset import split_configs
+
+    pc, rc = load_plant_config(), load_render_config()
+    train_rc = split_configs(0, pc, rc, "train")[1]
+    style_rc = split_configs(0, pc, rc, "style")[1]
+    assert not set(train_rc.shading_modes) & set(rc.heldout_shading)
+    assert not set(split_configs(200000, pc, rc, "heldout")[1].shading_modes) & set(rc.heldout_shading)
+    assert set(style_rc.shading_modes) == set(rc.heldout_shading) and style_rc.style_share == 1.0
+    assert style_rc.distance == train_rc.distance  # geometry as training draws it
+    _, rf = make_scene(4, render_config=rc, split="style")
+    assert rf.info["shading"] in rc.heldout_shading
+
+
+def test_close_views_frame_the_cut_zone():
+    from dataclasses import replace
+
+    rc = replace(load_render_config(), close_share=1.0)
+    for seed in range(6):
+        plant, rf = make_scene(seed, render_config=rc)
+        cam_pos = rf.frame.T_base_camera[:3, 3]
+        mids = [0.5 * (np.asarray(b.keypoints["P3"]) + np.asarray(b.keypoints["P4"])) for b in plant.bunches]
+        d = min(float(np.linalg.norm(cam_pos - m)) for m in mids)
+        assert rc.close_distance[0] - 0.04 <= d <= rc.close_distance[1] + 0.04, (seed, d)
+        assert rf.frame.camera.width in (640, 848)  # the D405 models
+        seen = [b for b in rf.frame.labels.bunches if "P3" in b.kpts2d and "P4" in b.kpts2d
+                and b.visibility.get("P3") != "out_of_view"]
+        assert seen, seed
+
+
+def test_bad_style_config_names_field():
+    with pytest.raises(ConfigError, match="shading_modes"):
+        from_mapping(RenderConfig, {"shading_modes": ["cartoon"]}, "render.yaml")
+    with pytest.raises(ConfigError, match="heldout_shading"):
+        from_mapping(RenderConfig, {"shading_modes": ["toon"], "heldout_shading": ["toon"]}, "render.yaml")

@@ -205,3 +205,33 @@ def test_tiny_training_run_resumes_exports_and_fine_tunes(tmp_path, monkeypatch)
     train(replace(cfg, epochs=1, init=str(out / "checkpoint.pt"), cache=str(out / "train_cache.npz")), ft)
     assert all(torch.equal(seen["w"][n], st["rpn"][n]) for n in st["rpn"])
     assert [h["epoch"] for h in torch.load(ft / "checkpoint.pt", weights_only=False)["history"]] == [1]
+
+
+def test_shipped_onnx_graphs_load_into_torch_exactly():
+    """Fine-tuning starts from the shipped graphs: folded BatchNorms become frozen identities."""
+    import onnxruntime as ort
+
+    from harvest.perception.tpmv2 import DEFAULT_MODEL
+    from harvest.train.net import KPNExport, RPNExport
+    from harvest.train.onnx_init import freeze_batchnorm, load_onnx_pair
+
+    rpn, kpn = RPN(48), KPN(64, True)
+    load_onnx_pair(rpn, kpn, DEFAULT_MODEL)
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(1, 6, C.S, C.S)).astype(np.float32)
+    got = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"]).run(None, {"image": x})
+    with torch.no_grad():
+        ref = RPNExport(rpn).eval()(torch.from_numpy(x))
+    assert all(np.allclose(g, r.numpy(), atol=1e-4) for g, r in zip(got, ref))
+    raw = rng.normal(size=(2, C.RAW_C, C.P, C.P)).astype(np.float32)
+    feat = np.abs(rng.normal(size=(2, C.FEAT_C, C.PF, C.PF))).astype(np.float32)
+    kpn_path = DEFAULT_MODEL.with_name("tpmv2_kpn.onnx")
+    got = ort.InferenceSession(str(kpn_path), providers=["CPUExecutionProvider"]).run(None, {"raw": raw, "feat": feat})
+    with torch.no_grad():
+        ref = KPNExport(kpn).eval()(torch.from_numpy(raw), torch.from_numpy(feat))
+    assert all(np.allclose(g, r.numpy(), atol=1e-4) for g, r in zip(got, ref))
+    kpn.train()
+    freeze_batchnorm(kpn)
+    assert all(not m.training for m in kpn.modules() if isinstance(m, torch.nn.BatchNorm2d))
+    with pytest.raises(ConfigError, match="init"):
+        load_onnx_pair(RPN(16), KPN(16, True), DEFAULT_MODEL)  # other widths

@@ -1,31 +1,31 @@
-"""``--method auto``: TPMv2 first, the geometric method where the network is missing or unsure.
+"""``--method auto``: proposals from both sources, keypoints from the network's head, one score.
 
-- Model file missing or corrupt -> the whole frame goes to the geometric method, with a warning.
-- No proposal at all, or a bunch scoring below ``AUTO_SCORE`` -> that bunch is replaced by the
-  geometric detection overlapping it (2D IoU > ``MATCH_IOU``), or dropped if there is none. If
-  the network fitted that bunch's cut zone to the peduncle's depth (P3 and P4 ``cut_fit``) and
-  its P3 lies within ``CUT_AGREE`` of the geometric one, the geometric detection takes that cut
-  zone instead of its knee prior (on the 100 validation frames the share of cut zones within the
-  jaws' 10 mm rose from 27 to 29 %, boxes unchanged; on wrist-camera close-ups, where the
-  network scores low but fits well, the median fell from 13.4 to 11.0 mm).
-- A keypoint the KCU trusts neither via DP nor DC -> its 3D point is taken from the overlapping
-  geometric detection when that has it (method3d from the geometric side).
-- A cut zone the network could only regress (P3 or P4 by DC, not measured in depth nor fitted)
-  -> the bunch's structure keypoints S1-P5 in 3D come from the overlapping geometric detection
-  when that found the stem in depth (its P3 ``MEASURED``). On the 100 held-out-split validation
-  frames (data/val), for the 30 such bunches the cut-zone error fell from about 46 to 19 mm
-  (median); where the geometric P3 is its fallback model it would rise (33 -> 49 mm), so those
-  keep the network's. The network's 2D keypoints stay (its heatmaps are a few px off; the 3D is
-  what DC lacks).
-The geometric method only runs when one of these happens (it costs far more than the network),
-and then only on the unsure bunches' regions (their boxes grown by ``ROI_GROW`` per side, plus the
-stem search window), unless those cover more than ``FULL_FRAME_SHARE`` of the frame.
-Every fallback is a ``warnings.warn`` and a line in ``DetectionResult.warnings``.
+1. The geometric method runs on the whole frame: it finds nearly every bunch (a proposal
+   source) and measures fruits and stems in depth.
+2. The RPN proposes its boxes; every geometric bunch box that no RPN box covers (2D IoU <=
+   ``proposal_iou``) is proposed too. The keypoint network (RoI keypoints, part segmentation,
+   cut-zone fit) runs on every proposal.
+3. Per proposal, the geometric detection overlapping it (IoU > ``match_iou``) only patches
+   what the head could not measure:
+   - a keypoint the KCU trusts neither via DP nor DC takes the geometric 3D point;
+   - a cut zone the head could only regress (P3 or P4 by DC) takes the geometric structure
+     keypoints when those stand on the stem's measured depth (``MEASURED``);
+   - a head that does not recognise the patch at all (mean structure confidence below
+     ``head_min_conf``) gives way to the geometric detection, which keeps the head's fitted cut
+     zone when that agrees with it (``cut_agree``).
+4. One bunch score, a logistic model over ``SCORE_FEATURES`` (RPN score, geometric score,
+   whether both saw it, head confidence, trusted keypoints, fitted cut zone, close view),
+   fitted on validation frames of the training split by ``benchmarks/fit_auto_score.py``; the
+   detections below ``keep_score`` are dropped, then overlapping ones suppressed (``nms_iou``).
+The parameters live in ``configs/auto.yaml`` (``AutoConfig``). A missing or corrupt model, or
+a frame the network cannot use, sends the whole frame to the geometric method with a warning;
+every fallback is a ``warnings.warn`` and a line in ``DetectionResult.warnings``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 import warnings
 from pathlib import Path
@@ -34,24 +34,21 @@ import numpy as np
 
 from harvest.errors import ModelError
 from harvest.geometry import iou_2d
+from harvest.perception.auto_config import AutoConfig, load_auto_config
 from harvest.perception.common import boxes_from_keypoints
 from harvest.perception.refine import keypoint_sigma
-from harvest.perception.tpmv2 import run_tpmv2
+from harvest.perception.tpmv2 import RawBunch, run_tpmv2
 from harvest.types import STRUCTURE_NAMES, Detection, DetectionResult, DetectStatus, Frame
 
-AUTO_SCORE = 0.5
-"""Bunch score below which auto asks the geometric method."""
-MATCH_IOU = 0.3
-ROI_GROW = 0.25
-"""Share of an unsure bunch's box size added on each side of the geometric method's region (the
-network's box of a bunch it is unsure of is often too small)."""
 MEASURED = ("dp", "dp_search")
 """method3d of a geometric P3 that stands on the stem's measured depth (not its fallback model)."""
-CUT_AGREE = 0.04
-"""[m] the network's fitted P3 replaces the geometric one only this close to it (a fit 7 cm off,
-on a bunch cut by the image border, sent a held-out plan into a fruit)."""
-FULL_FRAME_SHARE = 0.5
-"""Regions covering more of the frame than this: one full-frame geometric run is cheaper."""
+CLOSE_RANGE = 0.4
+"""[m] a bunch nearer than this is a close view (the wrist camera's look): the score's last input."""
+
+
+@functools.cache
+def _default_config() -> AutoConfig:
+    return load_auto_config()
 
 
 def _geometric(frame: Frame) -> DetectionResult:
@@ -60,99 +57,108 @@ def _geometric(frame: Frame) -> DetectionResult:
     return detect_geometric(frame)
 
 
-def _geometric_regions(frame: Frame, rois: list[np.ndarray]) -> list[DetectionResult]:
-    from harvest.perception.geometric import detect_geometric_regions
-
-    return detect_geometric_regions(frame, rois)
-
-
-def _grown(box: np.ndarray) -> np.ndarray:
-    """(cu, cv, w, h) box -> (u0, v0, u1, v1) region, grown by ``ROI_GROW`` of its size per side."""
-    cu, cv, w, h = np.asarray(box, float)[:4]
-    hw, hh = (0.5 + ROI_GROW) * w, (0.5 + ROI_GROW) * h
-    return np.array([cu - hw, cv - hh, cu + hw, cv + hh])
-
-
-def _geometric_for(frame: Frame, boxes: list[np.ndarray]) -> list[DetectionResult]:
-    """The geometric method on the region of each box (the full-frame result for all of them
-    when one full-frame run is cheaper)."""
-    rois = [_grown(b) for b in boxes]
-    area = sum(max(r[2] - r[0], 0) * max(r[3] - r[1], 0) for r in rois)
-    if area > FULL_FRAME_SHARE * frame.camera.width * frame.camera.height:
-        return [_geometric(frame)] * len(boxes)
-    return _geometric_regions(frame, rois)
-
-
 def _warn(msgs: list[str], msg: str) -> None:
     warnings.warn(msg, stacklevel=3)
     msgs.append(msg)
 
 
-def _best_match(det: Detection, others: tuple[Detection, ...]) -> Detection | None:
+def _best_match(det: Detection, others: tuple[Detection, ...], min_iou: float) -> Detection | None:
     ious = [iou_2d(np.asarray(det.bbox2d), np.asarray(o.bbox2d)) for o in others]
-    if not ious or max(ious) <= MATCH_IOU:
+    if not ious or max(ious) <= min_iou:
         return None
     return others[int(np.argmax(ious))]
 
 
-def detect_auto(frame: Frame, model_path: Path | None = None) -> DetectionResult:
-    """Detect bunches with TPMv2, falling back to the geometric method (see the module docstring)."""
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    """One proposal after the head: its detection (patched, unscored) and the score's inputs."""
+
+    detection: Detection
+    features: np.ndarray
+    """(len(SCORE_FEATURES),) in that order."""
+
+
+def candidates(frame: Frame, model_path: Path | None = None, config: AutoConfig | None = None
+               ) -> tuple[DetectionResult | None, list[Candidate], DetectionResult, list[str]]:
+    """(the network's result or None when it cannot run, the scored proposals' candidates, the
+    geometric result, warnings). What ``detect_auto`` scores; the score fit reads it too."""
+    cfg = config or _default_config()
     msgs: list[str] = []
+    t0 = time.perf_counter()
+    geo = _geometric(frame)
+    geo_ms = (time.perf_counter() - t0) * 1e3
+    geo = dataclasses.replace(geo, timings_ms=dict(geo.timings_ms) | {"geometric": geo_ms})
+    geo_dets = geo.detections if geo.status == DetectStatus.OK else ()
+
+    def uncovered(rpn_boxes: list[np.ndarray]) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        return tuple((np.asarray(g.bbox2d, float), np.asarray(g.bbox3d, float)) for g in geo_dets
+                     if all(iou_2d(np.asarray(g.bbox2d), b) <= cfg.proposal_iou for b in rpn_boxes))
+
     try:
-        res, raws = run_tpmv2(frame, model_path)
+        res, raws = run_tpmv2(frame, model_path, extra=uncovered)
     except ModelError as e:
         _warn(msgs, f"TPMv2 model unavailable ({e}); using the geometric method for this frame")
-        geo = _geometric(frame)
-        return dataclasses.replace(geo, warnings=tuple(geo.warnings) + tuple(msgs))
+        return None, [], geo, msgs
     if res.status == DetectStatus.BAD_FRAME:
         # e.g. a capture size the network was not built for: the geometric method may still cope
         _warn(msgs, f"TPMv2 cannot use this frame ({res.reason}); using the geometric method")
-        geo = _geometric(frame)
-        return dataclasses.replace(geo, warnings=tuple(geo.warnings) + tuple(msgs))
-    unsure = [r for r in raws if r.detection.score < AUTO_SCORE or r.untrusted or _regressed_cut(r.detection)]
-    if res.status == DetectStatus.OK and not unsure:
-        return res
-    t0 = time.perf_counter()
-    if res.status == DetectStatus.NO_BUNCH:
-        geo = _geometric(frame)
-        timings = dict(res.timings_ms) | {"geometric": (time.perf_counter() - t0) * 1e3}
-        _warn(msgs, "TPMv2 found no bunch above its proposal threshold; using the geometric method")
-        return dataclasses.replace(geo, timings_ms=timings, warnings=tuple(geo.warnings) + tuple(msgs))
-    parts = _geometric_for(frame, [np.asarray(r.detection.bbox2d) for r in unsure])
-    per_bunch = {id(r): p for r, p in zip(unsure, parts, strict=True)}
-    timings = dict(res.timings_ms) | {"geometric": (time.perf_counter() - t0) * 1e3}
-    out: list[Detection] = []
-    for r in raws:
-        det = r.detection
-        geo_r = per_bunch.get(id(r))
-        match = _best_match(det, geo_r.detections) if geo_r is not None else None
-        if det.score < AUTO_SCORE:
-            if match is None:
-                _warn(
-                    msgs,
-                    f"TPMv2 bunch at {np.round(det.bbox2d[:2]).tolist()} px scored {det.score:.2f} "
-                    f"< {AUTO_SCORE}; the geometric method does not confirm it, dropped",
-                )
-            else:
-                _warn(
-                    msgs,
-                    f"TPMv2 bunch at {np.round(det.bbox2d[:2]).tolist()} px scored {det.score:.2f} "
-                    f"< {AUTO_SCORE}; replaced by the geometric detection",
-                )
-                out.append(_with_fitted_cut(match, det, msgs))
-            continue
-        if r.untrusted:
+        return None, [], geo, msgs
+    res = dataclasses.replace(res, timings_ms=dict(res.timings_ms) | {"geometric": geo_ms})
+    return res, [_candidate(r, geo_dets, cfg, msgs) for r in raws], geo, msgs
+
+
+def _candidate(r: RawBunch, geo_dets: tuple[Detection, ...], cfg: AutoConfig, msgs: list[str]) -> Candidate:
+    det = r.detection
+    match = _best_match(det, geo_dets, cfg.match_iou)
+    conf = [float(det.confidence.get(n, 0.0)) for n in STRUCTURE_NAMES]
+    head_conf = float(np.mean(conf)) if conf else 0.0
+    cut_fit = all(det.method3d.get(n) == "cut_fit" for n in ("P3", "P4"))
+    features = np.array([
+        det.score, match.score if match is not None else 0.0, float(match is not None), head_conf,
+        1.0 - len(r.untrusted) / max(len(det.kpts3d), 1), float(cut_fit),
+        float(np.asarray(det.bbox3d, float)[2] < CLOSE_RANGE),
+    ])
+    if head_conf < cfg.head_min_conf and match is not None:
+        det = _with_fitted_cut(match, det, msgs, cfg.cut_agree)
+    else:
+        if r.untrusted and match is not None:
             det = _patch_keypoints(det, sorted(r.untrusted), match, msgs, "TPMv2 trusts neither DP nor DC for")
         if _regressed_cut(det) and match is not None and match.method3d.get("P3") in MEASURED:
             det = _patch_keypoints(det, list(STRUCTURE_NAMES), match, msgs,
                                    "TPMv2 could only regress the cut zone (DC) of the bunch's")
-        out.append(det)
+    return Candidate(det, features)
+
+
+def bunch_score(features: np.ndarray, cfg: AutoConfig) -> float:
+    """The fitted probability that a candidate is a real bunch."""
+    z = float(np.dot(np.asarray(cfg.score_weights, float), features)) + cfg.score_bias
+    return float(1.0 / (1.0 + np.exp(-z)))
+
+
+def detect_auto(frame: Frame, model_path: Path | None = None, config: AutoConfig | None = None) -> DetectionResult:
+    """Detect bunches from both proposal sources (see the module docstring)."""
+    cfg = config or _default_config()
+    res, cands, geo, msgs = candidates(frame, model_path, cfg)
+    if res is None:
+        return dataclasses.replace(geo, warnings=tuple(geo.warnings) + tuple(msgs))
+    if not cands:
+        reason = "neither the network nor the geometric method proposed a bunch"
+        return DetectionResult(DetectStatus.NO_BUNCH, reason, (), res.timings_ms, tuple(res.warnings) + tuple(msgs))
+    scored = sorted(((bunch_score(c.features, cfg), c.detection) for c in cands), key=lambda t: -t[0])
+    out: list[Detection] = []
+    for score, det in scored:
+        if score < cfg.keep_score:
+            continue
+        if any(iou_2d(np.asarray(det.bbox2d), np.asarray(o.bbox2d)) > cfg.nms_iou for o in out):
+            continue
+        out.append(dataclasses.replace(det, score=score))
     status = DetectStatus.OK if out else DetectStatus.NO_BUNCH
-    reason = f"{len(out)} bunch(es)" if out else "every TPMv2 bunch was below the score threshold"
-    return DetectionResult(status, reason, tuple(out), timings, tuple(res.warnings) + tuple(msgs))
+    reason = f"{len(out)} bunch(es)" if out else (
+        f"{len(cands)} proposal(s), none scoring {cfg.keep_score} (configs/auto.yaml keep_score)")
+    return DetectionResult(status, reason, tuple(out), res.timings_ms, tuple(res.warnings) + tuple(msgs))
 
 
-def _with_fitted_cut(geo: Detection, net: Detection, msgs: list[str]) -> Detection:
+def _with_fitted_cut(geo: Detection, net: Detection, msgs: list[str], cut_agree: float) -> Detection:
     """The geometric detection ``geo`` replacing the low-scoring network bunch ``net``, with the
     network's cut zone P3, P4 (2D and 3D) when the network fitted that to the peduncle's depth
     points (``cut_fit``) and agrees with the geometric junction: a measured peduncle beats the
@@ -161,7 +167,7 @@ def _with_fitted_cut(geo: Detection, net: Detection, msgs: list[str]) -> Detecti
     names = ["P3", "P4"]
     if not all(net.method3d.get(n) == "cut_fit" and n in net.kpts3d and n in geo.kpts3d for n in names):
         return geo
-    if np.linalg.norm(np.asarray(net.kpts3d["P3"], float) - np.asarray(geo.kpts3d["P3"], float)) > CUT_AGREE:
+    if np.linalg.norm(np.asarray(net.kpts3d["P3"], float) - np.asarray(geo.kpts3d["P3"], float)) > cut_agree:
         return geo  # the two disagree on where the stem is: a fit on another structure
     return _patch_keypoints(geo, names, net, msgs, "the network fitted the cut zone", source="the network",
                             with_2d=True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
 from typing import NamedTuple
@@ -94,13 +95,16 @@ def _peaks(hm: np.ndarray, thr: float, k: int) -> list[tuple[int, int, float]]:
 def run_tpmv2(
     frame: Frame, model_path: Path | None = None, mode: str = "kcu",
     proposals: tuple[tuple[np.ndarray, np.ndarray], ...] = (), rpn: bool = True,
+    extra: Callable[[list[np.ndarray]], tuple[tuple[np.ndarray, np.ndarray], ...]] | None = None,
 ) -> tuple[DetectionResult, list[RawBunch]]:
     """Full inference. ``mode`` chooses the 3D source: 'kcu' (DP + DC fused), 'dc', 'dp'.
 
     ``proposals``: extra boxes for the keypoint network, each (bbox2d (cu, cv, w, h) in the
     frame's pixels, bbox3d (cx, cy, cz, w, h, l) in its camera frame [m]), e.g. where a bunch
     is predicted; their detections come after the RPN's (score 0: nothing proposed them but the
-    caller), or alone with ``rpn=False``."""
+    caller), or alone with ``rpn=False``. ``extra`` maps the RPN's 2D boxes (capture pixels) to
+    more proposals of that form, once the RPN has run (``--method auto``: the geometric bunches
+    no RPN box covers)."""
     t0 = time.perf_counter()
     rpn_s, kpn_s = load_sessions(model_path)
     # NaN, inf and negative depth (API callers) are no data, as in a PNG
@@ -141,6 +145,9 @@ def run_tpmv2(
         props.append((bb, np.concatenate([centre, size]), score))
     if not rpn:
         props = []
+    if extra is not None:
+        proposals = tuple(proposals) + tuple(extra([np.concatenate([bb[:2] * back, bb[2:] * back])
+                                                    for bb, _, _ in props]))
     for bb2, bb3 in proposals:  # capture pixels -> the network's canonical pixels
         bb2 = np.asarray(bb2, float).copy()
         bb2[:2] /= back

@@ -319,6 +319,27 @@ def _in_reference(det: Detection, T_base_view: np.ndarray, ref: Frame) -> Detect
     return _to_reference(det, inv_T(np.asarray(ref.T_base_camera, float)) @ np.asarray(T_base_view, float), ref.camera)
 
 
+def _proposed_in_look(far: Detection, ref: Frame, look: Frame, model) -> Detection | None:
+    """The keypoint head's detection in ``look`` at the box where the far detection ``far``
+    (``ref``'s camera coordinates) projects; None where it projects out of view or the model
+    cannot run."""
+    from harvest.errors import ModelError
+    from harvest.perception.common import boxes_from_keypoints
+    from harvest.perception.tpmv2 import detect_at
+
+    moved = _in_reference(far, ref.T_base_camera, look)
+    pts = {k: p for k, p in moved.kpts3d.items() if np.asarray(p, float)[2] > 0.05}
+    if len(pts) < 3:
+        return None
+    bbox2d, bbox3d = boxes_from_keypoints({k: look.camera.project(p) for k, p in pts.items()}, pts)
+    if not (0 <= bbox2d[0] < look.camera.width and 0 <= bbox2d[1] < look.camera.height):
+        return None
+    try:
+        return detect_at(look, bbox2d, bbox3d, model)
+    except ModelError:
+        return None
+
+
 def _with_cut_zone(far: Detection, close: Detection) -> Detection:
     """The far detection (the whole truss, its stem and fruits) with the close view's cut zone:
     P3 and P4 with their 2D points, method and sigma; a close view sees the cut zone, seldom
@@ -601,6 +622,14 @@ def plan_pick(
             r = results[v]
             idx, why = lk.associate(pred, sigma, r.detections if r.status == DetectStatus.OK else (),
                                     frames[v].T_base_camera, frames[v].camera, lcfg)
+            if idx is None and not use_labels and cfg.method != "geometric":
+                # nothing proposed it here: the head looks where the far frame puts the target
+                proposed = _proposed_in_look(sc.dets[far_target], frame, frames[v], model)
+                if proposed is not None:
+                    j, why_p = lk.associate(pred, sigma, (proposed,), frames[v].T_base_camera, frames[v].camera, lcfg)
+                    if j is not None:
+                        results[v] = replace(r, status=DetectStatus.OK, detections=tuple(r.detections) + (proposed,))
+                        idx, why = len(results[v].detections) - 1, ""
             if idx is not None:
                 drop[v] = idx
         attempts.append({"index": far_target, "status": "look_frame", "reason": why or "found again in the look frame",

@@ -63,6 +63,21 @@ def sample_camera_pose(plant: Plant, rng: np.random.Generator, config: RenderCon
 
 
 
+def sample_close_pose(plant: Plant, rng: np.random.Generator, config: RenderConfig) -> np.ndarray:
+    """T_base_camera of a close view (a wrist camera's look): ``close_distance`` from the
+    target's P3-P4 midpoint, up to ``close_yaw_deg`` to the side of the aisle direction (-x) and
+    ``close_elevation_deg`` above or below it, rolled up to ``close_roll_deg``."""
+    kp = plant.bunches[target_bunch(plant, rng, config)].keypoints
+    aim = 0.5 * (np.asarray(kp["P3"]) + np.asarray(kp["P4"])) + rng.normal(0.0, 0.01, 3)
+    yaw = np.deg2rad(rng.uniform(-config.close_yaw_deg, config.close_yaw_deg))
+    el = np.deg2rad(rng.uniform(-config.close_elevation_deg, config.close_elevation_deg))
+    d = rng.uniform(*config.close_distance)
+    pos = aim + d * np.array([-np.cos(el) * np.cos(yaw), np.cos(el) * np.sin(yaw), np.sin(el)])
+    T = look_at(pos, aim)
+    T[:3, :3] = T[:3, :3] @ _rot(2, np.deg2rad(rng.uniform(-config.close_roll_deg, config.close_roll_deg)))
+    return T
+
+
 def sample_camera_model(rng: np.random.Generator, config: RenderConfig) -> tuple[CameraIntrinsics, RenderConfig]:
     """Draw one of ``config.cameras``: jittered intrinsics plus ``config`` with that camera's
     stereo baseline, IR focal and minimum range."""

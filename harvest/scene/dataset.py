@@ -19,7 +19,7 @@ import numpy as np
 from PIL import Image
 
 from harvest.io.frame import scene_to_json, write_atomic, write_frame
-from harvest.scene.camera import sample_camera_model, sample_camera_pose
+from harvest.scene.camera import sample_camera_model, sample_camera_pose, sample_close_pose
 from harvest.scene.plant import Plant, PlantConfig, generate_plant, load_plant_config
 from harvest.scene.render import RenderedFrame, render_frame
 from harvest.scene.render_config import RenderConfig, load_render_config
@@ -59,6 +59,12 @@ def scene_camera(seed: int, split: str = "all", plant_config: PlantConfig | None
     rc = render_config if render_config is not None else load_render_config()
     pc, rc = split_configs(seed, pc, rc, split)
     plant = generate_plant(seed, pc)
+    if rc.close_share > 0:  # its own stream: without close views every frame is as before
+        rng_close = np.random.default_rng([int(seed), 12])
+        if rng_close.random() < rc.close_share:
+            T = sample_close_pose(plant, rng_close, rc)
+            camera, rc = sample_camera_model(rng_close, dataclasses.replace(rc, cameras=rc.close_cameras))
+            return plant, T, camera, rc
     rng = np.random.default_rng([int(seed), 3])
     T = sample_camera_pose(plant, rng, rc)
     camera, rc = sample_camera_model(rng, rc)

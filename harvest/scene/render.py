@@ -53,7 +53,7 @@ class RenderedFrame:
     """(H, W) float32 noise-free depth along z [m]; 0 = nothing hit."""
     primitive: np.ndarray
     """(H, W) int32 index into scene.primitives of the visible surface; -1 = none."""
-    info: dict[str, float] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
     """The sampled randomisation parameters (time_of_day, exposure, ...)."""
 
 
@@ -145,15 +145,21 @@ def render_frame(plant: Plant, T_base_camera: np.ndarray, camera: CameraIntrinsi
     # --- light, colours, shadows, shading, RGB sensor
     tod = prm.uniform(*cfg.time_of_day)
     sun_b, sun_rgb, sky_rgb = sun_light(tod, prm.uniform(*cfg.sun), prm.uniform(*cfg.ambient))
+    bg_gain, texture = prm.uniform(*cfg.background_brightness), prm.uniform(*cfg.texture)
+    style = _draw_style(cfg, seed)
     light = Lighting(T_cb[:3, :3] @ sun_b, T_cb[:3, :3] @ np.array([0.0, 0.0, 1.0]), sun_rgb, sky_rgb,
-                     prm.uniform(*cfg.background_brightness), prm.uniform(*cfg.texture))
+                     bg_gain, texture if style is None else style.texture, "smooth" if style is None else style.mode)
     cj = cfg.colour_jitter
     table = (plant.albedo * (1 + prm.uniform(-cj, cj)) * (1 + prm.uniform(-cj / 2, cj / 2, 3))).astype(np.float32)
+    if style is not None:
+        table = table * style.gains[meta["part"]]
     albedo = np.stack([table[:, c][pid] for c in range(3)])
     for k, kind in meta["backdrops"]:  # pixels are sorted by primitive: each backdrop is a slice
         a, b = np.searchsorted(pid, [k, k + 1])
         if b > a:
             albedo[:, a:b] = backdrop_albedo(r_tex, (H, W), flat[a:b], kind)
+            if style is not None:
+                albedo[:, a:b] *= style.gains[PART_IDS["background"]][:, None]
     sw.lap("albedo")
     bg_start = int(np.searchsorted(pid, meta["bg_first"]))  # pixels from here on are background
     shadow = np.ones(len(pid), dtype=np.float32)
@@ -196,9 +202,35 @@ def render_frame(plant: Plant, T_base_camera: np.ndarray, camera: CameraIntrinsi
     frame = Frame(rgb=rgb, depth=depth, camera=camera, T_base_camera=T_bc.copy(), labels=labels, scene=plant.scene)
     depth_true = np.where(np.isfinite(zbuf), zbuf, np.float32(0.0))
     sw.lap("labels")
-    info = {"time_of_day": float(tod), "exposure": float(exposure), "disparity_noise": dp.disparity_noise,
+    info = {"time_of_day": float(tod), "shading": "smooth" if style is None else style.mode, "exposure": float(exposure), "disparity_noise": dp.disparity_noise,
             "dropout": dp.dropout, **sw.ms}
     return RenderedFrame(frame, inst.reshape(H, W), part_img, depth_true, ibuf, info)
+
+
+@dataclass(frozen=True)
+class _Style:
+    """A styled frame's appearance (RenderConfig.style_share)."""
+
+    mode: str
+    texture: float
+    gains: np.ndarray
+    """(len(PART_IDS), 3) albedo gain per part id."""
+
+
+def _draw_style(cfg: RenderConfig, seed: int) -> _Style | None:
+    """None for a frame in the default look; its own random stream, so that frames without a
+    style render exactly as before the styles existed."""
+    if cfg.style_share <= 0:
+        return None
+    rng = np.random.default_rng([int(seed), 2, 26])
+    if rng.random() >= cfg.style_share:
+        return None
+    mode = cfg.shading_modes[int(rng.integers(len(cfg.shading_modes)))]
+    x = cfg.part_colour
+    gains = np.exp(rng.uniform(-x, x, (len(PART_IDS), 3))).astype(np.float32)
+    for part in ("fruit",):  # hue is ripeness: brightness only
+        gains[PART_IDS[part]] = np.float32(np.exp(rng.uniform(-x / 2, x / 2)))
+    return _Style(mode, float(rng.uniform(*cfg.styled_texture)), gains)
 
 
 def _prim_meta(plant: Plant) -> dict[str, Any]:

@@ -16,6 +16,8 @@ from harvest.errors import ConfigError
 from harvest.scene.camera_models import CAMERA_MODELS
 
 Range = tuple[float, float]
+SHADING_MODES = ("smooth", "flat", "matte", "toon")
+NAME_TUPLES = ("cameras", "heldout_cameras", "shading_modes", "heldout_shading", "close_cameras")
 
 
 def _default_part_dropout() -> dict[str, float]:
@@ -65,6 +67,35 @@ class RenderConfig:
     """Per-frame hue/brightness jitter of every albedo (uniform +-)."""
     texture: Range = (0.05, 0.35)
     """Strength of surface texture noise."""
+    # --- appearance styles (issue 26): a share of frames leave the one look above
+    style_share: float = 0.0
+    """Probability that a frame draws a random style: a shading mode from ``shading_modes``,
+    per-part colours (``part_colour``), a texture strength from ``styled_texture``. 0 renders
+    every frame as before (the styled draws use their own random stream)."""
+    shading_modes: tuple[str, ...] = ("smooth", "flat", "matte", "toon")
+    """smooth: sun, sky and highlights as above; flat: constant light, no highlights; matte: no
+    highlights nor translucency; toon: sun shading posterised into 3 bands."""
+    heldout_shading: tuple[str, ...] = ("toon",)
+    """Shading modes the train and held-out splits never draw: the 'style' split draws only them."""
+    part_colour: float = 0.6
+    """Styled frames: per part (stem, peduncle, leaf, calyx, wire, background) and channel, the
+    albedo gain is exp(U(-x, x)); fruits only get a brightness gain exp(U(-x/2, x/2)) (their hue
+    is their ripeness)."""
+    styled_texture: Range = (0.0, 1.0)
+    """Texture strength of styled frames."""
+    # --- close views (the wrist camera's look, issue 26)
+    close_share: float = 0.0
+    """Probability that a frame is a close view of the target's cut zone instead of the far one."""
+    close_distance: Range = (0.12, 0.35)
+    """Close views: camera distance to the P3-P4 midpoint [m]."""
+    close_yaw_deg: float = 50.0
+    """Close views: max sideways angle off the aisle direction [deg] (uniform +-)."""
+    close_elevation_deg: float = 35.0
+    """Close views: max angle above or below the horizontal [deg] (uniform +-)."""
+    close_roll_deg: float = 90.0
+    """Close views: max roll about the optical axis [deg] (uniform +-; a wrist camera turns)."""
+    close_cameras: tuple[str, ...] = ("d405", "d405_848")
+    """Camera models of close views."""
     background_brightness: Range = (0.3, 2.2)
     """Gain of the greenhouse background (walls, floor, far glass)."""
     shadows: bool = True
@@ -111,7 +142,7 @@ class RenderConfig:
     def validate(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, tuple) and f.name not in ("cameras", "heldout_cameras") and (len(v) != 2 or v[0] > v[1]):
+            if isinstance(v, tuple) and f.name not in NAME_TUPLES and (len(v) != 2 or v[0] > v[1]):
                 raise ConfigError(f"must be [low, high] with low <= high, got {list(v)}", field=f.name)
         if self.distance[0] <= 0.1:
             raise ConfigError(f"must be > 0.1 m, got {list(self.distance)}", field="distance")
@@ -132,6 +163,21 @@ class RenderConfig:
         if self.edge_hole[1] + self.flying_pixels[1] > 1:
             raise ConfigError("edge_hole + flying_pixels must not exceed 1", field="flying_pixels")
         from harvest.scene.split import check_heldout
+
+        for name in ("shading_modes", "heldout_shading"):
+            for m in getattr(self, name):
+                if m not in SHADING_MODES:
+                    raise ConfigError(f"unknown shading '{m}' (valid: {', '.join(SHADING_MODES)})", field=name)
+        if not set(self.shading_modes) - set(self.heldout_shading):
+            raise ConfigError("every shading mode is held out: training would have none", field="heldout_shading")
+        for name in ("style_share", "close_share"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"must lie in [0, 1], got {getattr(self, name)}", field=name)
+        if not 0.05 <= self.close_distance[0]:
+            raise ConfigError(f"must be >= 0.05 m, got {list(self.close_distance)}", field="close_distance")
+        for c in self.close_cameras:
+            if c not in CAMERA_MODELS:
+                raise ConfigError(f"unknown camera '{c}' (valid: {', '.join(CAMERA_MODELS)})", field="close_cameras")
 
         for name in ("cameras", "heldout_cameras"):
             for c in getattr(self, name):

@@ -45,6 +45,8 @@ class Lighting:
     """(3,) sky radiance."""
     background_gain: float
     texture: float
+    mode: str = "smooth"
+    """Shading mode (RenderConfig.shading_modes): smooth, flat, matte or toon."""
 
 
 def sun_light(time_of_day: float, strength: float, ambient: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -93,6 +95,8 @@ def shade(
     # plant organs: texture, sun (with leaf translucency), sky, waxy highlights
     pt = part[:b]
     ks, tex_amp, trans = (_MATERIAL[:, i].astype(np.float32)[pt] for i in (0, 2, 3))
+    if light.mode in ("flat", "matte"):
+        ks, trans = np.zeros_like(ks), np.zeros_like(trans)
     tex = np.clip(1.0 + amp * tex_amp * (0.6 * fine[:b] + 0.4 * coarse[:b]), 0.3, 2.0)
     far = plant[:b] >= 100  # canopy shade: the row behind gets less light
     sun_vis = shadow[:b] * np.where(far, np.float32(0.45), np.float32(1.0))
@@ -100,6 +104,11 @@ def shade(
     ndl = n0 * sd[0] + n1 * sd[1] + n2 * sd[2]
     diffuse = (np.maximum(ndl, 0) + trans * np.maximum(-ndl, 0)) * sun_vis
     amb = (0.55 + 0.45 * (n0 * up[0] + n1 * up[1] + n2 * up[2])) * np.where(far, np.float32(0.75), np.float32(1))
+    if light.mode == "flat":  # one colour per surface: no light direction at all
+        diffuse = np.full_like(diffuse, 0.5) * np.where(far, np.float32(0.45), np.float32(1.0))
+        amb = np.full_like(amb, 0.8)
+    elif light.mode == "toon":  # cel shading: three bands
+        diffuse = np.floor(np.clip(diffuse, 0, 0.999) * 3.0) / np.float32(3.0) + np.float32(1 / 6)
     # Blinn-Phong highlight (half vector between sun and viewer); exponent 16, fruit skin 64
     p0, p1, p2 = P[0, :b], P[1, :b], P[2, :b]
     inv = 1.0 / np.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
@@ -109,6 +118,8 @@ def shade(
         ndh *= ndh
     fruit = pt == 4
     ndh[fruit] = (ndh[fruit] * ndh[fruit]) ** 2
+    if light.mode == "toon":
+        ndh = (ndh > 0.5).astype(np.float32)
     spec = ks * ndh * sun_vis * (ndl > 0)
     fl = flat[:b]
     for c in range(3):

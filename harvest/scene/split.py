@@ -7,6 +7,10 @@ every such field from what is left (``[0.03, 0.065]``), so training never sees t
 inside their regions and draws the rest as training does. **all** uses the full ranges.
 
 Categorical knobs (the camera model) work the same way through ``RenderConfig.heldout_cameras``.
+
+The **style** split holds out appearance, not geometry: it draws the train split's ranges, but
+every frame is styled (``RenderConfig.style_share`` 1) with a shading mode from
+``RenderConfig.heldout_shading``, which the train and held-out splits never draw.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import numpy as np
 
 from harvest.errors import ConfigError
 
-SPLITS = ("all", "train", "heldout")
+SPLITS = ("all", "train", "heldout", "style")
 T = TypeVar("T")
 
 
@@ -87,4 +91,11 @@ def apply_split(cfg: T, split: str, chosen: set[str] | None = None) -> T:
             out["cameras"] = tuple(c for c in all_cams if c in cams)
         else:
             out["cameras"] = tuple(c for c in all_cams if c not in cams)
+    held_styles = getattr(cfg, "heldout_shading", ())
+    if held_styles:
+        modes = cfg.shading_modes  # type: ignore[attr-defined]
+        if split == "style":
+            out["shading_modes"], out["style_share"] = tuple(held_styles), 1.0
+        else:
+            out["shading_modes"] = tuple(m for m in modes if m not in held_styles)
     return dataclasses.replace(cfg, **out)  # type: ignore[type-var]

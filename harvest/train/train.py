@@ -37,6 +37,7 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     out_dir = Path(out_dir)
     ckpt = out_dir / "checkpoint.pt"
     resuming = resume and ckpt.exists()
+    from_onnx = config.init.endswith(".onnx")
     if config.init and not resuming and not Path(config.init).is_file():  # before rendering or loading data
         raise ConfigError(f"no checkpoint at '{config.init}'", field="init")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -44,7 +45,16 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     torch.manual_seed(config.seed)
     cache = Path(config.cache) if config.cache else out_dir / "train_cache.npz"
     if not cache.exists():
-        build_cache(cache, list(range(*config.train_seeds)), workers=config.render_workers, split=config.train_split)
+        rc = None
+        if config.render:
+            from dataclasses import replace
+
+            from harvest.scene.render_config import load_render_config
+
+            rc = replace(load_render_config(), **dict[str, Any](config.render))
+            rc.validate()
+        build_cache(cache, list(range(*config.train_seeds)), workers=config.render_workers, split=config.train_split,
+                    render_config=rc)
     val_cache = out_dir / "val_cache.npz"
     if not val_cache.exists():  # held-out parameter regions: a generalisation check
         build_cache(val_cache, list(range(*config.val_seeds)), workers=config.render_workers, split=config.val_split)
@@ -70,7 +80,11 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     )
     history: list[dict] = []
     start, elapsed = 0, 0.0
-    weights = ckpt if resuming else (Path(config.init) if config.init else None)  # init: fine-tuning
+    weights = ckpt if resuming else (Path(config.init) if config.init and not from_onnx else None)
+    if from_onnx and not resuming:  # fine-tuning shipped graphs: BN folded, so frozen below
+        from harvest.train.onnx_init import load_onnx_pair
+
+        load_onnx_pair(rpn, kpn, Path(config.init))
     if weights is not None:
         st = torch.load(weights, weights_only=False, map_location=dev)
         rpn.load_state_dict(st["rpn"])
@@ -86,6 +100,10 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
         frozen = phase == 2  # paper: RPN frozen in phase 3 to keep its box prediction
         rpn.train(not frozen)
         kpn.train()
+        if from_onnx:
+            from harvest.train.onnx_init import freeze_batchnorm
+
+            freeze_batchnorm(rpn, kpn)
         for p in rpn.parameters():
             p.requires_grad_(not frozen)
         order = np.random.default_rng([config.seed, epoch]).permutation(n)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 
 from harvest.errors import ConfigError
 
@@ -44,9 +44,13 @@ class TrainConfig:
     """Strength of image-space colour augmentation (0 = off)."""
     aug_depth: float = 1.0
     """Strength of image-space depth noise / hole augmentation (0 = off)."""
+    render: dict[str, float] = field(default_factory=dict)
+    """Overrides of ``configs/render.yaml`` for the training frames (not the validation ones), e.g.
+    ``{style_share: 0.6, close_share: 0.35}``: appearance styles and close views."""
     init: str = ""
     """A ``checkpoint.pt`` whose RPN/KPN weights start this run (fine-tuning: a fresh optimiser and
-    schedule); empty: random initialisation."""
+    schedule), or a ``tpmv2_rpn.onnx`` (its ``tpmv2_kpn.onnx`` beside it: the shipped graphs, whose
+    folded BatchNorms then stay frozen, ``harvest.train.onnx_init``); empty: random initialisation."""
 
     def validate(self) -> None:
         for name in ("train_seeds", "val_seeds"):
@@ -67,6 +71,12 @@ class TrainConfig:
                 raise ConfigError(f"'{getattr(self, name)}' is not a split (valid: {', '.join(SPLITS)})", field=name)
         if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ConfigError(f"'{self.device}' is not valid (valid: cpu, cuda, cuda:N)", field="device")
+        from harvest.scene.render_config import RenderConfig
+
+        known = {f.name for f in fields(RenderConfig)}
+        for k in self.render:
+            if k not in known:
+                raise ConfigError(f"'{k}' is not a render.yaml field", field=f"render.{k}")
         if self.lr <= 0:
             raise ConfigError("must be > 0", field="lr")
 

@@ -1,0 +1,13 @@
+# --method auto (harvest.perception.auto_config.AutoConfig): both proposal sources, the
+# network's keypoint head on every box, one fitted bunch score.
+proposal_iou: 0.3  # A geometric box overlapping an RPN box by more is the same bunch (not proposed again).
+match_iou: 0.3  # A head detection and a geometric one overlapping by more are the same bunch.
+nms_iou: 0.5  # Final detections overlapping by more: the lower-scoring one is dropped.
+head_min_conf: 0.15  # Below this mean structure confidence the geometric detection is kept instead.
+cut_agree: 0.04  # [m] the head's fitted P3 replaces a geometric one only this close to it.
+# Logistic bunch score over (rpn_score, geo_score, geo_match, head_conf, trusted_share, cut_fit, close);
+# fitted by benchmarks/fit_auto_score.py on validation frames of the training split.
+score_weights: [4.1460, 3.5974, -0.1402, 7.1954, 0.7862, -0.1182, 0.3667]
+score_bias: -6.2431
+keep_score: 0.35  # Operating point: detections scoring below are dropped.
+fitted_on: "200 frames of data/val_far, data/val_close (train split), 1021 candidates, at 6d6a411"
