@@ -141,9 +141,11 @@ def detect_auto(frame: Frame, model_path: Path | None = None, config: AutoConfig
     res, cands, geo, msgs = candidates(frame, model_path, cfg)
     if res is None:
         return dataclasses.replace(geo, warnings=tuple(geo.warnings) + tuple(msgs))
-    if not cands:
-        reason = "neither the network nor the geometric method proposed a bunch"
-        return DetectionResult(DetectStatus.NO_BUNCH, reason, (), res.timings_ms, tuple(res.warnings) + tuple(msgs))
+    if not cands:  # the geometric method's reason says more (no depth in range, a bad frame)
+        status, reason = DetectStatus.NO_BUNCH, "neither the network nor the geometric method proposed a bunch"
+        if geo.status != DetectStatus.OK:
+            status, reason = geo.status, geo.reason
+        return DetectionResult(status, reason, (), res.timings_ms, tuple(res.warnings) + tuple(msgs))
     scored = sorted(((bunch_score(c.features, cfg), c.detection) for c in cands), key=lambda t: -t[0])
     out: list[Detection] = []
     for score, det in scored:
