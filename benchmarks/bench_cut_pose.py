@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 
 import numpy as np
 
@@ -38,12 +37,7 @@ def pct(x, q):
 def search(robot, cfg, job) -> tuple[float, int]:
     sk, ti, prims = job
     t0 = time.perf_counter()
-    cands, _ = cut_pose.cut_candidates(
-        robot, sk, ti, prims, cut_distance=cfg.cut_distance, fraction_range=cfg.cut_fraction_range,
-        cone_deg=cfg.approach_cone_deg, n_angles=cfg.approach_angles, backoff=cfg.backoff,
-        tilts_deg=cfg.approach_tilts_deg, tilt_weight=cfg.tilt_weight, distance_offsets=cfg.cut_distance_offsets,
-        offset_weight=cfg.offset_weight, max_candidates=cfg.max_cut_candidates,
-        brush_diameter=cfg.pedicel_brush_diameter, min_separation_deg=cfg.cut_separation_deg)
+    cands, _ = cut_pose.cut_candidates(robot, sk, ti, prims, cfg.cut_pose, cfg.pedicel_brush_diameter)
     return (time.perf_counter() - t0) * 1e3, len(cands)
 
 
@@ -72,7 +66,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
     now = load_motion_config()
-    before = replace(now, **PREVIOUS)
+    before = now.with_(**PREVIOUS)
     for name in a.robots:
         robot = load_robot(name)
         jobs = jobs_for(robot, range(a.seed, a.seed + a.scenes), now)

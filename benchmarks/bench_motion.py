@@ -17,6 +17,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -134,9 +135,8 @@ def compare_planners(robot, geos, planners, cfg):
     for planner in planners:
         ok, ms_, lens, raw_fail = 0, [], [], 0
         for geo, q0 in geos:
-            out = plan_path(geo.scene, q0, geo.goals, planner=planner, time_limit=cfg.planner_time,
-                            simplify_time=cfg.simplify_time, plan_resolution=cfg.plan_resolution,
-                            check_resolution=cfg.check_resolution, repairs=cfg.repairs, seed=cfg.seed, try_straight=False)
+            out = plan_path(geo.scene, q0, geo.goals, replace(cfg.planner, name=planner),
+                            check_resolution=cfg.check_resolution, try_straight=False)
             ms_.append(out.plan_ms + out.simplify_ms)
             raw_fail += out.repairs > 0
             if out.path is not None:

@@ -101,13 +101,17 @@ def from_mapping(cls: type[T], data: Any, source: str, prefix: str = "") -> T:
                 raise ConfigError("missing required key", source=source, field=key)
             continue
         kwargs[name] = _coerce(hints[name], data[name], source, key)
-    obj = cls(**kwargs)
+    try:
+        obj = cls(**kwargs)
+    except ConfigError as e:  # a check across fields in __post_init__
+        raise ConfigError(str(e).split(": ", 1)[-1], source=source, field=f"{prefix}{e.field}" if e.field else None) from None
     check = getattr(obj, "validate", None)
     if callable(check):
         try:
             check()
         except ConfigError as e:
-            raise ConfigError(str(e).split(": ", 1)[-1], source=source, field=e.field) from None
+            field = f"{prefix}{e.field}" if e.field and not e.field.startswith(prefix) else e.field
+            raise ConfigError(str(e).split(": ", 1)[-1], source=source, field=field) from None
         except ValueError as e:
             raise ConfigError(str(e), source=source, field=prefix.rstrip(".") or None) from None
     return obj

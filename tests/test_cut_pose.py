@@ -7,12 +7,13 @@ import pytest
 
 from harvest.motion.collision import skeleton_primitives
 from harvest.motion.cut_pose import cut_candidates, cut_point, tool_boxes
+from harvest.motion.motion_config import CutPoseConfig
 from harvest.motion.motion_scenes import motion_scene, simple_plant
 from harvest.motion.robot import load_robot
 from harvest.types import BunchSkeleton, Primitive
 
-KW = dict(cut_distance=0.03, fraction_range=(0.2, 0.8), cone_deg=90.0, n_angles=24, backoff=0.1,
-          tilts_deg=(0.0, 15.0, 30.0), distance_offsets=(0.0, -0.008, 0.008))
+CP = CutPoseConfig(cut_distance=0.03, cut_fraction_range=(0.2, 0.8), approach_cone_deg=90.0, approach_angles=24,
+                   backoff=0.1, approach_tilts_deg=(0.0, 15.0, 30.0), cut_distance_offsets=(0.0, -0.008, 0.008))
 
 
 def _lone_skeleton():
@@ -36,7 +37,7 @@ def test_candidate_frames(name):
     robot = load_robot(name)
     sk = _lone_skeleton()
     prims = skeleton_primitives(sk, 0, 0.005, 0.1)
-    cands, counts = cut_candidates(robot, sk, 0, prims, max_candidates=50, **KW)
+    cands, counts = cut_candidates(robot, sk, 0, prims, replace(CP, max_cut_candidates=50))
     assert cands
     t = np.array([0.0, 1.0, 0.0])
     for c in cands:
@@ -59,13 +60,13 @@ def test_corridor_rejects_a_blocking_fruit():
     robot = load_robot("ur5")
     sk = _lone_skeleton()
     prims = skeleton_primitives(sk, 0, 0.005, 0.1)
-    best, _ = cut_candidates(robot, sk, 0, prims, max_candidates=1, **KW)
+    best, _ = cut_candidates(robot, sk, 0, prims, replace(CP, max_cut_candidates=1))
     # a fruit of another bunch right on the best approach corridor, 6 cm before the cut
     c = best[0].point - 0.06 * best[0].approach
     T = np.eye(4)
     T[:3, 3] = c
     fruit = Primitive("f", "sphere", T, (0.02,), "fruit", 1)
-    cands, counts = cut_candidates(robot, sk, 0, prims + [fruit], max_candidates=200, **KW)
+    cands, counts = cut_candidates(robot, sk, 0, prims + [fruit], replace(CP, max_cut_candidates=200))
     assert counts["corridor_blocked"] > 0
     for cand in cands:
         assert np.linalg.norm(cand.point - 0.06 * cand.approach - c) > 0.01 or np.dot(cand.approach, best[0].approach) < 0.999
@@ -76,7 +77,7 @@ def test_corridor_rejects_a_blocking_fruit():
 
 AXIS_STEP = 0.001  # [m] spacing of the sample points on each obstacle's axis
 STATIONS = 101  # tool poses from the cut back to the pre-cut (1 mm apart for a 0.1 m backoff)
-BACKOFF = KW["backoff"]
+BACKOFF = CP.backoff
 
 
 def _tool_pieces(robot):
@@ -138,7 +139,7 @@ def test_free_candidates_have_free_swept_tool_boxes(robot_name, scene, seed, tg)
     robot = load_robot(robot_name)
     ms = scene(seed)
     prims = [p for b, s in enumerate(ms.skeletons) for p in skeleton_primitives(s, b, 0.005, 0.12)]
-    cands, counts = cut_candidates(robot, ms.skeletons[tg], tg, prims, max_candidates=6, **KW)
+    cands, counts = cut_candidates(robot, ms.skeletons[tg], tg, prims, replace(CP, max_cut_candidates=6))
     assert len(cands) >= 4 and counts["corridor_blocked"] > 100, (len(cands), counts)
     pieces = _tool_pieces(robot)
     obstacles = _axis_points([p for p in prims if not (p.bunch == tg and p.part == "peduncle")])
@@ -152,7 +153,7 @@ def test_the_recheck_sees_a_blocked_corridor():
     robot = load_robot("ur5")
     sk = _lone_skeleton()
     prims = skeleton_primitives(sk, 0, 0.005, 0.1)
-    (best, *_), _ = cut_candidates(robot, sk, 0, prims, max_candidates=1, **KW)
+    (best, *_), _ = cut_candidates(robot, sk, 0, prims, replace(CP, max_cut_candidates=1))
     pieces = _tool_pieces(robot)
     others = [p for p in prims if p.part != "peduncle"]
     assert _sweep_clearance(best, pieces, _axis_points(others)) >= 0.0
@@ -168,7 +169,7 @@ def test_simple_plant_has_candidates():
     for seed in range(6):
         ms = simple_plant(seed)
         prims = [p for b, s in enumerate(ms.skeletons) for p in skeleton_primitives(s, b, 0.005, 0.12)]
-        cands, _ = cut_candidates(robot, ms.skeletons[0], 0, prims, **KW)
+        cands, _ = cut_candidates(robot, ms.skeletons[0], 0, prims, CP)
         n += bool(cands)
     assert n >= 3
 
@@ -199,12 +200,12 @@ def test_pedicel_rule_back_may_brush_jaws_never(name):
     robot = load_robot(name)
     sk = _lone_skeleton()
     prims = skeleton_primitives(sk, 0, 0.005, 0.1)
-    kw = {**KW, "max_candidates": 400}
-    base, _ = cut_candidates(robot, sk, 0, prims, **kw)
+    cp = replace(CP, max_cut_candidates=400)
+    base, _ = cut_candidates(robot, sk, 0, prims, cp)
     best = base[0]
 
     def offered(extra, brush):
-        cands, _ = cut_candidates(robot, sk, 0, prims + extra, brush_diameter=brush, **kw)
+        cands, _ = cut_candidates(robot, sk, 0, prims + extra, cp, brush_diameter=brush)
         return any(np.allclose(c.T_base_tcp, best.T_base_tcp) for c in cands)
 
     a, b = _through_piece(robot, best, "cutter_arm")
@@ -222,7 +223,7 @@ def _walled(sk, below: bool):
     """Boxes around the lone skeleton's cut zone: a slab over it (no approach from above or
     from the front at its height) and, with ``below``, a post right under it (no straight
     approach from below)."""
-    p, _ = cut_point(sk, KW["cut_distance"], KW["fraction_range"])
+    p, _ = cut_point(sk, CP.cut_distance, CP.cut_fraction_range)
     out = []
     T = np.eye(4)
     T[:3, 3] = p + [-0.075, 0.0, 0.03]  # a 1 cm plate 3 cm over the cut, out to 20 cm in front
@@ -247,7 +248,7 @@ def test_a_peduncle_reachable_only_from_below_or_rolled_is_cut(below):
     sk = _lone_skeleton()
     walls = _walled(sk, below)
     prims = skeleton_primitives(sk, 0, 0.005, 0.1) + walls
-    cands, _ = cut_candidates(robot, sk, 0, prims, **{**KW, "tilts_deg": (0.0,), "max_candidates": 400})
+    cands, _ = cut_candidates(robot, sk, 0, prims, replace(CP, approach_tilts_deg=(0.0,), max_cut_candidates=400))
     assert cands
     for c in cands:
         assert c.approach[2] > 0.2  # moving up: from below
@@ -284,5 +285,5 @@ def test_out_of_reach_gives_the_shortest_rail_shift():
     assert again.status == PlanStatus.OK, again.reason
     # the shortest: searched no farther than one step less, there is none
     if shift > cfg.rail_step:
-        short = plan_motion(robot, [far], 0, robot.q_home, replace(cfg, rail_range=shift - cfg.rail_step))
+        short = plan_motion(robot, [far], 0, robot.q_home, cfg.with_(rail_range=shift - cfg.rail_step))
         assert short.status == PlanStatus.OUT_OF_REACH and "rail_shift" not in short.info

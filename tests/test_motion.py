@@ -1,7 +1,6 @@
 """plan_motion: input errors, expected-failure statuses, and the seeded scene sweep that checks
 every returned trajectory against the exact ground truth."""
 
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -22,7 +21,7 @@ def cfg():
 
 
 def test_config_loads_and_validates(tmp_path, cfg):
-    assert cfg.planner == "RRTConnect" and cfg.check_resolution == 0.01
+    assert cfg.planner.name == "RRTConnect" and cfg.check_resolution == 0.01
     bad = tmp_path / "m.yaml"
     bad.write_text("planner: Dijkstra\n")
     with pytest.raises(ConfigError, match="planner.*RRTConnect"):
@@ -33,6 +32,29 @@ def test_config_loads_and_validates(tmp_path, cfg):
     bad.write_text("marginn: 0.1\n")
     with pytest.raises(ConfigError, match="marginn"):
         load_motion_config(bad)
+    bad.write_text("planner: {name: Dijkstra}\n")
+    with pytest.raises(ConfigError, match="planner.name.*RRTConnect"):
+        load_motion_config(bad)
+    bad.write_text("scene: {margin: -1}\n")
+    with pytest.raises(ConfigError, match="scene.margin"):
+        load_motion_config(bad)
+    bad.write_text("planner: {plan_resolution: 0.001}\n")
+    with pytest.raises(ConfigError, match="plan_resolution"):
+        load_motion_config(bad)
+
+
+def test_sections_and_the_flat_names_of_earlier_releases(tmp_path, cfg):
+    assert cfg.margin == cfg.scene.margin and cfg.ik_random_seeds == cfg.ik.ik_random_seeds
+    moved = cfg.with_(margin=0.02, planner_time=0.1, planner="BITstar")
+    assert (moved.scene.margin, moved.planner.planner_time, moved.planner.name) == (0.02, 0.1, "BITstar")
+    assert moved.cut_pose == cfg.cut_pose
+    flat = tmp_path / "flat.yaml"
+    flat.write_text("margin: 0.007\nplanner: RRT\nik_random_seeds: 3\n")
+    with pytest.warns(UserWarning, match="flat motion keys"):
+        old = load_motion_config(flat)
+    assert (old.scene.margin, old.planner.name, old.ik.ik_random_seeds) == (0.007, "RRT", 3)
+    with pytest.raises(ConfigError, match="unknown motion field"):
+        cfg.with_(marginn=1.0)
 
 
 def test_bad_input_raises(cfg):
@@ -67,7 +89,7 @@ def test_expected_failures_are_statuses(cfg):
     # 2 m out along x: no shift along the rail (base y) brings it within reach
     assert res.status == PlanStatus.OUT_OF_REACH and "none within" in res.reason and "rail_shift" not in res.info
     # a planner with no time: a failure status (or a straight line), never an exception
-    tight = replace(cfg, planner_time=1e-4)
+    tight = cfg.with_(planner_time=1e-4)
     res = plan_motion(robot, ms.skeletons, ms.targets[0], robot.q_home, tight)
     assert res.status in set(PlanStatus)
 

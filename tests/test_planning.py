@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from harvest.motion.collision import build_scene
+from harvest.motion.motion_config import PlannerConfig
 from harvest.motion.planning import (
     PLANNERS,
     checkpoints,
@@ -55,7 +56,7 @@ def test_plans_around_a_wall(planner):
     robot = load_robot("ur5")
     sc, goals = _blocked_problem(robot)
     assert all(path_first_collision(sc, np.stack([robot.q_home, g]), 0.01) >= 0 for g in goals), "line must be blocked"
-    out = plan_path(sc, robot.q_home, goals, planner=planner, time_limit=2.0, seed=1)
+    out = plan_path(sc, robot.q_home, goals, PlannerConfig(name=planner, planner_time=2.0, seed=1))
     assert out.path is not None, out.reason
     np.testing.assert_allclose(out.path[0], robot.q_home)
     np.testing.assert_allclose(out.path[-1], goals[out.goal_index])
@@ -75,7 +76,7 @@ def test_unknown_planner():
     robot = load_robot("ur5")
     sc, goals = _blocked_problem(robot)
     with pytest.raises(ValueError, match="RRTConnect"):
-        plan_path(sc, robot.q_home, goals, planner="Dijkstra")
+        plan_path(sc, robot.q_home, goals, PlannerConfig(name="Dijkstra"))
     assert "RRTConnect" in PLANNERS
 
 
@@ -87,7 +88,7 @@ def test_planning_silences_ompl_only_while_it_runs():
     before = ou.getLogLevel()
     ou.setLogLevel(ou.LOG_WARN)
     try:
-        assert plan_path(sc, robot.q_home, goals, time_limit=2.0, seed=1).path is not None
+        assert plan_path(sc, robot.q_home, goals, PlannerConfig(planner_time=2.0, seed=1)).path is not None
         assert ou.getLogLevel() == ou.LOG_WARN
     finally:
         ou.setLogLevel(before)

@@ -72,7 +72,7 @@ def test_hard_geometry_at_the_start_is_start_invalid_with_the_pair_named(ur5):
 def test_no_escape_when_disabled(ur5):
     leaf = _leaf_at_tcp(ur5, ur5.q_home)
     plant = generate_plant(0, load_plant_config())
-    res = plan_motion(ur5, plant.skeletons(), 0, ur5.q_home, replace(CFG, start_escape=0.0), obstacles=[leaf])
+    res = plan_motion(ur5, plant.skeletons(), 0, ur5.q_home, CFG.with_(start_escape=0.0), obstacles=[leaf])
     assert res.status == PlanStatus.START_INVALID and "leaf_at_home" in res.reason
 
 

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from harvest.motion.collision_shapes import brushable
+from harvest.motion.motion_config import CutPoseConfig
 from harvest.motion.robot import Robot
 from harvest.types import BunchSkeleton, CutPose, Primitive
 
@@ -198,35 +199,30 @@ def cut_candidates(
     skel: BunchSkeleton,
     target: int,
     prims: Sequence[Primitive],
-    *,
-    cut_distance: float,
-    fraction_range: tuple[float, float],
-    cone_deg: float,
-    n_angles: int,
-    backoff: float,
-    tilts_deg: Sequence[float] = (0.0,),
-    tilt_weight: float = 1.0,
-    distance_offsets: Sequence[float] = (0.0,),
-    offset_weight: float = 30.0,
-    max_candidates: int = 8,
+    config: CutPoseConfig,
     brush_diameter: float = 0.0,
-    min_separation_deg: float = 0.0,
 ) -> tuple[list[CutPose], dict[str, int]]:
-    """Up to ``max_candidates`` free cut poses, best first, and counts of what was dropped.
+    """Up to ``config.max_cut_candidates`` free cut poses, best first, and counts of what was
+    dropped.
 
-    ``prims`` are the (inflated) planning obstacles in the base frame. ``tilts_deg`` lean the
-    approach towards the tangent by these angles (0 = cutter exactly perpendicular). A
-    candidate's cost is its angle to the cone axis, plus ``tilt_weight`` times its tilt, plus
-    ``offset_weight`` [1/m] times how far its cut point moved from ``cut_distance`` (the cut
-    slides along P3-P4 by ``distance_offsets`` [m] when fruits or the stem crowd it).
+    ``prims`` are the (inflated) planning obstacles in the base frame. ``approach_tilts_deg``
+    lean the approach towards the tangent by these angles (0 = cutter exactly perpendicular),
+    ``approach_angles`` directions around it, inside ``approach_cone_deg`` of the horizontal
+    robot-to-plant axis. A candidate's cost is its angle to that axis, plus ``tilt_weight``
+    times its tilt, plus ``offset_weight`` [1/m] times how far its cut point moved from
+    ``cut_distance`` (the cut slides along P3-P4 by ``cut_distance_offsets`` [m] when fruits or
+    the stem crowd it, within ``cut_fraction_range``).
     Cut points are taken in order of their offset cost, and all approaches at one cut point
     are checked at once (vectorised); later cut points are skipped once they cannot beat the
     candidates already found. ``brush_diameter`` > 0 applies the pedicel rule
     (:func:`harvest.motion.collision.brushable`): the target's thin fruit stalks block only the
-    jaws, not the back of the tool. ``min_separation_deg`` > 0 spreads the candidates: each
+    jaws, not the back of the tool. ``cut_separation_deg`` > 0 spreads the candidates: each
     next one is the cheapest free approach at least that far from every one taken (the rest by
     cost after), since an arm that cannot reach one approach rarely reaches its neighbour.
     """
+    cut_distance, fraction_range, backoff = config.cut_distance, config.cut_fraction_range, config.backoff
+    distance_offsets, n_angles, tilts_deg = config.cut_distance_offsets, config.approach_angles, config.approach_tilts_deg
+    max_candidates, min_separation_deg = config.max_cut_candidates, config.cut_separation_deg
     boxes = tool_boxes(robot)
     is_jaw = np.isin(np.asarray(robot.tool_geometry_ids), np.asarray(robot.jaw_geometry_ids))
     swept_all, hull = _swept(boxes, backoff)
@@ -240,7 +236,7 @@ def cut_candidates(
     centres, radii = _obstacle_samples([q for q, b in zip(blockers, soft) if not b], p0, reach)
     s_centres, s_radii = _obstacle_samples([q for q, b in zip(blockers, soft) if b], p0, reach)
     counts = {"outside_cone": 0, "corridor_blocked": 0, "unchecked": 0}
-    cos_cone = np.cos(np.radians(cone_deg))
+    cos_cone = np.cos(np.radians(config.approach_cone_deg))
     tilts = np.radians(np.unique(np.concatenate([tilts_deg, np.negative(tilts_deg)])))
     groups = []
     seen: list[np.ndarray] = []
@@ -265,8 +261,8 @@ def cut_candidates(
         a, tilt = a[inside], tilt[inside]
         x = t - (a @ t)[:, None] * a
         x /= np.linalg.norm(x, axis=1, keepdims=True)
-        base = offset_weight * float(np.linalg.norm(p - p0))
-        cost = base + np.arccos(np.clip(a @ axis, -1, 1)) + tilt_weight * tilt
+        base = config.offset_weight * float(np.linalg.norm(p - p0))
+        cost = base + np.arccos(np.clip(a @ axis, -1, 1)) + config.tilt_weight * tilt
         groups.append((base, p, a, x, cost))
     groups.sort(key=lambda g: g[0])
     found: list[tuple[float, int, np.ndarray, np.ndarray, np.ndarray]] = []

@@ -218,7 +218,7 @@ def _start_state(scene: CollisionScene, robot: Robot, skeletons: Sequence[BunchS
     if hard and pairs and config.start_escape > 0:
         # only real contact refuses: a hard obstacle the robot overlaps by the margin alone
         # (not at margin 0) is left like a soft one, its margin-free shape still checked
-        bare, _ = planning_scene(robot, skeletons, target, replace(config, margin=0.0, target_fruit_margin=0.0),
+        bare, _ = planning_scene(robot, skeletons, target, config.with_(margin=0.0, target_fruit_margin=0.0),
                                  obstacles, points)
         real = {b for _, b in bare.colliding_pairs(q0, "transit")}
         names = {b for _, b in hard}
@@ -236,15 +236,7 @@ def _start_state(scene: CollisionScene, robot: Robot, skeletons: Sequence[BunchS
 
 def _cut_poses(robot: Robot, skel: BunchSkeleton, target: int, scene: CollisionScene,
                config: MotionConfig) -> tuple[list[CutPose], dict[str, int]]:
-    return cut_candidates(
-        robot, skel, target, scene.primitives, cut_distance=config.cut_distance,
-        fraction_range=config.cut_fraction_range, cone_deg=config.approach_cone_deg,
-        n_angles=config.approach_angles, backoff=config.backoff,
-        tilts_deg=config.approach_tilts_deg, tilt_weight=config.tilt_weight,
-        distance_offsets=config.cut_distance_offsets, offset_weight=config.offset_weight,
-        max_candidates=config.max_cut_candidates, brush_diameter=config.pedicel_brush_diameter,
-        min_separation_deg=config.cut_separation_deg,
-    )
+    return cut_candidates(robot, skel, target, scene.primitives, config.cut_pose, config.pedicel_brush_diameter)
 
 
 class _Goals(NamedTuple):
@@ -319,7 +311,7 @@ def plan_geometric(
     """Scene, start state, cut pose, IK and path of ``plan_motion``: a GeometricPlan, or the failure."""
     q0 = _check_input(robot, skeletons, target, q_start)
     clock = _Clock()
-    info: dict[str, float | int | str] = {"planner": config.planner}
+    info: dict[str, float | int | str] = {"planner": config.planner.name}
 
     def fail(status: PlanStatus, reason: str, cut: CutPose | None = None) -> MotionResult:
         return MotionResult(status, reason, None, cut, dict(clock.ms), info)
@@ -371,12 +363,8 @@ def plan_geometric(
     if direct >= 0:
         out = PlanOutcome(np.stack([q0, goals[direct][1][0]]), direct, "straight line", line_ms, 0.0, 0)
     else:
-        out = plan_path(
-            scene, q_plan, [g[1][0] for g in goals], planner=config.planner, time_limit=config.planner_time,
-            simplify_time=config.simplify_time, plan_resolution=config.plan_resolution,
-            check_resolution=config.check_resolution, planner_range=config.planner_range, repairs=config.repairs,
-            seed=config.seed, try_straight=escaping,
-        )
+        out = plan_path(scene, q_plan, [g[1][0] for g in goals], config.planner,
+                        check_resolution=config.check_resolution, try_straight=escaping)
         out = out._replace(plan_ms=out.plan_ms + line_ms)
         if escaping and out.path is not None:
             out = out._replace(path=np.vstack([q0[None], out.path]))
@@ -410,7 +398,7 @@ def plan_motion(
     if res.status == PlanStatus.VALIDATION_FAILED and config.margin_repair > 0:
         # repair: the checked polyline grazes something between its 0.01 rad check points;
         # plan again with every obstacle grown a little (the failing path is never returned)
-        grown = replace(config, margin=config.margin + config.margin_repair)
+        grown = config.with_(margin=config.margin + config.margin_repair)
         again = _plan_and_time(robot, skeletons, target, q_start, grown, obstacles, points)
         info = {**again.info, "margin_repair": config.margin_repair}
         ms = {k: res.timings_ms.get(k, 0.0) + again.timings_ms.get(k, 0.0) for k in {*res.timings_ms, *again.timings_ms}}

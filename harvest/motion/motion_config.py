@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from harvest.config import CONFIG_DIR, load_config
+from harvest.config import CONFIG_DIR, from_mapping, read_yaml
 from harvest.errors import ConfigError
 
 PLANNERS: tuple[str, ...] = (
@@ -19,10 +20,9 @@ in harvest.motion.planning, so that loading motion.yaml does not import OMPL."""
 
 
 @dataclass(frozen=True)
-class MotionConfig:
-    """Every knob of scene building, cut pose, IK, planning, timing and validation."""
+class SceneConfig:
+    """Building the planning scene: obstacle margins, the pedicel rule, the cloud."""
 
-    # scene
     margin: float = 0.005
     """[m] safety margin added to every obstacle radius/half-size."""
     target_fruit_margin: float = 0.0
@@ -47,7 +47,15 @@ class MotionConfig:
     """[m] cloud points this close to the cut point are dropped: the cutter pushes leaves aside."""
     points_skeleton_clear: float = 0.01
     """[m] cloud points this close to a skeleton primitive are dropped (already modelled)."""
-    # cut pose
+
+    def validate(self) -> None:
+        _check(self)
+
+
+@dataclass(frozen=True)
+class CutPoseConfig:
+    """The cut-pose search (harvest.motion.cut_pose): where on the peduncle, from where, and the rail."""
+
     cut_distance: float = 0.03
     """[m] cut point distance from the stem (P3) along P3-P4."""
     cut_fraction_range: tuple[float, float] = (0.15, 0.85)
@@ -74,31 +82,44 @@ class MotionConfig:
     """[m] the approach's joint-space segments keep the TCP this close to the straight line
     (IK waypoints are merged while they do; 0.01 rad of orientation)."""
     max_cut_candidates: int = 8
+    """Cut poses tried with IK, best first."""
+    cut_separation_deg: float = 0.0
+    """[deg] the cut poses given to IK are spread: each next one is the cheapest free approach at
+    least this far from those taken (0: by cost alone)."""
+    retreat: bool = True
+    """Back out along the approach to the pre-cut pose after the cut."""
     rail_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
     """Direction of the platform's rail (along the plant row) in the base frame."""
     rail_range: float = 0.6
     """[m] farthest rail shift searched when no cut pose is reachable (0: no search)."""
     rail_step: float = 0.05
     """[m] spacing of the rail shifts tried, nearest first."""
-    speed_scale: float = 1.0
-    """Fraction of the robot's velocity and acceleration limits the trajectory is timed with
-    (< 1 when the arm pushes through leaves, ``PipelineConfig.leaf_speed``)."""
-    cut_separation_deg: float = 0.0
-    """[deg] the cut poses given to IK are spread: each next one is the cheapest free approach at
-    least this far from those taken (0: by cost alone)."""
-    """Cut poses tried with IK, best first."""
-    retreat: bool = True
-    """Back out along the approach to the pre-cut pose after the cut."""
-    # IK
+
+    def validate(self) -> None:
+        _check(self)
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """Inverse kinematics of the pre-cut and cut poses."""
+
     ik_random_seeds: int = 6
     """Random seeds per pose, after q_start and q_home."""
     ik_max_solutions: int = 2
     """Distinct pre-cut solutions kept per cut pose."""
     max_goals: int = 6
     """Stop collecting pre-cut goals when this many are valid."""
-    # planning
-    planner: str = "RRTConnect"
-    """OMPL planner, one of PLANNERS."""
+
+    def validate(self) -> None:
+        _check(self)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """OMPL planning of the approach, and the start state."""
+
+    name: str = "RRTConnect"
+    """OMPL planner, one of PLANNERS (the flat name of earlier releases: ``planner``)."""
     planner_time: float = 0.5
     """[s] planner time limit."""
     simplify_time: float = 0.05
@@ -107,21 +128,8 @@ class MotionConfig:
     """[rad] RRT step size (0: OMPL default)."""
     plan_resolution: float = 0.03
     """[rad] OMPL's motion-check step."""
-    check_resolution: float = 0.01
-    """[rad] max joint step between dense validation checks."""
     repairs: int = 2
     """Replans with finer motion checks when a path fails the dense check."""
-    # timing
-    dt: float = 0.004
-    """[s] trajectory sample period."""
-    blend: bool = True
-    """Blend through waypoints with via-velocities (re-checked), else stop at each."""
-    margin_repair: float = 0.003
-    """[m] when even the stop-and-go trajectory fails the dense check (the path grazes an
-    obstacle between check points), plan once more with the margin grown by this (0: off)."""
-    timing_repairs: int = 5
-    """Re-timings after a failed dense check (halve, then zero the via-speeds at the failing
-    segment's ends); the last one is stop-and-go."""
     seed: int = 0
     """Seeds the IK random seeds and OMPL."""
     start_escape: float = 0.3
@@ -131,43 +139,161 @@ class MotionConfig:
     start_invalid. Hard geometry (stems, peduncles, structure, floor) at q_start always is."""
 
     def validate(self) -> None:
-        if self.margin_repair < 0:
-            raise ConfigError(f"must be >= 0, got {self.margin_repair}", field="margin_repair")
-        if self.pedicel_brush_diameter < 0:
-            raise ConfigError(f"must be >= 0 [m], got {self.pedicel_brush_diameter}", field="pedicel_brush_diameter")
-        if self.target_fruit_margin < 0:
-            raise ConfigError(f"must be >= 0, got {self.target_fruit_margin}", field="target_fruit_margin")
-        positive = ("margin", "points_voxel", "backoff", "approach_step", "planner_time", "check_resolution",
-                    "plan_resolution", "dt", "approach_cone_deg")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"must be > 0, got {getattr(self, name)}", field=name)
-        if self.planner not in PLANNERS:
-            raise ConfigError(f"unknown planner {self.planner!r} (valid: {', '.join(PLANNERS)})", field="planner")
-        lo, hi = self.cut_fraction_range
+        _check(self)
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    """Ruckig time parameterisation."""
+
+    dt: float = 0.004
+    """[s] trajectory sample period."""
+    blend: bool = True
+    """Blend through waypoints with via-velocities (re-checked), else stop at each."""
+    speed_scale: float = 1.0
+    """Fraction of the robot's velocity and acceleration limits the trajectory is timed with
+    (< 1 when the arm pushes through leaves, ``PipelineConfig.leaf_speed``)."""
+    timing_repairs: int = 5
+    """Re-timings after a failed dense check (halve, then zero the via-speeds at the failing
+    segment's ends); the last one is stop-and-go."""
+
+    def validate(self) -> None:
+        _check(self)
+
+
+@dataclass(frozen=True)
+class ValidateConfig:
+    """The dense re-check of every trajectory before it is returned."""
+
+    check_resolution: float = 0.01
+    """[rad] max joint step between dense validation checks."""
+    margin_repair: float = 0.003
+    """[m] when even the stop-and-go trajectory fails the dense check (the path grazes an
+    obstacle between check points), plan once more with the margin grown by this (0: off)."""
+
+    def validate(self) -> None:
+        _check(self)
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """Every knob of the motion stage, in one section per step (``configs/motion.yaml``).
+
+    The flat names of earlier releases (``config.margin``, ``config.planner_time``) still read
+    through to their section; ``config.with_(margin=...)`` replaces them by name."""
+
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    cut_pose: CutPoseConfig = field(default_factory=CutPoseConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
+    validate: ValidateConfig = field(default_factory=ValidateConfig)
+
+    def __post_init__(self) -> None:
+        if self.planner.plan_resolution < self.validate.check_resolution:
+            raise ConfigError("must be >= validate.check_resolution", field="planner.plan_resolution")
+
+    def __getattr__(self, name: str) -> Any:
+        section = _SECTION_OF.get(name)
+        if section is None:
+            raise AttributeError(f"MotionConfig has no field or section {name!r}")
+        return getattr(getattr(self, section), name)
+
+    def with_(self, **changes: Any) -> MotionConfig:
+        """A copy with fields replaced by their (flat) names, each in its own section."""
+        by_section: dict[str, dict[str, Any]] = {}
+        for name, value in changes.items():
+            section = _SECTION_OF.get(name)
+            if section is None:
+                raise ConfigError(f"unknown motion field {name!r}", field=name)
+            by_section.setdefault(section, {})["name" if name == "planner" else name] = value
+        return replace(self, **{s: replace(getattr(self, s), **kw) for s, kw in by_section.items()})
+
+
+SECTIONS: dict[str, type] = {"scene": SceneConfig, "cut_pose": CutPoseConfig, "ik": IKConfig,
+                             "planner": PlannerConfig, "timing": TimingConfig, "validate": ValidateConfig}
+_SECTION_OF: dict[str, str] = {f.name: s for s, cls in SECTIONS.items() for f in fields(cls)}
+_SECTION_OF["planner"] = "planner"  # the flat name of PlannerConfig.name
+
+
+def _check(section: Any) -> None:
+    """Each section's own range checks (the one across sections is MotionConfig.__post_init__)."""
+    have = {f.name for f in fields(section)}
+
+    def get(name: str) -> Any:
+        return getattr(section, name)
+
+    # the checks of the flat config, each where its fields live
+    if "margin_repair" in have and get("margin_repair") < 0:
+        raise ConfigError(f"must be >= 0, got {get('margin_repair')}", field="margin_repair")
+    if "pedicel_brush_diameter" in have and get("pedicel_brush_diameter") < 0:
+        raise ConfigError(f"must be >= 0 [m], got {get('pedicel_brush_diameter')}", field="pedicel_brush_diameter")
+    if "target_fruit_margin" in have and get("target_fruit_margin") < 0:
+        raise ConfigError(f"must be >= 0, got {get('target_fruit_margin')}", field="target_fruit_margin")
+    for name in ("margin", "points_voxel", "backoff", "approach_step", "planner_time", "check_resolution",
+                 "plan_resolution", "dt", "approach_cone_deg"):
+        if name in have and get(name) <= 0:
+            raise ConfigError(f"must be > 0, got {get(name)}", field=name)
+    if isinstance(section, PlannerConfig) and section.name not in PLANNERS:
+        raise ConfigError(f"unknown planner {section.name!r} (valid: {', '.join(PLANNERS)})", field="name")
+    if "cut_fraction_range" in have:
+        lo, hi = get("cut_fraction_range")
         if not 0.0 <= lo <= hi <= 1.0:
-            raise ConfigError(f"needs 0 <= lo <= hi <= 1, got {self.cut_fraction_range}", field="cut_fraction_range")
-        if self.approach_cone_deg > 90:
-            raise ConfigError(f"must be <= 90 (the approach faces the robot), got {self.approach_cone_deg}", field="approach_cone_deg")
-        for name in ("approach_angles", "max_cut_candidates", "ik_max_solutions", "max_goals"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
-        if not 0 < self.speed_scale <= 1:
-            raise ConfigError(f"must be in (0, 1], got {self.speed_scale}", field="speed_scale")
-        if self.rail_range < 0 or self.rail_step <= 0:
-            raise ConfigError(f"needs rail_range >= 0 and rail_step > 0 [m], got {self.rail_range}, {self.rail_step}",
+            raise ConfigError(f"needs 0 <= lo <= hi <= 1, got {get('cut_fraction_range')}", field="cut_fraction_range")
+    if "approach_cone_deg" in have and get("approach_cone_deg") > 90:
+        raise ConfigError(f"must be <= 90 (the approach faces the robot), got {get('approach_cone_deg')}",
+                          field="approach_cone_deg")
+    for name in ("approach_angles", "max_cut_candidates", "ik_max_solutions", "max_goals"):
+        if name in have and get(name) < 1:
+            raise ConfigError(f"must be >= 1, got {get(name)}", field=name)
+    if "speed_scale" in have and not 0 < get("speed_scale") <= 1:
+        raise ConfigError(f"must be in (0, 1], got {get('speed_scale')}", field="speed_scale")
+    if "rail_range" in have:
+        if get("rail_range") < 0 or get("rail_step") <= 0:
+            raise ConfigError(f"needs rail_range >= 0 and rail_step > 0 [m], got {get('rail_range')}, {get('rail_step')}",
                               field="rail_range")
-        if float(np.linalg.norm(self.rail_axis)) < 1e-9:
-            raise ConfigError(f"must be a nonzero direction, got {list(self.rail_axis)}", field="rail_axis")
-        if self.start_escape < 0:
-            raise ConfigError(f"must be >= 0, got {self.start_escape}", field="start_escape")
-        for name in ("ik_random_seeds", "repairs", "timing_repairs"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"must be >= 0, got {getattr(self, name)}", field=name)
-        if self.plan_resolution < self.check_resolution:
-            raise ConfigError("must be >= check_resolution", field="plan_resolution")
+        if float(np.linalg.norm(get("rail_axis"))) < 1e-9:
+            raise ConfigError(f"must be a nonzero direction, got {list(get('rail_axis'))}", field="rail_axis")
+    if "start_escape" in have and get("start_escape") < 0:
+        raise ConfigError(f"must be >= 0, got {get('start_escape')}", field="start_escape")
+    for name in ("ik_random_seeds", "repairs", "timing_repairs"):
+        if name in have and get(name) < 0:
+            raise ConfigError(f"must be >= 0, got {get(name)}", field=name)
+
+
+_LOADED: dict[tuple[str, int, int], MotionConfig] = {}
 
 
 def load_motion_config(path: str | Path | None = None) -> MotionConfig:
-    """configs/motion.yaml (or ``path``) -> MotionConfig. Raises ConfigError."""
-    return load_config(path if path is not None else CONFIG_DIR / "motion.yaml", MotionConfig)
+    """configs/motion.yaml (or ``path``) -> MotionConfig. Raises ConfigError.
+
+    A file in the flat layout of earlier releases (``margin: 0.005`` at the top level) still
+    loads: each flat key goes into its section, with a warning naming the file."""
+    p = Path(path) if path is not None else CONFIG_DIR / "motion.yaml"
+    try:
+        st = p.stat()
+        key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
+    except OSError:
+        key = None  # read_yaml names the problem
+    if key is not None and key in _LOADED:
+        return _LOADED[key]
+    data = read_yaml(p)
+    data = {} if data is None else data
+    if isinstance(data, dict):
+        flat = [k for k in data if k in _SECTION_OF and not (k == "planner" and isinstance(data[k], dict))]
+        if flat:
+            import warnings
+
+            warnings.warn(f"{p}: flat motion keys {flat} are read into their sections "
+                          f"({', '.join(sorted({_SECTION_OF[k] for k in flat}))}); nest them", stacklevel=2)
+            nested = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items() if k not in flat}
+            for k in flat:
+                section = _SECTION_OF[k]
+                if not isinstance(nested.get(section, {}), dict):
+                    break
+                nested.setdefault(section, {})["name" if k == "planner" else k] = data[k]
+            data = nested
+    cfg = from_mapping(MotionConfig, data, str(p))
+    if key is not None:
+        _LOADED[key] = cfg
+    return cfg

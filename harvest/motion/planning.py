@@ -20,7 +20,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from harvest.motion.collision import CollisionScene
-from harvest.motion.motion_config import PLANNERS
+from harvest.motion.motion_config import PLANNERS, PlannerConfig
 
 __all__ = ["PLANNERS", "PlanOutcome", "checkpoints", "densify", "path_first_collision", "path_length", "plan_path"]
 
@@ -152,18 +152,17 @@ def plan_path(
     scene: CollisionScene,
     q_start: np.ndarray,
     goals: Sequence[np.ndarray],
+    config: PlannerConfig | None = None,
     *,
-    planner: str = "RRTConnect",
-    time_limit: float = 0.5,
-    simplify_time: float = 0.05,
-    plan_resolution: float = 0.03,
     check_resolution: float = 0.01,
-    planner_range: float = 0.0,
-    repairs: int = 2,
-    seed: int = 0,
     try_straight: bool = True,
 ) -> PlanOutcome:
-    """A collision-free (transit mode) joint path from ``q_start`` to one of ``goals``."""
+    """A collision-free (transit mode) joint path from ``q_start`` to one of ``goals``: the
+    straight line if it is free (``try_straight``), else ``config.name`` (OMPL) within
+    ``config.planner_time``; every path re-checked at ``check_resolution`` [rad]."""
+    cfg = config if config is not None else PlannerConfig()
+    planner, time_limit, simplify_time, planner_range = cfg.name, cfg.planner_time, cfg.simplify_time, cfg.planner_range
+    plan_resolution, repairs, seed = cfg.plan_resolution, cfg.repairs, cfg.seed
     robot = scene.robot
     q_start = np.asarray(q_start, float)
     t0 = time.perf_counter()

@@ -208,10 +208,7 @@ def plan_look(robot, scene, q0: np.ndarray, p3: np.ndarray, p4: np.ndarray, prim
         sols = ik_solutions(robot, T_cam @ T_camera_tcp, seeds, valid=lambda q: not scene.collides(q, "transit"),
                             max_solutions=2)
         for q in sols:
-            out = plan_path(scene, q0, [q], planner=mcfg.planner, time_limit=mcfg.planner_time,
-                            simplify_time=mcfg.simplify_time, plan_resolution=mcfg.plan_resolution,
-                            check_resolution=mcfg.check_resolution, planner_range=mcfg.planner_range,
-                            repairs=mcfg.repairs, seed=mcfg.seed)
+            out = plan_path(scene, q0, [q], mcfg.planner, check_resolution=mcfg.check_resolution)
             if out.path is None:
                 continue
             stop = np.zeros(len(out.path), bool)

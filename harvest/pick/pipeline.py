@@ -446,10 +446,10 @@ def _target_config(sc: _Scene, target: int, mcfg: Any, cfg: PipelineConfig, n: i
                    looked: bool = False) -> Any:
     """The motion config for the ``n``-th target tried: its cut-pose budget and perception margins."""
     budget = cfg.cut_candidate_budget[min(n, len(cfg.cut_candidate_budget) - 1)]
-    tcfg = replace(mcfg, max_cut_candidates=min(mcfg.max_cut_candidates, budget))
+    tcfg = mcfg.with_(max_cut_candidates=min(mcfg.max_cut_candidates, budget))
     if not use_labels:
         m, mf = _margins(sc.dets[target], [sc.dets[i] for i in sc.complete if i != target], cfg, looked)
-        tcfg = replace(tcfg, margin=tcfg.margin + m, target_fruit_margin=tcfg.target_fruit_margin + mf)
+        tcfg = tcfg.with_(margin=tcfg.margin + m, target_fruit_margin=tcfg.target_fruit_margin + mf)
     return tcfg
 
 
@@ -463,7 +463,7 @@ def _look_for(sc: _Scene, target: int, robot: Any, q0: np.ndarray, tcfg: Any, cf
     sks = [sc.skeletons[i] for i in sc.complete]
     t = sc.complete.index(target)
     # a look move brushes nothing: the pedicel rule holds for the cut's approach only
-    scene, _ = planning_scene(robot, sks, t, replace(tcfg, pedicel_brush_diameter=0.0), sc.extra, sc.points)
+    scene, _ = planning_scene(robot, sks, t, tcfg.with_(pedicel_brush_diameter=0.0), sc.extra, sc.points)
     prims = [p for b, s in enumerate(sks) for p in skeleton_primitives(s, b, 0.0, tcfg.stem_extension)]
     occluders = [p for p in prims if not (p.bunch == t and p.part == "peduncle")] + \
         [p for p in sc.extra if p.kind in ("sphere", "capsule")]
@@ -479,7 +479,7 @@ def _plan_cut(robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tc
 
     motion = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points)
     if motion.status in (PlanStatus.IK_FAILED, PlanStatus.PLANNER_FAILED) and cfg.push_leaves and sc.points is not None:
-        motion = _through_leaves(motion, robot, sks, t_i, q0, replace(tcfg, speed_scale=cfg.leaf_speed), sc, attempts, target)
+        motion = _through_leaves(motion, robot, sks, t_i, q0, tcfg.with_(speed_scale=cfg.leaf_speed), sc, attempts, target)
     return motion
 
 
@@ -689,7 +689,7 @@ def plan_pick(
             # a look pays only if the cut is possible where the far frame puts the cut zone: probe
             # it without the perception margins first (a blocked target is not worth a look)
             t2 = time.perf_counter()
-            probe_cfg = replace(tcfg, margin=mcfg.margin, target_fruit_margin=mcfg.target_fruit_margin)
+            probe_cfg = tcfg.with_(margin=mcfg.margin, target_fruit_margin=mcfg.target_fruit_margin)
             probe = _plan_cut(robot, sks, t_i, q0, probe_cfg, sc, cfg, [], target)
             if probe.status == PlanStatus.START_INVALID:
                 motion = probe
