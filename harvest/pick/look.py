@@ -27,7 +27,7 @@ from harvest.types import CameraIntrinsics, Detection, Frame, Primitive, Traject
 
 @dataclass(frozen=True)
 class LookConfig:
-    """configs/pipeline.yaml ``look:`` (harvest.pick.pipeline.PipelineConfig.look)."""
+    """configs/pipeline.yaml ``look:`` (harvest.pick.pipeline_config.PipelineConfig.look)."""
 
     mode: str = "auto"
     """auto: look when the cut zone is unsure; always: at least one look; never: cut from the far frame."""
