@@ -11,8 +11,8 @@ held-out split:
 Every proposal that reaches the keypoint head (``harvest.perception.auto.candidates``) is a
 sample: positive when its 2D box overlaps a labelled bunch by IoU > 0.5. The score is an
 L2-regularised logistic regression over ``SCORE_FEATURES`` (Newton steps). The operating point
-is the ``keep_score`` with the best frame-level F1 (after suppression, on bunches with >= 6
-keypoints in view); with ``--min-precision`` the highest-recall one reaching that precision.
+is the ``keep_score`` with the best frame-level F1 (after the same suppression as ``detect_auto``, on bunches
+with >= 6 keypoints in view); with ``--min-precision`` the highest-recall one reaching that precision.
 Prints the fit and the precision/recall curve; ``--write`` puts the weights into the YAML.
 """
 
@@ -49,7 +49,7 @@ def _samples(folders: list[Path], model: Path | None, limit: int | None):
         for c in cands:
             ious = [iou_2d(np.asarray(c.detection.bbox2d), np.asarray(g.bbox2d)) for g in gts]
             j = int(np.argmax(ious)) if ious else -1
-            rows.append((c.features, j if j >= 0 and ious[j] > MATCH_IOU else -1, c.detection.bbox2d))
+            rows.append((c.features, j if j >= 0 and ious[j] > MATCH_IOU else -1, c.detection))
         counted = {i for i, g in enumerate(gts) if sum(v != "out_of_view" for v in g.visibility.values()) >= 6}
         frames.append((rows, counted))
     return frames
@@ -68,8 +68,8 @@ def _fit(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, steps: int = 30) -> tup
     return w[:-1], float(w[-1])
 
 
-def _curve(frames, w: np.ndarray, b: float, nms_iou: float, thresholds: np.ndarray):
-    from harvest.geometry import iou_2d
+def _curve(frames, w: np.ndarray, b: float, cfg, thresholds: np.ndarray):
+    from harvest.perception.auto import _same_bunch
 
     out = []
     for t in thresholds:
@@ -77,12 +77,12 @@ def _curve(frames, w: np.ndarray, b: float, nms_iou: float, thresholds: np.ndarr
         found: set[tuple[int, int]] = set()
         n_gt = sum(len(c) for _, c in frames)
         for k, (rows, counted) in enumerate(frames):
-            scored = sorted(((1 / (1 + np.exp(-(f @ w + b))), j, bb) for f, j, bb in rows), key=lambda r: -r[0])
-            kept = []
-            for s, j, bb in scored:
-                if s < t or any(iou_2d(np.asarray(bb), np.asarray(o)) > nms_iou for o in kept):
+            scored = sorted(((1 / (1 + np.exp(-(f @ w + b))), j, det) for f, j, det in rows), key=lambda r: -r[0])
+            kept: list = []
+            for s, j, det in scored:
+                if s < t or any(_same_bunch(det, o, cfg) for o in kept):
                     continue
-                kept.append(bb)
+                kept.append(det)
                 if j >= 0 and j in counted and (k, j) not in found:
                     tp += 1
                     found.add((k, j))
@@ -110,7 +110,7 @@ def main() -> None:
     w, b = _fit(X, y)
     print(f"{len(frames)} frames, {len(y)} candidates, {int(y.sum())} positive")
     print("weights: " + ", ".join(f"{n} {v:+.3f}" for n, v in zip(SCORE_FEATURES, w)) + f", bias {b:+.3f}")
-    curve = _curve(frames, w, b, cfg.nms_iou, np.round(np.arange(0.05, 0.96, 0.05), 2))
+    curve = _curve(frames, w, b, cfg, np.round(np.arange(0.05, 0.96, 0.05), 2))
     print("| keep_score | precision | recall |\n|---|---|---|")
     for t, p, r in curve:
         print(f"| {t:.2f} | {p:.3f} | {r:.3f} |")

@@ -93,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", choices=("local", "ray"), default="local")
     s.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     s.add_argument("--parquet", action="store_true", help="also write results.parquet")
-    s.add_argument("--split", choices=("all", "train", "heldout"), default="all",
+    s.add_argument("--split", choices=("all", "train", "heldout", "style"), default="all",
                    help="generator parameter regions of the scenes (see harvest render --split)")
     s.add_argument("--looks", type=int, default=2,
                    help="at most this many wrist-camera looks per pick (look, then cut; default 2); 0: plan from "

@@ -306,3 +306,23 @@ def test_an_unrecognised_bunch_keeps_the_heads_fitted_cut_zone_on_the_geometric_
         assert np.all(p3 >= lo - 1e-9) and np.all(p3 <= hi + 1e-9)
         p2 = np.array(list(d.kpts2d.values()))
         assert np.all(np.abs(p2 - d.bbox2d[:2]) <= d.bbox2d[2:] / 2 + 1e-6)
+
+
+def test_two_detections_of_one_truss_become_one(frame, monkeypatch):
+    """Boxes that barely overlap but put P3 within nms_p3 are one truss: the lower score goes
+    (as an obstacle it would stand where the other is cut)."""
+    import dataclasses
+
+    res, raws = tpmv2.run_tpmv2(frame)
+    if not raws:
+        pytest.skip("the network finds no bunch on this frame")
+    d = raws[0].detection
+    twin = dataclasses.replace(d, bbox2d=np.asarray(d.bbox2d, float) + [1.5 * d.bbox2d[2], 0, 0, 0],
+                               kpts3d={k: np.asarray(v, float) + [0.01, 0.0, 0.0] for k, v in d.kpts3d.items()})
+    far = dataclasses.replace(twin, kpts3d={k: np.asarray(v, float) + [0.2, 0.0, 0.0] for k, v in d.kpts3d.items()})
+    cands = [auto.Candidate(d, np.ones(7)), auto.Candidate(twin, np.zeros(7)), auto.Candidate(far, np.zeros(7))]
+    monkeypatch.setattr(auto, "candidates", lambda f, m=None, c=None: (res, cands, res, []))
+    out = auto.detect_auto(frame, config=_cfg(keep_score=0.0))
+    assert len(out.detections) == 2  # the twin went, the one 20 cm away stayed
+    np.testing.assert_allclose(out.detections[0].kpts3d["P3"], d.kpts3d["P3"])
+    np.testing.assert_allclose(out.detections[1].kpts3d["P3"], far.kpts3d["P3"])

@@ -16,7 +16,8 @@
 4. One bunch score, a logistic model over ``SCORE_FEATURES`` (RPN score, geometric score,
    whether both saw it, head confidence, trusted keypoints, fitted cut zone, close view),
    fitted on validation frames of the training split by ``benchmarks/fit_auto_score.py``; the
-   detections below ``keep_score`` are dropped, then overlapping ones suppressed (``nms_iou``).
+   detections below ``keep_score`` are dropped, then the lower-scoring of two detections of one
+   bunch (boxes overlapping by ``nms_iou``, or P3 within ``nms_p3``).
 The parameters live in ``configs/auto.yaml`` (``AutoConfig``). A missing or corrupt model, or
 a frame the network cannot use, sends the whole frame to the geometric method with a warning;
 every fallback is a ``warnings.warn`` and a line in ``DetectionResult.warnings``.
@@ -135,6 +136,16 @@ def bunch_score(features: np.ndarray, cfg: AutoConfig) -> float:
     return float(1.0 / (1.0 + np.exp(-z)))
 
 
+def _same_bunch(a: Detection, b: Detection, cfg: AutoConfig) -> bool:
+    """Two detections of one bunch: boxes overlapping by more than ``nms_iou``, or P3 within
+    ``nms_p3`` in 3D."""
+    if iou_2d(np.asarray(a.bbox2d), np.asarray(b.bbox2d)) > cfg.nms_iou:
+        return True
+    if "P3" in a.kpts3d and "P3" in b.kpts3d:
+        return float(np.linalg.norm(np.asarray(a.kpts3d["P3"], float) - np.asarray(b.kpts3d["P3"], float))) < cfg.nms_p3
+    return False
+
+
 def detect_auto(frame: Frame, model_path: Path | None = None, config: AutoConfig | None = None) -> DetectionResult:
     """Detect bunches from both proposal sources (see the module docstring)."""
     cfg = config or _default_config()
@@ -151,7 +162,7 @@ def detect_auto(frame: Frame, model_path: Path | None = None, config: AutoConfig
     for score, det in scored:
         if score < cfg.keep_score:
             continue
-        if any(iou_2d(np.asarray(det.bbox2d), np.asarray(o.bbox2d)) > cfg.nms_iou for o in out):
+        if any(_same_bunch(det, o, cfg) for o in out):
             continue
         out.append(dataclasses.replace(det, score=score))
     status = DetectStatus.OK if out else DetectStatus.NO_BUNCH

@@ -22,6 +22,10 @@ class AutoConfig:
     """A keypoint-network detection and a geometric one overlapping by more are the same bunch."""
     nms_iou: float = 0.5
     """Final detections overlapping by more: the lower-scoring one is dropped."""
+    nms_p3: float = 0.03
+    """[m] final detections whose P3 lie this close are one bunch too (two boxes of one truss,
+    say the RPN's and a geometric one over part of it): the lower-scoring one is dropped; as an
+    obstacle it would stand where the other is cut."""
     head_min_conf: float = 0.15
     """Below this mean structure-keypoint confidence the head did not see a bunch it knows; the
     geometric detection of the same box is kept instead (with the head's fitted cut zone)."""
@@ -43,8 +47,9 @@ class AutoConfig:
         if len(self.score_weights) != len(SCORE_FEATURES):
             raise ConfigError(f"needs {len(SCORE_FEATURES)} weights ({', '.join(SCORE_FEATURES)}), "
                               f"got {len(self.score_weights)}", field="score_weights")
-        if self.cut_agree <= 0:
-            raise ConfigError("must be > 0", field="cut_agree")
+        for name in ("cut_agree", "nms_p3"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"must be > 0 [m], got {getattr(self, name)}", field=name)
 
 
 DEFAULT_AUTO_YAML = CONFIG_DIR / "auto.yaml"
