@@ -7,15 +7,27 @@ from hypothesis import strategies as st
 
 from harvest.errors import HarvestError
 from harvest.motion.collision import build_scene, inflate, point_octree, skeleton_primitives, stem_links
+from harvest.motion.motion_config import SceneConfig
 from harvest.motion.motion_scenes import motion_scene, simple_plant
 from harvest.motion.robot import load_robot
 from harvest.types import Primitive
 
 
+def _cfg(**kw):
+    """A scene config with build_scene's old keyword defaults (margin 0, no floor, no workspace
+    cut, stems 0.2 m past their keypoints, every stalk hard), changed by ``kw``."""
+    base = dict(margin=0.0, stem_extension=0.2, floor_z=None, workspace_radius=np.inf, pedicel_brush_diameter=0.0)
+    base.update(kw)
+    base.setdefault("target_fruit_margin", base["margin"])
+    return SceneConfig(**base)
+
+
+
 @pytest.fixture(scope="module")
 def scene_ur5():
     ms = motion_scene(0)
-    return ms, build_scene(load_robot("ur5"), ms.skeletons, ms.targets[0], 0.005, 0.12, ms.obstacles(), None, 0.02, -0.05, 1.3)
+    return ms, build_scene(load_robot("ur5"), ms.skeletons, ms.targets[0],
+                         _cfg(margin=0.005, stem_extension=0.12, floor_z=-0.05, workspace_radius=1.3), ms.obstacles())
 
 
 def test_skeleton_primitives_cover_keypoints():
@@ -113,20 +125,20 @@ def test_approach_mode_allows_only_the_tool_on_the_target_peduncle():
     q = robot.q_home
     # through a blade (blades sit at y = +-12 mm in the TCP frame)
     skel = _peduncle_through(robot, q, np.array([0.0, 0.012, -0.005]))
-    sc = build_scene(robot, [skel], 0, 0.0, 0.0)
+    sc = build_scene(robot, [skel], 0, _cfg(stem_extension=0.0))
     assert sc.collides(q, "transit")
     assert not sc.collides(q, "approach")
     tool = {robot.collision_model.geometryObjects[i].name for i in robot.tool_geometry_ids}
     assert {a for a, _ in sc.colliding_pairs(q, "transit")} <= tool
     # the same peduncle as another bunch's is never allowed
-    other = build_scene(robot, [skel], -1, 0.0, 0.0)
+    other = build_scene(robot, [skel], -1, _cfg(stem_extension=0.0))
     assert other.collides(q, "approach")
     # through the wrist: an arm link on the target peduncle is a collision in both modes
     import pinocchio as pin
 
     pin.framesForwardKinematics(robot.model, robot.data, q)
     wrist = robot.data.oMi[robot.model.njoints - 2].translation
-    sc2 = build_scene(robot, [_peduncle_through(robot, q, p_world=wrist)], 0, 0.0, 0.0)
+    sc2 = build_scene(robot, [_peduncle_through(robot, q, p_world=wrist)], 0, _cfg(stem_extension=0.0))
     assert sc2.collides(q, "transit") and sc2.collides(q, "approach")
 
 
@@ -134,9 +146,9 @@ def test_points_block_like_obstacles():
     robot = load_robot("ur5")
     T = robot.fk_tcp(robot.q_home)
     blob = T[:3, 3] + np.random.default_rng(0).normal(0, 0.01, (200, 3))
-    sc = build_scene(robot, [], -1, 0.005, points=blob)
+    sc = build_scene(robot, [], -1, _cfg(margin=0.005), points=blob)
     assert sc.collides(robot.q_home)
-    far = build_scene(robot, [], -1, 0.005, points=blob + [0.0, 0.0, 0.5])
+    far = build_scene(robot, [], -1, _cfg(margin=0.005), points=blob + [0.0, 0.0, 0.5])
     assert not far.collides(robot.q_home)
     assert point_octree(np.zeros((0, 3)), 0.02, 0.0) is None
 
@@ -178,11 +190,11 @@ def test_pedicel_rule_in_the_scene(name):
     q = robot.q_home
     back = _stalk_through(robot, q, "cutter_arm")
     for mode in ("transit", "approach"):
-        assert not build_scene(robot, [], 0, 0.0, obstacles=[back], brush_diameter=0.006).collides(q, mode)
-        assert build_scene(robot, [], 0, 0.0, obstacles=[back], brush_diameter=0.0).collides(q, mode)
-        assert build_scene(robot, [], 1, 0.0, obstacles=[back], brush_diameter=0.006).collides(q, mode)
+        assert not build_scene(robot, [], 0, _cfg(pedicel_brush_diameter=0.006), obstacles=[back]).collides(q, mode)
+        assert build_scene(robot, [], 0, _cfg(pedicel_brush_diameter=0.0), obstacles=[back]).collides(q, mode)
+        assert build_scene(robot, [], 1, _cfg(pedicel_brush_diameter=0.006), obstacles=[back]).collides(q, mode)
         jaw = _stalk_through(robot, q, "cutter_blade_a")
-        assert build_scene(robot, [], 0, 0.0, obstacles=[jaw], brush_diameter=0.006).collides(q, mode)
-    sc = build_scene(robot, [], 0, 0.0, obstacles=[back], brush_diameter=0.006)
+        assert build_scene(robot, [], 0, _cfg(pedicel_brush_diameter=0.006), obstacles=[jaw]).collides(q, mode)
+    sc = build_scene(robot, [], 0, _cfg(pedicel_brush_diameter=0.006), obstacles=[back])
     assert sc.colliding_pairs(q, "transit") == []  # the diagnostics apply the same rule
-    assert build_scene(robot, [], 0, 0.0, obstacles=[back]).colliding_pairs(q, "transit")
+    assert build_scene(robot, [], 0, _cfg(), obstacles=[back]).colliding_pairs(q, "transit")

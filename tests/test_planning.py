@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from harvest.motion.collision import build_scene
-from harvest.motion.motion_config import PlannerConfig
+from harvest.motion.motion_config import PlannerConfig, SceneConfig
 from harvest.motion.planning import (
     PLANNERS,
     checkpoints,
@@ -46,7 +46,7 @@ def _blocked_problem(robot):
     T = np.eye(4)
     T[:3, 3] = mid
     ball = Primitive("ball", "sphere", T, (0.06,), "background")
-    sc = build_scene(robot, [], -1, 0.0, obstacles=[ball], floor_z=-0.05)
+    sc = build_scene(robot, [], -1, SceneConfig(margin=0.0, target_fruit_margin=0.0, floor_z=-0.05, workspace_radius=np.inf), obstacles=[ball])
     assert not sc.collides(robot.q_home) and not sc.collides(goal)
     return sc, [goal]
 
@@ -66,7 +66,7 @@ def test_plans_around_a_wall(planner):
 
 def test_straight_line_when_free():
     robot = load_robot("ur5")
-    sc = build_scene(robot, [], -1, 0.0)
+    sc = build_scene(robot, [], -1, SceneConfig(margin=0.0, target_fruit_margin=0.0, floor_z=None, workspace_radius=np.inf))
     goal = robot.q_home + 0.2
     out = plan_path(sc, robot.q_home, [goal])
     assert out.reason == "straight line" and len(out.path) == 2

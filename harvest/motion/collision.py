@@ -36,6 +36,7 @@ from harvest.motion.collision_shapes import (  # noqa: F401  (re-exported: the s
     skeleton_primitives,
     stem_links,
 )
+from harvest.motion.motion_config import SceneConfig
 from harvest.motion.robot import Robot
 from harvest.types import BunchSkeleton, Primitive
 
@@ -274,21 +275,19 @@ def build_scene(
     robot: Robot,
     skeletons: Sequence[BunchSkeleton],
     target: int,
-    margin: float,
-    stem_extension: float = 0.2,
+    config: SceneConfig,
     obstacles: Sequence[Primitive] = (),
     points: np.ndarray | None = None,
-    voxel: float = 0.02,
-    floor_z: float | None = None,
-    workspace_radius: float = np.inf,
-    target_fruit_margin: float | None = None,
-    brush_diameter: float = 0.0,
 ) -> CollisionScene:
-    """The planning scene: all skeletons and extra primitives inflated by ``margin``, plus the
-    (already filtered) point cloud as a dilated voxel octree. Primitives and points farther
-    than ``workspace_radius`` [m] from the base origin (beyond any link's reach) are dropped.
-    ``target_fruit_margin`` (default ``margin``) applies to the target bunch's own fruits.
-    ``brush_diameter`` > 0 applies the pedicel rule (:func:`brushable`)."""
+    """The planning scene: all skeletons and extra primitives inflated by ``config.margin``
+    (the target bunch's own fruits by ``target_fruit_margin``), plus the (already filtered)
+    point cloud as a voxel octree (``points_voxel``) dilated by the margin, the floor slab
+    (``floor_z``), and the pedicel rule (``pedicel_brush_diameter`` > 0, :func:`brushable`).
+    Primitives and points farther than ``workspace_radius`` [m] from the base origin (beyond any
+    link's reach) are dropped; stems run ``stem_extension`` beyond their keypoints."""
+    margin, stem_extension, voxel = config.margin, config.stem_extension, config.points_voxel
+    floor_z, workspace_radius = config.floor_z, config.workspace_radius
+    target_fruit_margin, brush_diameter = config.target_fruit_margin, config.pedicel_brush_diameter
     prims: list[Primitive] = []
     for b, skel in enumerate(skeletons):
         prims += skeleton_primitives(skel, b, margin, stem_extension, target_fruit_margin if b == target else None,

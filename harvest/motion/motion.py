@@ -93,9 +93,7 @@ def planning_scene(
         p_cut, _ = cut_point(skeletons[target], config.cut_distance, config.cut_fraction_range)
         prims = [p for b, s in enumerate(skeletons) for p in skeleton_primitives(s, b, 0.0, config.stem_extension)]
         points = filter_points(points, p_cut, prims, config)
-    scene = build_scene(robot, skeletons, target, config.margin, config.stem_extension, obstacles, points,
-                        config.points_voxel, config.floor_z, config.workspace_radius, config.target_fruit_margin,
-                        config.pedicel_brush_diameter)
+    scene = build_scene(robot, skeletons, target, config.scene, obstacles, points)
     return scene, points
 
 

@@ -381,7 +381,8 @@ def _through_leaves(failed: MotionResult, robot: Any, sks: list[BunchSkeleton], 
     ms = {k: failed.timings_ms.get(k, 0.0) + again.timings_ms.get(k, 0.0) for k in {*failed.timings_ms, *again.timings_ms}}
     if again.status != PlanStatus.OK or again.trajectory is None:
         return replace(failed, timings_ms=ms)
-    leaves = build_scene(robot, [], -1, tcfg.margin, points=sc.points[~hard], voxel=tcfg.points_voxel)
+    leaves = build_scene(robot, [], -1, replace(tcfg.scene, floor_z=None, workspace_radius=np.inf, pedicel_brush_diameter=0.0),
+                         points=sc.points[~hard])
     touched = leaves.first_collision(again.trajectory.q[::5]) >= 0
     info = {**again.info, "pushes_leaves": bool(touched), "leaf_voxels": int((~hard).sum()), "speed_scale": tcfg.speed_scale}
     return replace(again, info=info, timings_ms=ms)
