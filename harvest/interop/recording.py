@@ -59,6 +59,7 @@ def open_recording(path: str | Path, topics: tuple[str, str, str] | None = None)
     return rec, "realsense"
 
 
+# 8 parameters: the public entry point: one argument per `harvest import` option
 def import_recording(
     path: str | Path,
     out: str | Path,

@@ -155,6 +155,7 @@ def _obstacle_samples(
     return c, r
 
 
+# 9 parameters: a vectorised kernel over the candidate frames and the obstacle samples
 def _free_mask(p, A, X, Y, centres, radii, swept, hull, reach) -> np.ndarray:
     """(B,) True where the swept tool of candidate b (TCP axes X[b], Y[b], A[b] at the cut p)
     clears every covering sphere: a union-box test for all, then per piece for the touching."""

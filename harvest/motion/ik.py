@@ -46,6 +46,7 @@ def pose_error(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     return dp, float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
+# 8 parameters: the target and the damped least squares' settings, keyword options
 def solve_ik(
     robot: Robot,
     T_target: np.ndarray,
@@ -89,6 +90,7 @@ def solve_ik(
     return IKResult(wrap_into_limits(robot, q), False, it, pe, re)
 
 
+# 8 parameters: the target, the seeds and keyword options passed on to solve_ik
 def ik_solutions(
     robot: Robot,
     T_target: np.ndarray,

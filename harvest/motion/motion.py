@@ -203,6 +203,7 @@ class GeometricPlan(NamedTuple):
     info: dict[str, float | int | str]
 
 
+# 9 parameters: plan_geometric's state, split out of it (issue 29)
 def _start_state(scene: CollisionScene, robot: Robot, skeletons: Sequence[BunchSkeleton], target: int, q0: np.ndarray,
                  config: MotionConfig, obstacles: Sequence[Primitive], points: np.ndarray | None,
                  info: dict[str, float | int | str]) -> tuple[bool, str]:

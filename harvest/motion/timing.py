@@ -107,6 +107,7 @@ def _segment(otg: Ruckig, inp: InputParameter, p0, v0, p1, v1, exact: bool):
     return traj if res == Result.Working else None
 
 
+# 11 parameters: the joint limits as arrays (any robot, any speed scale), then keyword options
 def time_path(
     path: np.ndarray,
     lower: np.ndarray,

@@ -64,6 +64,7 @@ def _scene_model(robot: Robot, scene: SceneGeometry, margin: float) -> tuple[pin
     return gm, [n_self, n_robot]
 
 
+# 10 parameters: the trajectory, the ground truth and each check's tolerance, all keyword options
 def verify_trajectory(
     robot: Robot,
     trajectory: Trajectory,

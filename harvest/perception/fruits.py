@@ -206,6 +206,7 @@ def vote(centres: np.ndarray, radii: np.ndarray, cfg: GeometricConfig) -> list[t
     return out
 
 
+# 9 parameters: a numba kernel: flat arrays and scalars only
 @njit(cache=True)
 def _disc_pixels(
     centre: np.ndarray, radius: float, fx: float, fy: float, cx: float, cy: float, H: int, W: int, scale: float

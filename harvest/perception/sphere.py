@@ -97,6 +97,7 @@ def sphere_through(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return _sphere_through(np.ascontiguousarray(points, dtype=np.float64), 1e-15)
 
 
+# 9 parameters: a numba kernel: flat arrays and scalars only
 @njit(cache=True)
 def _gauss_newton(
     points: np.ndarray,
@@ -174,6 +175,7 @@ def _gauss_newton(
     return c, r
 
 
+# 9 parameters: a numerical kernel: the fit and its robust-loss settings
 def refine_sphere(
     points: np.ndarray,
     center: np.ndarray,
@@ -220,6 +222,7 @@ def _inlier_counts(points: np.ndarray, centres: np.ndarray, radii: np.ndarray, t
     return counts
 
 
+# 10 parameters: a numba kernel: flat arrays and scalars only
 @njit(cache=True)
 def _ransac(
     pts: np.ndarray,
@@ -293,6 +296,7 @@ def _ransac(
     return True, c, r, inl
 
 
+# 10 parameters: a numerical kernel: points, normals and the RANSAC budget
 def fit_sphere_ransac(
     points: np.ndarray,
     *,

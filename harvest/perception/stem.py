@@ -117,6 +117,7 @@ def find_stem_2d(
     return uc, a, cov, int(np.median(widths)) if widths else 0
 
 
+# 9 parameters: a numerical kernel: the stem line, the depth image and its tolerances
 def lift_stem(
     line2d: tuple[float, float, float, int],
     v_start: int,

@@ -243,6 +243,7 @@ def _centre_shift(rows, vis) -> np.ndarray:
     return np.median(shifts[agree], axis=0)
 
 
+# 9 parameters: one RoI's network outputs, decoded together
 def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBunch:
     hm, off, k3, vis, rad = out
     centre = prop3d[:3]

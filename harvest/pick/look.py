@@ -185,6 +185,7 @@ def look_candidates(p3: np.ndarray, p4: np.ndarray, prims: Sequence[Primitive], 
     return [(v, d, T) for v, _, d, T in out]
 
 
+# 10 parameters: the scene, the far prediction and both configs of the look, from plan_pick
 def plan_look(robot, scene, q0: np.ndarray, p3: np.ndarray, p4: np.ndarray, prims: Sequence[Primitive],
               points: np.ndarray | None, mcfg, cfg: LookConfig, index: int = 1) -> Look | str:
     """The best reachable look pose and a validated move there, or the reason there is none."""

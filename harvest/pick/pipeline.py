@@ -351,6 +351,7 @@ def _look_for(sc: _Scene, target: int, robot: Any, q0: np.ndarray, tcfg: Any, cf
     return plan_look(robot, scene, q0, k["P3"], k["P4"], occluders, sc.points, tcfg, cfg.look, index)
 
 
+# 9 parameters: plan_pick's per-target state (scene, target, start, attempts)
 def _plan_cut(robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tcfg: Any, sc: _Scene,
               cfg: PipelineConfig, attempts: list[dict[str, Any]], target: int) -> MotionResult:
     """plan_motion on the scene, then, when it finds no way in (IK or planner) and leaves may be
@@ -363,6 +364,7 @@ def _plan_cut(robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tc
     return motion
 
 
+# 9 parameters: plan_pick's per-target state (scene, target, start, attempts)
 def _through_leaves(failed: MotionResult, robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tcfg: Any,
                     sc: _Scene, attempts: list[dict[str, Any]], target: int) -> MotionResult:
     """The pick planned again with the cloud's leaves (its points that are not line-like) pushed
@@ -412,6 +414,7 @@ def _looked_at(sc: _Scene, order: list[int], T_base_look: np.ndarray) -> int:
     return best
 
 
+# 10 parameters: the public entry point: one argument per `harvest plan` option, keyword-only past motion_config
 def plan_pick(
     frame: Frame | Sequence[Frame],
     robot: Any,

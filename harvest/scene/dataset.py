@@ -120,6 +120,7 @@ def _job(args: tuple[str, int, PlantConfig, RenderConfig, bool, str]) -> str:
     return str(folder)
 
 
+# 8 parameters: the public entry point: one argument per `harvest render` option
 def render_dataset(out: Path, seed: int, count: int, workers: int = 2, preview: bool = False,
                    plant_config: PlantConfig | None = None, render_config: RenderConfig | None = None,
                    split: str = "all") -> list[Path]:

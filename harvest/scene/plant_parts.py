@@ -86,6 +86,7 @@ class SceneBuilder:
         self.albedo.append(np.asarray(colour, dtype=float))
         return len(self.prims) - 1
 
+    # 8 parameters: one primitive's geometry and material
     def capsule(self, name: str, a, b, r: float, part: str, colour, bunch: int = -1, plant: int = 0) -> int:
         a, b = np.asarray(a, float), np.asarray(b, float)
         d = b - a
@@ -98,6 +99,7 @@ class SceneBuilder:
         """Capsules along a polyline: a smooth tube, since consecutive capsules share end spheres."""
         return [self.capsule(f"{name}{i}", pts[i], pts[i + 1], r, part, colour, bunch, plant) for i in range(len(pts) - 1)]
 
+    # 8 parameters: one primitive's geometry and material
     def ellipsoid(self, name: str, c, R, axes, part: str, colour, bunch: int = -1, plant: int = 0) -> int:
         prim = Primitive(name, "ellipsoid", make_T(R, np.asarray(c, float)), tuple(float(a) for a in axes), part, bunch, plant)
         return self.add(prim, colour)
@@ -124,6 +126,7 @@ def jitter_colour(rng: np.random.Generator, colour: np.ndarray, amount: float) -
     return np.minimum(np.maximum(colour * gain * tint, 0.0), 1.0)
 
 
+# 12 parameters: one leaf's shape, pose and material, each drawn by the generator
 def add_leaf(sb: SceneBuilder, rng: np.random.Generator, origin: np.ndarray, azimuth: float, length: float,
              n_leaflets: int, leaflet_len: tuple[float, float], plant: int, name: str,
              petiole_r: float = 0.0025, n_rachis: int = 5, rachis: bool = True) -> None:

@@ -59,6 +59,7 @@ def _lin(k0, k1, k2, du, dv):
     return (k0 * du)[None, :] + (k1 * dv + k2)[:, None]
 
 
+# 10 parameters: a vectorised ray-casting kernel over flat arrays
 def _quad(g: _Grid, sl, q00, q01, q02, q11, q12, q22, du, dv):
     """d^T Q d over the pixel block, Q symmetric (separable but for the dx dy term)."""
     A = ((q00 * du + 2 * q02) * du)[None, :] + ((q11 * dv + 2 * q12) * dv + q22)[:, None]

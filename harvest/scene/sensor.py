@@ -48,6 +48,7 @@ def _radius2(H: int, W: int) -> np.ndarray:
     return (((xx - W / 2) / (W / 2)) ** 2 + ((yy - H / 2) / (H / 2)) ** 2).astype(np.float32)
 
 
+# 8 parameters: the sensor model's physical knobs, each drawn per frame
 def rgb_sensor(radiance: np.ndarray, rng: np.random.Generator, exposure: float, wb: np.ndarray, blur_px: float,
                read_noise: float, shot_noise: float, vignetting: float) -> np.ndarray:
     """Linear radiance planes (3, H, W) -> (H, W, 3) uint8 image: exposure, white balance,

@@ -64,6 +64,7 @@ def sun_light(time_of_day: float, strength: float, ambient: float) -> tuple[np.n
     return d, sun, sky
 
 
+# 11 parameters: a vectorised kernel over flat pixel arrays (no objects on the hot path)
 def shade(
     shape: tuple[int, int],
     flat: np.ndarray,

@@ -54,6 +54,7 @@ def run_ray(todo: list[int], opts: Any, done: Callable[[dict[str, Any]], None]) 
             ray.shutdown()
 
 
+# 8 parameters: a Ray task: plain values only (it is pickled)
 def _scene_task(seed: int, robot: str, use_labels: bool, method: str | None, split: str = "all",
                 looks: int = 2, look: str = "auto", rail: bool = False) -> dict[str, Any]:
     import os

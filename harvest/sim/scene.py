@@ -53,6 +53,7 @@ def error_row(seed: int, robot: str, reason: str, **extra: Any) -> dict[str, Any
     return {"seed": seed, "robot": robot, "status": "error", "failure": "error", "reason": reason, **extra}
 
 
+# 9 parameters: the public entry point of one simulated pick: one argument per `harvest simulate` option
 def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None,
               split: str = "all", looks: int = 2, attempt: int = 1, look_mode: str = "auto",
               rail: bool = False) -> dict[str, Any]:
@@ -95,6 +96,7 @@ def _sim_config(method: str | None, looks: int, look_mode: str):
     return replace(cfg, look=replace(cfg.look, max_looks=looks, mode=look_mode if looks else "never"))
 
 
+# 8 parameters: run_scene's arguments, resolved
 def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None, split: str = "all",
                looks: int = 2, look_mode: str = "auto", rail: bool = False) -> dict[str, Any]:
     from harvest.motion.motion_config import load_motion_config
@@ -123,6 +125,7 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
     return row2
 
 
+# 9 parameters: one simulated pick's state, shared by run_scene and the harvest cycle
 def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: float, look_seed: int,
           picked: tuple = ()) -> tuple[dict[str, Any], int | None]:  # one scene's state, shared by a pick and a cycle
     """One pick through the protocol on ``frame`` of ``plant``, verified: (row, the true bunch
@@ -262,6 +265,7 @@ def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: floa
     return row, (true_idx if row["failure"] in ("none", "unripe_cut") else None)
 
 
+# 8 parameters: the public entry point of a harvest cycle: one argument per `harvest simulate --cycle` option
 def run_cycle(seed: int, robot_name: str, use_labels: bool = False, method: str | None = None,
               split: str = "all", looks: int = 2, look_mode: str = "auto", max_picks: int = 12) -> dict[str, Any]:
     """A harvest cycle on scene ``seed``: pick every ripe truss in turn, each from a new frame of
@@ -273,6 +277,7 @@ def run_cycle(seed: int, robot_name: str, use_labels: bool = False, method: str 
         return error_row(seed, robot_name, f"{type(e).__name__}: {e}", traceback=traceback.format_exc(limit=4), cycle=True)
 
 
+# 8 parameters: run_cycle's arguments, resolved
 def _run_cycle(seed: int, robot_name: str, use_labels: bool, method: str | None, split: str, looks: int,
                look_mode: str, max_picks: int) -> dict[str, Any]:
     from harvest.motion.robot import load_robot

@@ -161,6 +161,7 @@ def train(config: TrainConfig, out_dir: Path, resume: bool = False) -> Path:
     return export_onnx(rpn, kpn, out_dir)
 
 
+# 11 parameters: the training loop's state, passed to a module-level step so that validation reuses it
 def _step(torch, rpn, kpn, t, frames, cfg, g, augment_batch, rpn_loss, kpn_loss, frozen):
     x, raw, sel_frame, tgt, boxes = augment_batch(torch, t, frames, cfg, g)
     dev = torch.device(cfg.device)

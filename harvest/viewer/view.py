@@ -45,6 +45,7 @@ REPETITIONS = 10_000  # animation loops (meshcat plays nothing with 0)
 LOOK_COLOR = 0x33CCFF  # the wrist camera's lines of sight in a look plan
 
 
+# 8 parameters: the public entry point: one argument per `harvest view` option
 def view_plan(
     plan_path: str | Path,
     html: str | Path | None = None,
