@@ -41,6 +41,7 @@ look:                        # look, then cut (harvest.pick.look.LookConfig)
   cut_capture: 0.010         # [m] how far off the peduncle the open jaws still close on it
   sigma_k: 1.5               # cut when max sigma3d(P3, P4) <= cut_capture / sigma_k (6.7 mm), else look
   max_looks: 2               # looks per pick
+  max_cut_sigma: 0.03        # [m] after the looks, cut only where the cut zone is known this well (no view measured it: no cut)
   distances: [0.28, 0.32, 0.24]       # [m] camera to the cut zone (15-35 cm, inside the D405's range), preferred in order
   azimuths_deg: [0.0, -25.0, 25.0, -50.0, 50.0]   # about the cut zone -> robot direction
   elevations_deg: [0.0, 20.0, -20.0]
@@ -49,4 +50,8 @@ look:                        # look, then cut (harvest.pick.look.LookConfig)
   gate_min: 0.03             # [m]
   gate_max: 0.08             # [m]
   ray_clearance: 0.008       # [m] a cloud point this close to a line of sight blocks it
+  surface_voxel: 0.006       # [m] look-frame fruit-surface points kept hard around the cut zone, on this grid (0: off)
+  surface_reach: 0.05        # [m] ... within this of the close P3-P4 ...
+  surface_pad: 0.02          # [m] ... within this of a modelled fruit sphere of the target ...
+  surface_peduncle: 0.008    # [m] ... and not on the peduncle itself
   pose_tol: 0.01             # [m] (and 2 deg) look frame's camera pose vs the wrist camera at --q-start

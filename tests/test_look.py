@@ -228,3 +228,44 @@ def test_a_target_no_proposal_found_in_the_look_frame_is_looked_for_where_the_fa
     det = plan.detections[plan.target]
     far_truth = min((b.kpts3d["P3"] for b in rf.frame.labels.bunches), key=lambda p: np.linalg.norm(p - det.kpts3d["P3"]))
     assert np.linalg.norm(det.kpts3d["P3"] - far_truth) < 0.003
+
+
+def test_the_close_views_fruit_surfaces_around_the_cut_zone_are_hard(ur5, scene, look_plan):
+    from harvest.geometry import closest_on_segment
+
+    plant, rf = scene
+    f2 = render_look_frame(plant, ur5, look_plan.look.q, 1).frame
+    plan = plan_pick([rf.frame, f2], ur5, look_plan.look.q, use_labels=True, look_frame=True)
+    assert plan.status == PlanStatus.OK, plan.reason
+    surface = [o for o in plan.obstacles if o.name.startswith("look_surface_")]
+    assert surface and all(o.part == "fruit" for o in surface)
+    det = plan.detections[-1]  # the looked-at target, its cut zone the close view's
+    T = rf.frame.T_base_camera
+    p3, p4 = (T[:3, :3] @ det.kpts3d[k] + T[:3, 3] for k in ("P3", "P4"))
+    lc = LookConfig()
+    d = [float(np.linalg.norm(o.T_base_prim[:3, 3] - closest_on_segment(o.T_base_prim[:3, 3], p3, p4))) for o in surface]
+    assert min(d) > lc.surface_peduncle and max(d) < lc.surface_reach  # around the cut zone, never on the peduncle
+    # they stand on real fruit surfaces: each within a few mm of a true fruit of some bunch
+    fruits = [p for p in plant.scene.primitives if p.part == "fruit"]
+    near = [min(np.linalg.norm(o.T_base_prim[:3, 3] - f.T_base_prim[:3, 3]) - max(f.size) for f in fruits) for o in surface]
+    assert np.median(near) < 0.01
+
+
+def test_a_robot_that_can_look_does_not_cut_an_unmeasured_cut_zone(ur5, scene, monkeypatch):
+    """No look left (max_looks 0) and the cut zone known to 5 cm only: no cut, a reason; with
+    look mode 'never' the user takes that risk and the same frame plans."""
+    import harvest.pick.pipeline as pipeline
+    from harvest.pick.pipeline import load_pipeline_config
+
+    plant, rf = scene
+    res = labels_as_detections(rf.frame)
+    unsure = dataclasses.replace(res, detections=tuple(
+        dataclasses.replace(d, sigma3d={k: 0.05 for k in d.kpts3d}, source="tpmv2") for d in res.detections))
+    monkeypatch.setattr(pipeline, "_detect", lambda f, m, mo, u: unsure)
+    cfg = load_pipeline_config()
+    no_looks = dataclasses.replace(cfg, look=dataclasses.replace(cfg.look, max_looks=0))
+    plan = plan_pick(rf.frame, ur5, config=no_looks)
+    assert plan.status == PlanStatus.NO_DETECTION and "no look can measure it" in plan.reason
+    assert any(a["status"] == "unsure_cut_zone" for a in plan.attempts)
+    never = plan_pick(rf.frame, ur5, config=no_looks, look="never")
+    assert not any(a["status"] == "unsure_cut_zone" for a in never.attempts)

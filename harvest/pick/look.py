@@ -37,7 +37,11 @@ class LookConfig:
     """Cut when max sigma3d(P3, P4) <= cut_capture / sigma_k (the jaws capture 1.5 sigma; a look
     frame's fitted cut zone, sigma 6 mm, has its p90 at 6.4 mm), else look."""
     max_looks: int = 2
-    """Looks per pick; after them the cut is planned from what was seen."""
+    """Looks per pick; after them the cut is planned from what was seen ..."""
+    max_cut_sigma: float = 0.03
+    """[m] ... if its cut zone is known this well (max sigma3d of P3, P4; a fitted cut zone is
+    25 mm, a prior's 50): a robot with a wrist camera does not cut where no view measured it
+    (``mode: never`` and labels do)."""
     distances: tuple[float, ...] = (0.28, 0.32, 0.24)
     """[m] camera to the middle of P3 -> P4 (15-35 cm, inside the wrist camera's depth range),
     preferred in this order at equal lines of sight (the whole truss should stay in view)."""
@@ -57,6 +61,15 @@ class LookConfig:
     cloud_clear: float = 0.02
     """[m] look frames' cloud points this close to the target truss's modelled fruits, rachis and
     stalks are its own, already modelled (0: keep them all as obstacles)."""
+    surface_voxel: float = 0.006
+    """[m] grid of the look frame's fruit-surface points kept hard around the cut zone (0: off;
+    harvest.pick.pipeline._fruit_surface) ..."""
+    surface_reach: float = 0.05
+    """... within this [m] of the close view's P3-P4 ..."""
+    surface_pad: float = 0.02
+    """... within this [m] of a modelled fruit sphere of the target (their centres are 1-2 cm off) ..."""
+    surface_peduncle: float = 0.008
+    """... and not on the peduncle the jaws close on (this [m] of P3-P4)."""
     pose_tol: float = 0.01
     """[m] a look frame's camera pose must match the wrist camera at q_start this well (and 2 deg)."""
 
@@ -65,6 +78,10 @@ class LookConfig:
             raise ValueError(f"look.mode '{self.mode}' is not valid (valid: {', '.join(LOOK_MODES)})")
         if self.cut_capture <= 0 or self.sigma_k <= 0:
             raise ValueError("look.cut_capture and look.sigma_k must be > 0")
+        if self.max_cut_sigma <= 0:
+            raise ValueError(f"look.max_cut_sigma must be > 0 [m], got {self.max_cut_sigma}")
+        if self.surface_voxel < 0 or self.surface_reach <= 0 or self.surface_pad < 0 or self.surface_peduncle < 0:
+            raise ValueError("look.surface_voxel, surface_pad, surface_peduncle must be >= 0 and surface_reach > 0")
         if self.max_looks < 0:
             raise ValueError(f"look.max_looks must be >= 0, got {self.max_looks}")
         if not self.distances or min(self.distances) <= 0:

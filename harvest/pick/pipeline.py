@@ -220,6 +220,49 @@ def _proposed_in_look(far: Detection, ref: Frame, look: Frame, model) -> Detecti
         return None
 
 
+MEASURED_3D = ("dp", "dp_search", "sphere", "cut_fit")
+"""method3d of keypoints that stand on depth (not regressed, not a prior)."""
+
+
+def _close_fruits(close: Detection, T_base_ref: np.ndarray, bunch: int, cfg: PipelineConfig) -> list[Primitive]:
+    """The fruits ``close`` (reference camera coordinates) measured in depth, as spheres of
+    bunch ``bunch`` in the base frame."""
+    from harvest.geometry import sphere_at
+
+    return [sphere_at(f"look_b{bunch}_{k}", to_base(T_base_ref, p), float(close.fruit_radius.get(k, cfg.default_fruit_radius)),
+                      "fruit", bunch)
+            for k, p in close.kpts3d.items() if k in FRUIT_NAMES and close.method3d.get(k) in MEASURED_3D]
+
+
+def _fruit_surface(look: Frame, sk: BunchSkeleton, extra: Sequence[Primitive], bunch: int,
+                   cfg: PipelineConfig) -> list[Primitive]:
+    """The look frame's depth points (``look.surface_voxel`` grid) within
+    ``look.surface_reach`` of the target's cut zone P3-P4 and within ``look.surface_pad`` of one
+    of its fruits' surfaces (the skeleton's and the close view's spheres), but not on the
+    peduncle (``look.surface_peduncle`` of P3-P4): small hard spheres of bunch ``bunch``."""
+    from harvest.geometry import closest_on_segment, sphere_at
+    from harvest.pick.cloud import depth_points
+
+    lc = cfg.look
+    if lc.surface_voxel <= 0:
+        return []
+    pts = depth_points(look, lc.surface_voxel, cfg.cloud_min_range, cfg.cloud_max_range, 2)
+    if not len(pts):
+        return []
+    p3, p4 = sk.keypoints["P3"], sk.keypoints["P4"]
+    seg = np.array([closest_on_segment(q, p3, p4) for q in pts])
+    d_ped = np.linalg.norm(pts - seg, axis=1)
+    centres = [(sk.keypoints[k], sk.fruit_radius.get(k, cfg.default_fruit_radius)) for k in sk.keypoints if k in FRUIT_NAMES]
+    centres += [(p.T_base_prim[:3, 3], p.size[0]) for p in extra if p.bunch == bunch and p.part == "fruit"]
+    if not centres:
+        return []
+    c = np.stack([q for q, _ in centres])
+    r = np.array([rr for _, rr in centres])
+    near_fruit = (np.linalg.norm(pts[:, None] - c[None], axis=2) < r[None] + lc.surface_pad).any(axis=1)
+    keep = (d_ped < lc.surface_reach) & (d_ped > lc.surface_peduncle) & near_fruit
+    return [sphere_at(f"look_surface_{i}", q, lc.surface_voxel / 2, "fruit", bunch) for i, q in enumerate(pts[keep])]
+
+
 def _with_cut_zone(far: Detection, close: Detection) -> Detection:
     """The far detection (the whole truss, its stem and fruits) with the close view's cut zone:
     P3 and P4 with their 2D points, method and sigma; a close view sees the cut zone, seldom
@@ -551,6 +594,16 @@ def plan_pick(
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return PickPlan(PlanStatus.NO_DETECTION, "the target's cut zone is incomplete in the look frame",
                             detections=sc.dets, target=target_i, timings_ms=timings, attempts=tuple(attempts), **base)
+        # the close view's own fruits of the target stand where its cut zone was measured: hard
+        # spheres beside the far frame's (whose error relative to that cut zone sent the jaws
+        # into the first fruit on held-out 200033), as the look frame's cloud there is cleared
+        t_b = sc.complete.index(target_i)
+        sc.extra.extend(_close_fruits(_in_reference(close_det, frames[-1].T_base_camera, frame),
+                                      frame.T_base_camera, t_b, cfg))
+        # and what the close view measured of the fruit surfaces around the cut zone stays hard
+        # there: the planner clears cloud points near the cut (leaves are pushed aside), but a
+        # fruit 1-2 cm from where the frames put it would meet the jaws
+        sc.extra.extend(_fruit_surface(frames[-1], sc.skeletons[target_i], sc.extra, t_b, cfg))
         order = [target_i] + [i for i in rank_targets(sc.dets, sc.skeletons, cfg)
                               if i != target_i and not _was_picked(sc.skeletons[i], picked)]
     timings["scene_build"] = (time.perf_counter() - t1) * 1e3
@@ -598,6 +651,14 @@ def plan_pick(
                                 obstacles=tuple(shown + sc.extra), timings_ms=timings, attempts=tuple(attempts),
                                 look=lp, **base)
             attempts.append({"index": target, "status": "no_look", "reason": lp})
+        sig = lk.cut_sigma(sc.dets[target])
+        if robot.T_flange_camera is not None and lcfg.mode != "never" and not use_labels and sig > lcfg.max_cut_sigma:
+            # a robot that can look does not cut where no view measured the cut zone
+            why = (f"the cut zone is known to {sig * 1e3:.0f} mm only and no look can measure it better "
+                   f"(cut at <= {lcfg.max_cut_sigma * 1e3:.0f} mm without one)")
+            motion = MotionResult(PlanStatus.NO_DETECTION, why)
+            attempts.append({"index": target, "status": "unsure_cut_zone", "reason": why})
+            continue
         motion = _plan_cut(robot, sks, t_i, q0, tcfg, sc, cfg, attempts, target)
         attempts.append({"index": target, "status": motion.status.value, "reason": motion.reason,
                          "margin": round(tcfg.margin, 4), "target_fruit_margin": round(tcfg.target_fruit_margin, 4)})
