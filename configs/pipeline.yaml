@@ -48,7 +48,7 @@ look:                        # look, then cut (harvest.pick.look.LookConfig)
   max_tries: 8               # look poses tried (best lines of sight first)
   gate_k: 3.0                # the look frame's target: P3 within clip(gate_k * sigma_far, gate_min, gate_max)
   gate_min: 0.03             # [m]
-  gate_max: 0.08             # [m]
+  gate_max: 0.05             # [m]
   ray_clearance: 0.008       # [m] a cloud point this close to a line of sight blocks it
   surface_voxel: 0.006       # [m] look-frame fruit-surface points kept hard around the cut zone, on this grid (0: off)
   surface_reach: 0.05        # [m] ... within this of the close P3-P4 ...

@@ -145,12 +145,19 @@ def test_black_or_blown_out_image_is_a_bad_frame_not_a_bunch(level):
 
 FLOOR_SEEDS = tuple(range(200000, 200012))
 """Held-out parameter-region frames (never trained on) for the shipped model's accuracy floor."""
-FLOOR_RECALL = 0.45
-FLOOR_PCK3D = 0.26
-FLOOR_CUT_ZONE_MM = 40.0
-"""Below (above) what the shipped model measures on FLOOR_SEEDS (recall 0.52, PCK3D@20 0.30,
-cut-zone median 35 mm; the model before the fine-tune: 0.45, 0.25, 47 mm), so that a model change that regresses it fails here; the full evaluation
-is in harvest/models/MODEL_CARD.md."""
+FLOOR_RECALL = 0.57
+FLOOR_PCK3D = 0.33
+FLOOR_CUT_ZONE_MM = 22.0
+"""Below (above) what the shipped model measures on FLOOR_SEEDS (recall 0.61, PCK3D@20 0.37,
+cut-zone median 16 mm), so that a model change that regresses it fails here; the model shipped
+before it (6d6a411) measured 0.52, 0.31 and 31 mm and fails all three. The full evaluation is
+in harvest/models/MODEL_CARD.md."""
+AUTO_FLOOR_RECALL = 0.57
+AUTO_FLOOR_PCK3D = 0.33
+AUTO_FLOOR_CUT_ZONE_MM = 24.0
+"""``auto`` (both proposal sources, the fitted score) on FLOOR_SEEDS measures recall 0.61,
+PCK3D@20 0.35, cut zone 21 mm; the auto of 6d6a411 (TPMv2 first, geometric for unsure bunches,
+the model of then) measured 0.52, 0.325 and 26 mm, and fails all three."""
 
 
 @pytest.mark.slow
@@ -168,6 +175,23 @@ def test_shipped_model_accuracy_floor():
     assert m["recall_2d_6kp"] >= FLOOR_RECALL, m["recall_2d_6kp"]
     assert m["pck3d_20mm_global"] >= FLOOR_PCK3D, m["pck3d_20mm_global"]
     assert m["cut_zone_mm"]["median"] <= FLOOR_CUT_ZONE_MM, m["cut_zone_mm"]
+
+
+@pytest.mark.slow
+def test_shipped_auto_accuracy_floor():
+    """``--method auto`` with the shipped model and configs/auto.yaml, on the same 12 frames."""
+    import harvest.scene.dataset as dataset
+    from harvest.eval.metrics import evaluate_detections
+    from harvest.perception.auto import detect_auto
+
+    pairs = []
+    for seed in FLOOR_SEEDS:
+        frame = dataset.make_scene(seed, split="heldout")[1].frame
+        pairs.append((frame.labels, detect_auto(frame).detections))
+    m = evaluate_detections(pairs, min_score=0.0, folds=1)
+    assert m["recall_2d_6kp"] >= AUTO_FLOOR_RECALL, m["recall_2d_6kp"]
+    assert m["pck3d_20mm_global"] >= AUTO_FLOOR_PCK3D, m["pck3d_20mm_global"]
+    assert m["cut_zone_mm"]["median"] <= AUTO_FLOOR_CUT_ZONE_MM, m["cut_zone_mm"]
 
 
 def _outputs_from_targets(row: np.ndarray) -> tuple[tuple[np.ndarray, ...], np.ndarray]:

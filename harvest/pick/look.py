@@ -54,8 +54,9 @@ class LookConfig:
     """The close frame's target is the detection whose P3 lies within gate_k * sigma(far P3) ..."""
     gate_min: float = 0.03
     """... but at least this [m] ..."""
-    gate_max: float = 0.08
-    """... and at most this [m] from the far prediction."""
+    gate_max: float = 0.05
+    """... and at most this [m] from the far prediction (0.08 let a look fit a cut zone on another
+    structure 4 cm from any truss on held-out 200029, and the jaws met a fruit)."""
     ray_clearance: float = 0.008
     """[m] a cloud point this close to a line of sight blocks it."""
     cloud_clear: float = 0.02
