@@ -106,7 +106,7 @@ def test_a_patch_the_head_does_not_recognise_gives_way_to_the_geometric_detectio
 
 
 def test_the_fitted_score_and_operating_point_decide(frame):
-    everything = auto.detect_auto(frame, config=_cfg(keep_score=0.0, nms_iou=1.0))
+    everything = auto.detect_auto(frame, config=_cfg(keep_score=0.0, nms_iou=1.0, nms_p3=1e-9))
     _, cands, _, _ = auto.candidates(frame)
     assert len(everything.detections) == len(cands)
     assert all(0.0 <= d.score <= 1.0 for d in everything.detections)
@@ -289,8 +289,13 @@ def test_an_unrecognised_bunch_keeps_the_heads_fitted_cut_zone_on_the_geometric_
     cfg = _cfg(head_min_conf=1.01)
     _, cands, _, _ = auto.candidates(frame, config=cfg)
     assert len(cands) == len(low)
+    matched = 0
     for r, g, d in zip(low, geos, [c.detection for c in cands], strict=True):
         net = r.detection
+        if auto._best_match(net, tuple(geos), cfg.match_iou) is not g:
+            assert d.source == "tpmv2"  # no geometric detection of this bunch: the head's stays
+            continue
+        matched += 1
         assert d.source == "geometric"
         for k in d.kpts3d:
             fitted = net_cut == "cut_fit" and offset <= cfg.cut_agree and k in ("P3", "P4")
@@ -306,6 +311,7 @@ def test_an_unrecognised_bunch_keeps_the_heads_fitted_cut_zone_on_the_geometric_
         assert np.all(p3 >= lo - 1e-9) and np.all(p3 <= hi + 1e-9)
         p2 = np.array(list(d.kpts2d.values()))
         assert np.all(np.abs(p2 - d.bbox2d[:2]) <= d.bbox2d[2:] / 2 + 1e-6)
+    assert matched > 0
 
 
 def test_two_detections_of_one_truss_become_one(frame, monkeypatch):
