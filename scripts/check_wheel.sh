@@ -37,8 +37,8 @@ run_commands() {  # $1: label
     cd "$work"
     "$V/python" -c "import harvest, sys; p = harvest.__file__; sys.exit(0 if p.startswith('$TMP/venv/') else f'harvest imported from {p}')"
     "$V/harvest" render --seed 1 --count 1 --out x
-    "$V/harvest" detect x/frame_000001 --out d.json
-    # exit 1 is "no plan, with its reason" (a result, not a failure of the install)
+    # exit 1 is "no bunch" / "no plan", with its reason (a result, not a failure of the install)
+    "$V/harvest" detect x/frame_000001 --out d.json || [ $? -eq 1 ]
     "$V/harvest" plan x/frame_000001 --robot ur5 --use-labels --out p.json || [ $? -eq 1 ]
     "$V/harvest" view p.json --html p.html
     test -s d.json && test -s p.json && test -s p.html
