@@ -240,7 +240,7 @@ def _fruit_surface(look: Frame, sk: BunchSkeleton, extra: Sequence[Primitive], b
     ``look.surface_reach`` of the target's cut zone P3-P4 and within ``look.surface_pad`` of one
     of its fruits' surfaces (the skeleton's and the close view's spheres), but not on the
     peduncle (``look.surface_peduncle`` of P3-P4): small hard spheres of bunch ``bunch``."""
-    from harvest.geometry import closest_on_segment, sphere_at
+    from harvest.geometry import segment_distance, sphere_at
     from harvest.pick.cloud import depth_points
 
     lc = cfg.look
@@ -249,9 +249,7 @@ def _fruit_surface(look: Frame, sk: BunchSkeleton, extra: Sequence[Primitive], b
     pts = depth_points(look, lc.surface_voxel, cfg.cloud_min_range, cfg.cloud_max_range, 2)
     if not len(pts):
         return []
-    p3, p4 = sk.keypoints["P3"], sk.keypoints["P4"]
-    seg = np.array([closest_on_segment(q, p3, p4) for q in pts])
-    d_ped = np.linalg.norm(pts - seg, axis=1)
+    d_ped = segment_distance(pts, sk.keypoints["P3"], sk.keypoints["P4"])
     centres = [(sk.keypoints[k], sk.fruit_radius.get(k, cfg.default_fruit_radius)) for k in sk.keypoints if k in FRUIT_NAMES]
     centres += [(p.T_base_prim[:3, 3], p.size[0]) for p in extra if p.bunch == bunch and p.part == "fruit"]
     if not centres:
@@ -298,7 +296,7 @@ def _on_truss(points: np.ndarray, sk: BunchSkeleton, pad: float) -> np.ndarray:
     of the rachis P3 -> P4 -> P5, or of a fruit's stalk (fruit centre -> nearest rachis point).
     A look frame resolves the target's stalks and calyxes the far frame misses; the skeleton
     already models them, so as cloud points they would only close the corridor twice."""
-    from harvest.geometry import closest_on_segment
+    from harvest.geometry import closest_on_segment, segment_distance
 
     if not len(points):
         return np.zeros(0, bool)
@@ -314,10 +312,7 @@ def _on_truss(points: np.ndarray, sk: BunchSkeleton, pad: float) -> np.ndarray:
         near = min((closest_on_segment(c, a, b) for a, b in rachis), key=lambda q: float(np.linalg.norm(q - c)))
         segs.append((c, near))
     for a, b in segs:
-        d = b - a
-        L2 = float(d @ d)
-        t = np.clip(((points - a) @ d) / max(L2, 1e-12), 0.0, 1.0)
-        out |= np.linalg.norm(points - (a + t[:, None] * d), axis=1) < sk.peduncle_radius + pad
+        out |= segment_distance(points, a, b) < sk.peduncle_radius + pad
     return out
 
 
@@ -571,7 +566,8 @@ def plan_pick(
             from harvest.perception.refine import look_view_sigma
 
             close_det = look_view_sigma(close_det)
-        target_det = _with_cut_zone(sc.dets[far_target], _in_reference(close_det, frames[-1].T_base_camera, frame))
+        close_ref = _in_reference(close_det, frames[-1].T_base_camera, frame)  # the reference camera's coordinates
+        target_det = _with_cut_zone(sc.dets[far_target], close_ref)
         # a look frame's other bunches are partial views (cut by the image border, their stems and
         # fruits from priors): they join the obstacle model only where the far frame confirms them
         # (P3 within the fusion's association distance); their depth is in the cloud either way
@@ -598,8 +594,7 @@ def plan_pick(
         # spheres beside the far frame's (whose error relative to that cut zone sent the jaws
         # into the first fruit on held-out 200033), as the look frame's cloud there is cleared
         t_b = sc.complete.index(target_i)
-        sc.extra.extend(_close_fruits(_in_reference(close_det, frames[-1].T_base_camera, frame),
-                                      frame.T_base_camera, t_b, cfg))
+        sc.extra.extend(_close_fruits(close_ref, frame.T_base_camera, t_b, cfg))
         # and what the close view measured of the fruit surfaces around the cut zone stays hard
         # there: the planner clears cloud points near the cut (leaves are pushed aside), but a
         # fruit 1-2 cm from where the frames put it would meet the jaws
