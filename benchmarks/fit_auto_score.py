@@ -69,27 +69,29 @@ def _fit(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, steps: int = 30) -> tup
 
 
 def _curve(frames, w: np.ndarray, b: float, cfg, thresholds: np.ndarray):
-    from harvest.perception.auto import _same_bunch
+    """(keep_score, precision, recall) per threshold, with ``detect_auto``'s own scoring and
+    selection (``bunch_score``, ``keep_bunches``) under the fitted weights."""
+    from dataclasses import replace
 
+    from harvest.perception.auto import bunch_score, keep_bunches
+
+    fitted = replace(cfg, score_weights=tuple(float(v) for v in w), score_bias=float(b))
+    n_gt = sum(len(c) for _, c in frames)
     out = []
     for t in thresholds:
+        at = replace(fitted, keep_score=float(t))
         tp = fp = 0
-        found: set[tuple[int, int]] = set()
-        n_gt = sum(len(c) for _, c in frames)
-        for k, (rows, counted) in enumerate(frames):
-            scored = sorted(((1 / (1 + np.exp(-(f @ w + b))), j, det) for f, j, det in rows), key=lambda r: -r[0])
-            kept: list = []
-            for s, j, det in scored:
-                if s < t or any(_same_bunch(det, o, cfg) for o in kept):
-                    continue
-                kept.append(det)
-                if j >= 0 and j in counted and (k, j) not in found:
-                    tp += 1
-                    found.add((k, j))
-                elif j < 0:
+        for rows, counted in frames:
+            scored = [(bunch_score(f, at), det) for f, _, det in rows]
+            found: set[int] = set()
+            for i in keep_bunches(scored, at):
+                j = rows[i][1]
+                if j < 0:
                     fp += 1
-        prec = tp / max(tp + fp, 1)
-        out.append((float(t), prec, tp / max(n_gt, 1)))
+                elif j in counted and j not in found:
+                    tp += 1
+                    found.add(j)
+        out.append((float(t), tp / max(tp + fp, 1), tp / max(n_gt, 1)))
     return out
 
 

@@ -29,6 +29,7 @@ import dataclasses
 import functools
 import time
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -146,6 +147,18 @@ def _same_bunch(a: Detection, b: Detection, cfg: AutoConfig) -> bool:
     return False
 
 
+def keep_bunches(scored: Sequence[tuple[float, Detection]], cfg: AutoConfig) -> list[int]:
+    """Indices into ``scored`` ((score, detection) pairs) of the detections ``detect_auto``
+    keeps, best first: scoring at least ``keep_score``, and no second detection of a bunch
+    already kept (``_same_bunch``)."""
+    kept: list[int] = []
+    for i in sorted(range(len(scored)), key=lambda i: -scored[i][0]):
+        score, det = scored[i]
+        if score >= cfg.keep_score and not any(_same_bunch(det, scored[j][1], cfg) for j in kept):
+            kept.append(i)
+    return kept
+
+
 def detect_auto(frame: Frame, model_path: Path | None = None, config: AutoConfig | None = None) -> DetectionResult:
     """Detect bunches from both proposal sources (see the module docstring)."""
     cfg = config or _default_config()
@@ -157,14 +170,8 @@ def detect_auto(frame: Frame, model_path: Path | None = None, config: AutoConfig
         if geo.status != DetectStatus.OK:
             status, reason = geo.status, geo.reason
         return DetectionResult(status, reason, (), res.timings_ms, tuple(res.warnings) + tuple(msgs))
-    scored = sorted(((bunch_score(c.features, cfg), c.detection) for c in cands), key=lambda t: -t[0])
-    out: list[Detection] = []
-    for score, det in scored:
-        if score < cfg.keep_score:
-            continue
-        if any(_same_bunch(det, o, cfg) for o in out):
-            continue
-        out.append(dataclasses.replace(det, score=score))
+    scored = [(bunch_score(c.features, cfg), c.detection) for c in cands]
+    out = [dataclasses.replace(scored[i][1], score=scored[i][0]) for i in keep_bunches(scored, cfg)]
     status = DetectStatus.OK if out else DetectStatus.NO_BUNCH
     reason = f"{len(out)} bunch(es)" if out else (
         f"{len(cands)} proposal(s), none scoring {cfg.keep_score} (configs/auto.yaml keep_score)")
