@@ -12,6 +12,7 @@ import importlib.resources
 import math
 import types
 import typing
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -61,9 +62,11 @@ def read_yaml(path: str | Path) -> Any:
 _LOADED: dict[tuple[str, int, int, type], Any] = {}
 
 
-def load_config(path: str | Path, cls: type[T]) -> T:
+def load_config(path: str | Path, cls: type[T], prepare: Callable[[Any, Path], Any] | None = None) -> T:
     """Read a YAML file into dataclass ``cls``. Memoised on the file's path, size and mtime (the
-    dataclasses are frozen): a pick loads its configs without parsing YAML again."""
+    dataclasses are frozen): a pick loads its configs without parsing YAML again. ``prepare``
+    (data, path) -> data rewrites the parsed YAML first (an older layout, say); it belongs to
+    ``cls``, so the memo needs no key for it."""
     try:
         st = Path(path).stat()
         key = (str(Path(path).resolve()), st.st_mtime_ns, st.st_size, cls)
@@ -72,7 +75,10 @@ def load_config(path: str | Path, cls: type[T]) -> T:
     if key is not None and key in _LOADED:
         return _LOADED[key]
     data = read_yaml(path)
-    obj = from_mapping(cls, data if data is not None else {}, str(path))
+    data = data if data is not None else {}
+    if prepare is not None:
+        data = prepare(data, Path(path))
+    obj = from_mapping(cls, data, str(path))
     if key is not None:
         if len(_LOADED) > 64:
             _LOADED.clear()

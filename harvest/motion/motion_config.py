@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from harvest.config import CONFIG_DIR, from_mapping, read_yaml
+from harvest.config import CONFIG_DIR, load_config
 from harvest.errors import ConfigError
 
 PLANNERS: tuple[str, ...] = (
@@ -261,7 +261,26 @@ def _check(section: Any) -> None:
             raise ConfigError(f"must be >= 0, got {get(name)}", field=name)
 
 
-_LOADED: dict[tuple[str, int, int], MotionConfig] = {}
+def _nest_flat(data: Any, path: Path) -> Any:
+    """The parsed motion.yaml with the flat keys of earlier releases moved into their sections
+    (a warning names the file); anything else as it is."""
+    if not isinstance(data, dict):
+        return data
+    flat = [k for k in data if k in _SECTION_OF and not (k == "planner" and isinstance(data[k], dict))]
+    if not flat:
+        return data
+    import warnings
+
+    # stacklevel: this, load_config, load_motion_config, its caller
+    warnings.warn(f"{path}: flat motion keys {flat} are read into their sections "
+                  f"({', '.join(sorted({_SECTION_OF[k] for k in flat}))}); nest them", stacklevel=4)
+    nested = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items() if k not in flat}
+    for k in flat:
+        section = _SECTION_OF[k]
+        if not isinstance(nested.get(section, {}), dict):
+            break
+        nested.setdefault(section, {})["name" if k == "planner" else k] = data[k]
+    return nested
 
 
 def load_motion_config(path: str | Path | None = None) -> MotionConfig:
@@ -269,31 +288,4 @@ def load_motion_config(path: str | Path | None = None) -> MotionConfig:
 
     A file in the flat layout of earlier releases (``margin: 0.005`` at the top level) still
     loads: each flat key goes into its section, with a warning naming the file."""
-    p = Path(path) if path is not None else CONFIG_DIR / "motion.yaml"
-    try:
-        st = p.stat()
-        key = (str(p.resolve()), st.st_mtime_ns, st.st_size)
-    except OSError:
-        key = None  # read_yaml names the problem
-    if key is not None and key in _LOADED:
-        return _LOADED[key]
-    data = read_yaml(p)
-    data = {} if data is None else data
-    if isinstance(data, dict):
-        flat = [k for k in data if k in _SECTION_OF and not (k == "planner" and isinstance(data[k], dict))]
-        if flat:
-            import warnings
-
-            warnings.warn(f"{p}: flat motion keys {flat} are read into their sections "
-                          f"({', '.join(sorted({_SECTION_OF[k] for k in flat}))}); nest them", stacklevel=2)
-            nested = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items() if k not in flat}
-            for k in flat:
-                section = _SECTION_OF[k]
-                if not isinstance(nested.get(section, {}), dict):
-                    break
-                nested.setdefault(section, {})["name" if k == "planner" else k] = data[k]
-            data = nested
-    cfg = from_mapping(MotionConfig, data, str(p))
-    if key is not None:
-        _LOADED[key] = cfg
-    return cfg
+    return load_config(path if path is not None else CONFIG_DIR / "motion.yaml", MotionConfig, prepare=_nest_flat)
