@@ -160,18 +160,23 @@ PCK3D@20 0.35, cut zone 21 mm; the auto of 6d6a411 (TPMv2 first, geometric for u
 the model of then) measured 0.52, 0.325 and 26 mm, and fails all three."""
 
 
-@pytest.mark.slow
-def test_shipped_model_accuracy_floor():
-    """On 12 held-out-split frames: bunches found (>= 6 keypoints in view), 3D keypoints within
-    20 mm and the cut zone at least as good as when the model shipped."""
+def _floor_metrics(detect) -> dict:
+    """``detect`` (frame -> DetectionResult) scored on FLOOR_SEEDS, every detection counted."""
     import harvest.scene.dataset as dataset
     from harvest.eval.metrics import evaluate_detections
 
     pairs = []
     for seed in FLOOR_SEEDS:
         frame = dataset.make_scene(seed, split="heldout")[1].frame
-        pairs.append((frame.labels, detect_tpmv2(frame).detections))
-    m = evaluate_detections(pairs, min_score=0.0, folds=1)
+        pairs.append((frame.labels, detect(frame).detections))
+    return evaluate_detections(pairs, min_score=0.0, folds=1)
+
+
+@pytest.mark.slow
+def test_shipped_model_accuracy_floor():
+    """On 12 held-out-split frames: bunches found (>= 6 keypoints in view), 3D keypoints within
+    20 mm and the cut zone at least as good as when the model shipped."""
+    m = _floor_metrics(detect_tpmv2)
     assert m["recall_2d_6kp"] >= FLOOR_RECALL, m["recall_2d_6kp"]
     assert m["pck3d_20mm_global"] >= FLOOR_PCK3D, m["pck3d_20mm_global"]
     assert m["cut_zone_mm"]["median"] <= FLOOR_CUT_ZONE_MM, m["cut_zone_mm"]
@@ -180,15 +185,9 @@ def test_shipped_model_accuracy_floor():
 @pytest.mark.slow
 def test_shipped_auto_accuracy_floor():
     """``--method auto`` with the shipped model and configs/auto.yaml, on the same 12 frames."""
-    import harvest.scene.dataset as dataset
-    from harvest.eval.metrics import evaluate_detections
     from harvest.perception.auto import detect_auto
 
-    pairs = []
-    for seed in FLOOR_SEEDS:
-        frame = dataset.make_scene(seed, split="heldout")[1].frame
-        pairs.append((frame.labels, detect_auto(frame).detections))
-    m = evaluate_detections(pairs, min_score=0.0, folds=1)
+    m = _floor_metrics(detect_auto)
     assert m["recall_2d_6kp"] >= AUTO_FLOOR_RECALL, m["recall_2d_6kp"]
     assert m["pck3d_20mm_global"] >= AUTO_FLOOR_PCK3D, m["pck3d_20mm_global"]
     assert m["cut_zone_mm"]["median"] <= AUTO_FLOOR_CUT_ZONE_MM, m["cut_zone_mm"]

@@ -228,8 +228,7 @@ def _draw_style(cfg: RenderConfig, seed: int) -> _Style | None:
     mode = cfg.shading_modes[int(rng.integers(len(cfg.shading_modes)))]
     x = cfg.part_colour
     gains = np.exp(rng.uniform(-x, x, (len(PART_IDS), 3))).astype(np.float32)
-    for part in ("fruit",):  # hue is ripeness: brightness only
-        gains[PART_IDS[part]] = np.float32(np.exp(rng.uniform(-x / 2, x / 2)))
+    gains[PART_IDS["fruit"]] = np.float32(np.exp(rng.uniform(-x / 2, x / 2)))  # hue is ripeness: brightness only
     return _Style(mode, float(rng.uniform(*cfg.styled_texture)), gains)
 
 
