@@ -9,6 +9,7 @@ mount:                      # T_world_base: base on a trolley, 0.8 m above the g
   xyz: [0.0, 0.0, 0.8]
   rpy: [0.0, 0.0, 0.0]
 flange_frame: tool0
+analytic_ik: ur5            # closed-form IK (ur-analytic-ik), checked against the URDF at load
 tcp:                        # T_flange_tcp: the cutter's jaws, 6 cm beyond the finger tips
   xyz: [0.0, 0.0, 0.12]
   rpy: [0.0, 0.0, -1.5707963267948966]   # TCP y = tool0 x (the fingers' opening axis)

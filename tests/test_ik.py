@@ -5,6 +5,7 @@ import pinocchio as pin
 import pytest
 
 from harvest.motion.ik import (
+    analytic_solutions,
     cartesian_path,
     ik_solutions,
     line_error,
@@ -108,3 +109,44 @@ def test_cartesian_path_is_straight(robot):
     for qa, qb in zip(short[:-1], short[1:]):
         pe, re = line_error(robot, qa, qb, a, b, T1[:3, :3], n=20)
         assert pe <= 0.0012 and re <= 0.012
+
+
+def test_analytic_ik_finds_every_branch_and_checks_it():
+    """The UR5's closed-form IK returns the configuration a pose came from, first when asked for
+    the solutions near it, and every solution it returns reaches the pose by Pinocchio FK."""
+    robot = load_robot("ur5")
+    assert robot.analytic_ik is not None
+    rng = np.random.default_rng(5)
+    counts = []
+    for _ in range(50):
+        q = rng.uniform(robot.lower, robot.upper)
+        T = robot.fk_tcp(q)
+        sols = analytic_solutions(robot, T, q)
+        assert sols and np.abs(sols[0] - q).max() < 1e-4
+        for s in sols:
+            pe, re = pose_error(robot.fk_tcp(s), T)
+            assert pe < 1e-5 and re < 1e-4 and robot.within_limits(s)
+        counts.append(len(sols))
+    assert max(counts) == 8  # a generic pose has 8 branches within +-pi
+    far = np.eye(4)
+    far[:3, 3] = [2.0, 0.0, 0.5]  # beyond the 0.85 m reach
+    assert analytic_solutions(robot, far, robot.q_home) == []
+
+
+def test_analytic_ik_finds_what_the_seeded_search_finds():
+    """Over random reachable poses, closed form finds at least every distinct branch that 24
+    damped-least-squares seeds find."""
+    robot = load_robot("ur5")
+    rng = np.random.default_rng(6)
+    solver = robot.analytic_ik
+    for _ in range(20):
+        T = robot.fk_tcp(rng.uniform(robot.lower, robot.upper))
+        seeds = random_seeds(robot, 24, rng)
+        closed = ik_solutions(robot, T, seeds, max_solutions=8)
+        try:
+            robot.analytic_ik = None
+            dls = ik_solutions(robot, T, seeds, max_solutions=8)
+        finally:
+            robot.analytic_ik = solver
+        for q in dls:
+            assert any(np.abs(q - c).max() < 0.05 for c in closed)  # DLS stops within 0.1 mm: ~1e-2 rad

@@ -85,6 +85,8 @@ def _write(tmp_path: Path, mutate) -> Path:
         (lambda d: d["cutter"][0].update(size=[0.01]), "cutter.size"),
         (lambda d: d.update(urdf="nope/none.urdf"), "urdf"),
         (lambda d: d.update(tool_geometries=["ghost"]), "tool_geometries"),
+        (lambda d: d.update(analytic_ik="ur99"), "analytic_ik"),
+        (lambda d: d.update(analytic_ik="ur10"), "analytic_ik"),  # another arm's kinematics
     ],
 )
 def test_bad_yaml_names_the_key(tmp_path, mutate, key):

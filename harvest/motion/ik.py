@@ -1,4 +1,5 @@
-"""Inverse kinematics of the TCP: damped least squares on SE(3) log error, many seeds.
+"""Inverse kinematics of the TCP: closed form where the robot has a solver
+(``Robot.analytic_ik``), else damped least squares on SE(3) log error, many seeds.
 
 Joint limits are not clamped inside the loop (that stalls it, see LIBRARY_NOTES); instead
 joints whose range spans 2*pi are wrapped into range after convergence, and out-of-range
@@ -106,19 +107,38 @@ def ik_solutions(
     (e.g. a collision check), in seed order, at most ``max_solutions``. ``stats['solved']``
     counts the seeds that reached the pose before ``valid`` (kinematic reach)."""
     out: list[np.ndarray] = []
-    for seed in seeds:
-        res = solve_ik(robot, T_target, seed, **solve_kwargs)
-        if not res.success:
-            continue
+    if robot.analytic_ik is not None:
+        candidates = analytic_solutions(robot, T_target, np.asarray(seeds, float)[0])
+    else:
+        candidates = (res.q for res in (solve_ik(robot, T_target, seed, **solve_kwargs) for seed in seeds)
+                      if res.success)
+    for q in candidates:
         if stats is not None:
             stats["solved"] = stats.get("solved", 0) + 1
-        if any(np.abs(res.q - s).max() < distinct_tol for s in out):
+        if any(np.abs(q - s).max() < distinct_tol for s in out):
             continue
-        if valid is not None and not valid(res.q):
+        if valid is not None and not valid(q):
             continue
-        out.append(res.q)
+        out.append(q)
         if len(out) >= max_solutions:
             break
+    return out
+
+
+def analytic_solutions(robot: Robot, T_target: np.ndarray, near: np.ndarray,
+                       tol_pos: float = 1e-5, tol_rot: float = 1e-4) -> list[np.ndarray]:
+    """Every closed-form solution for the TCP pose ``T_target`` inside the joint limits, checked
+    with Pinocchio FK, nearest to ``near`` first (max |dq|), as the seeded search would find them."""
+    assert robot.analytic_ik is not None
+    Q = robot.analytic_ik.flange_solutions(np.asarray(T_target, float) @ np.linalg.inv(robot.T_flange_tcp))
+    if len(Q) == 0:
+        return []
+    order = np.argsort(np.abs(Q - near).max(axis=1), kind="stable")
+    out = []
+    for q in Q[order]:
+        pe, re = pose_error(robot.fk_tcp(q), T_target)
+        if pe <= tol_pos and re <= tol_rot:
+            out.append(q)
     return out
 
 
@@ -138,6 +158,12 @@ def cartesian_path(
     for s in np.linspace(0.0, 1.0, n + 1)[1:]:
         T = T_to.copy()
         T[:3, 3] = (1 - s) * T_from[:3, 3] + s * T_to[:3, 3]
+        if robot.analytic_ik is not None:
+            sols = analytic_solutions(robot, T, out[-1])
+            if not sols or np.abs(sols[0] - out[-1]).max() > max_joint_step:
+                return None
+            out.append(sols[0])
+            continue
         res = solve_ik(robot, T, out[-1], max_iter=30)
         if not res.success or np.abs(res.q - out[-1]).max() > max_joint_step:
             return None

@@ -17,6 +17,7 @@ import pinocchio as pin
 from scipy.spatial import ConvexHull
 
 from harvest.errors import ConfigError
+from harvest.motion.analytic_ik import AnalyticIK
 from harvest.motion.robot_config import (
     CutterPrimitive,
     RobotConfig,
@@ -119,6 +120,10 @@ class Robot:
         self.jmax = np.array(lim.jerk)
         self.q_home = np.array(config.q_home)
         self.nq = model.nq
+        self.analytic_ik: AnalyticIK | None = None
+        """All closed-form IK solutions of the flange (``RobotConfig.analytic_ik``), or None."""
+        if config.analytic_ik:
+            self.analytic_ik = AnalyticIK(config.analytic_ik, self.fk_flange, self.lower, self.upper, source)
 
     # --- construction -------------------------------------------------------------------
     @staticmethod

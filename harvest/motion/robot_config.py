@@ -183,6 +183,9 @@ class RobotConfig:
     without it, the wrist camera's mount on the flange is used."""
     wrist_camera: WristCameraConfig | None = None
     """The wrist camera of the close look (look, then cut); its body is a collision object."""
+    analytic_ik: str = ""
+    """A closed-form IK solver of ``ur-analytic-ik`` (``ur5``, ``ur10e``, ...) for this arm; its
+    kinematics are checked against the URDF at load. Empty: damped least squares from seeds."""
 
     def validate(self) -> None:
         n = len(self.joint_names)
