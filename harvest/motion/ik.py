@@ -8,7 +8,7 @@ solutions are dropped and the next seed is tried.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -107,6 +107,7 @@ def ik_solutions(
     (e.g. a collision check), in seed order, at most ``max_solutions``. ``stats['solved']``
     counts the seeds that reached the pose before ``valid`` (kinematic reach)."""
     out: list[np.ndarray] = []
+    candidates: Iterable[np.ndarray]
     if robot.analytic_ik is not None:
         candidates = analytic_solutions(robot, T_target, np.asarray(seeds, float)[0])
     else:
