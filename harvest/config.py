@@ -45,6 +45,10 @@ ROBOTS_DIR = resource_dir("robots")
 """The robot YAMLs, one per ``--robot`` name."""
 
 
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+"""libyaml's safe loader where PyYAML has it: the same documents, ~8x faster (a plan reads six YAMLs)."""
+
+
 def read_yaml(path: str | Path) -> Any:
     path = Path(path)
     try:
@@ -54,7 +58,7 @@ def read_yaml(path: str | Path) -> Any:
     except OSError as e:
         raise ConfigError(f"cannot read ({e})", source=str(path)) from None
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_SAFE_LOADER)
     except yaml.YAMLError as e:
         raise ConfigError(f"invalid YAML ({e})", source=str(path)) from None
 

@@ -149,3 +149,49 @@ def iou_2d(a: np.ndarray, b: np.ndarray) -> float:
 def iou_3d(a: np.ndarray, b: np.ndarray) -> float:
     """3D IoU of axis-aligned (cx, cy, cz, w, h, l) boxes [m]."""
     return box_iou(np.asarray(a)[:6], np.asarray(b)[:6])
+
+
+def min_cost_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of a minimum-cost one-to-one assignment of the (n, m) finite ``cost``,
+    min(n, m) pairs, rows ascending: scipy's ``linear_sum_assignment`` for the handful of
+    fruits perception matches (Hungarian method, O(n^2 m)), without scipy.optimize's ~85 ms
+    import on every ``harvest plan``."""
+    a = np.asarray(cost, float)
+    if a.ndim != 2 or not np.all(np.isfinite(a)):
+        raise ValueError(f"cost must be a finite 2-D matrix, got shape {a.shape}")
+    if a.shape[0] > a.shape[1]:
+        cols, rows = min_cost_assignment(a.T)
+        order = np.argsort(rows, kind="stable")
+        return rows[order], cols[order]
+    n, m = a.shape
+    u, v = np.zeros(n + 1), np.zeros(m + 1)
+    p = np.zeros(m + 1, int)  # p[j]: row (1-based) holding column j; column 0 is the free slot
+    way = np.zeros(m + 1, int)
+    for i in range(1, n + 1):
+        p[0], j0 = i, 0
+        minv = np.full(m + 1, np.inf)
+        used = np.zeros(m + 1, bool)
+        while True:  # shortest augmenting path from row i (Dijkstra on reduced costs)
+            used[j0] = True
+            i0 = p[j0]
+            cur = a[i0 - 1] - u[i0] - v[1:]
+            free = ~used[1:]
+            better = free & (cur < minv[1:])
+            minv[1:][better] = cur[better]
+            way[1:][better] = j0
+            j1 = 1 + int(np.argmin(np.where(free, minv[1:], np.inf)))
+            delta = minv[j1]
+            u[p[used]] += delta
+            v[used] -= delta
+            minv[~used] -= delta
+            j0 = j1
+            if p[j0] == 0:
+                break
+        while j0:  # flip the path
+            j1 = way[j0]
+            p[j0] = p[j1]
+            j0 = j1
+    cols = np.flatnonzero(p[1:])
+    rows = p[1:][cols] - 1
+    order = np.argsort(rows, kind="stable")
+    return rows[order], cols[order]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from harvest.perception.fruits import _window_fits, disc_pixels, organised_cloud
 from harvest.perception.sphere import refine_sphere, sample_sphere_cap, solve4
@@ -118,3 +119,26 @@ def test_compile_kernels_covers_what_a_real_frame_needs():
     d = full.detections[0]
     detect_geometric_regions(f, [np.r_[d.bbox2d[:2] - d.bbox2d[2:], d.bbox2d[:2] + d.bbox2d[2:]]])
     assert {k: set(k.signatures) for k in kernels} == before
+
+
+def test_min_cost_assignment_matches_scipy():
+    """The Hungarian method perception uses instead of scipy.optimize finds the same optimum
+    (the same pairs where the optimum is unique), on square and rectangular matrices."""
+    from scipy.optimize import linear_sum_assignment
+
+    from harvest.geometry import min_cost_assignment
+
+    rng = np.random.default_rng(3)
+    for t in range(500):
+        n, m = rng.integers(1, 9, 2)
+        cost = rng.random((n, m)) * 10
+        if t % 4 == 0:
+            cost = np.round(cost)  # ties: the optimum cost still agrees
+        r1, c1 = linear_sum_assignment(cost)
+        r2, c2 = min_cost_assignment(cost)
+        assert len(r2) == min(n, m) == len(set(r2)) == len(set(c2))
+        assert abs(cost[r1, c1].sum() - cost[r2, c2].sum()) < 1e-9
+        if t % 4:
+            assert (r1 == r2).all() and (c1 == c2).all()
+    with pytest.raises(ValueError, match="finite"):
+        min_cost_assignment(np.array([[1.0, np.inf]]))

@@ -14,9 +14,8 @@ import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
-from harvest.geometry import inv_T
+from harvest.geometry import inv_T, min_cost_assignment
 from harvest.perception.refine import SIGMA_DEFAULT, keypoint_sigma
 from harvest.types import FRUIT_NAMES, STRUCTURE_NAMES, CameraIntrinsics, Detection
 
@@ -106,7 +105,7 @@ def _fuse_group(group: list[Detection], cam_ref: CameraIntrinsics) -> Detection:
             continue
         cost = np.array([[np.linalg.norm(np.asarray(base.kpts3d[a]) - np.asarray(d.kpts3d[b])) for b in other]
                          for a in names])
-        for i, j in zip(*linear_sum_assignment(cost)):
+        for i, j in zip(*min_cost_assignment(cost)):
             if cost[i, j] < FRUIT_MATCH:
                 b = other[j]
                 per_fruit[names[i]].append((np.asarray(d.kpts3d[b]), _weight(d, b),

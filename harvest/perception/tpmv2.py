@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from harvest.errors import ModelError
+from harvest.geometry import min_cost_assignment
 from harvest.perception import tpmv2_codec as C
 from harvest.perception.common import depth_noise, exposure_problem, sanitize_depth
 from harvest.perception.refine import refine_detection
@@ -255,7 +255,7 @@ def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBun
     if fruits:  # the slot regression says which of OA..OF each peak is; assign one-to-one
         slots = np.array([rad[1, r, c] * 5 for r, c, _ in fruits])
         cost = np.abs(slots[:, None] - np.arange(C.MAX_FRUITS)[None, :])
-        rows, cols = linear_sum_assignment(cost)
+        rows, cols = min_cost_assignment(cost)
         for i, j in zip(rows, cols):
             fr, fc, fs = fruits[i]
             found.append((FRUIT_NAMES[j], int(fr), int(fc), float(fs), 5))
