@@ -255,8 +255,8 @@ def _decode_bunch(out, sq, bb, prop3d, delta, score, depth, cam, mode) -> RawBun
     if fruits:  # the slot regression says which of OA..OF each peak is; assign one-to-one
         slots = np.array([rad[1, r, c] * 5 for r, c, _ in fruits])
         cost = np.abs(slots[:, None] - np.arange(C.MAX_FRUITS)[None, :])
-        rows, cols = min_cost_assignment(cost)
-        for i, j in zip(rows, cols):
+        peaks, slot = min_cost_assignment(cost)
+        for i, j in zip(peaks, slot):
             fr, fc, fs = fruits[i]
             found.append((FRUIT_NAMES[j], int(fr), int(fc), float(fs), 5))
     kp2, kp3, visb, conf, meth, radius, untrusted = {}, {}, {}, {}, {}, {}, set()
