@@ -134,15 +134,15 @@ def test_analytic_ik_finds_every_branch_and_checks_it():
 
 
 def test_analytic_ik_finds_what_the_seeded_search_finds():
-    """Over random reachable poses, closed form finds at least every distinct branch that 24
-    damped-least-squares seeds find."""
+    """Over random reachable poses, closed form finds at least every branch that 24 damped
+    least squares seeds find (the batched solver of the UR5's serial chain)."""
     robot = load_robot("ur5")
     rng = np.random.default_rng(6)
     solver = robot.analytic_ik
     for _ in range(20):
         T = robot.fk_tcp(rng.uniform(robot.lower, robot.upper))
         seeds = random_seeds(robot, 24, rng)
-        closed = ik_solutions(robot, T, seeds, max_solutions=8)
+        closed = analytic_solutions(robot, T, seeds[0])  # every branch (ik_solutions merges near-equal ones)
         try:
             robot.analytic_ik = None
             dls = ik_solutions(robot, T, seeds, max_solutions=8)

@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from harvest.motion.batch_ik import solve_batch
 from harvest.motion.robot import Robot
 
 
@@ -106,13 +107,24 @@ def ik_solutions(
     """Distinct solutions (max |dq| > ``distinct_tol`` [rad] apart) that pass ``valid``
     (e.g. a collision check), in seed order, at most ``max_solutions``. ``stats['solved']``
     counts the seeds that reached the pose before ``valid`` (kinematic reach)."""
-    out: list[np.ndarray] = []
     candidates: Iterable[np.ndarray]
     if robot.analytic_ik is not None:
         candidates = analytic_solutions(robot, T_target, np.asarray(seeds, float)[0])
+    elif robot.ik_chain is not None:
+        candidates = batch_solutions(robot, np.asarray(T_target, float)[None], seeds, **solve_kwargs)[0]
     else:
         candidates = (res.q for res in (solve_ik(robot, T_target, seed, **solve_kwargs) for seed in seeds)
                       if res.success)
+    return select_solutions(candidates, valid=valid, max_solutions=max_solutions, distinct_tol=distinct_tol,
+                            stats=stats)
+
+
+def select_solutions(candidates: Iterable[np.ndarray], *, valid: Callable[[np.ndarray], bool] | None = None,
+                     max_solutions: int = 4, distinct_tol: float = 0.1,
+                     stats: dict[str, int] | None = None) -> list[np.ndarray]:
+    """The first ``max_solutions`` of ``candidates`` (IK solutions in order) that are distinct
+    and pass ``valid``; ``stats['solved']`` counts the candidates looked at."""
+    out: list[np.ndarray] = []
     for q in candidates:
         if stats is not None:
             stats["solved"] = stats.get("solved", 0) + 1
@@ -124,6 +136,40 @@ def ik_solutions(
         if len(out) >= max_solutions:
             break
     return out
+
+
+# 8 parameters: the targets, the seeds and the damped least squares' settings
+def batch_solutions(robot: Robot, T_targets: np.ndarray, seeds: Sequence[np.ndarray] | np.ndarray, *,
+                    max_iter: int = 80, tol_pos: float = 1e-4, tol_rot: float = 1e-3, damping: float = 1e-4,
+                    max_step: float = 0.5) -> list[list[np.ndarray]]:
+    """Per TCP pose of ``T_targets`` (K, 4, 4), the seeds' converged solutions in seed order,
+    wrapped into the joint limits, inside them and checked with Pinocchio FK: damped least
+    squares from all K x S seeds at once (``Robot.ik_chain``, numpy over the seeds)."""
+    assert robot.ik_chain is not None
+    S = np.asarray(seeds, float).reshape(-1, robot.nq)
+    K = len(T_targets)
+    Q, ok = solve_batch(robot.ik_chain, np.repeat(np.asarray(T_targets, float), len(S), axis=0), np.tile(S, (K, 1)),
+                        max_iter=max_iter, tol_pos=tol_pos, tol_rot=tol_rot, damping=damping, max_step=max_step)
+    out: list[list[np.ndarray]] = [[] for _ in range(K)]
+    for i in np.flatnonzero(ok):
+        k = i // len(S)
+        q = wrap_into_limits(robot, Q[i])
+        if not robot.within_limits(q):
+            continue
+        pe, re = pose_error(robot.fk_tcp(q), T_targets[k])
+        if pe <= tol_pos * 1.001 and re <= tol_rot * 1.001:
+            out[k].append(q)
+    return out
+
+
+def ik_many(robot: Robot, T_targets: Sequence[np.ndarray], seeds: np.ndarray, **solve_kwargs) -> list[list[np.ndarray]]:
+    """Per TCP pose, every seed's solution (closed form: every branch, nearest the first seed
+    first), for ``select_solutions``: one batched solve where the robot has ``ik_chain``."""
+    if robot.analytic_ik is None and robot.ik_chain is not None:
+        return batch_solutions(robot, np.asarray(T_targets, float).reshape(-1, 4, 4), seeds, **solve_kwargs)
+    if robot.analytic_ik is not None:
+        return [analytic_solutions(robot, T, np.asarray(seeds, float)[0]) for T in T_targets]
+    return [[r.q for r in (solve_ik(robot, T, s, **solve_kwargs) for s in seeds) if r.success] for T in T_targets]
 
 
 def analytic_solutions(robot: Robot, T_target: np.ndarray, near: np.ndarray,

@@ -18,7 +18,14 @@ import numpy as np
 from harvest.errors import HarvestError
 from harvest.motion.collision import CollisionScene, build_scene, skeleton_primitives
 from harvest.motion.cut_pose import cut_candidates, cut_point
-from harvest.motion.ik import cartesian_path, ik_solutions, random_seeds, simplify_chain
+from harvest.motion.ik import (
+    cartesian_path,
+    ik_many,
+    ik_solutions,
+    random_seeds,
+    select_solutions,
+    simplify_chain,
+)
 from harvest.motion.motion_config import MotionConfig, load_motion_config
 from harvest.motion.planning import (
     PlanOutcome,
@@ -174,14 +181,20 @@ def rail_shift(robot: Robot, cands: Sequence[CutPose], seeds: np.ndarray, config
     axis = axis / np.linalg.norm(axis)
     n = int(np.floor(config.rail_range / config.rail_step + 1e-9))
     for k in range(1, n + 1):
-        for s in (k * config.rail_step, -k * config.rail_step):
+        # both directions, every candidate's pre-cut and cut pose: one batch of IK per step
+        shifts = (k * config.rail_step, -k * config.rail_step)
+        moved = []
+        for s in shifts:
             for cand in cands:
-                moved = []
                 for T in (cand.T_base_precut, cand.T_base_tcp):
                     T = T.copy()
                     T[:3, 3] -= s * axis
                     moved.append(T)
-                if ik_solutions(robot, moved[0], seeds, max_solutions=1) and ik_solutions(robot, moved[1], seeds, max_solutions=1):
+        sols = ik_many(robot, moved, seeds)
+        for i, s in enumerate(shifts):
+            for c in range(len(cands)):
+                j = 2 * (i * len(cands) + c)
+                if sols[j] and sols[j + 1]:
                     return round(float(s), 4)
     return None
 
@@ -257,11 +270,17 @@ def _ik_goals(robot: Robot, scene: CollisionScene, q0: np.ndarray, cands: Sequen
     tried, line_ms, direct = 0, 0.0, -1
     found: list[np.ndarray] = []  # earlier solutions seed the next, nearby cut poses first
     stats: dict[str, int] = {}
-    for cand in cands[: config.max_cut_candidates]:
+    cands = cands[: config.max_cut_candidates]
+    # a robot with a batched solver solves every cut pose from every seed in one go
+    batched = ik_many(robot, [c.T_base_precut for c in cands], seeds) if robot.analytic_ik is None else None
+    for k, cand in enumerate(cands):
         tried += 1
-        sols = ik_solutions(robot, cand.T_base_precut, np.vstack([*found[-2:], seeds]) if found else seeds,
-                            valid=lambda q: not scene.collides(q, "transit"), max_solutions=config.ik_max_solutions,
-                            stats=stats)
+        valid = lambda q: not scene.collides(q, "transit")  # noqa: E731
+        if batched is not None:
+            sols = select_solutions(batched[k], valid=valid, max_solutions=config.ik_max_solutions, stats=stats)
+        else:
+            sols = ik_solutions(robot, cand.T_base_precut, np.vstack([*found[-2:], seeds]) if found else seeds,
+                                valid=valid, max_solutions=config.ik_max_solutions, stats=stats)
         found += sols
         for qp in sols:
             chain = cartesian_path(robot, qp, cand.T_base_precut, cand.T_base_tcp, config.approach_step)

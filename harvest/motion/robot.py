@@ -18,6 +18,7 @@ from scipy.spatial import ConvexHull
 
 from harvest.errors import ConfigError
 from harvest.motion.analytic_ik import AnalyticIK
+from harvest.motion.batch_ik import SerialChain
 from harvest.motion.robot_config import (
     CutterPrimitive,
     RobotConfig,
@@ -120,6 +121,8 @@ class Robot:
         self.jmax = np.array(lim.jerk)
         self.q_home = np.array(config.q_home)
         self.nq = model.nq
+        self.ik_chain = SerialChain.of(model, self.tcp_id)
+        """The serial chain for batched damped least squares (harvest.motion.batch_ik), or None."""
         self.analytic_ik: AnalyticIK | None = None
         """All closed-form IK solutions of the flange (``RobotConfig.analytic_ik``), or None."""
         if config.analytic_ik:
