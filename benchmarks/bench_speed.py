@@ -1,7 +1,7 @@
-"""Speed of a pick now against a baseline revision, measured side by side in one run (issue 16).
+"""Speed of a pick now against a baseline revision, measured side by side in one run (issues 16, 28).
 
-    python benchmarks/bench_speed.py --frames data/heldout [--baseline efacbc6] [--n 30] \\
-        [--motion-scenes 40] [--robots ur5 panda]
+    python benchmarks/bench_speed.py --frames data/heldout [--baseline 5272d07] [--n 30] \\
+        [--motion-scenes 40] [--robots ur5 panda] [--cold 10] [--sim-scenes 20]
 
 The baseline is checked out into a temporary git worktree and imported from there (same venv);
 both revisions time the same frame folders (read from disk, so generator changes do not
@@ -10,7 +10,11 @@ frames, so machine drift hits both). Prints median and p95 per measure, the goal
 - from frames, successful picks: frame -> verified trajectory (goal <= 50 ms median, <= 150 p95);
 - from frames, failing frames (goal <= 200 ms median);
 - from labels, successful picks (perfect keypoints: scene, cut pose, IK, plan, time, validate);
-- planning alone on the motion benchmark's scenes, successful (goal <= 25 ms median).
+- planning alone on the motion benchmark's scenes, successful (goal <= 25 ms median);
+- the first ``plan_pick`` in a fresh process (goal <= 300 ms) and the warm stage medians
+  (goals: detect <= 25 ms, IK <= 5 ms, validate <= 8 ms);
+- the cold command line: ``harvest plan FRAME`` as a whole process, wall clock (goal <= 0.8 s);
+- ``harvest simulate`` scenes per second with rendering on 2 workers (goal >= 4).
 """
 
 from __future__ import annotations
@@ -21,13 +25,16 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 WORKER = Path(__file__).with_name("_speed_worker.py")
-GOALS = {"frames ok": "<= 50 / <= 150", "frames failing": "<= 200 median", "labels ok": "", "motion ok": "<= 25 median"}
+GOALS = {"frames ok": "<= 50 / <= 120", "frames failing": "<= 60 median", "labels ok": "", "motion ok": "<= 25 median",
+         "first plan_pick": "<= 300", "import + load_robot": ""}
+STAGE_GOALS = {"detect": "<= 25", "ik": "<= 5", "validate": "<= 8"}
 
 
 def _run(src: Path, robot: str, frames: Path, n: int, motion: tuple[int, int], out: Path) -> list[dict]:
@@ -53,13 +60,48 @@ def _stats(rows: list[dict], kind: str, ok: bool) -> str:
     return f"{np.median(w):.0f} / {np.percentile(w, 95):.0f} ({len(w)})"
 
 
+def _stage_table(rows: dict[str, list[dict]]) -> None:
+    """Warm stage medians over every frame pick (ok and failing), baseline beside now."""
+    names = sorted({k for label in rows for r in rows[label] if r["kind"] == "frames" for k in r["timings_ms"]})
+    print("| stage (frames, warm) | baseline median / p95 | now median / p95 | goal |\n|---|---|---|---|")
+    for name in names:
+        cells = []
+        for label in ("baseline", "now"):
+            v = [r["timings_ms"][name] for r in rows[label] if r["kind"] == "frames" and name in r["timings_ms"]]
+            cells.append(f"{np.median(v):.1f} / {np.percentile(v, 95):.1f}" if v else "n/a")
+        print(f"| {name} | {cells[0]} | {cells[1]} | {STAGE_GOALS.get(name, '')} |")
+
+
+def _cold(src: Path, robot: str, frame: Path, out: Path) -> float:
+    env = dict(os.environ, PYTHONPATH=str(src))
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "harvest.cli", "plan", str(frame), "--robot", robot, "--out", str(out)],
+                   env=env, cwd=tempfile.gettempdir(), capture_output=True, check=False)
+    return 1e3 * (time.perf_counter() - t0)
+
+
+def _sim_rate(src: Path, robot: str, scenes: int, out: Path) -> float:
+    env = dict(os.environ, PYTHONPATH=str(src))
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "harvest.cli", "simulate", "--scenes", str(scenes), "--seed", "200000",
+                    "--split", "heldout", "--workers", "2", "--robot", robot, "--out", str(out)],
+                   env=env, cwd=tempfile.gettempdir(), capture_output=True, check=True)
+    return scenes / (time.perf_counter() - t0)
+
+
+def _pct(v: list[float]) -> str:
+    return f"{np.median(v):.0f} / {np.percentile(v, 95):.0f} ({len(v)})"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=Path, required=True, help="frame folders (harvest render output)")
-    ap.add_argument("--baseline", default="efacbc6", help="git revision to compare against")
+    ap.add_argument("--baseline", default="5272d07", help="git revision to compare against")
     ap.add_argument("--n", type=int, default=30, help="frames per robot")
     ap.add_argument("--motion-scenes", type=int, default=40)
     ap.add_argument("--robots", nargs="+", default=["ur5", "panda"])
+    ap.add_argument("--cold", type=int, default=10, help="whole `harvest plan` processes per revision (0: skip)")
+    ap.add_argument("--sim-scenes", type=int, default=20, help="scenes of `harvest simulate` per revision (0: skip)")
     a = ap.parse_args()
     frames = a.frames.resolve()
     names = sorted(p.name for p in frames.iterdir() if p.is_dir())[: a.n]
@@ -85,6 +127,24 @@ def main() -> None:
                 for kind, ok, name in (("frames", True, "frames ok"), ("frames", False, "frames failing"),
                                        ("labels", True, "labels ok"), ("motion", True, "motion ok")):
                     print(f"| {name} | {_stats(rows['baseline'], kind, ok)} | {_stats(rows['now'], kind, ok)} | {GOALS[name]} |")
+                for kind, name in (("first", "first plan_pick"), ("startup", "import + load_robot")):
+                    cells = [_pct([r["wall_ms"] for r in rows[label] if r["kind"] == kind]) for label in ("baseline", "now")]
+                    print(f"| {name} | {cells[0]} | {cells[1]} | {GOALS[name]} |")
+                print()
+                _stage_table(rows)
+                if a.cold:
+                    frame = frames / names[0]
+                    cold: dict[str, list[float]] = {"baseline": [], "now": []}
+                    for i in range(a.cold):  # alternate, so drift hits both
+                        for label, src in (("baseline", base), ("now", ROOT))[:: 1 if i % 2 == 0 else -1]:
+                            cold[label].append(_cold(src, robot, frame, tmp / "cold_plan.json"))
+                    print(f"\n| cold `harvest plan {frame.name} --robot {robot}` (whole process, ms) | baseline | now | goal |")
+                    print(f"|---|---|---|---|\n| median / p95 (n) | {_pct(cold['baseline'])} | {_pct(cold['now'])} | <= 800 |")
+                if a.sim_scenes:
+                    rates = {label: _sim_rate(src, robot, a.sim_scenes, tmp / f"sim_{label}_{robot}")
+                             for label, src in (("baseline", base), ("now", ROOT))}
+                    print(f"\n| `harvest simulate --scenes {a.sim_scenes} --workers 2` (look, then cut; rendering) | baseline | now | goal |")
+                    print(f"|---|---|---|---|\n| scenes / s | {rates['baseline']:.2f} | {rates['now']:.2f} | >= 4 |")
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], check=False,
                            capture_output=True)
