@@ -269,3 +269,23 @@ def test_a_robot_that_can_look_does_not_cut_an_unmeasured_cut_zone(ur5, scene, m
     assert any(a["status"] == "unsure_cut_zone" for a in plan.attempts)
     never = plan_pick(rf.frame, ur5, config=no_looks, look="never")
     assert not any(a["status"] == "unsure_cut_zone" for a in never.attempts)
+
+
+def test_lines_of_sight_are_blocked_by_what_they_cross():
+    """The look's visibility test: a sight line through a sphere, a capsule or past a cloud point
+    is blocked, one beside them is free, and every origin-target pair is answered."""
+    from harvest.geometry import capsule_between, sphere_at
+    from harvest.pick.look import _blocked
+
+    target = np.array([0.0, 0.0, 0.0])
+    origins = np.array([[0.3, 0.0, 0.0], [0.0, 0.3, 0.0], [0.0, 0.0, 0.3], [-0.3, 0.0, 0.0]])
+    prims = [sphere_at("ball", [0.15, 0.0, 0.0], 0.02, "fruit"),  # on the +x line
+             capsule_between("rod", [-0.05, 0.15, 0.0], [0.05, 0.15, 0.0], 0.005, "stem")]  # crosses the +y line
+    cloud = np.array([[0.0, 0.0, 0.15]])  # on the +z line
+    got = _blocked(origins, np.stack([target, target + [0.0, 0.0, -0.05]]), prims, cloud, clearance=0.01)
+    assert got.shape == (4, 2)
+    assert got[:, 0].tolist() == [True, True, True, False]
+    # the -x line is free to both targets; moving the rod off the +y line frees it
+    assert not got[3].any()
+    moved = [prims[0], capsule_between("rod", [-0.05, 0.15, 0.05], [0.05, 0.15, 0.05], 0.005, "stem")]
+    assert not _blocked(origins[1:2], target[None], moved, None, 0.01).any()

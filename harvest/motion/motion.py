@@ -190,11 +190,13 @@ def rail_shift(robot: Robot, cands: Sequence[CutPose], seeds: np.ndarray, config
                     T = T.copy()
                     T[:3, 3] -= s * axis
                     moved.append(T)
-        sols = ik_many(robot, moved, seeds)
+        # a batched solver solves them all at once; any other stops at the first reachable one
+        batch = ik_many(robot, moved, seeds) if robot.analytic_ik is None and robot.ik_chain is not None else None
         for i, s in enumerate(shifts):
             for c in range(len(cands)):
                 j = 2 * (i * len(cands) + c)
-                if sols[j] and sols[j + 1]:
+                if all(batch[m] if batch is not None else ik_solutions(robot, moved[m], seeds, max_solutions=1)
+                       for m in (j, j + 1)):
                     return round(float(s), 4)
     return None
 

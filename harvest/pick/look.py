@@ -141,40 +141,57 @@ def needs_look(det: Detection, looks_taken: int, cfg: LookConfig) -> bool:
     return cut_sigma(det) > cfg.sigma_max
 
 
-def _blocked(origin: np.ndarray, targets: np.ndarray, prims: Sequence[Primitive], points: np.ndarray | None,
+def _blocked(origins: np.ndarray, targets: np.ndarray, prims: Sequence[Primitive], points: np.ndarray | None,
              clearance: float) -> np.ndarray:
-    """(n,) whether the segment origin -> target passes through a sphere or capsule of ``prims``
-    or within ``clearance`` of a cloud point (the last 1.5 cm before the target are the
-    peduncle's own surroundings and are not tested)."""
-    out = np.zeros(len(targets), bool)
-    for i, t in enumerate(targets):
-        d = t - origin
-        L = float(np.linalg.norm(d))
-        u = d / max(L, 1e-9)
-        s = np.linspace(0.0, max(L - 0.015, 0.0), max(2, int(L / 0.005)))
-        pts = origin + s[:, None] * u
-        for p in prims:
-            c = p.T_base_prim[:3, 3]
+    """(m, n) whether the segment origins[i] -> targets[j] passes through a sphere or capsule of
+    ``prims`` or within ``clearance`` of a cloud point (the last 1.5 cm before the target are the
+    peduncle's own surroundings and are not tested). Every segment is sampled every 5 mm; each
+    primitive is tested on the samples of all segments near it."""
+    origins, targets = np.atleast_2d(origins), np.atleast_2d(targets)
+    m, n = len(origins), len(targets)
+    pts, owner, units, lengths = [], [], [], []
+    for i, origin in enumerate(origins):
+        for j, t in enumerate(targets):
+            d = t - origin
+            L = float(np.linalg.norm(d))
+            u = d / max(L, 1e-9)
+            s = np.linspace(0.0, max(L - 0.015, 0.0), max(2, int(L / 0.005)))
+            pts.append(origin + s[:, None] * u)
+            owner.append(np.full(len(s), i * n + j))
+            units.append(u)
+            lengths.append(L)
+    P, seg = np.concatenate(pts), np.concatenate(owner)
+    hit = np.zeros(len(P), bool)
+    shapes = [p for p in prims if p.kind in ("sphere", "capsule")]
+    if shapes:
+        from scipy.spatial import cKDTree
+
+        # each primitive is tested on the samples within its bounding sphere only (k-d tree)
+        centres = np.array([p.T_base_prim[:3, 3] for p in shapes])
+        reach = np.array([p.size[0] + (p.size[1] / 2 if p.kind == "capsule" else 0.0) for p in shapes]) + 1e-9
+        for p, c, idx in zip(shapes, centres, cKDTree(P).query_ball_point(centres, reach)):
+            if not idx:
+                continue
+            idx = np.asarray(idx)
+            Q = P[idx]
             if p.kind == "sphere":
-                inside = np.linalg.norm(pts - c, axis=1) < p.size[0]
-            elif p.kind == "capsule":
+                inside = np.linalg.norm(Q - c, axis=1) < p.size[0]
+            else:
                 ax = p.T_base_prim[:3, 2]
                 h = p.size[1] / 2
-                tt = np.clip((pts - c) @ ax, -h, h)
-                inside = np.linalg.norm(pts - (c + tt[:, None] * ax), axis=1) < p.size[0]
-            else:
-                continue
-            if inside.any():
-                out[i] = True
-                break
-        if not out[i] and points is not None and len(points):
+                tt = np.clip((Q - c) @ ax, -h, h)
+                inside = np.linalg.norm(Q - (c + tt[:, None] * ax), axis=1) < p.size[0]
+            hit[idx[inside]] = True
+    out = np.bincount(seg[hit], minlength=m * n) > 0
+    if points is not None and len(points):
+        for k in np.flatnonzero(~out):
+            origin, u, L = origins[k // n], units[k], lengths[k]
             v = points - origin
             along = v @ u
             near = (along > 0.0) & (along < L - 0.015)
             if near.any():
-                perp = np.linalg.norm(v[near] - along[near, None] * u, axis=1)
-                out[i] = bool(np.any(perp < clearance))
-    return out
+                out[k] = bool(np.any(np.linalg.norm(v[near] - along[near, None] * u, axis=1) < clearance))
+    return out.reshape(m, n)
 
 
 def look_candidates(p3: np.ndarray, p4: np.ndarray, prims: Sequence[Primitive], points: np.ndarray | None,
@@ -189,16 +206,18 @@ def look_candidates(p3: np.ndarray, p4: np.ndarray, prims: Sequence[Primitive], 
     base_az = float(np.arctan2(home[1], home[0])) if np.linalg.norm(home) > 1e-6 else np.pi
     if points is not None and len(points):
         points = points[np.linalg.norm(points - mid, axis=1) < max(cfg.distances) + 0.05]
-    out = []
+    poses = []
     for rank, d in enumerate(cfg.distances):
         if not min_depth + 0.02 <= d <= max_depth - 0.02:
             continue
         for az in cfg.azimuths_deg:
             for el in cfg.elevations_deg:
                 a, e = base_az + np.deg2rad(az), np.deg2rad(el)
-                pos = mid + d * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-                vis = 1.0 - float(_blocked(pos, samples, prims, points, cfg.ray_clearance).mean())
-                out.append((vis, rank, d, look_at(pos, mid)))
+                poses.append((rank, d, mid + d * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])))
+    if not poses:
+        return []
+    blocked = _blocked(np.array([pos for _, _, pos in poses]), samples, prims, points, cfg.ray_clearance)
+    out = [(1.0 - float(b.mean()), rank, d, look_at(pos, mid)) for b, (rank, d, pos) in zip(blocked, poses)]
     out.sort(key=lambda x: (-x[0], x[1]))
     return [(v, d, T) for v, _, d, T in out]
 
