@@ -7,8 +7,8 @@ The baseline is checked out into a temporary git worktree and imported from ther
 both revisions time the same frame folders (read from disk, so generator changes do not
 matter) in alternating worker processes (baseline, now, now, baseline over two halves of the
 frames, so machine drift hits both). Prints median and p95 per measure, the goal beside:
-- from frames, successful picks: frame -> verified trajectory (goal <= 50 ms median, <= 150 p95);
-- from frames, failing frames (goal <= 200 ms median);
+- from frames, successful picks: frame -> verified trajectory (goal <= 50 ms median, <= 120 p95);
+- from frames, answers that plan a look first (look, then cut) and failing frames (goal <= 60 ms median);
 - from labels, successful picks (perfect keypoints: scene, cut pose, IK, plan, time, validate);
 - planning alone on the motion benchmark's scenes, successful (goal <= 25 ms median);
 - the first ``plan_pick`` in a fresh process (goal <= 300 ms) and the warm stage medians
@@ -32,7 +32,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 WORKER = Path(__file__).with_name("_speed_worker.py")
-GOALS = {"frames ok": "<= 50 / <= 120", "frames failing": "<= 60 median", "labels ok": "", "motion ok": "<= 25 median",
+GOALS = {"frames ok": "<= 50 / <= 120", "frames look": "", "frames failing": "<= 60 median", "labels ok": "", "motion ok": "<= 25 median",
          "first plan_pick": "<= 300", "import + load_robot": ""}
 STAGE_GOALS = {"detect": "<= 25", "ik": "<= 5", "validate": "<= 8"}
 
@@ -53,8 +53,12 @@ def _subset(frames: Path, names: list[str], dst: Path) -> Path:
     return dst
 
 
-def _stats(rows: list[dict], kind: str, ok: bool) -> str:
-    w = [r["wall_ms"] for r in rows if r["kind"] == kind and (r["status"] == "ok") == ok]
+def _stats(rows: list[dict], kind: str, ok: bool | str) -> str:
+    """Wall ms of ``kind`` rows: ``ok`` True (status ok), False (failing: neither ok nor a
+    look) or a status name."""
+    def pick(status: str) -> bool:
+        return status == ok if isinstance(ok, str) else (status == "ok") == ok and (ok or status != "look")
+    w = [r["wall_ms"] for r in rows if r["kind"] == kind and pick(r["status"])]
     if not w:
         return "n/a (0)"
     return f"{np.median(w):.0f} / {np.percentile(w, 95):.0f} ({len(w)})"
@@ -112,6 +116,10 @@ def main() -> None:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(base), a.baseline], check=True,
                        capture_output=True)
         try:
+            for src in (base, ROOT):  # numba caches kernels per source path: compile both before timing
+                subprocess.run([sys.executable, "-c", "from harvest.perception.geometric import compile_kernels; "
+                                "compile_kernels()"], env=dict(os.environ, PYTHONPATH=str(src)), check=True,
+                               cwd=tempfile.gettempdir(), capture_output=True)
             print(f"baseline {a.baseline} vs the working tree; {len(names)} frames of {frames}, "
                   f"{a.motion_scenes} motion scenes; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
             for robot in a.robots:
@@ -124,8 +132,9 @@ def main() -> None:
                     rows[label] += _run(src, robot, sub, len(halves[h]), motion, tmp / f"{robot}_{i}.jsonl")
                 print(f"\n{robot}: wall ms, median / p95 (n)")
                 print("| measure | baseline | now | goal |\n|---|---|---|---|")
-                for kind, ok, name in (("frames", True, "frames ok"), ("frames", False, "frames failing"),
-                                       ("labels", True, "labels ok"), ("motion", True, "motion ok")):
+                for kind, ok, name in (("frames", True, "frames ok"), ("frames", "look", "frames look"),
+                                       ("frames", False, "frames failing"), ("labels", True, "labels ok"),
+                                       ("motion", True, "motion ok")):
                     print(f"| {name} | {_stats(rows['baseline'], kind, ok)} | {_stats(rows['now'], kind, ok)} | {GOALS[name]} |")
                 for kind, name in (("first", "first plan_pick"), ("startup", "import + load_robot")):
                     cells = [_pct([r["wall_ms"] for r in rows[label] if r["kind"] == kind]) for label in ("baseline", "now")]
