@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from harvest.geometry import voxel_downsample
+from harvest.geometry import unique_voxels, voxel_downsample
 from harvest.perception.common import second_difference_sigma
 from harvest.perception.geometric_config import GeometricConfig
 from harvest.perception.sphere import fit_sphere_ransac, refine_sphere, solve4
@@ -363,10 +363,9 @@ def clean_points(points: np.ndarray, voxel: float, neighbours: int, std_ratio: f
     if not len(pts):
         return pts
     key = np.floor((pts - (pts.min(axis=0) - 0.5 * voxel)) / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
-    down = np.zeros((len(counts), 3))
-    np.add.at(down, inverse, pts)
+    _, inverse, counts = unique_voxels(key)  # np.unique(key, axis=0, ...) through 1-D codes: 5x faster
+    # per-voxel sums in point order (bincount adds in input order, as np.add.at did)
+    down = np.stack([np.bincount(inverse, weights=pts[:, j], minlength=len(counts)) for j in range(3)], axis=1)
     down /= counts[:, None]
     if len(down) <= neighbours:
         return down
