@@ -365,8 +365,8 @@ def clean_points(points: np.ndarray, voxel: float, neighbours: int, std_ratio: f
     key = np.floor((pts - (pts.min(axis=0) - 0.5 * voxel)) / voxel).astype(np.int64)
     _, inverse, counts = unique_voxels(key)  # np.unique(key, axis=0, ...) through 1-D codes: 5x faster
     # per-voxel sums in point order (bincount adds in input order, as np.add.at did)
-    down = np.stack([np.bincount(inverse, weights=pts[:, j], minlength=len(counts)) for j in range(3)], axis=1)
-    down /= counts[:, None]
+    sums = np.stack([np.bincount(inverse, weights=pts[:, j], minlength=len(counts)) for j in range(3)], axis=1)
+    down = sums / counts[:, None]
     if len(down) <= neighbours:
         return down
     dist, _ = cKDTree(down).query(down, k=neighbours)

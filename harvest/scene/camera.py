@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from harvest.geometry import make_T
 from harvest.scene.camera_models import CAMERA_MODELS
-from harvest.scene.plant import Plant
-from harvest.scene.render_config import RenderConfig
 from harvest.types import D435I, CameraIntrinsics
+
+if TYPE_CHECKING:  # annotations only: a plan imports look_at without the generator
+    from harvest.scene.plant import Plant
+    from harvest.scene.render_config import RenderConfig
 
 UP = np.array([0.0, 0.0, 1.0])
 
