@@ -64,14 +64,14 @@ def _stats(rows: list[dict], kind: str, ok: bool | str) -> str:
     return f"{np.median(w):.0f} / {np.percentile(w, 95):.0f} ({len(w)})"
 
 
-def _stage_table(rows: dict[str, list[dict]]) -> None:
-    """Warm stage medians over every frame pick (ok and failing), baseline beside now."""
-    names = sorted({k for label in rows for r in rows[label] if r["kind"] == "frames" for k in r["timings_ms"]})
-    print("| stage (frames, warm) | baseline median / p95 | now median / p95 | goal |\n|---|---|---|---|")
+def _stage_table(rows: dict[str, list[dict]], kind: str) -> None:
+    """Warm stage medians over every ``kind`` pick (ok and failing), baseline beside now."""
+    names = sorted({k for label in rows for r in rows[label] if r["kind"] == kind for k in r["timings_ms"]})
+    print(f"| stage ({kind}, warm) | baseline median / p95 | now median / p95 | goal |\n|---|---|---|---|")
     for name in names:
         cells = []
         for label in ("baseline", "now"):
-            v = [r["timings_ms"][name] for r in rows[label] if r["kind"] == "frames" and name in r["timings_ms"]]
+            v = [r["timings_ms"][name] for r in rows[label] if r["kind"] == kind and name in r["timings_ms"]]
             cells.append(f"{np.median(v):.1f} / {np.percentile(v, 95):.1f}" if v else "n/a")
         print(f"| {name} | {cells[0]} | {cells[1]} | {STAGE_GOALS.get(name, '')} |")
 
@@ -139,8 +139,9 @@ def main() -> None:
                 for kind, name in (("first", "first plan_pick"), ("startup", "import + load_robot")):
                     cells = [_pct([r["wall_ms"] for r in rows[label] if r["kind"] == kind]) for label in ("baseline", "now")]
                     print(f"| {name} | {cells[0]} | {cells[1]} | {GOALS[name]} |")
-                print()
-                _stage_table(rows)
+                for kind in ("frames", "labels"):  # frame picks mostly answer a look: labels reach IK and validation
+                    print()
+                    _stage_table(rows, kind)
                 if a.cold:
                     frame = frames / names[0]
                     cold: dict[str, list[float]] = {"baseline": [], "now": []}
