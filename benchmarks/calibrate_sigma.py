@@ -4,7 +4,9 @@
 
 Prints, per method3d and for the cut zone, the 68th-percentile 3D error (a 1-sigma for a
 roughly normal error) and the median, next to ``harvest.perception.refine.SIGMA_BY_METHOD``,
-whose values the planner's margins come from. Run it on frames training never saw.
+whose values the planner's margins come from; then the calibration of the detections' own
+``sigma3d`` (what the planner uses) by range: the share of 3D errors within 1 and 2 sigma
+(goal 60-75 % within 1 sigma, issue 26). Run it on frames training never saw.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ def main() -> None:
 
     errs: dict[str, list[float]] = {}
     cz: dict[str, list[float]] = {}
+    calib: list[tuple[str, float, float, float]] = []  # method3d, range z [m], error [m], sigma3d [m]
     for d in frame_dirs(a.dataset)[: a.limit]:
         f = read_frame(d)
         with warnings.catch_warnings():
@@ -41,7 +44,10 @@ def main() -> None:
             g, p = f.labels.bunches[gi], res.detections[di]
             for k, v in p.kpts3d.items():
                 if k in g.kpts3d:
-                    errs.setdefault(p.method3d.get(k, "?"), []).append(float(np.linalg.norm(v - g.kpts3d[k])))
+                    e = float(np.linalg.norm(v - g.kpts3d[k]))
+                    errs.setdefault(p.method3d.get(k, "?"), []).append(e)
+                    if k in p.sigma3d:
+                        calib.append((p.method3d.get(k, "?"), float(g.kpts3d[k][2]), e, float(p.sigma3d[k])))
             c = cut_zone_error(g, p)
             if np.isfinite(c):
                 cz.setdefault(p.method3d.get("P3", "?"), []).append(c / 1000.0)
@@ -51,6 +57,20 @@ def main() -> None:
               f"{1e3 * SIGMA_BY_METHOD.get(k, float('nan')):.0f} |")
     for k, v in sorted(cz.items()):
         print(f"| cut zone, P3 by {k} | {len(v)} | {1e3 * np.median(v):.1f} | {1e3 * np.percentile(v, 68):.1f} | |")
+    if not calib:
+        return
+    print("\ncalibration of sigma3d (every matched keypoint): share of 3D errors within 1 and 2 sigma, by range")
+    print("| method3d | range | n | median error mm | median sigma mm | <= 1 sigma | <= 2 sigma |\n|---|---|---|---|---|---|---|")
+    meth = np.array([c[0] for c in calib])
+    z, e, sg = (np.array([c[i] for c in calib]) for i in (1, 2, 3))
+    bins = ((0.0, 0.4, "< 0.4 m"), (0.4, 0.8, "0.4-0.8 m"), (0.8, 9.0, ">= 0.8 m"))
+    for m in [*sorted(set(meth)), "all"]:
+        for lo, hi, name in bins:
+            sel = ((meth == m) | (m == "all")) & (z >= lo) & (z < hi)
+            if sel.sum() < 5:
+                continue
+            print(f"| {m} | {name} | {int(sel.sum())} | {1e3 * np.median(e[sel]):.1f} | {1e3 * np.median(sg[sel]):.1f} | "
+                  f"{np.mean(e[sel] <= sg[sel]):.2f} | {np.mean(e[sel] <= 2 * sg[sel]):.2f} |")
 
 
 if __name__ == "__main__":
