@@ -229,7 +229,9 @@ def line_error(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p
         p = T[:3, 3]
         t = np.clip((p - p0) @ d / L2, 0.0, 1.0)
         worst_p = max(worst_p, float(np.linalg.norm(p - (p0 + t * d))))
-        worst_r = max(worst_r, pose_error(T, np.block([[R, p[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]]))[1])
+        # pose_error's rotation angle against R, without building a (4, 4) pose for it
+        c = (np.trace(T[:3, :3].T @ R) - 1.0) / 2.0
+        worst_r = max(worst_r, float(np.arccos(np.clip(c, -1.0, 1.0))))
     return worst_p, worst_r
 
 
