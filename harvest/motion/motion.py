@@ -273,11 +273,15 @@ def _ik_goals(robot: Robot, scene: CollisionScene, q0: np.ndarray, cands: Sequen
     found: list[np.ndarray] = []  # earlier solutions seed the next, nearby cut poses first
     stats: dict[str, int] = {}
     cands = cands[: config.max_cut_candidates]
-    # a robot with a batched solver solves every cut pose from every seed in one go
-    batched = ik_many(robot, [c.T_base_precut for c in cands], seeds) if robot.analytic_ik is None else None
+    # a robot with a batched solver (no closed form) solves every cut pose from every seed in one go
+    batched = (ik_many(robot, [c.T_base_precut for c in cands], seeds)
+               if robot.analytic_ik is None and robot.ik_chain is not None else None)
+
+    def valid(q: np.ndarray) -> bool:
+        return not scene.collides(q, "transit")
+
     for k, cand in enumerate(cands):
         tried += 1
-        valid = lambda q: not scene.collides(q, "transit")  # noqa: E731
         if batched is not None:
             sols = select_solutions(batched[k], valid=valid, max_solutions=config.ik_max_solutions, stats=stats)
         else:
