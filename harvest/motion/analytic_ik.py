@@ -27,8 +27,7 @@ class AnalyticIK:
     ``fk_flange(q) == T_base_solver @ solver_fk(q)``; the flange frames must agree.
     """
 
-    def __init__(self, name: str, fk_flange: Callable[[np.ndarray], np.ndarray], lower: np.ndarray,
-                 upper: np.ndarray, source: str = "<robot>"):
+    def __init__(self, name: str, fk_flange: Callable[[np.ndarray], np.ndarray], nq: int, source: str = "<robot>"):
         try:
             module = importlib.import_module("ur_analytic_ik")
         except ImportError as e:  # a declared dependency: only a broken install lands here
@@ -38,9 +37,9 @@ class AnalyticIK:
             raise ConfigError(f"unknown solver {name!r} (valid: {solvers})", source=source, field="analytic_ik")
         self.name = name
         self._solver: Any = getattr(module, name)
-        self.lower, self.upper = np.asarray(lower, float), np.asarray(upper, float)
+        self.nq = nq
         rng = np.random.default_rng(0)
-        qs = rng.uniform(-np.pi, np.pi, size=(8, len(self.lower)))
+        qs = rng.uniform(-np.pi, np.pi, size=(8, nq))
         pairs = [(self._fk(q), fk_flange(q)) for q in qs]
         A = pairs[0][1] @ np.linalg.inv(pairs[0][0])  # the base offset, if the flange frames agree
         worst = max(float(np.abs(np.linalg.inv(P) @ A @ S - np.eye(4)).max()) for S, P in pairs)
@@ -57,14 +56,9 @@ class AnalyticIK:
         return np.asarray(self._solver.forward_kinematics(*(float(v) for v in q)), float)
 
     def flange_solutions(self, T_base_flange: np.ndarray) -> np.ndarray:
-        """(k, nq) joint solutions (k <= 8) reaching ``T_base_flange``, wrapped into the joint
-        limits where a 2*pi shift does it; those outside the limits are dropped. Unchecked."""
+        """(k, nq) joint solutions (k <= 8) reaching ``T_base_flange``, as the solver gives them
+        (not wrapped into any joint limits, not checked)."""
         T = np.ascontiguousarray(self._A_inv @ np.asarray(T_base_flange, float))
         sols = self._solver.inverse_kinematics(T)
-        if not sols:
-            return np.zeros((0, len(self.lower)))
-        Q = np.asarray(sols, float)
-        Q = Q[np.all(np.isfinite(Q), axis=1)]
-        two_pi = 2 * np.pi
-        Q = Q + np.ceil((self.lower - Q) / two_pi - 1e-12) * two_pi  # smallest shift reaching the lower bound
-        return Q[np.all((Q >= self.lower - 1e-9) & (Q <= self.upper + 1e-9), axis=1)]
+        Q = np.asarray(sols, float).reshape(-1, self.nq)
+        return Q[np.all(np.isfinite(Q), axis=1)]

@@ -31,7 +31,8 @@ class IKResult(NamedTuple):
 
 
 def wrap_into_limits(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """Shift joints by multiples of 2*pi to land inside [lower, upper] where that is possible."""
+    """Shift joints by multiples of 2*pi to land inside [lower, upper] where that is possible
+    (``q`` (nq,) or (k, nq): elementwise)."""
     q = np.array(q, dtype=float)
     two_pi = 2 * np.pi
     k = np.ceil((robot.lower - q) / two_pi - 1e-12)  # smallest shift that reaches the lower bound
@@ -162,14 +163,10 @@ def batch_solutions(robot: Robot, T_targets: np.ndarray, seeds: Sequence[np.ndar
     return out
 
 
-def ik_many(robot: Robot, T_targets: Sequence[np.ndarray], seeds: np.ndarray, **solve_kwargs) -> list[list[np.ndarray]]:
-    """Per TCP pose, every seed's solution (closed form: every branch, nearest the first seed
-    first), for ``select_solutions``: one batched solve where the robot has ``ik_chain``."""
-    if robot.analytic_ik is None and robot.ik_chain is not None:
-        return batch_solutions(robot, np.asarray(T_targets, float).reshape(-1, 4, 4), seeds, **solve_kwargs)
-    if robot.analytic_ik is not None:
-        return [analytic_solutions(robot, T, np.asarray(seeds, float)[0]) for T in T_targets]
-    return [[r.q for r in (solve_ik(robot, T, s, **solve_kwargs) for s in seeds) if r.success] for T in T_targets]
+def uses_batch(robot: Robot) -> bool:
+    """Whether the robot solves IK as one batched damped least squares (``batch_solutions``):
+    a serial chain without a closed form."""
+    return robot.analytic_ik is None and robot.ik_chain is not None
 
 
 def analytic_solutions(robot: Robot, T_target: np.ndarray, near: np.ndarray,
@@ -177,7 +174,9 @@ def analytic_solutions(robot: Robot, T_target: np.ndarray, near: np.ndarray,
     """Every closed-form solution for the TCP pose ``T_target`` inside the joint limits, checked
     with Pinocchio FK, nearest to ``near`` first (max |dq|), as the seeded search would find them."""
     assert robot.analytic_ik is not None
-    Q = robot.analytic_ik.flange_solutions(np.asarray(T_target, float) @ np.linalg.inv(robot.T_flange_tcp))
+    raw = robot.analytic_ik.flange_solutions(np.asarray(T_target, float) @ np.linalg.inv(robot.T_flange_tcp))
+    Q = wrap_into_limits(robot, raw)  # elementwise: every solution at once
+    Q = Q[np.all((Q >= robot.lower - 1e-9) & (Q <= robot.upper + 1e-9), axis=1)]  # robot.within_limits, row-wise
     if len(Q) == 0:
         return []
     order = np.argsort(np.abs(Q - near).max(axis=1), kind="stable")

@@ -19,12 +19,13 @@ from harvest.errors import HarvestError
 from harvest.motion.collision import CollisionScene, build_scene, skeleton_primitives
 from harvest.motion.cut_pose import cut_candidates, cut_point
 from harvest.motion.ik import (
+    batch_solutions,
     cartesian_path,
-    ik_many,
     ik_solutions,
     random_seeds,
     select_solutions,
     simplify_chain,
+    uses_batch,
 )
 from harvest.motion.motion_config import MotionConfig, load_motion_config
 from harvest.motion.planning import (
@@ -191,7 +192,7 @@ def rail_shift(robot: Robot, cands: Sequence[CutPose], seeds: np.ndarray, config
                     T[:3, 3] -= s * axis
                     moved.append(T)
         # a batched solver solves them all at once; any other stops at the first reachable one
-        batch = ik_many(robot, moved, seeds) if robot.analytic_ik is None and robot.ik_chain is not None else None
+        batch = batch_solutions(robot, np.array(moved), seeds) if uses_batch(robot) else None
         for i, s in enumerate(shifts):
             for c in range(len(cands)):
                 j = 2 * (i * len(cands) + c)
@@ -274,8 +275,7 @@ def _ik_goals(robot: Robot, scene: CollisionScene, q0: np.ndarray, cands: Sequen
     stats: dict[str, int] = {}
     cands = cands[: config.max_cut_candidates]
     # a robot with a batched solver (no closed form) solves every cut pose from every seed in one go
-    batched = (ik_many(robot, [c.T_base_precut for c in cands], seeds)
-               if robot.analytic_ik is None and robot.ik_chain is not None else None)
+    batched = batch_solutions(robot, np.array([c.T_base_precut for c in cands]), seeds) if uses_batch(robot) else None
 
     def valid(q: np.ndarray) -> bool:
         return not scene.collides(q, "transit")

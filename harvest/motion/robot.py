@@ -126,7 +126,7 @@ class Robot:
         self.analytic_ik: AnalyticIK | None = None
         """All closed-form IK solutions of the flange (``RobotConfig.analytic_ik``), or None."""
         if config.analytic_ik:
-            self.analytic_ik = AnalyticIK(config.analytic_ik, self.fk_flange, self.lower, self.upper, source)
+            self.analytic_ik = AnalyticIK(config.analytic_ik, self.fk_flange, self.nq, source)
 
     # --- construction -------------------------------------------------------------------
     @staticmethod

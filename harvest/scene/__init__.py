@@ -35,20 +35,4 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'harvest.scene' has no attribute '{name}'")
 
 
-__all__ = [
-    "PART_IDS",
-    "POSE_CLASSES",
-    "BunchTruth",
-    "Plant",
-    "PlantConfig",
-    "RenderConfig",
-    "RenderedFrame",
-    "generate_plant",
-    "load_plant_config",
-    "load_render_config",
-    "make_scene",
-    "render_dataset",
-    "render_frame",
-    "sample_camera_pose",
-    "sample_intrinsics",
-]
+__all__ = sorted(_LAZY)
