@@ -1,4 +1,4 @@
-"""Cut-zone error on the wrist camera's look frames, by how P3 was obtained and by range.
+"""Cut-zone and fruit-centre error on the wrist camera's look frames, by method and by range.
 
     python benchmarks/calibrate_sigma_look.py [--seeds 100000 100040] [--robot ur5] [--method auto]
 
@@ -6,7 +6,9 @@ For each held-out validation seed: the look pose planned from the far frame's la
 (``--look always``, any truss ripe or not), the look frame rendered at FK(look.q) @ T_flange_camera, perception on it,
 and the target's detection (nearest P3 to the truth, within 4 cm). Prints the cut-zone error
 (mean of the P3 and P4 errors) per ``method3d`` of P3 and range, with the 68th percentile (a
-1-sigma), next to today's sigma3d. The range-dependent ``sigma3d`` of
+1-sigma), next to today's sigma3d; then the same for the target's fruit centres measured in
+depth (each matched one-to-one to the nearest true fruit, as the pipeline matches them to the
+far frame's; ``SIGMA_LOOK_BY_METHOD``'s fruit entries come from it). The range-dependent ``sigma3d`` of
 ``harvest.perception.refine.SIGMA_CLOSE`` comes from this table (validation seeds, never the
 evaluation ones).
 """
@@ -36,7 +38,11 @@ def main() -> None:
 
     robot = load_robot(a.robot)
     cfg = replace(load_pipeline_config(), ripe_min=0.0, ripe_fruit_min=0.0)  # any truss: a look is a look
-    rows = []
+    from harvest.geometry import min_cost_assignment
+    from harvest.pick.pipeline import MEASURED_3D
+    from harvest.types import FRUIT_NAMES
+
+    rows, fruit_rows = [], []
     found = looks = 0
     for seed in range(*a.seeds):
         plant, rf = make_scene(seed, split="heldout")
@@ -59,15 +65,23 @@ def main() -> None:
         e = [float(np.linalg.norm(best.kpts3d[k] - truth.kpts3d[k])) for k in ("P3", "P4") if k in best.kpts3d]
         rows.append((best.method3d.get("P3", "?"), float(truth.kpts3d["P3"][2]), float(np.mean(e)),
                      float(max(best.sigma3d.get("P3", np.nan), best.sigma3d.get("P4", np.nan)))))
+        fk = [k for k in best.kpts3d if k in FRUIT_NAMES and best.method3d.get(k) in MEASURED_3D]
+        tk = [k for k in truth.kpts3d if k in FRUIT_NAMES]
+        if fk and tk:
+            d = np.linalg.norm(np.array([best.kpts3d[k] for k in fk])[:, None] - np.array([truth.kpts3d[k] for k in tk])[None], axis=2)
+            for i, j in zip(*min_cost_assignment(d), strict=True):
+                fruit_rows.append((best.method3d[fk[i]], float(best.kpts3d[fk[i]][2]), float(d[i, j]),
+                                   float(best.sigma3d.get(fk[i], np.nan))))
     print(f"{looks} look frames, target found (P3 within 4 cm) in {found}")
-    print("| P3 by | range m | n | median mm | p68 mm | p90 mm | sigma3d today mm |\n|---|---|---|---|---|---|---|")
-    for m in sorted({r[0] for r in rows}):
-        for lo, hi in ((0.0, 0.3), (0.3, 0.5)):
-            v = [r for r in rows if r[0] == m and lo <= r[1] < hi]
-            if v:
-                err = np.array([r[2] for r in v]) * 1e3
-                print(f"| {m} | {lo:.1f}-{hi:.1f} | {len(v)} | {np.median(err):.1f} | {np.percentile(err, 68):.1f} | "
-                      f"{np.percentile(err, 90):.1f} | {1e3 * np.nanmedian([r[3] for r in v]):.1f} |")
+    for what, table in (("P3", rows), ("fruit", fruit_rows)):
+        print(f"\n| {what} by | range m | n | median mm | p68 mm | p90 mm | sigma3d today mm |\n|---|---|---|---|---|---|---|")
+        for m in sorted({r[0] for r in table}):
+            for lo, hi in ((0.0, 0.3), (0.3, 0.5), (0.0, 0.5)):
+                v = [r for r in table if r[0] == m and lo <= r[1] < hi]
+                if v:
+                    err = np.array([r[2] for r in v]) * 1e3
+                    print(f"| {m} | {lo:.1f}-{hi:.1f} | {len(v)} | {np.median(err):.1f} | {np.percentile(err, 68):.1f} | "
+                          f"{np.percentile(err, 90):.1f} | {1e3 * np.nanmedian([r[3] for r in v]):.1f} |")
 
 
 if __name__ == "__main__":

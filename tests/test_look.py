@@ -12,7 +12,7 @@ import pytest
 from harvest.motion.robot import load_robot
 from harvest.motion.verify import verify_trajectory
 from harvest.pick.look import LookConfig, cut_sigma, needs_look
-from harvest.pick.pipeline import labels_as_detections, plan_pick
+from harvest.pick.pipeline import labels_as_detections, load_pipeline_config, plan_pick
 from harvest.scene.dataset import make_scene, write_rendered
 from harvest.sim.look_frame import render_look_frame
 from harvest.sim.scene import CUT_CAPTURE, SOFT_PARTS
@@ -289,3 +289,35 @@ def test_lines_of_sight_are_blocked_by_what_they_cross():
     assert not got[3].any()
     moved = [prims[0], capsule_between("rod", [-0.05, 0.15, 0.05], [0.05, 0.15, 0.05], 0.005, "stem")]
     assert not _blocked(origins[1:2], target[None], moved, None, 0.01).any()
+
+
+def test_the_close_views_fruits_replace_the_far_frames_copies_of_them():
+    """After a look, a fruit the close view measured in depth stands in the target's model where
+    the close view put it (one-to-one with the nearest far fruit, letters differ between views);
+    one with no far counterpart within the gate stays an extra sphere, and a regressed (not
+    depth-measured) close fruit changes nothing."""
+    from harvest.pick.pipeline import _close_fruit_matches, _close_fruits, _with_cut_zone
+    from harvest.types import Detection
+
+    cfg = load_pipeline_config()
+    far = Detection(bbox2d=np.zeros(4), bbox3d=np.zeros(6), kpts2d={}, visibility={}, score=1.0,
+                    kpts3d={"P3": np.zeros(3), "P4": np.array([0.03, 0.0, 0.0]),
+                            "OA": np.array([0.05, 0.03, 0.0]), "OB": np.array([0.10, 0.04, 0.0])},
+                    fruit_radius={"OA": 0.03, "OB": 0.03}, sigma3d={"OA": 0.05, "OB": 0.05, "P3": 0.03, "P4": 0.03})
+    close = Detection(bbox2d=np.zeros(4), bbox3d=np.zeros(6), kpts2d={}, visibility={}, score=1.0,
+                      kpts3d={"P3": np.array([0.001, 0.0, 0.0]), "P4": np.array([0.031, 0.0, 0.0]),
+                              "OA": np.array([0.113, 0.045, 0.0]),   # far OB, 1.4 cm off
+                              "OB": np.array([0.062, 0.03, 0.0]),    # far OA, 1.2 cm off
+                              "OC": np.array([0.05, 0.12, 0.0]),     # no far fruit near it
+                              "OD": np.array([0.10, 0.04, 0.01])},   # regressed: not a measurement
+                      method3d={"OA": "dp", "OB": "dp", "OC": "dp", "OD": "dc", "P3": "cut_fit", "P4": "cut_fit"},
+                      fruit_radius={"OA": 0.028, "OB": 0.031, "OC": 0.03, "OD": 0.03},
+                      sigma3d={"OA": 0.005, "OB": 0.005, "OC": 0.005, "P3": 0.006, "P4": 0.006})
+    m = _close_fruit_matches(far, close, cfg)
+    assert m == {"OA": "OB", "OB": "OA"}
+    det = _with_cut_zone(far, close, m)
+    assert np.allclose(det.kpts3d["OA"], close.kpts3d["OB"]) and np.allclose(det.kpts3d["OB"], close.kpts3d["OA"])
+    assert det.fruit_radius == {"OA": 0.031, "OB": 0.028} and det.sigma3d["OA"] == 0.005
+    assert det.method3d["OA"] == "look:dp" and np.allclose(det.kpts3d["P3"], close.kpts3d["P3"])
+    extra = _close_fruits(close, np.eye(4), 0, cfg, skip=tuple(m.values()))
+    assert [p.name for p in extra] == ["look_b0_OC"]

@@ -102,3 +102,17 @@ def test_a_noisy_frame_widens_the_fit_to_its_measured_noise():
             wide += 1
             assert cut_zone_error(truth, out) < 5.0
     assert fixed <= 2 and wide >= 6
+
+
+def test_a_look_views_depth_measured_fruits_get_the_close_sigma():
+    """look_view_sigma: a fruit centre measured in depth within SIGMA_LOOK_FRUIT_RANGE takes the
+    look view's calibrated sigma; a farther one and a regressed one keep theirs."""
+    from harvest.perception.refine import SIGMA_LOOK_FRUIT, SIGMA_LOOK_FRUIT_RANGE, look_view_sigma
+    from harvest.types import Detection
+
+    near, far_z = 0.8 * SIGMA_LOOK_FRUIT_RANGE, 1.2 * SIGMA_LOOK_FRUIT_RANGE
+    det = Detection(bbox2d=np.zeros(4), bbox3d=np.zeros(6), kpts2d={}, visibility={}, score=1.0,
+                    kpts3d={"OA": np.array([0, 0, near]), "OB": np.array([0, 0, far_z]), "OC": np.array([0, 0, near])},
+                    method3d={"OA": "dp", "OB": "dp", "OC": "dc"}, sigma3d={"OA": 0.05, "OB": 0.05, "OC": 0.07})
+    sig = look_view_sigma(det).sigma3d
+    assert sig == {"OA": SIGMA_LOOK_FRUIT["dp"], "OB": 0.05, "OC": 0.07}

@@ -260,14 +260,29 @@ SIGMA_LOOK_BY_METHOD = {"cut_fit": 0.006}
 6.4 mm, against 25 mm for a far frame's fit). Methods not listed keep ``SIGMA_BY_METHOD``."""
 
 
+SIGMA_LOOK_FRUIT = {"dp": 0.0052, "dp_search": 0.0072}
+"""[m] 1-sigma of a fruit centre measured in depth in a look frame, closer than
+``SIGMA_LOOK_FRUIT_RANGE``: the 68th percentile of the target's fruit-centre errors (each
+matched one-to-one to the nearest true fruit) with ``benchmarks/calibrate_sigma_look.py`` on
+validation seeds 100000-100079 (dp: 145 fruits, median 3.3 mm; dp_search: 11, median 3.7 mm);
+against 49-51 mm for a far frame's."""
+SIGMA_LOOK_FRUIT_RANGE = 0.3
+"""[m] farther than this the same table measured dp at 59 mm (8 fruits): the far value stays."""
+
+
 def look_view_sigma(det: Detection) -> Detection:
-    """``det``, detected in a look frame, with its cut zone's sigma3d calibrated for that view:
-    the far frames' floor of a fitted cut zone is replaced by the look view's."""
+    """``det``, detected in a look frame, with sigma3d calibrated for that view: the far
+    frames' floor of a fitted cut zone is replaced by the look view's, and so is the sigma of a
+    fruit centre measured in depth within ``SIGMA_LOOK_FRUIT_RANGE``."""
     sig = dict(det.sigma3d or keypoint_sigma(det))
     for k in ("P3", "P4"):
         m = det.method3d.get(k, "")
         if m in SIGMA_LOOK_BY_METHOD and sig.get(k, 0.0) <= SIGMA_BY_METHOD.get(m, 0.0) + 1e-9:
             sig[k] = SIGMA_LOOK_BY_METHOD[m]
+    for k, p in det.kpts3d.items():
+        m = det.method3d.get(k, "")
+        if k in FRUIT_NAMES and m in SIGMA_LOOK_FRUIT and 0 < float(p[2]) < SIGMA_LOOK_FRUIT_RANGE:
+            sig[k] = min(sig.get(k, np.inf), SIGMA_LOOK_FRUIT[m])
     return dataclasses.replace(det, sigma3d=sig)
 
 

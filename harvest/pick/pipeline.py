@@ -7,7 +7,7 @@ planner): those come back as a :class:`PickPlan` with a ``status`` and a ``reaso
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -82,7 +82,20 @@ def to_base(T_base_camera: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def skeleton_of(det: Detection, T_base_camera: np.ndarray, cfg: PipelineConfig) -> BunchSkeleton:
+    """The base-frame skeleton of ``det``. Its stem keypoints S1, S2 lean at most
+    ``cfg.stem_max_lean_deg`` from vertical above P3 (a steeper one is a keypoint error, moved
+    onto that cone at its height): the stem capsule runs 0.6 m on beyond them, and a far
+    frame's S1 5 cm off would tilt it into the arm."""
     kp = {k: to_base(T_base_camera, v) for k, v in det.kpts3d.items()}
+    if "P3" in kp:
+        max_h = float(np.tan(np.radians(cfg.stem_max_lean_deg)))
+        for k in ("S1", "S2"):
+            if k not in kp:
+                continue
+            d = kp[k] - kp["P3"]
+            h, dz = float(np.hypot(d[0], d[1])), float(d[2])
+            if dz > 0 and h > max_h * dz:
+                kp[k] = kp["P3"] + np.array([d[0] * max_h * dz / h, d[1] * max_h * dz / h, dz])
     radius = {k: float(det.fruit_radius.get(k, cfg.default_fruit_radius)) for k in kp if k in FRUIT_NAMES}
     return BunchSkeleton(kp, radius, stem_radius=cfg.stem_radius, peduncle_radius=cfg.peduncle_radius)
 
@@ -93,11 +106,14 @@ def is_complete(sk: BunchSkeleton) -> bool:
 
 def partial_primitives(sk: BunchSkeleton, index: int) -> list[Primitive]:
     """Obstacles for a detection whose structure is incomplete: fruit spheres and a capsule
-    between each pair of consecutive structure keypoints that were found."""
+    between each pair of consecutive structure keypoints that were found. Their ``bunch`` is
+    -1 (no planning skeleton; ``index`` names them): a planning scene's bunch numbers index its
+    complete skeletons, and a partial one numbered like the target would pass as the target's
+    own peduncle or fruit."""
     from harvest.geometry import capsule_between, sphere_at
 
     out = [
-        sphere_at(f"det{index}_{k}", sk.keypoints[k], sk.fruit_radius[k], "fruit", index)
+        sphere_at(f"det{index}_{k}", sk.keypoints[k], sk.fruit_radius[k], "fruit", -1)
         for k in FRUIT_NAMES
         if k in sk.keypoints
     ]
@@ -106,7 +122,7 @@ def partial_primitives(sk: BunchSkeleton, index: int) -> list[Primitive]:
         if np.allclose(sk.keypoints[a], sk.keypoints[b]):
             continue  # a zero-length capsule adds nothing the neighbours do not cover
         r = sk.stem_radius if a.startswith("S") and b.startswith("S") else sk.peduncle_radius
-        out.append(capsule_between(f"det{index}_{a}{b}", sk.keypoints[a], sk.keypoints[b], r, "peduncle", index))
+        out.append(capsule_between(f"det{index}_{a}{b}", sk.keypoints[a], sk.keypoints[b], r, "peduncle", -1))
     return out
 
 
@@ -224,14 +240,42 @@ MEASURED_3D = ("dp", "dp_search", "sphere", "cut_fit")
 """method3d of keypoints that stand on depth (not regressed, not a prior)."""
 
 
-def _close_fruits(close: Detection, T_base_ref: np.ndarray, bunch: int, cfg: PipelineConfig) -> list[Primitive]:
+def _close_fruits(close: Detection, T_base_ref: np.ndarray, bunch: int, cfg: PipelineConfig,
+                  skip: Sequence[str] = ()) -> list[Primitive]:
     """The fruits ``close`` (reference camera coordinates) measured in depth, as spheres of
-    bunch ``bunch`` in the base frame."""
+    bunch ``bunch`` in the base frame; ``skip``: fruit letters already in the target's model."""
     from harvest.geometry import sphere_at
 
     return [sphere_at(f"look_b{bunch}_{k}", to_base(T_base_ref, p), float(close.fruit_radius.get(k, cfg.default_fruit_radius)),
                       "fruit", bunch)
-            for k, p in close.kpts3d.items() if k in FRUIT_NAMES and close.method3d.get(k) in MEASURED_3D]
+            for k, p in close.kpts3d.items()
+            if k in FRUIT_NAMES and k not in skip and close.method3d.get(k) in MEASURED_3D]
+
+
+FRUIT_MATCH = 0.6
+"""A close-view fruit takes a far fruit's place when their centres lie within this fraction of
+the sum of their radii: fruits of a truss touch (centres ~ r1 + r2 apart), so a far fruit
+1-2 cm off still matches itself and not its neighbour."""
+
+
+def _close_fruit_matches(far: Detection, close: Detection, cfg: PipelineConfig) -> dict[str, str]:
+    """far fruit letter -> close fruit letter for the close view's depth-measured fruits that
+    are the far detection's (one-to-one, nearest centres, gated by FRUIT_MATCH); both in the
+    same (reference) camera coordinates. Their letters differ: each view orders its own."""
+    from harvest.geometry import min_cost_assignment
+
+    fk = [k for k in far.kpts3d if k in FRUIT_NAMES]
+    ck = [k for k in close.kpts3d if k in FRUIT_NAMES and close.method3d.get(k) in MEASURED_3D]
+    if not fk or not ck:
+        return {}
+    a = np.array([far.kpts3d[k] for k in fk], float)
+    b = np.array([close.kpts3d[k] for k in ck], float)
+    d = np.linalg.norm(a[:, None] - b[None], axis=2)
+    ra = np.array([far.fruit_radius.get(k, cfg.default_fruit_radius) for k in fk], float)
+    rb = np.array([close.fruit_radius.get(k, cfg.default_fruit_radius) for k in ck], float)
+    gate = FRUIT_MATCH * (ra[:, None] + rb[None])
+    rows, cols = min_cost_assignment(np.where(d < gate, d, 1e3))
+    return {fk[i]: ck[j] for i, j in zip(rows, cols, strict=True) if d[i, j] < gate[i, j]}
 
 
 def _fruit_surface(look: Frame, sk: BunchSkeleton, extra: Sequence[Primitive], bunch: int,
@@ -261,23 +305,30 @@ def _fruit_surface(look: Frame, sk: BunchSkeleton, extra: Sequence[Primitive], b
     return [sphere_at(f"look_surface_{i}", q, lc.surface_voxel / 2, "fruit", bunch) for i, q in enumerate(pts[keep])]
 
 
-def _with_cut_zone(far: Detection, close: Detection) -> Detection:
+def _with_cut_zone(far: Detection, close: Detection, fruits: Mapping[str, str] | None = None) -> Detection:
     """The far detection (the whole truss, its stem and fruits) with the close view's cut zone:
     P3 and P4 with their 2D points, method and sigma; a close view sees the cut zone, seldom
-    the whole truss."""
+    the whole truss. ``fruits`` (far letter -> close letter, :func:`_close_fruit_matches`):
+    those fruits too take the close view's centre, radius and sigma, so the target's model
+    (its fruits and their stalk covers) stands where the close view measured it, not 1-2 cm
+    off beside a second copy."""
     k3, k2 = dict(far.kpts3d), dict(far.kpts2d)
     meth, sig, conf = dict(far.method3d), dict(far.sigma3d), dict(far.confidence)
-    for k in ("P3", "P4"):
-        if k in close.kpts3d:
-            k3[k] = np.asarray(close.kpts3d[k], float)
-            if k in close.kpts2d:
-                k2[k] = np.asarray(close.kpts2d[k], float)
-            meth[k] = "look:" + close.method3d.get(k, "?")
-            if k in close.sigma3d:
-                sig[k] = float(close.sigma3d[k])
-            if k in close.confidence:
-                conf[k] = float(close.confidence[k])
-    return replace(far, kpts3d=k3, kpts2d=k2, method3d=meth, sigma3d=sig, confidence=conf)
+    radius = dict(far.fruit_radius)
+    pairs = [(k, k) for k in ("P3", "P4")] + list((fruits or {}).items())
+    for k, c in pairs:
+        if c in close.kpts3d:
+            k3[k] = np.asarray(close.kpts3d[c], float)
+            if c in close.kpts2d:  # close is in the far camera's coordinates: its 2D points too
+                k2[k] = np.asarray(close.kpts2d[c], float)
+            meth[k] = "look:" + close.method3d.get(c, "?")
+            if c in close.sigma3d:
+                sig[k] = float(close.sigma3d[c])
+            if c in close.confidence:
+                conf[k] = float(close.confidence[c])
+            if c in close.fruit_radius:
+                radius[k] = float(close.fruit_radius[c])
+    return replace(far, kpts3d=k3, kpts2d=k2, method3d=meth, sigma3d=sig, confidence=conf, fruit_radius=radius)
 
 
 @dataclass
@@ -336,7 +387,8 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
     if cfg.use_cloud and cfg.fit_stems and points is not None:
         from harvest.pick.cloud import fit_stems
 
-        extra.extend(fit_stems(points, [skeletons[i] for i in complete], cfg.stem_z_range))
+        extra.extend(fit_stems(points, [skeletons[i] for i in complete], cfg.stem_z_range,
+                               max_lean_deg=cfg.stem_max_lean_deg))
     if cfg.use_cloud and cfg.keep_verticals and points is not None:
         from harvest.pick.cloud import thin_verticals
 
@@ -567,7 +619,8 @@ def plan_pick(
 
             close_det = look_view_sigma(close_det)
         close_ref = _in_reference(close_det, frames[-1].T_base_camera, frame)  # the reference camera's coordinates
-        target_det = _with_cut_zone(sc.dets[far_target], close_ref)
+        matched = _close_fruit_matches(sc.dets[far_target], close_ref, cfg)
+        target_det = _with_cut_zone(sc.dets[far_target], close_ref, matched)
         # a look frame's other bunches are partial views (cut by the image border, their stems and
         # fruits from priors): they join the obstacle model only where the far frame confirms them
         # (P3 within the fusion's association distance); their depth is in the cloud either way
@@ -594,7 +647,7 @@ def plan_pick(
         # spheres beside the far frame's (whose error relative to that cut zone sent the jaws
         # into the first fruit on held-out 200033), as the look frame's cloud there is cleared
         t_b = sc.complete.index(target_i)
-        sc.extra.extend(_close_fruits(close_ref, frame.T_base_camera, t_b, cfg))
+        sc.extra.extend(_close_fruits(close_ref, frame.T_base_camera, t_b, cfg, skip=tuple(matched.values())))
         # and what the close view measured of the fruit surfaces around the cut zone stays hard
         # there: the planner clears cloud points near the cut (leaves are pushed aside), but a
         # fruit 1-2 cm from where the frames put it would meet the jaws
