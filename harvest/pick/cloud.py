@@ -95,7 +95,6 @@ def explained(points: np.ndarray, skeletons: Sequence[BunchSkeleton], sigmas: Se
     return out
 
 
-# 8 parameters: a numerical kernel: the cloud, the seed and the tracking tolerances
 def _lean_limited(slope: np.ndarray, max_slope: float) -> np.ndarray:
     """``slope`` (dx/dz, dy/dz, 1) with its horizontal part shortened to at most ``max_slope``."""
     h = float(np.hypot(slope[0], slope[1]))
@@ -106,6 +105,7 @@ def _lean_limited(slope: np.ndarray, max_slope: float) -> np.ndarray:
     return out
 
 
+# 9 parameters: a numerical kernel: the cloud, the seed, the tracking tolerances and the lean limit
 def _track(pts: np.ndarray, start: np.ndarray, slope: np.ndarray, z_end: float, slab: float, search: float,
            min_points: int, pinned, max_slope: float = np.inf) -> tuple[list[np.ndarray], list[bool]]:
     """Stem centres from ``start`` towards height ``z_end``, one per slab, and which were seen
@@ -137,7 +137,7 @@ def _track(pts: np.ndarray, start: np.ndarray, slope: np.ndarray, z_end: float, 
     return centres, seen
 
 
-# 11 parameters: the cloud, the detections and each stem-following tolerance from PipelineConfig
+# 12 parameters: the cloud, the detections and each stem-following tolerance from PipelineConfig
 def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: tuple[float, float], *,
               slab: float = 0.05, search: float = 0.04, growth: float = 0.05, max_growth: float = 0.02,
               min_points: int = 2, tolerance: float = 0.004, near: float = 0.03,
