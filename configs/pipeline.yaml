@@ -31,7 +31,6 @@ cloud_explain_floor: 0.012   # [m] depth noise + voxel centroid offset; stem poi
 cloud_explain_max: 0.02      # [m] cap on the k * sigma3d part (a fruit 5-7 cm off would explain away ~15 cm around it)
 fit_stems: true              # follow each detected bunch's stem through the cloud (lean, bend), floor to wire
 stem_z_range: [-0.35, 1.25]  # [m] base-frame heights a stem spans (floor, wire)
-stem_max_lean_deg: 35.0      # [deg] a fitted stem leans at most this far from vertical (a steeper S2->S1 is a keypoint error)
 keep_verticals: true         # cloud points near a cut zone that continue vertically (twine) stay obstacles
 keep_verticals_reach: 0.1    # [m] from each candidate's P3
 stem_radius: 0.007           # [m] assumed for detected stems

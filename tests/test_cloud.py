@@ -179,20 +179,3 @@ def test_linear_mask_keeps_stems_and_twine_hard_and_lets_leaves_go():
     assert m[: len(stem)].all()
     assert not m[len(stem) : len(stem) + len(leaf)].any()
     assert m[-1]
-
-
-def test_fit_stems_never_leans_past_the_limit():
-    """A bunch whose S1 is 8 cm off to the side of S2 (a far frame's keypoint error, 50 deg of
-    lean) gets a stem within max_lean_deg of vertical, floor to wire; without the limit the
-    extrapolated chain runs 0.9 m sideways, through where the arm stands."""
-    from harvest.types import BunchSkeleton
-
-    kp = {"S2": np.array([0.6, 0.0, 0.30]), "S1": np.array([0.52, 0.0, 0.37]), "P3": np.array([0.607, 0.0, 0.30]),
-          "P4": np.array([0.63, 0.0, 0.28]), "P5": np.array([0.68, 0.0, 0.22])}
-    sk = BunchSkeleton(kp, {}, stem_radius=0.007, peduncle_radius=0.004)
-    for limit, ok in ((35.0, True), (90.0, False)):
-        fit = fit_stems(np.zeros((0, 3)), [sk], (-0.35, 1.25), max_lean_deg=limit)
-        ends = np.vstack([[p.T_base_prim[:3, 3] - p.size[1] / 2 * p.T_base_prim[:3, 2],
-                           p.T_base_prim[:3, 3] + p.size[1] / 2 * p.T_base_prim[:3, 2]] for p in fit])
-        lean = np.degrees(np.arctan2(np.hypot(*(ends[-1] - ends[0])[:2]), abs(ends[-1] - ends[0])[2]))
-        assert (lean <= 35.5) == ok, lean

@@ -198,18 +198,3 @@ def test_pedicel_rule_in_the_scene(name):
     sc = build_scene(robot, [], 0, _cfg(pedicel_brush_diameter=0.006), obstacles=[back])
     assert sc.colliding_pairs(q, "transit") == []  # the diagnostics apply the same rule
     assert build_scene(robot, [], 0, _cfg(), obstacles=[back]).colliding_pairs(q, "transit")
-
-
-def test_an_extra_fruit_of_the_target_takes_the_target_fruit_margin():
-    """A look's close fruits join the scene as extra primitives of the target bunch: they grow by
-    the target's fruit margin like its skeleton fruits; any other extra grows by the margin."""
-    from harvest.geometry import sphere_at
-
-    robot = load_robot("ur5")
-    fruit = sphere_at("look_b0_OA", np.array([0.5, 0.0, 0.3]), 0.03, "fruit", 0)
-    other = sphere_at("det3_OA", np.array([0.5, 0.2, 0.3]), 0.03, "fruit", -1)
-    sc = build_scene(robot, [], 0, _cfg(margin=0.008, target_fruit_margin=0.001), obstacles=[fruit, other])
-    sizes = {p.name: p.size[0] for p in sc.primitives}
-    assert sizes == pytest.approx({"look_b0_OA": 0.031, "det3_OA": 0.038})
-    sc = build_scene(robot, [], 1, _cfg(margin=0.008, target_fruit_margin=0.001), obstacles=[fruit])
-    assert sc.primitives[0].size[0] == pytest.approx(0.038)  # bunch 0 is not the target here

@@ -113,22 +113,3 @@ def test_leaves_are_pushed_at_reduced_speed_only_when_there_is_no_other_way():
     rep = verify_trajectory(robot, tr, rigid, t, a + s * (b - a), q_start=robot.q_home,
                             brush_diameter=load_motion_config().pedicel_brush_diameter)
     assert rep.ok, rep
-
-
-def test_a_stem_leaning_past_the_limit_is_a_keypoint_error():
-    """skeleton_of moves S1 and S2 onto the stem_max_lean_deg cone above P3 (at their heights),
-    so the stem capsule, which runs 0.6 m on, cannot tilt into the arm; a stem within the limit
-    (labels: the generator leans them at most 16 deg) is left exactly as detected."""
-    from harvest.types import Detection
-
-    cfg = load_pipeline_config()
-    k3 = {"P3": np.array([0.6, 0.0, 0.3]), "S2": np.array([0.6, 0.0, 0.3]), "S1": np.array([0.52, 0.0, 0.37]),
-          "P4": np.array([0.62, 0.02, 0.28]), "P5": np.array([0.65, 0.06, 0.22])}  # T_base_camera = I
-    det = Detection(bbox2d=np.zeros(4), bbox3d=np.zeros(6), kpts2d={}, visibility={}, kpts3d=k3, score=1.0)
-    sk = skeleton_of(det, np.eye(4), cfg)
-    d = sk.keypoints["S1"] - sk.keypoints["P3"]
-    assert np.degrees(np.arctan2(np.hypot(d[0], d[1]), d[2])) == pytest.approx(cfg.stem_max_lean_deg)
-    assert sk.keypoints["S1"][2] == pytest.approx(0.37) and sk.keypoints["S2"][2] == pytest.approx(0.3)
-    upright = dict(k3, S1=np.array([0.59, 0.0, 0.37]))
-    sk = skeleton_of(Detection(bbox2d=np.zeros(4), bbox3d=np.zeros(6), kpts2d={}, visibility={}, kpts3d=upright, score=1.0), np.eye(4), cfg)
-    assert np.array_equal(sk.keypoints["S1"], upright["S1"])

@@ -280,7 +280,7 @@ def build_scene(
     points: np.ndarray | None = None,
 ) -> CollisionScene:
     """The planning scene: all skeletons and extra primitives inflated by ``config.margin``
-    (the target bunch's own fruits, the skeleton's and extra ones, by ``target_fruit_margin``), plus the (already filtered)
+    (the target bunch's own fruits by ``target_fruit_margin``), plus the (already filtered)
     point cloud as a voxel octree (``points_voxel``) dilated by the margin, the floor slab
     (``floor_z``), and the pedicel rule (``pedicel_brush_diameter`` > 0, :func:`brushable`).
     Primitives and points farther than ``workspace_radius`` [m] from the base origin (beyond any
@@ -297,11 +297,7 @@ def build_scene(
     def within(p: Primitive, grow: float = 0.0) -> bool:
         return float(np.linalg.norm(p.T_base_prim[:3, 3])) - bounding_radius(p) - grow < workspace_radius
 
-    # an extra fruit of the target (a look's close measurement) is one of its fruits: same margin
-    def grow(p: Primitive) -> float:
-        return target_fruit_margin if p.bunch == target and target >= 0 and p.part == "fruit" else margin
-
-    prims = [p for p in prims if within(p)] + [inflate(p, grow(p)) for p in obstacles if within(p, 2 * margin)]
+    prims = [p for p in prims if within(p)] + [inflate(p, margin) for p in obstacles if within(p, 2 * margin)]
     if points is not None:
         points = np.asarray(points, float).reshape(-1, 3)
         points = points[np.linalg.norm(points, axis=1) < workspace_radius + voxel]

@@ -95,22 +95,11 @@ def explained(points: np.ndarray, skeletons: Sequence[BunchSkeleton], sigmas: Se
     return out
 
 
-def _lean_limited(slope: np.ndarray, max_slope: float) -> np.ndarray:
-    """``slope`` (dx/dz, dy/dz, 1) with its horizontal part shortened to at most ``max_slope``."""
-    h = float(np.hypot(slope[0], slope[1]))
-    if h <= max_slope:
-        return slope
-    out = slope.copy()
-    out[:2] *= max_slope / h
-    return out
-
-
-# 9 parameters: a numerical kernel: the cloud, the seed, the tracking tolerances and the lean limit
+# 8 parameters: a numerical kernel: the cloud, the seed and the tracking tolerances
 def _track(pts: np.ndarray, start: np.ndarray, slope: np.ndarray, z_end: float, slab: float, search: float,
-           min_points: int, pinned, max_slope: float = np.inf) -> tuple[list[np.ndarray], list[bool]]:
+           min_points: int, pinned) -> tuple[list[np.ndarray], list[bool]]:
     """Stem centres from ``start`` towards height ``z_end``, one per slab, and which were seen
-    in the cloud; ``pinned(z)`` gives (point, slope) where a skeleton fixes the stem, else None;
-    the slope followed stays within ``max_slope`` (tan of the most lean)."""
+    in the cloud; ``pinned(z)`` gives (point, slope) where a skeleton fixes the stem, else None."""
     sign = 1.0 if z_end > start[2] else -1.0
     c, slope = start.copy(), slope.copy()
     centres, seen = [c.copy()], [False]
@@ -124,7 +113,6 @@ def _track(pts: np.ndarray, start: np.ndarray, slope: np.ndarray, z_end: float, 
             new = np.array([xy[0], xy[1], pred[2]])
             slope = 0.5 * slope + 0.5 * (new - c) / dz  # follows lean and bend, smoothed
             slope[2] = 1.0
-            slope = _lean_limited(slope, max_slope)
             c = new
             seen.append(True)
         elif pin is not None:
@@ -137,11 +125,11 @@ def _track(pts: np.ndarray, start: np.ndarray, slope: np.ndarray, z_end: float, 
     return centres, seen
 
 
-# 12 parameters: the cloud, the detections and each stem-following tolerance from PipelineConfig
+# 11 parameters: the cloud, the detections and each stem-following tolerance from PipelineConfig
 def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: tuple[float, float], *,
               slab: float = 0.05, search: float = 0.04, growth: float = 0.05, max_growth: float = 0.02,
               min_points: int = 2, tolerance: float = 0.004, near: float = 0.03,
-              merge_tol: float = 0.002, max_lean_deg: float = 90.0) -> list[Primitive]:
+              merge_tol: float = 0.002) -> list[Primitive]:
     """Stem capsules (base frame, uninflated, part 'stem') of the skeletons with S1 and S2,
     one chain per stem (a bunch shares one when it and the chain's bunch nearest in height lie
     within ``search`` [m] of each other's stem line), followed through ``points`` slab by slab (``slab`` [m] high) from the lowest
@@ -150,10 +138,8 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
     median of one side's surface points, a bow between slab centres); within a bunch's S2-S1
     span (and ``near`` [m] beyond it) on its S2-S1 line, the skeleton's own stem; across a gap it is interpolated,
     beyond the evidence extrapolated, its radius growing by ``growth`` [m per m] of distance
-    from the evidence (at most ``max_growth`` [m]). No direction followed leans more than
-    ``max_lean_deg`` from vertical (a steeper S2 -> S1 is shortened to it: a keypoint error)."""
+    from the evidence (at most ``max_growth`` [m])."""
     pts = np.asarray(points, float).reshape(-1, 3)
-    max_slope = float(np.tan(np.radians(max_lean_deg))) if max_lean_deg < 90.0 else np.inf
     out: list[Primitive] = []
     stems: list[list[tuple[np.ndarray, np.ndarray, float, float]]] = []  # per stem: (S2, slope per m of z, radius, S1 z)
     for sk in skeletons:
@@ -163,7 +149,7 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
         s1, s2 = np.asarray(kp["S1"], float), np.asarray(kp["S2"], float)
         if s1[2] - s2[2] <= 1e-6:
             continue
-        up = _lean_limited((s1 - s2) / (s1[2] - s2[2]), max_slope)
+        up = (s1 - s2) / (s1[2] - s2[2])
         # the same stem when the chain's member nearest in height and this bunch lie on each
         # other's stem line, either way round (a leaning, bending stem drifts off its lowest
         # member's line within a few bunches, and a 9 cm S2-S1 span gives a direction that
@@ -187,8 +173,8 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
 
         s2, up, radius, _ = st[0]
         radius = max(m[2] for m in st)
-        c_up, e_up = _track(pts, s2, up, z_range[1], slab, search, min_points, pinned, max_slope)
-        c_dn, e_dn = _track(pts, s2, up, z_range[0], slab, search, min_points, pinned, max_slope)
+        c_up, e_up = _track(pts, s2, up, z_range[1], slab, search, min_points, pinned)
+        c_dn, e_dn = _track(pts, s2, up, z_range[0], slab, search, min_points, pinned)
         cs = np.array(c_dn[::-1] + c_up[1:])
         cloud_ev = np.array(e_dn[::-1] + e_up[1:])
         span = np.array([pinned(float(z)) is not None for z in cs[:, 2]])

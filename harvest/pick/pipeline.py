@@ -82,20 +82,7 @@ def to_base(T_base_camera: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def skeleton_of(det: Detection, T_base_camera: np.ndarray, cfg: PipelineConfig) -> BunchSkeleton:
-    """The base-frame skeleton of ``det``. Its stem keypoints S1, S2 lean at most
-    ``cfg.stem_max_lean_deg`` from vertical above P3 (a steeper one is a keypoint error, moved
-    onto that cone at its height): the stem capsule runs 0.6 m on beyond them, and a far
-    frame's S1 5 cm off would tilt it into the arm."""
     kp = {k: to_base(T_base_camera, v) for k, v in det.kpts3d.items()}
-    if "P3" in kp:
-        max_h = float(np.tan(np.radians(cfg.stem_max_lean_deg)))
-        for k in ("S1", "S2"):
-            if k not in kp:
-                continue
-            d = kp[k] - kp["P3"]
-            h, dz = float(np.hypot(d[0], d[1])), float(d[2])
-            if dz > 0 and h > max_h * dz:
-                kp[k] = kp["P3"] + np.array([d[0] * max_h * dz / h, d[1] * max_h * dz / h, dz])
     radius = {k: float(det.fruit_radius.get(k, cfg.default_fruit_radius)) for k in kp if k in FRUIT_NAMES}
     return BunchSkeleton(kp, radius, stem_radius=cfg.stem_radius, peduncle_radius=cfg.peduncle_radius)
 
@@ -387,8 +374,7 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
     if cfg.use_cloud and cfg.fit_stems and points is not None:
         from harvest.pick.cloud import fit_stems
 
-        extra.extend(fit_stems(points, [skeletons[i] for i in complete], cfg.stem_z_range,
-                               max_lean_deg=cfg.stem_max_lean_deg))
+        extra.extend(fit_stems(points, [skeletons[i] for i in complete], cfg.stem_z_range))
     if cfg.use_cloud and cfg.keep_verticals and points is not None:
         from harvest.pick.cloud import thin_verticals
 

@@ -77,10 +77,6 @@ class PipelineConfig:
     """[m] from a candidate's P3."""
     stem_z_range: tuple[float, float] = (-0.35, 1.25)
     """[m] base-frame heights between which a stem runs (floor to wire)."""
-    stem_max_lean_deg: float = 35.0
-    """[deg] the most a fitted stem leans from vertical: a greenhouse stem is trained up its
-    twine; a steeper S2 -> S1 direction is a keypoint error (a far frame's S1 several cm off),
-    which extrapolated floor to wire would cross the arm's home pose."""
     perception_margin: float = 0.01
     """Fallback when detections carry no sigma3d: added to the motion margins (target fruits
     included) when the skeleton comes from perception rather than labels [m]."""
@@ -117,8 +113,6 @@ class PipelineConfig:
             raise ValueError("ripe_min and ripe_fruit_min must lie in [0, 1]")
         if self.ripe_k < 0:
             raise ValueError(f"ripe_k must be >= 0, got {self.ripe_k}")
-        if not 0.0 < self.stem_max_lean_deg < 90.0:
-            raise ValueError(f"stem_max_lean_deg must lie in (0, 90), got {self.stem_max_lean_deg}")
         if self.max_targets < 1:
             raise ValueError("max_targets must be >= 1")
         for name in ("reach", "cloud_voxel", "cloud_max_range", "stem_radius", "peduncle_radius", "default_fruit_radius"):
