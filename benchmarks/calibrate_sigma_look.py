@@ -8,7 +8,7 @@ and the target's detection (nearest P3 to the truth, within 4 cm). Prints the cu
 (mean of the P3 and P4 errors) per ``method3d`` of P3 and range, with the 68th percentile (a
 1-sigma), next to today's sigma3d; then the same for the target's fruit centres measured in
 depth (each matched one-to-one to the nearest true fruit, as the pipeline matches them to the
-far frame's; ``SIGMA_LOOK_BY_METHOD``'s fruit entries come from it). The range-dependent ``sigma3d`` of
+far frame's; ``refine.SIGMA_LOOK_FRUIT`` comes from it). The range-dependent ``sigma3d`` of
 ``harvest.perception.refine.SIGMA_CLOSE`` comes from this table (validation seeds, never the
 evaluation ones).
 """
