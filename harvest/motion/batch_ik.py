@@ -8,6 +8,8 @@ the per-seed solver. Every converged seed is checked with Pinocchio FK by the ca
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import numpy as np
 
 _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
@@ -81,17 +83,38 @@ def _rotvec(R: np.ndarray) -> np.ndarray:
     return out
 
 
+# The damped least squares' defaults, one set for the batched solver here and for
+# harvest.motion.ik.solve_ik / batch_solutions, which must agree with it.
+DLS_MAX_ITER = 80
+DLS_TOL_POS = 1e-4
+"""[m]"""
+DLS_TOL_ROT = 1e-3
+"""[rad]"""
+DLS_DAMPING = 1e-4
+DLS_MAX_STEP = 0.5
+"""[rad] largest joint step per iteration."""
+
+
+_E = TypeVar("_E", float, np.ndarray)
+
+
+def dls_error(pe: _E, re: _E) -> _E:
+    """The scalar error of a pose error (position [m], rotation [rad]) that both solvers damp
+    by and judge progress on (works on floats and arrays)."""
+    return pe + 0.1 * re
+
+
 # 8 parameters: the damped least squares' settings, as solve_ik has them
 def solve_batch(
     chain: SerialChain,
     T_target: np.ndarray,
     seeds: np.ndarray,
     *,
-    max_iter: int = 80,
-    tol_pos: float = 1e-4,
-    tol_rot: float = 1e-3,
-    damping: float = 1e-4,
-    max_step: float = 0.5,
+    max_iter: int = DLS_MAX_ITER,
+    tol_pos: float = DLS_TOL_POS,
+    tol_rot: float = DLS_TOL_ROT,
+    damping: float = DLS_DAMPING,
+    max_step: float = DLS_MAX_STEP,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(Q (N, n), converged (N,)) of damped least squares on the world-frame pose error from
     every seed at once; ``T_target`` is one pose (4, 4) or one per seed (N, 4, 4). A seed that
@@ -120,7 +143,7 @@ def solve_batch(
         if it == max_iter:
             break
         if it % 10 == 0:
-            e = pe + 0.1 * re
+            e = dls_error(pe, re)
             if it:
                 keep &= e <= 0.9 * checkpoint[active]
             checkpoint[active] = e
@@ -130,7 +153,7 @@ def solve_batch(
         ep, er, pe, re = ep[keep], er[keep], pe[keep], re[keep]
         J = np.concatenate([np.cross(axes, p[:, None, :] - origins), axes], axis=2).transpose(0, 2, 1)  # (M, 6, n)
         err = np.concatenate([ep, er], axis=1)
-        lam = damping + 0.1 * (pe + 0.1 * re) ** 2
+        lam = damping + 0.1 * dls_error(pe, re) ** 2
         A = J @ J.transpose(0, 2, 1) + lam[:, None, None] * eye6
         dq = np.einsum("mji,mj->mi", J, np.linalg.solve(A, err[:, :, None])[:, :, 0])
         big = np.abs(dq).max(axis=1)

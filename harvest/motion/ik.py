@@ -14,7 +14,15 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from harvest.motion.batch_ik import solve_batch
+from harvest.motion.batch_ik import (
+    DLS_DAMPING,
+    DLS_MAX_ITER,
+    DLS_MAX_STEP,
+    DLS_TOL_POS,
+    DLS_TOL_ROT,
+    dls_error,
+    solve_batch,
+)
 from harvest.motion.robot import Robot
 
 
@@ -55,11 +63,11 @@ def solve_ik(
     T_target: np.ndarray,
     q0: np.ndarray,
     *,
-    max_iter: int = 80,
-    tol_pos: float = 1e-4,
-    tol_rot: float = 1e-3,
-    damping: float = 1e-4,
-    max_step: float = 0.5,
+    max_iter: int = DLS_MAX_ITER,
+    tol_pos: float = DLS_TOL_POS,
+    tol_rot: float = DLS_TOL_ROT,
+    damping: float = DLS_DAMPING,
+    max_step: float = DLS_MAX_STEP,
 ) -> IKResult:
     """One DLS solve from seed ``q0`` to the base-frame TCP pose ``T_target`` (4, 4)."""
     model, data, fid = robot.model, robot.data, robot.tcp_id
@@ -78,13 +86,13 @@ def solve_ik(
         if it == max_iter:
             break
         if it % 10 == 0:  # a seed that stopped converging (out of reach, at a singularity) gives up
-            e = pe + 0.1 * re
+            e = dls_error(pe, re)
             if it and e > 0.9 * checkpoint:
                 break
             checkpoint = e
         J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
         J = pin.Jlog6(dM.inverse()) @ J  # d(err)/dq = -this (pinocchio IK example)
-        lam = damping + 0.1 * (pe + 0.1 * re) ** 2  # more damping far from the goal
+        lam = damping + 0.1 * dls_error(pe, re) ** 2  # more damping far from the goal
         dq = J.T @ np.linalg.solve(J @ J.T + lam * eye6, err)
         n = np.abs(dq).max()
         if n > max_step:
@@ -141,8 +149,8 @@ def select_solutions(candidates: Iterable[np.ndarray], *, valid: Callable[[np.nd
 
 # 8 parameters: the targets, the seeds and the damped least squares' settings
 def batch_solutions(robot: Robot, T_targets: np.ndarray, seeds: Sequence[np.ndarray] | np.ndarray, *,
-                    max_iter: int = 80, tol_pos: float = 1e-4, tol_rot: float = 1e-3, damping: float = 1e-4,
-                    max_step: float = 0.5) -> list[list[np.ndarray]]:
+                    max_iter: int = DLS_MAX_ITER, tol_pos: float = DLS_TOL_POS, tol_rot: float = DLS_TOL_ROT,
+                    damping: float = DLS_DAMPING, max_step: float = DLS_MAX_STEP) -> list[list[np.ndarray]]:
     """Per TCP pose of ``T_targets`` (K, 4, 4), the seeds' converged solutions in seed order,
     wrapped into the joint limits, inside them and checked with Pinocchio FK: damped least
     squares from all K x S seeds at once (``Robot.ik_chain``, numpy over the seeds)."""
