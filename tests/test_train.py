@@ -156,6 +156,26 @@ def test_augmentation_keeps_shapes_and_ranges(toy_cache):
     )
 
 
+def test_style_augmentation_changes_colour_only(toy_cache):
+    """aug_style recolours the frame and its patches alike (any hue, permutations, grey) and
+    leaves depth, geometry and targets as they are; 0 draws exactly the old batches."""
+    frames = torch.tensor([0, 1, 2, 3])
+    base = TrainConfig(aug_color=0.0, aug_depth=0.0)
+    plain = augment_batch(torch, toy_cache, frames, base, torch.Generator().manual_seed(1))
+    again = augment_batch(torch, toy_cache, frames, replace(base, aug_style=0.0), torch.Generator().manual_seed(1))
+    for a, b in zip(plain, again):
+        assert torch.equal(a, b)
+    styled = augment_batch(torch, toy_cache, frames, replace(base, aug_style=1.0), torch.Generator().manual_seed(1))
+    x0, raw0, _, tgt0, _ = plain
+    x1, raw1, _, tgt1, _ = styled
+    assert torch.equal(x0[:, 3:], x1[:, 3:]) and torch.equal(raw0[:, 3:], raw1[:, 3:]) and torch.equal(tgt0, tgt1)
+    assert x1[:, :3].min() >= -0.5 and x1[:, :3].max() <= 0.5
+    changed = [(x1[i, :3] - x0[i, :3]).abs().mean() > 0.01 for i in range(len(frames))]
+    assert any(changed)
+    with pytest.raises(ConfigError, match="aug_style"):
+        replace(base, aug_style=1.5).validate()
+
+
 @pytest.mark.slow
 def test_tiny_training_run_resumes_exports_and_fine_tunes(tmp_path, monkeypatch):
     import onnxruntime as ort

@@ -1,7 +1,11 @@
 """Batch assembly with image-space domain randomisation (on top of the renderer's own).
 
 Colour: global gain, per-channel gain (white balance), gamma, contrast and sensor noise, shared
-by a frame and its patches. Depth: range-dependent noise, random pixel dropout and rectangular
+by a frame and its patches; with ``aug_style`` > 0 also appearance far past one renderer's
+(another generator's or a real camera's colours): per-channel tone curves, a rotation of every
+colour about the grey axis (any hue), a channel permutation or grey, so that the boxes and
+keypoints must come from shape and depth. Ripeness is measured from colour outside the network,
+so the network's colour invariance costs it nothing. Depth: range-dependent noise, random pixel dropout and rectangular
 holes (IR shadows, black or shiny surfaces), drawn independently for the RPN input and patches.
 """
 
@@ -14,9 +18,36 @@ def _u(torch, g, n, lo, hi):
     return lo + (hi - lo) * torch.rand(n, generator=g)
 
 
+def _style_params(torch, g, n, strength):
+    """Per-image (N, 3) channel exponents and (N, 3, 3) colour matrices (identity where not drawn):
+    with probability 0.5 s a tone curve per channel (exponent 0.5-2), 0.5 s a rotation about the
+    grey axis by any angle, 0.25 s a channel permutation, 0.15 s grey."""
+    expo = torch.ones(n, 3)
+    curve = torch.rand(n, generator=g) < 0.5 * strength
+    expo[curve] = torch.exp(_u(torch, g, int(curve.sum()) * 3, -0.69, 0.69)).reshape(-1, 3)
+    mats = torch.eye(3).repeat(n, 1, 1)
+    rot = torch.rand(n, generator=g) < 0.5 * strength
+    th = _u(torch, g, n, -3.14159, 3.14159)
+    k = torch.full((3,), 3 ** -0.5)
+    K = torch.tensor([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    R = torch.eye(3)[None] + torch.sin(th)[:, None, None] * K[None] + (1 - torch.cos(th))[:, None, None] * (K @ K)[None]
+    mats[rot] = R[rot]
+    perm = torch.rand(n, generator=g) < 0.25 * strength
+    for i in torch.nonzero(perm).flatten().tolist():
+        mats[i] = torch.eye(3)[torch.randperm(3, generator=g)] @ mats[i]
+    grey = torch.rand(n, generator=g) < 0.15 * strength
+    mats[grey] = torch.tensor([0.299, 0.587, 0.114]).repeat(3, 1)
+    return expo, mats
+
+
 def _colour(torch, img, p):
-    """img (N, 3, h, w) in [0, 1]; p: per-image params (gain (N,), wb (N, 3), gamma, contrast, noise)."""
-    gain, wb, gamma, contrast, noise, g = p
+    """img (N, 3, h, w) in [0, 1]; p: per-image params (gain (N,), wb (N, 3), gamma, contrast,
+    noise, then optionally channel exponents (N, 3) and colour matrices (N, 3, 3))."""
+    gain, wb, gamma, contrast, noise = p[:5]
+    g = p[-1]
+    if len(p) > 6:  # the appearance style: tone curves, then the colour matrix
+        expo, mats = p[5], p[6]
+        img = torch.einsum("nij,njhw->nihw", mats, img.clamp(1e-4, 1) ** expo[:, :, None, None]).clamp(0, 1)
     img = img.clamp(1e-4, 1) ** gamma[:, None, None, None]
     mean = img.mean((1, 2, 3), keepdim=True)
     img = (img - mean) * contrast[:, None, None, None] + mean
@@ -58,8 +89,9 @@ def augment_batch(torch, t, frames, cfg, g):
         torch.exp(_u(torch, g, b, -0.35 * a, 0.35 * a)),
         _u(torch, g, b, 1 - 0.3 * a, 1 + 0.2 * a),
         _u(torch, g, b, 0, 0.03 * a),
-        g,
     )
+    style = getattr(cfg, "aug_style", 0.0)
+    params = params + (_style_params(torch, g, b, style) if style > 0 else ()) + (g,)
     rgb = _colour(torch, t["rgb"][frames].permute(0, 3, 1, 2).float() / 255.0, params)
     d = t["depth"][frames].float()
     if ad > 0:
@@ -72,7 +104,7 @@ def augment_batch(torch, t, frames, cfg, g):
     pe_v = ((centres[None, :, None] - cam[:, 1, None, None]) / C.PAD).expand(b, C.S, C.S)
     x = torch.cat([rgb - 0.5, d[:, None], pe_u[:, None], pe_v[:, None]], 1)
 
-    pparams = tuple(p[local] for p in params[:5]) + (g,)
+    pparams = tuple(p[local] for p in params[:-1]) + (g,)
     col = _colour(torch, t["p_col"][sel].float() / 255.0, pparams) - 0.5
     xyz = t["p_xyz"][sel].float()
     if ad > 0 and len(sel):

@@ -226,5 +226,5 @@ def _eval_step(torch, rpn, kpn, t, frames, cfg, g):
     from harvest.train.augment import augment_batch
     from harvest.train.losses import kpn_loss, rpn_loss
 
-    clean = replace(cfg, aug_color=0.0, aug_depth=0.0, max_patches=10_000)
+    clean = replace(cfg, aug_color=0.0, aug_depth=0.0, aug_style=0.0, max_patches=10_000)
     return _step(torch, rpn, kpn, t, frames, clean, g, augment_batch, rpn_loss, kpn_loss, True)

@@ -44,6 +44,9 @@ class TrainConfig:
     """Strength of image-space colour augmentation (0 = off)."""
     aug_depth: float = 1.0
     """Strength of image-space depth noise / hole augmentation (0 = off)."""
+    aug_style: float = 0.0
+    """Strength (a probability scale, 0-1) of appearance augmentation past any one renderer:
+    tone curves, any hue, channel permutations, grey (``harvest.train.augment``; 0 = off)."""
     render: dict[str, float] = field(default_factory=dict)
     """Overrides of ``configs/render.yaml`` for the training frames (not the validation ones), e.g.
     ``{style_share: 0.6, close_share: 0.35}``: appearance styles and close views."""
@@ -79,6 +82,8 @@ class TrainConfig:
                 raise ConfigError(f"'{k}' is not a render.yaml field", field=f"render.{k}")
         if self.lr <= 0:
             raise ConfigError("must be > 0", field="lr")
+        if not 0.0 <= self.aug_style <= 1.0:
+            raise ConfigError(f"must be within [0, 1] (a probability scale), got {self.aug_style}", field="aug_style")
 
 
 PHASE_WEIGHTS = ((1.0, 0.1, 0.1), (0.5, 1.0, 0.5), (0.1, 0.1, 1.0))
