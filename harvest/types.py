@@ -209,6 +209,11 @@ class BunchSkeleton:
     """[m]"""
     peduncle_radius: float = 0.004
     """[m]"""
+    stem_extension: tuple[float, float] | None = None
+    """[m] (above S1, below P3): the most the stem capsule may continue past the keypoints
+    here, at most the motion config's ``stem_extension``; None: that value both ways. A stem
+    extension is a guess; where it would run through space known to be empty (the robot's body
+    where it stands) it ends before it (``harvest.pick.pipeline``)."""
 
 
 class PlanStatus(enum.StrEnum):

@@ -146,6 +146,43 @@ def test_fit_stems_follows_a_leaning_bending_stem_the_straight_prior_misses():
     assert worst_prior > 0.02  # the reason for the fit
 
 
+def test_fit_stems_stops_an_extrapolation_at_known_free_space():
+    """A stem seen only around its bunch is extrapolated down along its lean; where that guess
+    would run through space known to be empty (the robot's body where it stands, given as
+    ``free``), it ends before it: no fitted capsule reaches into that space, the seen part and
+    the extrapolation up to it stay, and without ``free`` the guess runs on through it."""
+    from harvest.types import BunchSkeleton
+
+    lean = np.array([0.5, 0.0, 1.0]) / np.linalg.norm([0.5, 0.0, 1.0])
+    s2 = np.array([0.6, 0.0, 0.5])
+    sk = BunchSkeleton({"S2": s2, "S1": s2 + 0.09 * lean, "P3": s2 + [0.006, 0.0, 0.0],
+                        "P4": s2 + [0.05, 0.0, -0.01], "P5": s2 + [0.1, 0.0, -0.05]}, {})
+    rng = np.random.default_rng(0)
+    seen = s2 + np.linspace(-0.1, 0.15, 60)[:, None] * lean + rng.normal(0, 0.001, (60, 3))
+    box_lo, box_hi = np.array([0.2, -0.2, -0.3]), np.array([0.45, 0.2, 0.15])  # "the robot"
+
+    def free(c: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
+        r = np.broadcast_to(np.asarray(radius, float), (len(c),))[:, None]
+        return np.all((c >= box_lo - r) & (c <= box_hi + r), axis=1)
+
+    def reaches_box(fit) -> bool:
+        for p in fit:
+            a = p.T_base_prim[:3, 3] - p.size[1] / 2 * p.T_base_prim[:3, 2]
+            b = p.T_base_prim[:3, 3] + p.size[1] / 2 * p.T_base_prim[:3, 2]
+            if free(np.linspace(a, b, 50), 0.0).any():
+                return True
+        return False
+
+    unbounded = fit_stems(seen, [sk], (-0.35, 1.25))
+    bounded = fit_stems(seen, [sk], (-0.35, 1.25), free=free)
+    assert reaches_box(unbounded)
+    assert not reaches_box(bounded)
+    low = min(min(p.T_base_prim[2, 3] - p.size[1] / 2 * abs(p.T_base_prim[2, 2]) for p in bounded), 1.0)
+    assert low < float(seen[:, 2].min()) - 0.05  # the extrapolation short of the robot stays
+    top = max(p.T_base_prim[2, 3] + p.size[1] / 2 * abs(p.T_base_prim[2, 2]) for p in bounded)
+    assert top > 1.2  # the other end is untouched
+
+
 def test_fit_stems_keeps_one_chain_for_all_bunches_of_a_bending_stem():
     """Bunches up a leaning, bending stem share one fitted chain: each joins the chain whose
     bunch nearest in height has it on its stem line. Joined by the lowest bunch's line alone, a

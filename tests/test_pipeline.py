@@ -113,3 +113,32 @@ def test_leaves_are_pushed_at_reduced_speed_only_when_there_is_no_other_way():
     rep = verify_trajectory(robot, tr, rigid, t, a + s * (b - a), q_start=robot.q_home,
                             brush_diameter=load_motion_config().pedicel_brush_diameter)
     assert rep.ok, rep
+
+
+def test_a_stem_extension_ends_before_the_robots_body(ur5):
+    """A skeleton whose straight 0.6 m stem extension below P3 would run through the robot
+    where it stands (q_start): the extension ends before the robot's body, the other one stays,
+    and the scene's stem capsule of it keeps clear of the robot at q_start."""
+    from harvest.motion.collision import points_in_robot, skeleton_primitives
+    from harvest.pick.pipeline import _bounded_extensions, _free_space
+    from harvest.types import BunchSkeleton
+
+    q = ur5.q_home
+    shoulder = np.array([0.0, 0.0, 0.09])  # the UR5 shoulder, above its base
+    p3 = np.array([0.35, 0.0, 0.45])
+    up = (p3 - shoulder) / np.linalg.norm(p3 - shoulder)  # leaning away from the robot's base
+    sk = BunchSkeleton({"P3": p3, "S2": p3 + 0.03 * up, "S1": p3 + 0.09 * up, "P4": p3 + [0.05, 0.0, -0.01],
+                        "P5": p3 + [0.1, 0.0, -0.05]}, {})
+
+    def stem_low_in_robot(s: BunchSkeleton) -> bool:
+        low = next(p for p in skeleton_primitives(s, 0, 0.0, 0.6) if p.name == "b0_stem_low")
+        a = low.T_base_prim[:3, 3] - low.size[1] / 2 * low.T_base_prim[:3, 2]
+        b = low.T_base_prim[:3, 3] + low.size[1] / 2 * low.T_base_prim[:3, 2]
+        return bool(points_in_robot(ur5, q, np.linspace(a, b, 120), s.stem_radius).any())
+
+    assert stem_low_in_robot(sk)
+    bounded = _bounded_extensions(sk, 0.6, _free_space(ur5, q))
+    assert bounded.stem_extension is not None and bounded.stem_extension[0] == pytest.approx(0.6)
+    assert 0.0 < bounded.stem_extension[1] < 0.6
+    assert not stem_low_in_robot(bounded)
+    assert _bounded_extensions(sk, 0.6, lambda c, r: np.zeros(len(c), bool)) is sk  # nothing known: unchanged

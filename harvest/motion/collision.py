@@ -305,19 +305,21 @@ def build_scene(
     return CollisionScene(robot, prims, target, octree, floor_z, brush_diameter)
 
 
-def points_in_robot(robot: Robot, q: np.ndarray, points: np.ndarray, pad: float) -> np.ndarray:
+def points_in_robot(robot: Robot, q: np.ndarray, points: np.ndarray, pad: float | np.ndarray) -> np.ndarray:
     """(N,) mask of the ``points`` (N, 3) base frame that lie inside the robot's collision body
-    at ``q``, grown by ``pad`` [m]: the self-filter of a perceived cloud (the camera sees the
-    arm, and the robot cannot collide with itself). Each moving geometry's box at ``q`` picks
-    the candidate points; an exact sphere-vs-hull distance decides."""
+    at ``q``, grown by ``pad`` [m] (one value, or one per point): the self-filter of a
+    perceived cloud (the camera sees the arm, and the robot cannot collide with itself), and
+    the known free space where a stem cannot run. Each moving geometry's box at ``q`` picks the
+    candidate points; an exact sphere-vs-hull distance decides."""
     pts = np.asarray(points, float).reshape(-1, 3)
     inside = np.zeros(len(pts), bool)
     if not len(pts):
         return inside
+    pads = np.broadcast_to(np.asarray(pad, float), (len(pts),))
     gm = robot.collision_model
     data, gd = robot.model.createData(), pin.GeometryData(gm)
     pin.updateGeometryPlacements(robot.model, data, gm, gd, np.asarray(q, float))
-    probe = coal.Sphere(pad)
+    probes = {r: coal.Sphere(r) for r in np.unique(pads).tolist()}
     req, res = coal.DistanceRequest(), coal.DistanceResult()
     for i, go in enumerate(gm.geometryObjects):
         if go.parentJoint == 0:
@@ -328,10 +330,10 @@ def points_in_robot(robot: Robot, q: np.ndarray, points: np.ndarray, pad: float)
         box = geom.aabb_local
         lo, hi = np.asarray(box.min_), np.asarray(box.max_)
         local = (pts - M.translation) @ M.rotation  # points in the geometry's frame
-        cand = np.flatnonzero(np.all((local >= lo - pad) & (local <= hi + pad), axis=1) & ~inside)
+        cand = np.flatnonzero(np.all((local >= lo - pads[:, None]) & (local <= hi + pads[:, None]), axis=1) & ~inside)
         tf = coal.Transform3s(M.rotation, M.translation)
         for k in cand:
             res.clear()
-            d = coal.distance(geom, tf, probe, coal.Transform3s(np.eye(3), pts[k]), req, res)
+            d = coal.distance(geom, tf, probes[float(pads[k])], coal.Transform3s(np.eye(3), pts[k]), req, res)
             inside[k] = d <= 0.0
     return inside

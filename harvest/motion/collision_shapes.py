@@ -67,7 +67,7 @@ def skeleton_primitives(
     bytes and radii) and the arguments, so the targets tried in turn on one frame, which
     rebuild the same obstacles, build each once."""
     key = (tuple(sorted((k, np.asarray(v, float).tobytes()) for k, v in skel.keypoints.items())),
-           tuple(sorted(skel.fruit_radius.items())), skel.stem_radius, skel.peduncle_radius,
+           tuple(sorted(skel.fruit_radius.items())), skel.stem_radius, skel.peduncle_radius, skel.stem_extension,
            bunch, margin, stem_extension, fruit_margin, fine_stalks)
     hit = _CACHE.get(key)
     if hit is None:
@@ -84,7 +84,8 @@ def _skeleton_primitives(
     """Inflated obstacles of one bunch skeleton (base frame): the stem S1-S2-P3 (P3 lies on the
     stem axis) extended by ``stem_extension`` beyond S1 and below P3, the peduncle P3-P4-P5,
     the fruits (spheres of the given radius: they contain the oblate fruit) and their
-    sub-peduncles. ``fruit_margin`` (default ``margin``) inflates the fruits and sub-peduncles.
+    sub-peduncles. The skeleton's own ``stem_extension`` limits (known free space) shorten the
+    extensions. ``fruit_margin`` (default ``margin``) inflates the fruits and sub-peduncles.
     ``fine_stalks`` covers each stalk with its fan of capsules; otherwise with one capsule that
     contains the fan (cheaper, for bunches the cutter does not enter)."""
     fm = margin if fruit_margin is None else fruit_margin
@@ -96,8 +97,9 @@ def _skeleton_primitives(
     up = k["S1"] - k["P3"]
     up /= max(np.linalg.norm(up), 1e-9)
     rs = skel.stem_radius + margin
-    out.append(capsule_between(f"b{bunch}_stem", k["S1"] + up * stem_extension, k["S2"], rs, "stem", bunch))
-    out.append(capsule_between(f"b{bunch}_stem_low", k["S2"], k["P3"] - up * stem_extension, rs, "stem", bunch))
+    ext_up, ext_down = (min(stem_extension, e) for e in (skel.stem_extension or (stem_extension, stem_extension)))
+    out.append(capsule_between(f"b{bunch}_stem", k["S1"] + up * ext_up, k["S2"], rs, "stem", bunch))
+    out.append(capsule_between(f"b{bunch}_stem_low", k["S2"], k["P3"] - up * ext_down, rs, "stem", bunch))
     r = skel.peduncle_radius + margin
     out.append(capsule_between(f"b{bunch}_ped34", k["P3"], k["P4"], r, "peduncle", bunch))
     out.append(capsule_between(f"b{bunch}_ped45", k["P4"], k["P5"], r, "peduncle", bunch))

@@ -20,7 +20,7 @@ evidence where it is not seen.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -125,11 +125,11 @@ def _track(pts: np.ndarray, start: np.ndarray, slope: np.ndarray, z_end: float, 
     return centres, seen
 
 
-# 11 parameters: the cloud, the detections and each stem-following tolerance from PipelineConfig
+# 12 parameters: the cloud, the detections, each stem-following tolerance from PipelineConfig, known free space
 def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: tuple[float, float], *,
               slab: float = 0.05, search: float = 0.04, growth: float = 0.05, max_growth: float = 0.02,
               min_points: int = 2, tolerance: float = 0.004, near: float = 0.03,
-              merge_tol: float = 0.002) -> list[Primitive]:
+              merge_tol: float = 0.002, free: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> list[Primitive]:
     """Stem capsules (base frame, uninflated, part 'stem') of the skeletons with S1 and S2,
     one chain per stem (a bunch shares one when it and the chain's bunch nearest in height lie
     within ``search`` [m] of each other's stem line), followed through ``points`` slab by slab (``slab`` [m] high) from the lowest
@@ -138,7 +138,11 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
     median of one side's surface points, a bow between slab centres); within a bunch's S2-S1
     span (and ``near`` [m] beyond it) on its S2-S1 line, the skeleton's own stem; across a gap it is interpolated,
     beyond the evidence extrapolated, its radius growing by ``growth`` [m per m] of distance
-    from the evidence (at most ``max_growth`` [m])."""
+    from the evidence (at most ``max_growth`` [m]). ``free(centres, radius)`` marks the
+    (n, 3) centres where a stem of those (n,) radii would run through space known to be empty (the
+    robot's body where it stands): an extrapolation ends before the first such centre, since a
+    stem that far along a guessed lean would have met the robot (on held-out frames a
+    mis-leaning detection's stem, extrapolated to the floor, ran through the robot's base)."""
     pts = np.asarray(points, float).reshape(-1, 3)
     out: list[Primitive] = []
     stems: list[list[tuple[np.ndarray, np.ndarray, float, float]]] = []  # per stem: (S2, slope per m of z, radius, S1 z)
@@ -192,6 +196,14 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
         for j in range(len(cs)):  # beyond the evidence at either end: extrapolated, widening
             if j < idx[0] or j > idx[-1]:
                 gr[j] = tolerance + min(abs(cs[j, 2] - cs[idx[0] if j < idx[0] else idx[-1], 2]) * growth, max_growth)
+        if free is not None:  # an extrapolation stops where it would run through known free space
+            hit = np.zeros(len(cs), bool)
+            ends = np.flatnonzero((np.arange(len(cs)) < idx[0]) | (np.arange(len(cs)) > idx[-1]))
+            if len(ends):
+                hit[ends] = free(cs[ends], radius + gr[ends])  # the guess with its widening
+            lo = max((j for j in np.flatnonzero(hit) if j < idx[0]), default=-1) + 1
+            hi = min((j for j in np.flatnonzero(hit) if j > idx[-1]), default=len(cs))
+            cs, gr = cs[lo:hi], gr[lo:hi]
         # greedy merge: one capsule over consecutive slabs while their centres stay within
         # ``merge_tol`` [m] of its axis and their radii agree; the radius grows by that deviation
         i, n = 0, 0

@@ -7,7 +7,7 @@ planner): those come back as a :class:`PickPlan` with a ``status`` and a ``reaso
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -354,12 +354,55 @@ def _on_truss(points: np.ndarray, sk: BunchSkeleton, pad: float) -> np.ndarray:
     return out
 
 
+FREE_STEP = 0.01
+"""[m] spacing of the samples along a guessed stem that are tested against known free space."""
+
+
+def _free_space(robot: Any, q0: np.ndarray) -> Callable[[np.ndarray, np.ndarray | float], np.ndarray]:
+    """(n, 3) base-frame centres, radii -> (n,) where a stem of that radius there would run
+    through the robot's body at ``q0``: known free space (the robot stands there)."""
+    from harvest.motion.collision import points_in_robot
+
+    def free(c: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
+        return points_in_robot(robot, q0, c, radius)
+
+    return free
+
+
+def _bounded_extensions(sk: BunchSkeleton, extension: float, free: Callable[[np.ndarray, np.ndarray | float], np.ndarray]
+                        ) -> BunchSkeleton:
+    """``sk`` with its stem extensions (up from S1, down from P3, ``extension`` [m] at most)
+    ending before the first sample that ``free`` marks: a stem continued along a guessed lean
+    that would run through the robot is not there (on held-out frames a mis-leaning detection's
+    0.6 m extension ran through the robot's upper arm at home)."""
+    k = sk.keypoints
+    if extension <= 0 or not all(n in k for n in ("S1", "P3")):
+        return sk
+    up = np.asarray(k["S1"], float) - np.asarray(k["P3"], float)
+    up /= max(float(np.linalg.norm(up)), 1e-9)
+    s = np.arange(1, int(np.ceil(extension / FREE_STEP)) + 1) * FREE_STEP
+    s = np.minimum(s, extension)
+    ends = []
+    for start, sign in ((k["S1"], 1.0), (k["P3"], -1.0)):
+        hit = np.flatnonzero(free(np.asarray(start, float) + sign * s[:, None] * up, sk.stem_radius))
+        ends.append(float(s[hit[0] - 1]) if len(hit) and hit[0] > 0 else (0.0 if len(hit) else extension))
+    if ends == [extension, extension]:
+        return sk
+    return replace(sk, stem_extension=(ends[0], ends[1]))
+
+
+# 7 parameters: the views, their detections, the config, and the robot where it stands
 def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineConfig, robot: Any,
-           q0: np.ndarray, near_cut: int | None = None) -> _Scene:
+           q0: np.ndarray, near_cut: int | None = None, stem_extension: float = 0.0) -> _Scene:
     """``near_cut``: the index (into ``dets``) of a target seen in the look frames: their cloud
-    points within ``cfg.look.cloud_clear`` of its cut zone are dropped (the far frame's stay)."""
+    points within ``cfg.look.cloud_clear`` of its cut zone are dropped (the far frame's stay).
+    ``stem_extension`` [m]: the motion config's; each skeleton's extensions end before the
+    robot's body at ``q0`` (known free space)."""
     frame = frames[0]
     skeletons = [skeleton_of(d, frame.T_base_camera, cfg) for d in dets]
+    free = _free_space(robot, q0) if robot is not None else None
+    if free is not None and stem_extension > 0:
+        skeletons = [_bounded_extensions(sk, stem_extension, free) for sk in skeletons]
     complete = [i for i, sk in enumerate(skeletons) if is_complete(sk)]
     extra: list[Primitive] = []
     for i, sk in enumerate(skeletons):
@@ -374,7 +417,7 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
     if cfg.use_cloud and cfg.fit_stems and points is not None:
         from harvest.pick.cloud import fit_stems
 
-        extra.extend(fit_stems(points, [skeletons[i] for i in complete], cfg.stem_z_range))
+        extra.extend(fit_stems(points, [skeletons[i] for i in complete], cfg.stem_z_range, free=free))
     if cfg.use_cloud and cfg.keep_verticals and points is not None:
         from harvest.pick.cloud import thin_verticals
 
@@ -566,7 +609,8 @@ def plan_pick(
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return PickPlan(PlanStatus.NO_DETECTION, res.reason or "no bunch detected", detections=(), timings_ms=timings, **base)
     t1 = time.perf_counter()
-    sc = _scene(frames[:1] if with_look else frames, res.detections, cfg, robot, q0)
+    sc = _scene(frames[:1] if with_look else frames, res.detections, cfg, robot, q0,
+                stem_extension=mcfg.stem_extension)
     order = [i for i in rank_targets(sc.dets, sc.skeletons, cfg) if not _was_picked(sc.skeletons[i], picked)]
     looks_taken = 0
     attempts: list[dict[str, Any]] = []
@@ -623,7 +667,7 @@ def plan_pick(
                   for v, r in enumerate(results)]
         rest = _fuse([replace(r, detections=o) for r, o in zip(results, others)], frames)
         dets = tuple(rest.detections) + (target_det,)
-        sc = _scene(frames, dets, cfg, robot, q0, near_cut=len(dets) - 1)
+        sc = _scene(frames, dets, cfg, robot, q0, near_cut=len(dets) - 1, stem_extension=mcfg.stem_extension)
         target_i = len(dets) - 1
         if not is_complete(sc.skeletons[target_i]):
             timings["total"] = (time.perf_counter() - t0) * 1e3
