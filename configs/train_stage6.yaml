@@ -12,7 +12,7 @@ val_seeds: [100000, 100060]
 train_split: train
 val_split: heldout
 render: {style_share: 0.6, close_share: 0.35}
-epochs: 9
+epochs: 6
 phases: [0.01, 0.67]
 batch: 16
 max_patches: 32
