@@ -216,3 +216,28 @@ def test_linear_mask_keeps_stems_and_twine_hard_and_lets_leaves_go():
     assert m[: len(stem)].all()
     assert not m[len(stem) : len(stem) + len(leaf)].any()
     assert m[-1]
+
+
+def test_leaf_mask_lets_flat_leaves_go_and_keeps_fruits_stems_and_unknowns_hard():
+    """Only flat sheets may be pushed aside: a leaf is; the camera-facing cap of a fruit no
+    detection names (a 2.5 cm sphere seen as 2 cm voxels) is curved and stays hard, as do a
+    stem (line-like) and a lone point (too few neighbours)."""
+    from harvest.pick.cloud import leaf_mask
+
+    rng = np.random.default_rng(1)
+    z = np.arange(0.0, 0.4, 0.02)
+    stem = np.column_stack([0.5 + rng.normal(0, 0.002, len(z)), rng.normal(0, 0.002, len(z)), z])
+    u, v = np.meshgrid(np.arange(0.0, 0.16, 0.02), np.arange(0.0, 0.12, 0.02))
+    leaf = np.column_stack([0.3 + u.ravel(), 0.3 + v.ravel(), 0.5 + 0.3 * u.ravel() ** 2])
+    # a fruit's visible half (the camera looks along +x), voxelised like the cloud
+    d = rng.normal(size=(4000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    cap = np.array([0.8, -0.3, 0.6]) + 0.025 * d[d[:, 0] < 0]
+    fruit = np.unique(np.floor(cap / 0.02), axis=0) * 0.02 + 0.01
+    lone = np.array([[1.0, -1.0, 1.0]])
+    m = leaf_mask(np.vstack([stem, leaf, fruit, lone]))
+    n1, n2, n3 = len(stem), len(stem) + len(leaf), len(stem) + len(leaf) + len(fruit)
+    assert not m[:n1].any()
+    assert m[n1:n2].mean() > 0.8
+    assert not m[n2:n3].any()
+    assert not m[-1]

@@ -134,6 +134,9 @@ def test_margins_from_sigma3d_and_the_fallback():
     assert _margins(blind, [], cfg) == (cfg.perception_margin, cfg.perception_margin)
     # a confident target among vague neighbours keeps the neighbours' margin
     assert _margins(sure, [vague], cfg)[0] == cfg.margin_hi
+    # after a look the cut zone's sigma grows no obstacle; the close view's fruits keep theirs
+    assert _margins(vague, [vague], cfg, looked=True) == (0.0, cfg.fruit_margin_hi)
+    assert _margins(sure, [], cfg, looked=True) == (0.0, pytest.approx(0.006))
 
 
 def test_lower_ranked_targets_get_a_smaller_search(ur5):

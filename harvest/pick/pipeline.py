@@ -161,16 +161,23 @@ def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConf
 
 def _margins(det: Detection, others: Sequence[Detection], cfg: PipelineConfig, looked: bool = False) -> tuple[float, float]:
     """(extra margin, extra target-fruit margin) [m] for planning to ``det`` from perception:
-    sized from sigma3d (see PipelineConfig.margin_k), else the fixed perception_margin. After a
-    look (``looked``) the cut zone is the close view's, and only its own sigma sizes the margin:
-    the far frame's uncertainty about other bunches no longer closes the corridor."""
+    sized from sigma3d (see PipelineConfig.margin_k), else the fixed perception_margin.
+
+    After a look (``looked``) the scene gets no extra margin (the motion config's margin
+    stays), and the target's own fruits, measured in the close view, keep theirs from their own
+    sigma. The cut zone's sigma is not a position error of any obstacle: the robot places the
+    tool exactly where it plans it, so the clearance to an obstacle depends on how well that
+    obstacle is known, and the cut zone's error only decides whether the open jaws (16 mm) still
+    hold the peduncle, which the look's sigma (6 mm) was chosen for. Grown by it anyway (5 + 6 mm
+    around everything), the corridors the look had just measured were closed again: on 40
+    held-out scenes UR5 picks went 2 -> 4 and Panda 2 -> 3 without it, with no contact."""
     if not det.sigma3d:
         return cfg.perception_margin, cfg.perception_margin
     cut = max(float(det.sigma3d.get(k, 0.0)) for k in ("P3", "P4"))
     rest = [] if looked else [float(v) for d in others for v in d.sigma3d.values()]
     sigma = max(cut, float(np.median(rest)) if rest else 0.0)
     fr = [float(v) for k, v in det.sigma3d.items() if k in FRUIT_NAMES]
-    m = float(np.clip(cfg.margin_k * sigma, cfg.margin_lo, cfg.margin_hi))
+    m = 0.0 if looked else float(np.clip(cfg.margin_k * sigma, cfg.margin_lo, cfg.margin_hi))
     mf = float(np.clip(cfg.margin_k * (np.median(fr) if fr else sigma), cfg.margin_lo, cfg.fruit_margin_hi))
     return m, mf
 
@@ -486,15 +493,18 @@ def _plan_cut(robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tc
 # 9 parameters: plan_pick's per-target state (scene, target, start, attempts)
 def _through_leaves(failed: MotionResult, robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tcfg: Any,
                     sc: _Scene, attempts: list[dict[str, Any]], target: int) -> MotionResult:
-    """The pick planned again with the cloud's leaves (its points that are not line-like) pushed
-    aside, timed at ``tcfg.speed_scale``; ``failed`` when that fails too. The plan's info says
-    how many leaf voxels it was allowed through and whether its trajectory touches them."""
+    """The pick planned again with the cloud's leaves (its points on flat sheets, neither
+    line-like nor curved: ``cloud.leaf_mask``) pushed aside, timed at ``tcfg.speed_scale``;
+    ``failed`` when that fails too. The plan's info says how many leaf voxels it was allowed
+    through and whether its trajectory touches them. Curved points stay hard: a fruit no
+    detection names is still rigid (with every non-line-like point soft, a Panda's wrist camera
+    went through a neighbour's undetected fruit on validation seed 100028)."""
     from harvest.motion.collision import build_scene
     from harvest.motion.motion import plan_motion
-    from harvest.pick.cloud import linear_mask
+    from harvest.pick.cloud import leaf_mask
 
     assert sc.points is not None
-    hard = linear_mask(sc.points)
+    hard = ~leaf_mask(sc.points)
     if hard.all():
         return failed
     attempts.append({"index": target, "status": failed.status.value, "reason": failed.reason, "leaves": "hard"})

@@ -62,9 +62,9 @@ class PipelineConfig:
     use_cloud: bool = True
     push_leaves: bool = True
     """When the arm finds no way in with every cloud point hard (IK or planner failure), plan
-    once more with the cloud points that are not line-like (leaves and clutter, not stems,
-    twine or wires: ``harvest.pick.cloud.linear_mask``) pushed aside, at ``leaf_speed``; the
-    plan says so (``motion.info['pushes_leaves']``)."""
+    once more with the cloud points on flat sheets (leaves; not stems, twine or wires, which
+    are line-like, nor fruits, which are curved: ``harvest.pick.cloud.leaf_mask``) pushed aside,
+    at ``leaf_speed``; the plan says so (``motion.info['pushes_leaves']``)."""
     leaf_speed: float = 0.5
     """Fraction of the velocity and acceleration limits when pushing through leaves."""
     fit_stems: bool = True
