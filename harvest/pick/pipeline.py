@@ -170,7 +170,8 @@ def _margins(det: Detection, others: Sequence[Detection], cfg: PipelineConfig, l
     obstacle is known, and the cut zone's error only decides whether the open jaws (16 mm) still
     hold the peduncle, which the look's sigma (6 mm) was chosen for. Grown by it anyway (5 + 6 mm
     around everything), the corridors the look had just measured were closed again: on 40
-    held-out scenes UR5 picks went 2 -> 4 and Panda 2 -> 3 without it, with no contact."""
+    held-out scenes UR5 and Panda picks went 2 -> 3 without it, validation UR5 0 -> 2, with no
+    contact (and with only flat sheets pushable as leaves, ``_through_leaves``)."""
     if not det.sigma3d:
         return cfg.perception_margin, cfg.perception_margin
     cut = max(float(det.sigma3d.get(k, 0.0)) for k in ("P3", "P4"))
