@@ -281,8 +281,9 @@ def linear_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 
 LEAF_FLATNESS = 0.1
 """l3 / l2 (smallest over middle covariance eigenvalue) of a neighbourhood below which it is a
 flat sheet. Measured on the cloud points of 5 held-out and validation scenes (2 cm voxels, 5 cm
-neighbourhoods, labelled by the nearest true part): 63 % of leaf points lie below 0.1 and 7 %
-of fruit points (a fruit's cap is curved at that scale); at 0.2, 80 % and 37 %."""
+neighbourhoods, labelled by the nearest true part; ``benchmarks/calibrate_leaf_flatness.py``):
+62 % of leaf points lie below 0.1 and 9 % of fruit points (a fruit's cap is curved at that
+scale); at 0.2, 79 % and 38 %."""
 
 
 def leaf_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 5, linearity: float = 0.8,
