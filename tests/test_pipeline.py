@@ -137,8 +137,8 @@ def test_a_stem_extension_ends_before_the_robots_body(ur5):
         return bool(points_in_robot(ur5, q, np.linspace(a, b, 120), s.stem_radius).any())
 
     assert stem_low_in_robot(sk)
-    bounded = _bounded_extensions(sk, 0.6, _free_space(ur5, q))
+    bounded = _bounded_extensions([sk], 0.6, _free_space(ur5, q))[0]
     assert bounded.stem_extension is not None and bounded.stem_extension[0] == pytest.approx(0.6)
     assert 0.0 < bounded.stem_extension[1] < 0.6
     assert not stem_low_in_robot(bounded)
-    assert _bounded_extensions(sk, 0.6, lambda c, r: np.zeros(len(c), bool)) is sk  # nothing known: unchanged
+    assert _bounded_extensions([sk], 0.6, lambda c, r: np.zeros(len(c), bool))[0] is sk  # nothing known: unchanged

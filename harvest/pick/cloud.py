@@ -196,13 +196,11 @@ def fit_stems(points: np.ndarray, skeletons: Sequence[BunchSkeleton], z_range: t
         for j in range(len(cs)):  # beyond the evidence at either end: extrapolated, widening
             if j < idx[0] or j > idx[-1]:
                 gr[j] = tolerance + min(abs(cs[j, 2] - cs[idx[0] if j < idx[0] else idx[-1], 2]) * growth, max_growth)
-        if free is not None:  # an extrapolation stops where it would run through known free space
-            hit = np.zeros(len(cs), bool)
-            ends = np.flatnonzero((np.arange(len(cs)) < idx[0]) | (np.arange(len(cs)) > idx[-1]))
-            if len(ends):
-                hit[ends] = free(cs[ends], radius + gr[ends])  # the guess with its widening
-            lo = max((j for j in np.flatnonzero(hit) if j < idx[0]), default=-1) + 1
-            hi = min((j for j in np.flatnonzero(hit) if j > idx[-1]), default=len(cs))
+        guess = np.r_[np.arange(idx[0]), np.arange(idx[-1] + 1, len(cs))]  # beyond the evidence
+        if free is not None and len(guess):  # an extrapolation stops where it would run through known free space
+            hit = guess[free(cs[guess], radius + gr[guess])]  # the guess with its widening
+            lo = int(hit[hit < idx[0]].max(initial=-1)) + 1
+            hi = int(hit[hit > idx[-1]].min(initial=len(cs)))
             cs, gr = cs[lo:hi], gr[lo:hi]
         # greedy merge: one capsule over consecutive slabs while their centres stay within
         # ``merge_tol`` [m] of its axis and their radii agree; the radius grows by that deviation
@@ -273,9 +271,13 @@ def linear_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 
     line-like at this scale; leaves, fruits and clutter are not. Too few neighbours: True
     (unknown stays hard)."""
     ev = _shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours)
+    return np.isnan(ev[:, 0]) | _line_like(ev, linearity)
+
+
+def _line_like(ev: np.ndarray, linearity: float) -> np.ndarray:
+    """(N,) (l1 - l2) / l1 >= ``linearity`` for rows of ascending eigenvalues (False for NaN rows)."""
     with np.errstate(invalid="ignore"):
-        line = (ev[:, 2] - ev[:, 1]) >= linearity * np.maximum(ev[:, 2], 1e-12)
-    return np.isnan(ev[:, 0]) | line
+        return (ev[:, 2] - ev[:, 1]) >= linearity * np.maximum(ev[:, 2], 1e-12)
 
 
 LEAF_FLATNESS = 0.1
@@ -294,6 +296,5 @@ def leaf_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 5,
     False (unknown stays hard)."""
     ev = _shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours)
     with np.errstate(invalid="ignore"):
-        line = (ev[:, 2] - ev[:, 1]) >= linearity * np.maximum(ev[:, 2], 1e-12)
         flat = ev[:, 0] < flatness * np.maximum(ev[:, 1], 1e-12)
-    return ~np.isnan(ev[:, 0]) & ~line & flat
+    return ~np.isnan(ev[:, 0]) & ~_line_like(ev, linearity) & flat

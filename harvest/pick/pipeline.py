@@ -365,10 +365,13 @@ def _on_truss(points: np.ndarray, sk: BunchSkeleton, pad: float) -> np.ndarray:
 FREE_STEP = 0.01
 """[m] spacing of the samples along a guessed stem that are tested against known free space."""
 
+FreeSpace = Callable[[np.ndarray, np.ndarray | float], np.ndarray]
+"""(n, 3) base-frame centres, radii -> (n,) True where a stem of that radius there would run
+through space known to be empty."""
 
-def _free_space(robot: Any, q0: np.ndarray) -> Callable[[np.ndarray, np.ndarray | float], np.ndarray]:
-    """(n, 3) base-frame centres, radii -> (n,) where a stem of that radius there would run
-    through the robot's body at ``q0``: known free space (the robot stands there)."""
+
+def _free_space(robot: Any, q0: np.ndarray) -> FreeSpace:
+    """Known free space: the robot's body at ``q0`` (the robot stands there)."""
     from harvest.motion.collision import points_in_robot
 
     def free(c: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
@@ -377,26 +380,33 @@ def _free_space(robot: Any, q0: np.ndarray) -> Callable[[np.ndarray, np.ndarray 
     return free
 
 
-def _bounded_extensions(sk: BunchSkeleton, extension: float, free: Callable[[np.ndarray, np.ndarray | float], np.ndarray]
-                        ) -> BunchSkeleton:
-    """``sk`` with its stem extensions (up from S1, down from P3, ``extension`` [m] at most)
-    ending before the first sample that ``free`` marks: a stem continued along a guessed lean
-    that would run through the robot is not there (on held-out frames a mis-leaning detection's
-    0.6 m extension ran through the robot's upper arm at home)."""
-    k = sk.keypoints
-    if extension <= 0 or not all(n in k for n in ("S1", "P3")):
-        return sk
-    up = np.asarray(k["S1"], float) - np.asarray(k["P3"], float)
-    up /= max(float(np.linalg.norm(up)), 1e-9)
-    s = np.arange(1, int(np.ceil(extension / FREE_STEP)) + 1) * FREE_STEP
-    s = np.minimum(s, extension)
-    ends = []
-    for start, sign in ((k["S1"], 1.0), (k["P3"], -1.0)):
-        hit = np.flatnonzero(free(np.asarray(start, float) + sign * s[:, None] * up, sk.stem_radius))
-        ends.append(float(s[hit[0] - 1]) if len(hit) and hit[0] > 0 else (0.0 if len(hit) else extension))
-    if ends == [extension, extension]:
-        return sk
-    return replace(sk, stem_extension=(ends[0], ends[1]))
+def _bounded_extensions(sks: Sequence[BunchSkeleton], extension: float, free: FreeSpace) -> list[BunchSkeleton]:
+    """``sks`` with their stem extensions (up from S1, down from P3, ``extension`` [m] at most)
+    ending before the first sample that ``free`` marks, all tested in one call: a stem continued
+    along a guessed lean that would run through the robot is not there (on held-out frames a
+    mis-leaning detection's 0.6 m extension ran through the robot's upper arm at home)."""
+    if extension <= 0:
+        return list(sks)
+    s = np.minimum(np.arange(1, int(np.ceil(extension / FREE_STEP)) + 1) * FREE_STEP, extension)
+    stops = np.concatenate([[0.0], s])  # the extension that ends before sample i
+    rays: list[tuple[int, int, np.ndarray]] = []  # (skeleton, 0 up / 1 down, samples)
+    for b, sk in enumerate(sks):
+        k = sk.keypoints
+        if "S1" in k and "P3" in k:
+            s1, p3 = np.asarray(k["S1"], float), np.asarray(k["P3"], float)
+            up = (s1 - p3) / max(float(np.linalg.norm(s1 - p3)), 1e-9)
+            rays += [(b, 0, s1 + s[:, None] * up), (b, 1, p3 - s[:, None] * up)]
+    if not rays:
+        return list(sks)
+    radii = np.repeat([sks[b].stem_radius for b, _, _ in rays], len(s))
+    hit = free(np.vstack([c for _, _, c in rays]), radii).reshape(len(rays), len(s))
+    ends = {b: [extension, extension] for b, _, _ in rays}
+    for (b, side, _), h in zip(rays, hit):
+        first = np.flatnonzero(h)
+        if len(first):
+            ends[b][side] = float(stops[first[0]])
+    return [replace(sk, stem_extension=(ends[b][0], ends[b][1])) if b in ends and ends[b] != [extension, extension]
+            else sk for b, sk in enumerate(sks)]
 
 
 # 7 parameters: the views, their detections, the config, and the robot where it stands
@@ -409,8 +419,8 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
     frame = frames[0]
     skeletons = [skeleton_of(d, frame.T_base_camera, cfg) for d in dets]
     free = _free_space(robot, q0) if robot is not None else None
-    if free is not None and stem_extension > 0:
-        skeletons = [_bounded_extensions(sk, stem_extension, free) for sk in skeletons]
+    if free is not None:
+        skeletons = _bounded_extensions(skeletons, stem_extension, free)
     complete = [i for i, sk in enumerate(skeletons) if is_complete(sk)]
     extra: list[Primitive] = []
     for i, sk in enumerate(skeletons):

@@ -90,8 +90,7 @@ def augment_batch(torch, t, frames, cfg, g):
         _u(torch, g, b, 1 - 0.3 * a, 1 + 0.2 * a),
         _u(torch, g, b, 0, 0.03 * a),
     )
-    style = getattr(cfg, "aug_style", 0.0)
-    params = params + (_style_params(torch, g, b, style) if style > 0 else ()) + (g,)
+    params = params + (_style_params(torch, g, b, cfg.aug_style) if cfg.aug_style > 0 else ()) + (g,)
     rgb = _colour(torch, t["rgb"][frames].permute(0, 3, 1, 2).float() / 255.0, params)
     d = t["depth"][frames].float()
     if ad > 0:
