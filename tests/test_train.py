@@ -174,6 +174,10 @@ def test_style_augmentation_changes_colour_only(toy_cache):
     assert any(changed)
     with pytest.raises(ConfigError, match="aug_style"):
         replace(base, aug_style=1.5).validate()
+    # aug_style_patches off: the frame is styled exactly as before, the patches not at all
+    frame_only = augment_batch(torch, toy_cache, frames, replace(base, aug_style=1.0, aug_style_patches=False),
+                               torch.Generator().manual_seed(1))
+    assert torch.equal(frame_only[0], x1) and torch.equal(frame_only[1], raw0)
 
 
 @pytest.mark.slow

@@ -4,7 +4,8 @@ Colour: global gain, per-channel gain (white balance), gamma, contrast and senso
 by a frame and its patches; with ``aug_style`` > 0 also appearance far past one renderer's
 (another generator's or a real camera's colours): per-channel tone curves, a rotation of every
 colour about the grey axis (any hue), a channel permutation or grey, so that the boxes and
-keypoints must come from shape and depth. Ripeness is measured from colour outside the network,
+keypoints must come from shape and depth (``aug_style_patches`` off: the frame only, so the
+keypoint head keeps its colour cue). Ripeness is measured from colour outside the network,
 so the network's colour invariance costs it nothing. Depth: range-dependent noise, random pixel dropout and rectangular
 holes (IR shadows, black or shiny surfaces), drawn independently for the RPN input and patches.
 """
@@ -103,7 +104,9 @@ def augment_batch(torch, t, frames, cfg, g):
     pe_v = ((centres[None, :, None] - cam[:, 1, None, None]) / C.PAD).expand(b, C.S, C.S)
     x = torch.cat([rgb - 0.5, d[:, None], pe_u[:, None], pe_v[:, None]], 1)
 
-    pparams = tuple(p[local] for p in params[:-1]) + (g,)
+    # the patches share the frame's colour draws; the style's only with aug_style_patches
+    n_shared = len(params) - 1 if cfg.aug_style_patches else 5
+    pparams = tuple(p[local] for p in params[:n_shared]) + (g,)
     col = _colour(torch, t["p_col"][sel].float() / 255.0, pparams) - 0.5
     xyz = t["p_xyz"][sel].float()
     if ad > 0 and len(sel):

@@ -47,6 +47,9 @@ class TrainConfig:
     aug_style: float = 0.0
     """Strength (a probability scale, 0-1) of appearance augmentation past any one renderer:
     tone curves, any hue, channel permutations, grey (``harvest.train.augment``; 0 = off)."""
+    aug_style_patches: bool = True
+    """Whether ``aug_style`` recolours the keypoint head's patches too (else the RPN's frame only:
+    the head keeps the colour cue that tells a green peduncle from a red fruit)."""
     render: dict[str, float] = field(default_factory=dict)
     """Overrides of ``configs/render.yaml`` for the training frames (not the validation ones), e.g.
     ``{style_share: 0.6, close_share: 0.35}``: appearance styles and close views."""
