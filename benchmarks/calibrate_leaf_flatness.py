@@ -35,8 +35,8 @@ def main() -> None:
     args = ap.parse_args()
     warnings.simplefilter("ignore")
     import harvest.pick.pipeline as P
+    from harvest.geometry import LEAF_FLATNESS, shape_eigenvalues
     from harvest.motion.robot import load_robot
-    from harvest.pick.cloud import LEAF_FLATNESS, _shape_eigenvalues
     from harvest.scene.dataset import make_scene
     from harvest.sim.look_frame import render_look_frame
 
@@ -53,7 +53,7 @@ def main() -> None:
         sks = [P.skeleton_of(d, rf.frame.T_base_camera, cfg) for d in res.detections]
         pts = np.vstack([P.cloud_points(f, sks, cfg, robot, q) for f, q in views])
         prims = [p for p in plant.scene.primitives if p.part not in ("background",)]
-        ev = _shape_eigenvalues(pts, 0.05, 5)
+        ev = shape_eigenvalues(pts, 0.05, 5)
         for x, e in zip(pts, ev):
             d = [(_surface_distance(p, x), p.part) for p in prims]
             dist, part = min(d)

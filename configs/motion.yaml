@@ -9,7 +9,7 @@ scene:  # the planning scene's obstacles
   workspace_radius: 1.3        # [m] obstacles/points farther from the base are dropped
   floor_z: -0.05               # [m] floor slab top in the base frame (null: none)
   points_voxel: 0.02           # [m] cloud obstacle voxel size
-  points_clear_radius: 0.05    # [m] cloud points this close to the cut point are ignored (leaves get pushed aside)
+  points_clear_radius: 0.05    # [m] cloud points this close to the cut point are ignored (leaves get pushed aside), unless on a curved surface (a fruit)
   points_skeleton_clear: 0.01  # [m] cloud points on modelled skeleton geometry are ignored
 cut_pose:  # the cut-pose search (harvest.motion.cut_pose)
   cut_distance: 0.03           # [m] from the stem (P3) along P3-P4

@@ -207,3 +207,46 @@ def min_cost_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rows = p[1:][cols] - 1
     order = np.argsort(rows, kind="stable")
     return rows[order], cols[order]
+
+
+def shape_eigenvalues(pts: np.ndarray, radius: float, min_neighbours: int, query: np.ndarray | None = None) -> np.ndarray:
+    """(N, 3) ascending covariance eigenvalues of each point's neighbourhood within ``radius``
+    [m] (of the rows ``query`` (M,) only, when given: (M, 3)); NaN rows where it has fewer than
+    ``min_neighbours`` points. The shape of a cloud at that scale: line-like (stems, twine), flat
+    (leaves) or curved (fruits)."""
+    from scipy.spatial import cKDTree
+
+    centres = pts if query is None else pts[query]
+    out = np.full((len(centres), 3), np.nan)
+    if len(pts) < min_neighbours or not len(centres):
+        return out
+    for i, nb in enumerate(cKDTree(pts).query_ball_point(centres, radius)):
+        if len(nb) >= min_neighbours:
+            x = pts[nb] - pts[nb].mean(0)
+            out[i] = np.linalg.eigvalsh(x.T @ x)
+    return out
+
+
+def line_like(ev: np.ndarray, linearity: float) -> np.ndarray:
+    """(N,) (l1 - l2) / l1 >= ``linearity`` for rows of ascending eigenvalues (False for NaN rows)."""
+    with np.errstate(invalid="ignore"):
+        return (ev[:, 2] - ev[:, 1]) >= linearity * np.maximum(ev[:, 2], 1e-12)
+
+
+LEAF_FLATNESS = 0.1
+"""l3 / l2 (smallest over middle covariance eigenvalue) of a neighbourhood below which it is a
+flat sheet. Measured on the cloud points of 5 held-out and validation scenes (2 cm voxels, 5 cm
+neighbourhoods, labelled by the nearest true part; ``benchmarks/calibrate_leaf_flatness.py``):
+62 % of leaf points lie below 0.1 and 9 % of fruit points (a fruit's cap is curved at that
+scale); at 0.2, 79 % and 38 %."""
+
+
+def curved_mask(points: np.ndarray, query: np.ndarray, radius: float = 0.05, min_neighbours: int = 5,
+                linearity: float = 0.8, flatness: float = LEAF_FLATNESS) -> np.ndarray:
+    """(M,) True for the rows ``query`` of ``points`` (N, 3) [m] whose neighbourhood is curved:
+    neither line-like (stems, twine) nor a flat sheet (leaves), as a fruit's surface is; False
+    for too few neighbours."""
+    ev = shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours, query)
+    with np.errstate(invalid="ignore"):
+        flat = ev[:, 0] < flatness * np.maximum(ev[:, 1], 1e-12)
+    return ~np.isnan(ev[:, 0]) & ~line_like(ev, linearity) & ~flat

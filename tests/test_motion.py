@@ -155,3 +155,25 @@ def test_points_instead_of_primitives(cfg, scenes):
             if not rep.ok:
                 assert all("leaf" in c or "twine" in c for c in rep.collisions), rep.collisions
     assert n_ok >= 3
+
+
+def test_points_near_the_cut_stay_where_they_are_curved(cfg):
+    """The cut's clear zone drops a leaf's flat sheet and a line (the peduncle) but keeps a
+    fruit's curved surface: a fruit no skeleton models is rigid however close to the cut."""
+    from harvest.motion.motion import filter_points
+
+    rng = np.random.default_rng(2)
+    cut = np.array([0.6, 0.0, 0.4])
+    # a fruit cap (radius 3 cm) whose surface passes 1.5 cm from the cut, a flat leaf, a line
+    d = rng.normal(size=(400, 3))
+    d = d[d[:, 0] < -0.2] / np.linalg.norm(d[d[:, 0] < -0.2], axis=1, keepdims=True)
+    fruit = cut + [0.045, 0.0, 0.0] + 0.03 * d
+    uv = rng.uniform(-0.04, 0.04, (300, 2))
+    leaf = cut + np.column_stack([-0.02 + 0 * uv[:, 0], uv[:, 0], uv[:, 1]])
+    line = cut + np.column_stack([np.zeros(60), np.linspace(-0.04, 0.04, 60), np.zeros(60)]) + [0.0, 0.0, -0.03]
+    # one at a time: a neighbourhood (5 cm) of one shape only
+    near = [np.linalg.norm(filter_points(x, cut, [], cfg) - cut, axis=1) <= cfg.points_clear_radius
+            for x in (fruit, leaf, line)]
+    n_fruit = int((np.linalg.norm(fruit - cut, axis=1) <= cfg.points_clear_radius).sum())
+    assert near[0].sum() >= 0.9 * n_fruit > 0
+    assert not near[1].any() and not near[2].any()

@@ -59,11 +59,18 @@ class _Clock:
 
 
 def filter_points(points: np.ndarray, cut: np.ndarray, prims: Sequence[Primitive], config: MotionConfig) -> np.ndarray:
-    """Drop cloud points near the cut point (the cutter pushes leaves aside there) and points
-    on already-modelled skeleton geometry (spheres/capsules, within ``points_skeleton_clear``)."""
+    """Drop cloud points near the cut point (the cutter pushes leaves aside there and closes on
+    the peduncle), except those on a curved surface (a fruit is rigid, whichever bunch it is
+    on: ``geometry.curved_mask``), and points on already-modelled skeleton geometry
+    (spheres/capsules, within ``points_skeleton_clear``)."""
+    from harvest.geometry import curved_mask
+
     pts = np.asarray(points, float).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     keep = np.linalg.norm(pts - cut, axis=1) > config.points_clear_radius
+    near = np.flatnonzero(~keep)
+    if len(near):
+        keep[near] = curved_mask(pts, near)
     if not len(prims) or not keep.any():
         return pts[keep]
     # all primitives at once: spheres are capsules of zero length along their z
@@ -250,8 +257,13 @@ def _start_state(scene: CollisionScene, robot: Robot, skeletons: Sequence[BunchS
 
 
 def _cut_poses(robot: Robot, skel: BunchSkeleton, target: int, scene: CollisionScene,
-               config: MotionConfig) -> tuple[list[CutPose], dict[str, int]]:
-    return cut_candidates(robot, skel, target, scene.primitives, config.cut_pose, config.pedicel_brush_diameter)
+               config: MotionConfig, points: np.ndarray | None = None) -> tuple[list[CutPose], dict[str, int]]:
+    # a ball this big about each cloud point lies inside the scene's dilated voxel octree
+    # (collision_shapes.point_octree), so a tool that meets one surely meets the octree
+    voxel = config.points_voxel
+    solid = max(config.margin, voxel * np.ceil(config.margin / voxel - 1e-9))
+    return cut_candidates(robot, skel, target, scene.primitives, config.cut_pose, config.pedicel_brush_diameter,
+                          points, solid)
 
 
 class _Goals(NamedTuple):
@@ -354,7 +366,7 @@ def plan_geometric(
     if invalid:
         return fail(PlanStatus.START_INVALID, invalid)
     # --- cut pose ---
-    cands, counts = _cut_poses(robot, skeletons[target], target, scene, config)
+    cands, counts = _cut_poses(robot, skeletons[target], target, scene, config, points)
     info["n_cut_candidates"] = len(cands)
     clock.lap("cut_pose")
     if not cands:

@@ -24,7 +24,16 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from harvest.geometry import capsule_between, segment_distance, unique_voxels, voxel_codes, voxel_downsample
+from harvest.geometry import (
+    LEAF_FLATNESS,
+    capsule_between,
+    line_like,
+    segment_distance,
+    shape_eigenvalues,
+    unique_voxels,
+    voxel_codes,
+    voxel_downsample,
+)
 from harvest.types import FRUIT_NAMES, BunchSkeleton, Frame, Primitive
 
 _NEIGHBOURS = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
@@ -249,43 +258,14 @@ def thin_verticals(points: np.ndarray, centres: Sequence[np.ndarray], reach: flo
 
 
 
-def _shape_eigenvalues(pts: np.ndarray, radius: float, min_neighbours: int) -> np.ndarray:
-    """(N, 3) ascending covariance eigenvalues of each point's neighbourhood within ``radius``
-    [m]; NaN rows where it has fewer than ``min_neighbours`` points."""
-    from scipy.spatial import cKDTree
-
-    out = np.full((len(pts), 3), np.nan)
-    if len(pts) < min_neighbours:
-        return out
-    for i, nb in enumerate(cKDTree(pts).query_ball_point(pts, radius)):
-        if len(nb) >= min_neighbours:
-            x = pts[nb] - pts[nb].mean(0)
-            out[i] = np.linalg.eigvalsh(x.T @ x)
-    return out
-
-
 def linear_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 5, linearity: float = 0.8) -> np.ndarray:
     """(N,) True for cloud points that lie on something line-like: the points within
     ``radius`` [m] (at least ``min_neighbours``) spread along one direction, (l1 - l2) / l1 >=
     ``linearity`` for the eigenvalues l1 >= l2 of their covariance. Stems, twine and wires are
     line-like at this scale; leaves, fruits and clutter are not. Too few neighbours: True
     (unknown stays hard)."""
-    ev = _shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours)
-    return np.isnan(ev[:, 0]) | _line_like(ev, linearity)
-
-
-def _line_like(ev: np.ndarray, linearity: float) -> np.ndarray:
-    """(N,) (l1 - l2) / l1 >= ``linearity`` for rows of ascending eigenvalues (False for NaN rows)."""
-    with np.errstate(invalid="ignore"):
-        return (ev[:, 2] - ev[:, 1]) >= linearity * np.maximum(ev[:, 2], 1e-12)
-
-
-LEAF_FLATNESS = 0.1
-"""l3 / l2 (smallest over middle covariance eigenvalue) of a neighbourhood below which it is a
-flat sheet. Measured on the cloud points of 5 held-out and validation scenes (2 cm voxels, 5 cm
-neighbourhoods, labelled by the nearest true part; ``benchmarks/calibrate_leaf_flatness.py``):
-62 % of leaf points lie below 0.1 and 9 % of fruit points (a fruit's cap is curved at that
-scale); at 0.2, 79 % and 38 %."""
+    ev = shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours)
+    return np.isnan(ev[:, 0]) | line_like(ev, linearity)
 
 
 def leaf_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 5, linearity: float = 0.8,
@@ -294,7 +274,7 @@ def leaf_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 5,
     (stems, twine, wires: :func:`linear_mask`) nor curved (fruits, which are rigid whether or
     not perception found them), but a flat sheet, l3 / l2 < ``flatness``. Too few neighbours:
     False (unknown stays hard)."""
-    ev = _shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours)
+    ev = shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours)
     with np.errstate(invalid="ignore"):
         flat = ev[:, 0] < flatness * np.maximum(ev[:, 1], 1e-12)
-    return ~np.isnan(ev[:, 0]) & ~_line_like(ev, linearity) & flat
+    return ~np.isnan(ev[:, 0]) & ~line_like(ev, linearity) & flat
