@@ -104,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a harvest cycle per plant: cut every ripe truss in turn, re-rendering after each cut")
     s.add_argument("--rail", action="store_true",
                    help="a pick out of reach moves the platform along the rail by the plan's rail_shift and "
-                        "plans again (the row keeps the fixed-base answer)")
+                        "plans again, up to 3 moves (the row keeps the fixed-base answer)")
 
     s = _sub(subs, "view", "Show a plan in meshcat (live), or write a self-contained HTML.", "harvest view plan.json --html plan.html")
     s.add_argument("plan", type=Path)

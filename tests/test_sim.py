@@ -233,3 +233,35 @@ def test_a_plan_aimed_at_no_true_bunch_is_still_checked_against_the_plant(monkey
     row = sim_scene.run_scene(200037, "ur5", split="heldout")
     assert row["failure"] == "collision" and row["collisions"] == ["cutter|plant0/stem@0.5s"]
     assert calls and calls[0] < 0  # checked with no bunch's peduncle allowed
+
+
+def test_rail_follows_each_out_of_reach_answer(monkeypatch):
+    """--rail moves the platform by every shift a pick asks for, re-rendering and re-picking
+    each time, and stops after RAIL_MOVES moves; the row says where the platform went."""
+    import harvest.scene.dataset as dataset
+    import harvest.scene.plant as plant_mod
+    import harvest.scene.render as render
+
+    answers = []
+    shifts = []
+    monkeypatch.setattr(dataset, "scene_camera", lambda seed, split: ("plant", None, None, None))
+    monkeypatch.setattr(render, "render_frame", lambda *a: type("R", (), {"frame": None})())
+    monkeypatch.setattr(plant_mod, "shift_plant", lambda plant, d: shifts.append(d) or plant)
+
+    def pick(seed, robot, cfg, use_labels, plant, frame, render_ms, look_seed, picked=()):
+        return dict(answers.pop(0)), None
+
+    monkeypatch.setattr(sim_scene, "_pick", pick)
+    far = {"status": "out_of_reach", "rail_shift": 0.1, "failure": "ik", "reason": "far"}
+    answers[:] = [far, {**far, "rail_shift": -0.05}, {"status": "ok", "failure": "none"}]
+    row = sim_scene._run_scene(1, "ur5", True, None, rail=True)
+    assert row["status"] == "ok" and row["rail_moves"] == [0.1, -0.05] and row["rail_moved"] == 0.05
+    assert row["fixed_base"]["reason"] == "far" and len(shifts) == 2
+    np.testing.assert_allclose(shifts[0], [0.0, -0.1, 0.0])  # the plant moves by minus the shift
+    # a pick that always asks for more stops after RAIL_MOVES moves
+    answers[:] = [far] * (sim_scene.RAIL_MOVES + 1)
+    row = sim_scene._run_scene(1, "ur5", True, None, rail=True)
+    assert len(row["rail_moves"]) == sim_scene.RAIL_MOVES and row["status"] == "out_of_reach" and not answers
+    # without --rail the first answer stands
+    answers[:] = [far]
+    assert "rail_moved" not in sim_scene._run_scene(1, "ur5", True, None, rail=False)

@@ -45,7 +45,8 @@ class SimOptions:
     look: str = "auto"
     """When to look: auto (the cut zone is unsure) or always (at least once), as ``harvest plan --look``."""
     rail: bool = False
-    """A pick out of reach moves the platform along the rail by the plan's ``rail_shift`` and picks again."""
+    """A pick out of reach moves the platform along the rail by the plan's ``rail_shift`` and picks again
+    (up to ``sim.scene.RAIL_MOVES`` moves)."""
 
     def validate(self) -> None:
         if self.scenes < 1:

@@ -61,8 +61,9 @@ def run_scene(seed: int, robot_name: str, use_labels: bool = False, method: str 
     then cut protocol with at most ``looks`` looks (0: plan from the far frame alone; ``look_mode``
     auto | always as ``harvest plan --look``). With ``rail``, a pick that answers ``out_of_reach``
     with a rail shift moves the platform by it (the plant moves by minus the shift, the far
-    camera rides along), renders the far frame again and picks once more; the row keeps the
-    fixed-base answer in ``fixed_base``. Never raises: a crash becomes an 'error' row.
+    camera rides along), renders the far frame again and picks once more, up to ``RAIL_MOVES``
+    moves (``rail_moves``, their sum ``rail_moved``); the row keeps the fixed-base answer in
+    ``fixed_base``. Never raises: a crash becomes an 'error' row.
 
     ``row["worker"]`` says where it ran: the process id and the attempt (1, or 2 for a scene
     rerun alone after its worker died). Like ``timings_ms`` it is run metadata, not a result:
@@ -96,6 +97,10 @@ def _sim_config(method: str | None, looks: int, look_mode: str):
     return replace(cfg, look=replace(cfg.look, max_looks=looks, mode=look_mode if looks else "never"))
 
 
+RAIL_MOVES = 3
+"""Platform moves along the rail at most per simulated pick (``--rail``)."""
+
+
 # 8 parameters: run_scene's arguments, resolved
 def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None, split: str = "all",
                looks: int = 2, look_mode: str = "auto", rail: bool = False) -> dict[str, Any]:
@@ -112,17 +117,23 @@ def _run_scene(seed: int, robot_name: str, use_labels: bool, method: str | None,
     rendered = render_frame(plant, T, camera, rc, seed)  # what make_scene renders
     render_ms = (time.perf_counter() - t0) * 1e3
     row, _ = _pick(seed, robot, cfg, use_labels, plant, rendered.frame, render_ms, seed * 7)
-    shift = row.get("rail_shift")
-    if not rail or row.get("status") != "out_of_reach" or shift is None:
-        return row
+    first = row
     axis = np.asarray(load_motion_config().rail_axis, float)
-    moved = shift_plant(plant, -float(shift) * axis / np.linalg.norm(axis))
-    t0 = time.perf_counter()
-    again = render_frame(moved, T, camera, rc, seed)
-    row2, _ = _pick(seed, robot, cfg, use_labels, moved, again.frame, (time.perf_counter() - t0) * 1e3, seed * 7)
-    row2["rail_moved"] = shift
-    row2["fixed_base"] = {k: row.get(k) for k in ("status", "reason", "failure")}
-    return row2
+    axis = axis / np.linalg.norm(axis)
+    moves: list[float] = []
+    # the platform follows each out-of-reach answer's shift, as a cell would (a pick planned
+    # after a move can ask for one more: its look saw the cut zone from nearer)
+    while rail and len(moves) < RAIL_MOVES and row.get("status") == "out_of_reach" and row.get("rail_shift") is not None:
+        moves.append(float(row["rail_shift"]))
+        plant = shift_plant(plant, -moves[-1] * axis)
+        t0 = time.perf_counter()
+        again = render_frame(plant, T, camera, rc, seed)
+        row, _ = _pick(seed, robot, cfg, use_labels, plant, again.frame, (time.perf_counter() - t0) * 1e3, seed * 7)
+    if moves:
+        row["rail_moved"] = round(sum(moves), 4)
+        row["rail_moves"] = moves
+        row["fixed_base"] = {k: first.get(k) for k in ("status", "reason", "failure")}
+    return row
 
 
 # 9 parameters: one simulated pick's state, shared by run_scene and the harvest cycle
