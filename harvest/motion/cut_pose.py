@@ -195,6 +195,7 @@ def _swept(boxes: np.ndarray, backoff: float) -> tuple[np.ndarray, np.ndarray]:
     return swept, np.array([swept[:, 0].min(0), swept[:, 1].max(0)])
 
 
+# 8 parameters: the target, both kinds of obstacle (primitives; cloud points and their radius) and the rules
 def cut_candidates(
     robot: Robot,
     skel: BunchSkeleton,
