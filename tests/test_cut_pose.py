@@ -72,28 +72,6 @@ def test_corridor_rejects_a_blocking_fruit():
         assert np.linalg.norm(cand.point - 0.06 * cand.approach - c) > 0.01 or np.dot(cand.approach, best[0].approach) < 0.999
 
 
-
-def test_cloud_points_block_the_corridor_like_obstacles():
-    """Cloud points on the best approach block it as the planning scene's voxels would: no
-    candidate's swept tool comes within the points' radius of them."""
-    robot = load_robot("ur5")
-    sk = _lone_skeleton()
-    prims = skeleton_primitives(sk, 0, 0.005, 0.1)
-    best, _ = cut_candidates(robot, sk, 0, prims, replace(CP, max_cut_candidates=1))
-    rng = np.random.default_rng(5)
-    blob = best[0].point - 0.07 * best[0].approach + rng.normal(0, 0.004, (40, 3))
-    radius = 0.01
-    cands, counts = cut_candidates(robot, sk, 0, prims, replace(CP, max_cut_candidates=200), points=blob,
-                                   points_radius=radius)
-    assert cands and counts["corridor_blocked"] > 0
-    assert all(np.dot(c.approach, best[0].approach) < 0.999 for c in cands)
-    pieces = _tool_pieces(robot)
-    for cand in cands:
-        assert _sweep_clearance(cand, pieces, (blob, np.full(len(blob), radius))) > 0
-    # without the points the same approach is the first again
-    again, _ = cut_candidates(robot, sk, 0, prims, replace(CP, max_cut_candidates=1), points=blob[:0])
-    np.testing.assert_allclose(again[0].approach, best[0].approach)
-
 # ---------------------------------------------------------------------------------------------
 # an independent re-check of the corridor, from the robot's own tool boxes and plain geometry
 

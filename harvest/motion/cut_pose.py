@@ -195,7 +195,6 @@ def _swept(boxes: np.ndarray, backoff: float) -> tuple[np.ndarray, np.ndarray]:
     return swept, np.array([swept[:, 0].min(0), swept[:, 1].max(0)])
 
 
-# 8 parameters: the target, both kinds of obstacle (primitives; cloud points and their radius) and the rules
 def cut_candidates(
     robot: Robot,
     skel: BunchSkeleton,
@@ -203,8 +202,6 @@ def cut_candidates(
     prims: Sequence[Primitive],
     config: CutPoseConfig,
     brush_diameter: float = 0.0,
-    points: np.ndarray | None = None,
-    points_radius: float = 0.0,
 ) -> tuple[list[CutPose], dict[str, int]]:
     """Up to ``config.max_cut_candidates`` free cut poses, best first, and counts of what was
     dropped.
@@ -223,8 +220,6 @@ def cut_candidates(
     jaws, not the back of the tool. ``cut_separation_deg`` > 0 spreads the candidates: each
     next one is the cheapest free approach at least that far from every one taken (the rest by
     cost after), since an arm that cannot reach one approach rarely reaches its neighbour.
-    ``points`` (N, 3) are the scene's cloud obstacles (base frame), hard balls of
-    ``points_radius`` (the margin) for the swept tool, as the planning scene's voxels are.
     """
     cut_distance, fraction_range, backoff = config.cut_distance, config.cut_fraction_range, config.backoff
     distance_offsets, n_angles, tilts_deg = config.cut_distance_offsets, config.approach_angles, config.approach_tilts_deg
@@ -240,11 +235,6 @@ def cut_candidates(
     blockers = [q for q in prims if not (q.bunch == target and q.part == "peduncle")]
     soft = [brushable(q, target, brush_diameter) for q in blockers]
     centres, radii = _obstacle_samples([q for q, b in zip(blockers, soft) if not b], p0, reach)
-    if points is not None and len(points):
-        pts = np.asarray(points, float).reshape(-1, 3)
-        pts = pts[np.einsum("ij,ij->i", pts - p0, pts - p0) < (reach + points_radius) ** 2]
-        centres = np.concatenate([centres, pts])
-        radii = np.concatenate([radii, np.full(len(pts), points_radius)])
     s_centres, s_radii = _obstacle_samples([q for q, b in zip(blockers, soft) if b], p0, reach)
     counts = {"outside_cone": 0, "corridor_blocked": 0, "unchecked": 0}
     cos_cone = np.cos(np.radians(config.approach_cone_deg))

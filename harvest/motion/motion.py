@@ -257,13 +257,8 @@ def _start_state(scene: CollisionScene, robot: Robot, skeletons: Sequence[BunchS
 
 
 def _cut_poses(robot: Robot, skel: BunchSkeleton, target: int, scene: CollisionScene,
-               config: MotionConfig, points: np.ndarray | None = None) -> tuple[list[CutPose], dict[str, int]]:
-    # a ball this big about each cloud point lies inside the scene's dilated voxel octree
-    # (collision_shapes.point_octree), so a tool that meets one surely meets the octree
-    voxel = config.points_voxel
-    solid = max(config.margin, voxel * np.ceil(config.margin / voxel - 1e-9))
-    return cut_candidates(robot, skel, target, scene.primitives, config.cut_pose, config.pedicel_brush_diameter,
-                          points, solid)
+               config: MotionConfig) -> tuple[list[CutPose], dict[str, int]]:
+    return cut_candidates(robot, skel, target, scene.primitives, config.cut_pose, config.pedicel_brush_diameter)
 
 
 class _Goals(NamedTuple):
@@ -366,7 +361,7 @@ def plan_geometric(
     if invalid:
         return fail(PlanStatus.START_INVALID, invalid)
     # --- cut pose ---
-    cands, counts = _cut_poses(robot, skeletons[target], target, scene, config, points)
+    cands, counts = _cut_poses(robot, skeletons[target], target, scene, config)
     info["n_cut_candidates"] = len(cands)
     clock.lap("cut_pose")
     if not cands:
