@@ -241,12 +241,16 @@ neighbourhoods, labelled by the nearest true part; ``benchmarks/calibrate_leaf_f
 scale); at 0.2, 79 % and 38 %."""
 
 
+def flat_sheet(ev: np.ndarray, flatness: float) -> np.ndarray:
+    """(N,) l3 / l2 < ``flatness`` for rows of ascending eigenvalues (False for NaN rows)."""
+    with np.errstate(invalid="ignore"):
+        return ev[:, 0] < flatness * np.maximum(ev[:, 1], 1e-12)
+
+
 def curved_mask(points: np.ndarray, query: np.ndarray, radius: float = 0.05, min_neighbours: int = 5,
                 linearity: float = 0.8, flatness: float = LEAF_FLATNESS) -> np.ndarray:
     """(M,) True for the rows ``query`` of ``points`` (N, 3) [m] whose neighbourhood is curved:
     neither line-like (stems, twine) nor a flat sheet (leaves), as a fruit's surface is; False
     for too few neighbours."""
     ev = shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours, query)
-    with np.errstate(invalid="ignore"):
-        flat = ev[:, 0] < flatness * np.maximum(ev[:, 1], 1e-12)
-    return ~np.isnan(ev[:, 0]) & ~line_like(ev, linearity) & ~flat
+    return ~np.isnan(ev[:, 0]) & ~line_like(ev, linearity) & ~flat_sheet(ev, flatness)

@@ -27,6 +27,7 @@ import numpy as np
 from harvest.geometry import (
     LEAF_FLATNESS,
     capsule_between,
+    flat_sheet,
     line_like,
     segment_distance,
     shape_eigenvalues,
@@ -275,6 +276,4 @@ def leaf_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 5,
     not perception found them), but a flat sheet, l3 / l2 < ``flatness``. Too few neighbours:
     False (unknown stays hard)."""
     ev = shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours)
-    with np.errstate(invalid="ignore"):
-        flat = ev[:, 0] < flatness * np.maximum(ev[:, 1], 1e-12)
-    return ~np.isnan(ev[:, 0]) & ~line_like(ev, linearity) & flat
+    return ~np.isnan(ev[:, 0]) & ~line_like(ev, linearity) & flat_sheet(ev, flatness)

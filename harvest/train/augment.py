@@ -84,14 +84,15 @@ def augment_batch(torch, t, frames, cfg, g):
         sel = sel[torch.randperm(len(sel), generator=g)[: cfg.max_patches]]
     local = torch.searchsorted(torch.sort(frames).values, pf[sel])
     local = torch.argsort(frames)[local]  # position of each patch's frame inside ``frames``
-    params = (
+    base = (
         _u(torch, g, b, 1 - 0.4 * a, 1 + 0.3 * a),
         _u(torch, g, b * 3, 1 - 0.15 * a, 1 + 0.15 * a).reshape(b, 3),
         torch.exp(_u(torch, g, b, -0.35 * a, 0.35 * a)),
         _u(torch, g, b, 1 - 0.3 * a, 1 + 0.2 * a),
         _u(torch, g, b, 0, 0.03 * a),
     )
-    params = params + (_style_params(torch, g, b, cfg.aug_style) if cfg.aug_style > 0 else ()) + (g,)
+    style = _style_params(torch, g, b, cfg.aug_style) if cfg.aug_style > 0 else ()
+    params = base + style + (g,)
     rgb = _colour(torch, t["rgb"][frames].permute(0, 3, 1, 2).float() / 255.0, params)
     d = t["depth"][frames].float()
     if ad > 0:
@@ -105,8 +106,8 @@ def augment_batch(torch, t, frames, cfg, g):
     x = torch.cat([rgb - 0.5, d[:, None], pe_u[:, None], pe_v[:, None]], 1)
 
     # the patches share the frame's colour draws; the style's only with aug_style_patches
-    n_shared = len(params) - 1 if cfg.aug_style_patches else 5
-    pparams = tuple(p[local] for p in params[:n_shared]) + (g,)
+    shared = base + style if cfg.aug_style_patches else base
+    pparams = tuple(p[local] for p in shared) + (g,)
     col = _colour(torch, t["p_col"][sel].float() / 255.0, pparams) - 0.5
     xyz = t["p_xyz"][sel].float()
     if ad > 0 and len(sel):
