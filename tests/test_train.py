@@ -178,6 +178,16 @@ def test_style_augmentation_changes_colour_only(toy_cache):
     frame_only = augment_batch(torch, toy_cache, frames, replace(base, aug_style=1.0, aug_style_patches=False),
                                torch.Generator().manual_seed(1))
     assert torch.equal(frame_only[0], x1) and torch.equal(frame_only[1], raw0)
+    # a share: each patch takes its frame's style or none, and the frames stay styled
+    half = augment_batch(torch, toy_cache, frames, replace(base, aug_style=1.0, aug_style_patches=0.5),
+                         torch.Generator().manual_seed(1))
+    assert torch.equal(half[0], x1)
+    as_styled = [torch.equal(half[1][i], raw1[i]) for i in range(len(raw1))]
+    as_plain = [torch.equal(half[1][i], raw0[i]) for i in range(len(raw0))]
+    assert all(s or p for s, p in zip(as_styled, as_plain))
+    assert any(s and not p for s, p in zip(as_styled, as_plain)) and any(p and not s for s, p in zip(as_styled, as_plain))
+    with pytest.raises(ConfigError, match="aug_style_patches"):
+        replace(base, aug_style_patches=1.5).validate()
 
 
 @pytest.mark.slow

@@ -47,9 +47,10 @@ class TrainConfig:
     aug_style: float = 0.0
     """Strength (a probability scale, 0-1) of appearance augmentation past any one renderer:
     tone curves, any hue, channel permutations, grey (``harvest.train.augment``; 0 = off)."""
-    aug_style_patches: bool = True
+    aug_style_patches: bool | float = True
     """Whether ``aug_style`` recolours the keypoint head's patches too (else the RPN's frame only:
-    the head keeps the colour cue that tells a green peduncle from a red fruit)."""
+    the head keeps the colour cue that tells a green peduncle from a red fruit); a number in
+    [0, 1]: the share of frames whose patches take their frame's style."""
     render: dict[str, float] = field(default_factory=dict)
     """Overrides of ``configs/render.yaml`` for the training frames (not the validation ones), e.g.
     ``{style_share: 0.6, close_share: 0.35}``: appearance styles and close views."""
@@ -87,6 +88,10 @@ class TrainConfig:
             raise ConfigError("must be > 0", field="lr")
         if not 0.0 <= self.aug_style <= 1.0:
             raise ConfigError(f"must be within [0, 1] (a probability scale), got {self.aug_style}", field="aug_style")
+        if not 0.0 <= float(self.aug_style_patches) <= 1.0:
+            raise ConfigError(
+                f"must be true, false or a share within [0, 1], got {self.aug_style_patches}", field="aug_style_patches"
+            )
 
 
 PHASE_WEIGHTS = ((1.0, 0.1, 0.1), (0.5, 1.0, 0.5), (0.1, 0.1, 1.0))
