@@ -1,11 +1,18 @@
-"""Build hook: the wheel carries the top-level ``configs/`` and ``robots/`` YAMLs.
+"""Build hooks beside pyproject.toml (everything else is there):
 
-They stay the editable source of truth at the project root; a built wheel gets copies under
-``harvest/_resources/``, which :mod:`harvest.config` finds with ``importlib.resources``.
-Everything else is in pyproject.toml.
+- The wheel carries the top-level ``configs/`` and ``robots/`` YAMLs. They stay the editable source
+  of truth at the project root; a built wheel gets copies under ``harvest/_resources/``, which
+  :mod:`harvest.config` finds with ``importlib.resources``.
+- The geometric method's kernels are compiled ahead of time: ``harvest/kernels.py`` becomes the
+  C extension ``harvest._kernels_aot`` (``numba.pycc``), so that a ``harvest plan`` process never
+  starts numba (~0.8 s). Where that compilation fails, the package installs without it and the
+  kernels are jitted at run time, as before.
 """
 
+import importlib.util
+import os
 import shutil
+import sys
 from pathlib import Path
 
 from setuptools import setup
@@ -37,4 +44,21 @@ class BuildPyWithResources(build_py):
         return outputs
 
 
-setup(cmdclass={"build_py": BuildPyWithResources})
+def kernel_extensions() -> list:
+    os.environ["HARVEST_KERNELS"] = "jit"  # the build compiles the kernels' Python, not a stale extension
+    try:
+        spec = importlib.util.spec_from_file_location("harvest.kernels", ROOT / "harvest" / "kernels.py")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["harvest.kernels"] = mod  # not the package: harvest's dependencies are not here yet
+        spec.loader.exec_module(mod)
+        return [mod.build(str(ROOT / "harvest")).distutils_extension()]
+    except Exception as e:  # noqa: BLE001 - any failure: install without it, jit at run time
+        print(f"harvest: kernels not compiled ahead of time ({type(e).__name__}: {e}); numba will jit them",
+              file=sys.stderr)
+        return []
+    finally:
+        os.environ.pop("HARVEST_KERNELS", None)
+        sys.modules.pop("harvest.kernels", None)
+
+
+setup(cmdclass={"build_py": BuildPyWithResources}, ext_modules=kernel_extensions())

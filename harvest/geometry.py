@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from harvest import kernels
 from harvest.types import Primitive
 
 
@@ -110,30 +110,7 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     if len(points) == 0:
         return points.reshape(0, 3)
     pts = np.ascontiguousarray(points, dtype=np.float64)
-    return _centroids_by_code(pts, voxel_codes(np.floor(pts / voxel).astype(np.int64)))
-
-
-@njit(cache=True)
-def _centroids_by_code(points: np.ndarray, codes: np.ndarray) -> np.ndarray:
-    """Mean of the points sharing a code, one row per distinct code in ascending order (one pass
-    over the points sorted by code)."""
-    order = np.argsort(codes, kind="mergesort")
-    out = np.empty((len(codes), 3))
-    m, n, i = 0, 0, 0
-    while i < len(order):
-        c = codes[order[i]]
-        sx = sy = sz = 0.0
-        n = 0
-        while i < len(order) and codes[order[i]] == c:
-            p = points[order[i]]
-            sx += p[0]
-            sy += p[1]
-            sz += p[2]
-            n += 1
-            i += 1
-        out[m, 0], out[m, 1], out[m, 2] = sx / n, sy / n, sz / n
-        m += 1
-    return out[:m]
+    return kernels.centroids_by_code(pts, voxel_codes(np.floor(pts / voxel).astype(np.int64)))
 
 
 def _bounds(box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -209,21 +186,72 @@ def min_cost_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rows[order], cols[order]
 
 
+_OFFSETS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], np.int64)
+
+
+def ball_pairs(points: np.ndarray, queries: np.ndarray, radius: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(query index, point index) arrays of every point within ``radius`` [m] (inclusive; a
+    scalar or one per query) of each query, sorted by query then point: what scipy's
+    ``cKDTree.query_ball_point`` finds, by a uniform grid of cells as wide as the largest radius
+    (the 27 cells around a query hold all its neighbours), without scipy's ~0.4 s import on
+    every ``harvest plan``."""
+    P = np.asarray(points, float).reshape(-1, 3)
+    Q = np.asarray(queries, float).reshape(-1, 3)
+    r = np.broadcast_to(np.asarray(radius, float), (len(Q),))
+    empty = np.zeros(0, np.int64)
+    if not len(P) or not len(Q):
+        return empty, empty
+    cell = max(float(r.max()), 1e-9)
+    lo = P.min(axis=0)
+    kp = np.floor((P - lo) / cell).astype(np.int64)
+    dims = kp.max(axis=0) + 1
+    code = (kp[:, 0] * dims[1] + kp[:, 1]) * dims[2] + kp[:, 2]
+    order = np.argsort(code, kind="stable")
+    sorted_code = code[order]
+    kq = np.floor((Q - lo) / cell).astype(np.int64)
+    c = kq[:, None, :] + _OFFSETS[None]  # (M, 27, 3): the cells around each query
+    inside = np.all((c >= 0) & (c < dims), axis=2)
+    qc = np.where(inside, (c[..., 0] * dims[1] + c[..., 1]) * dims[2] + c[..., 2], -1).ravel()
+    a = np.searchsorted(sorted_code, qc, "left")
+    n = np.searchsorted(sorted_code, qc, "right") - a
+    total = int(n.sum())
+    if not total:
+        return empty, empty
+    qi = np.repeat(np.arange(len(qc)) // len(_OFFSETS), n)
+    pi = order[np.arange(total) - np.repeat(np.cumsum(n) - n, n) + np.repeat(a, n)]
+    d = P[pi] - Q[qi]
+    near = d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2 <= r[qi] ** 2
+    qi, pi = qi[near], pi[near]
+    srt = np.argsort(qi * len(P) + pi)  # qi is grouped already; points ascending within
+    return qi[srt], pi[srt]
+
+
+def knn_distances(points: np.ndarray, k: int) -> np.ndarray:
+    """(N, k) ascending distances [m] from each point to its ``k`` nearest points, itself
+    included (N >= k): scipy's ``cKDTree(points).query(points, k)[0]``, by brute force in a
+    compiled kernel (the clouds it cleans hold a few hundred points: as fast as the tree there)."""
+    P = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(P) < k:
+        raise ValueError(f"need at least k={k} points, got {len(P)}")
+    return kernels.knn_brute(P, int(k))
+
+
 def shape_eigenvalues(pts: np.ndarray, radius: float, min_neighbours: int, query: np.ndarray | None = None) -> np.ndarray:
     """(N, 3) ascending covariance eigenvalues of each point's neighbourhood within ``radius``
     [m] (of the rows ``query`` (M,) only, when given: (M, 3)); NaN rows where it has fewer than
     ``min_neighbours`` points. The shape of a cloud at that scale: line-like (stems, twine), flat
     (leaves) or curved (fruits)."""
-    from scipy.spatial import cKDTree
-
     centres = pts if query is None else pts[query]
     out = np.full((len(centres), 3), np.nan)
     if len(pts) < min_neighbours or not len(centres):
         return out
-    for i, nb in enumerate(cKDTree(pts).query_ball_point(centres, radius)):
-        if len(nb) >= min_neighbours:
-            x = pts[nb] - pts[nb].mean(0)
-            out[i] = np.linalg.eigvalsh(x.T @ x)
+    qi, pi = ball_pairs(pts, centres, radius)
+    count = np.bincount(qi, minlength=len(centres))
+    ends = np.cumsum(count)
+    for i in np.flatnonzero(count >= min_neighbours):
+        nb = pi[ends[i] - count[i] : ends[i]]
+        x = pts[nb] - pts[nb].mean(0)
+        out[i] = np.linalg.eigvalsh(x.T @ x)
     return out
 
 

@@ -17,7 +17,7 @@ fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip 2>/dev/null
 .venv/bin/python -m pip install -q -e ".[dev,ray,train]" 2>&1 | grep -v "^WARNING: Location" || true
-# compile the geometric method's numba kernels once now, not on the first frame (~5 s)
+# check the ahead-of-time kernels (setup.py; jitted instead if they did not build: ~10 s once)
 .venv/bin/python -c "from harvest.perception.geometric import compile_kernels; compile_kernels()"
 .venv/bin/python -c "import harvest, pinocchio, ompl, ruckig, open3d, onnxruntime, meshcat" \
   && echo "setup ok: $(.venv/bin/python --version), harvest $(.venv/bin/python -c 'import harvest; print(harvest.__version__)')"

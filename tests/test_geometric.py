@@ -366,3 +366,32 @@ def test_clean_points_matches_open3d():
         a, b = np.asarray(pc.points), clean_points(P, 0.004, 20, 2.0)
         assert a.shape == b.shape
         assert np.allclose(a[np.lexsort(a.T)], b[np.lexsort(b.T)], atol=1e-12)
+
+
+def test_image_operations_match_scipy_ndimage():
+    """The numpy image operations that replace scipy.ndimage on the plan path give its results
+    exactly, edges included: the box filter's uint8 truncation, runs at the image border."""
+    from scipy import ndimage
+    from scipy.sparse.csgraph import connected_components
+
+    from harvest.perception.common import box_filter3, dilate_cross, max_filter_rows, short_runs
+    from harvest.perception.geometric import _components
+
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        H, W = rng.integers(3, 50, 2)
+        m = rng.random((H, W)) < rng.random()
+        w = int(rng.integers(1, 12))
+        opened = ndimage.binary_opening(m, structure=np.ones((1, w), bool))
+        np.testing.assert_array_equal(short_runs(m, w), m & ~opened)
+        f = rng.random((H, W)).astype(np.float32)
+        s = 2 * int(rng.integers(0, 6)) + 1
+        np.testing.assert_array_equal(max_filter_rows(f, s), ndimage.maximum_filter1d(f, size=s, axis=1))
+        k = int(rng.integers(1, 6))
+        np.testing.assert_array_equal(dilate_cross(m, k), ndimage.binary_dilation(m, iterations=k))
+        x = rng.integers(0, 256, (H, W, 3)).astype(np.uint8)
+        np.testing.assert_array_equal(box_filter3(x), ndimage.uniform_filter(x, (3, 3, 1)))
+        n = int(rng.integers(1, 25))
+        A = rng.random((n, n)) < 0.15
+        A = A | A.T | np.eye(n, dtype=bool)
+        np.testing.assert_array_equal(_components(A), connected_components(A, directed=False)[1])

@@ -40,3 +40,23 @@ def test_importing_the_planner_keeps_the_ompl_log_level():
         "assert ou.getLogLevel() == before, (before, ou.getLogLevel())\n"
     )
     assert r.returncode == 0, r.stderr
+
+
+def test_a_plan_process_imports_no_scipy_numba_or_open3d(tmp_path):
+    """`harvest plan FRAME` as a robot cell runs it, once per target: the plan path uses the
+    ahead-of-time kernels, numpy neighbour queries and shipped hulls, so none of the ~0.3-0.8 s
+    imports starts (issue 28's cold start)."""
+    from harvest.io.frame import write_frame
+    from harvest.scene.dataset import make_scene
+
+    frame = write_frame(tmp_path / "frame", make_scene(100009)[1].frame)
+    code = (
+        "import sys\nfrom harvest.cli import main\n"
+        f"sys.argv = ['harvest', 'plan', {str(frame)!r}, '--out', {str(tmp_path / 'plan.json')!r}]\n"
+        "try:\n    main()\nexcept SystemExit:\n    pass\n"
+        "print(sorted({m.split('.')[0] for m in sys.modules} & {'scipy', 'numba', 'llvmlite', 'open3d', 'torch'}))"
+    )
+    r = _python(code)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "plan.json").exists()
+    assert r.stdout.strip().splitlines()[-1] == "[]"

@@ -1,13 +1,14 @@
-"""The compiled (numba) kernels of the geometric method against plain numpy references."""
+"""The compiled kernels of the geometric method (``harvest.kernels``) against plain numpy
+references, ahead of time and jitted alike."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from harvest.perception.fruits import _window_fits, disc_pixels, organised_cloud
-from harvest.perception.sphere import refine_sphere, sample_sphere_cap, solve4
-from harvest.perception.stem import _sheared_column_means
+from harvest.kernels import sheared_column_means, solve4, window_fits
+from harvest.perception.fruits import disc_pixels, organised_cloud
+from harvest.perception.sphere import refine_sphere, sample_sphere_cap
 from harvest.types import D435I
 
 
@@ -55,7 +56,7 @@ def test_window_fits_recover_a_sphere_and_skip_sparse_windows():
     su = np.array([320, 325, 50], np.int64)  # two seeds on the sphere, one on empty background
     sv = np.array([240, 236, 50], np.int64)
     d = np.tile(np.round(np.linspace(-1, 1, 7) * 8).astype(np.int64), (3, 1))
-    centre, radius, rms, usable = _window_fits(cloud, su, sv, d, d, 0.05, 0.6 * 49)
+    centre, radius, rms, usable = window_fits(cloud, su, sv, d, d, 0.05, 0.6 * 49)
     assert usable.tolist() == [True, True, False]
     np.testing.assert_allclose(centre[:2], np.broadcast_to(c, (2, 3)), atol=2e-4)
     np.testing.assert_allclose(radius[:2], r, atol=2e-4)
@@ -82,7 +83,7 @@ def test_sheared_column_means_match_numpy():
     cols = np.arange(u0, u1)[None, :] + shift[:, None]
     ok = (cols >= 0) & (cols < 60)
     ref = np.where(ok, band[np.arange(40)[:, None], np.clip(cols, 0, 59)], 0).mean(axis=0)
-    np.testing.assert_allclose(_sheared_column_means(band, u0, u1, shift), ref, rtol=1e-6)
+    np.testing.assert_allclose(sheared_column_means(band, u0, u1, shift), ref, rtol=1e-6)
 
 
 def test_voxel_downsample_gives_each_voxels_centroid_in_key_order():
@@ -99,26 +100,46 @@ def test_voxel_downsample_gives_each_voxels_centroid_in_key_order():
     assert voxel_downsample(np.zeros((0, 3)), 0.005).shape == (0, 3)
 
 
-def test_compile_kernels_covers_what_a_real_frame_needs():
-    """setup.sh compiles the kernels on tiny inputs; a real frame (full and region runs) must then
-    need no other compiled signature, or its first detection pays seconds of compilation."""
-    from harvest import geometry
-    from harvest.perception import fruits, sphere, stem
-    from harvest.perception.geometric import compile_kernels, detect_geometric, detect_geometric_regions
-    from harvest.scene.dataset import make_scene
+_FRAME_SCRIPT = """
+import json, sys
+import numpy as np
+from harvest import kernels
+from harvest.perception.geometric import detect_geometric, detect_geometric_regions
+from harvest.scene.dataset import make_scene
+f = make_scene(100009)[1].frame
+full = detect_geometric(f)
+d = full.detections[0]
+regions = detect_geometric_regions(f, [np.r_[d.bbox2d[:2] - d.bbox2d[2:], d.bbox2d[:2] + d.bbox2d[2:]]])
+out = [[(n, np.asarray(v).tolist()) for n, v in sorted(x.kpts3d.items())] + [x.score, list(x.bbox3d)]
+       for x in [*full.detections, *(y for r in regions for y in r.detections)]]
+print(json.dumps({"detections": out, "jit": kernels.AOT is None, "numba": "numba" in sys.modules}))
+"""
 
-    # the kernels Python calls (the others are compiled into these)
-    kernels = [sphere._gauss_newton, sphere._ransac, fruits._window_fits, fruits._disc_pixels, fruits._free_space,
-               stem._sheared_column_means, geometry._centroids_by_code]
-    compile_kernels()
-    before = {k: set(k.signatures) for k in kernels}
-    assert all(before.values())
-    f = make_scene(100009)[1].frame
-    full = detect_geometric(f)
-    assert full.detections
-    d = full.detections[0]
-    detect_geometric_regions(f, [np.r_[d.bbox2d[:2] - d.bbox2d[2:], d.bbox2d[:2] + d.bbox2d[2:]]])
-    assert {k: set(k.signatures) for k in kernels} == before
+
+def _detect_in_process(env: dict[str, str]) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", _FRAME_SCRIPT], env={**os.environ, **env}, capture_output=True,
+                         text=True, check=True)
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_ahead_of_time_kernels_detect_what_the_jitted_ones_do_without_numba():
+    """The installed extension (setup.py) holds every kernel Python calls and runs a frame's full
+    and region detections without importing numba; the jitted kernels (HARVEST_KERNELS=jit, or
+    no extension; compiled for the same signatures) give the same keypoints to the bit."""
+    from harvest import kernels
+
+    assert kernels.AOT is not None, "harvest._kernels_aot is missing or stale: run pip install -e ."
+    assert set(kernels.SIGNATURES) <= set(dir(kernels.AOT))
+    aot = _detect_in_process({})
+    jit = _detect_in_process({"HARVEST_KERNELS": "jit"})
+    assert not aot["jit"] and not aot["numba"] and jit["jit"] and jit["numba"]
+    assert aot["detections"] and aot["detections"] == jit["detections"]
 
 
 def test_min_cost_assignment_matches_scipy():
@@ -142,3 +163,27 @@ def test_min_cost_assignment_matches_scipy():
             assert (r1 == r2).all() and (c1 == c2).all()
     with pytest.raises(ValueError, match="finite"):
         min_cost_assignment(np.array([[1.0, np.inf]]))
+
+
+def test_ball_pairs_and_knn_distances_match_scipys_kd_tree():
+    """The grid ball query and the compiled k nearest neighbours that replace cKDTree on the
+    plan path find exactly its neighbours and distances (per-query radii, queries off the grid)."""
+    from scipy.spatial import cKDTree
+
+    from harvest.geometry import ball_pairs, knn_distances
+
+    rng = np.random.default_rng(4)
+    for t in range(30):
+        P = rng.random((int(rng.integers(1, 2000)), 3)) * rng.random(3) * 2
+        Q = rng.random((int(rng.integers(1, 80)), 3)) * 2 - 0.5
+        r = rng.random(len(Q)) * 0.3 if t % 2 else 0.1
+        qi, pi = ball_pairs(P, Q, r)
+        assert np.all(np.diff(qi) >= 0)
+        for i, hits in enumerate(cKDTree(P).query_ball_point(Q, r)):
+            assert sorted(hits) == pi[qi == i].tolist()
+        k = min(len(P), int(rng.integers(1, 30)))
+        np.testing.assert_array_equal(knn_distances(P, k), cKDTree(P).query(P, k=k)[0].reshape(len(P), k))
+    empty = ball_pairs(np.zeros((0, 3)), Q, 0.1)
+    assert len(empty[0]) == len(empty[1]) == 0
+    with pytest.raises(ValueError, match="k=5"):
+        knn_distances(np.zeros((3, 3)), 5)

@@ -94,3 +94,22 @@ def test_bad_yaml_names_the_key(tmp_path, mutate, key):
     with pytest.raises(ConfigError) as e:
         load_robot(str(path))
     assert key in str(e.value) and "bad.yaml" in str(e.value)
+
+
+def test_shipped_convex_hulls_are_scipys_hulls_of_todays_meshes():
+    """load_robot takes each link mesh's hull from harvest/motion/convex_hulls.npz (no scipy on
+    the plan path): every mesh of both robots must be in it, equal to scipy's ConvexHull. When
+    example-robot-data changes its meshes, `python -m harvest.motion.hulls` regenerates it."""
+    from harvest.motion import hulls
+    from harvest.motion.robot import Robot, load_robot_config
+
+    hulls._ASKED.clear()
+    for name in ("ur5", "panda"):
+        Robot(*load_robot_config(name))  # a fresh build, not load_robot's cached one
+    assert len(hulls._ASKED) >= 10
+    shipped = hulls._shipped()
+    for v in hulls._ASKED:
+        key = hulls.vertices_key(v)
+        assert key in shipped, "a mesh without a shipped hull: run python -m harvest.motion.hulls"
+        for got, want in zip(shipped[key], hulls.scipy_hull(v)):
+            np.testing.assert_array_equal(got, want)

@@ -79,13 +79,11 @@ def filter_points(points: np.ndarray, cut: np.ndarray, prims: Sequence[Primitive
     half = np.array([0.0 if p.kind == "sphere" else p.size[1] / 2 for p in prims])
     r = np.array([p.size[0] for p in prims]) + config.points_skeleton_clear
     idx = np.flatnonzero(keep)
-    # candidate pairs: the point within the primitive's bounding sphere (a k-d tree query, not
-    # the dense points x primitives matrix); exact distance on those
-    from scipy.spatial import cKDTree
+    # candidate pairs: the point within the primitive's bounding sphere (a grid query, not the
+    # dense points x primitives matrix); exact distance on those
+    from harvest.geometry import ball_pairs
 
-    hits = cKDTree(pts[idx]).query_ball_point(c, half + r + 1e-9)
-    j = np.repeat(np.arange(len(prims)), [len(h) for h in hits])
-    i = np.fromiter((k for h in hits for k in h), dtype=np.int64, count=len(j))
+    j, i = ball_pairs(pts[idx], c, half + r + 1e-9)
     rel = pts[idx[i]] - c[j]
     z = np.clip((rel * ax[j]).sum(1), -half[j], half[j])
     inside = np.linalg.norm(rel - z[:, None] * ax[j], axis=1) <= r[j]

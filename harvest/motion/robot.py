@@ -14,11 +14,11 @@ from pathlib import Path
 import coal
 import numpy as np
 import pinocchio as pin
-from scipy.spatial import ConvexHull
 
 from harvest.errors import ConfigError
 from harvest.motion.analytic_ik import AnalyticIK
 from harvest.motion.batch_ik import SerialChain
+from harvest.motion.hulls import convex_hull
 from harvest.motion.robot_config import (
     CutterPrimitive,
     RobotConfig,
@@ -36,15 +36,15 @@ TCP_FRAME = "harvest_tcp"
 
 
 def _convex_hull(geom: coal.BVHModelBase) -> coal.Convex:
-    """Convex hull of a mesh (coal here lacks qhull; scipy has it)."""
+    """Convex hull of a mesh (coal here lacks qhull: ``harvest.motion.hulls``)."""
     v = np.asarray(geom.vertices(), dtype=float)
-    hull = ConvexHull(v)
-    index = {int(k): i for i, k in enumerate(hull.vertices)}
+    hull_vertices, simplices = convex_hull(v)
+    index = {int(k): i for i, k in enumerate(hull_vertices)}
     pts = coal.StdVec_Vec3s()
-    for p in v[hull.vertices]:
+    for p in v[hull_vertices]:
         pts.append(p)
     tris = coal.StdVec_Triangle()
-    for a, b, c in hull.simplices:
+    for a, b, c in simplices:
         tris.append(coal.Triangle(index[int(a)], index[int(b)], index[int(c)]))
     return coal.Convex(pts, tris)
 

@@ -199,3 +199,63 @@ def frame_problem(rgb: np.ndarray, depth: np.ndarray, camera: CameraIntrinsics) 
         return "no valid depth (all zero or NaN)"
     return None
 
+
+
+# Image operations of the geometric method in numpy: scipy.ndimage's results, without its
+# ~0.3 s import on every `harvest plan` (tests/test_perception_common.py compares them).
+
+
+def box_filter3(img: np.ndarray) -> np.ndarray:
+    """3x3 mean over the first two axes of a uint8 (H, W[, C]) image, edges reflected, each axis
+    truncated to uint8 in turn: ``ndimage.uniform_filter(img, (3, 3[, 1]))``."""
+    out = np.asarray(img)
+    for axis in (0, 1):
+        a = out.astype(np.float64)
+        p = np.concatenate([np.take(a, [0], axis), a, np.take(a, [-1], axis)], axis)
+        n = a.shape[axis]
+        s = np.take(p, range(n), axis) + np.take(p, range(1, n + 1), axis) + np.take(p, range(2, n + 2), axis)
+        out = np.trunc(s / 3).astype(np.uint8)
+    return out
+
+
+def short_runs(mask: np.ndarray, min_run: int) -> np.ndarray:
+    """Pixels of the (H, W) bool ``mask`` in horizontal runs shorter than ``min_run``: ``mask &
+    ~ndimage.binary_opening(mask, structure=np.ones((1, min_run)))``."""
+    m = np.asarray(mask, bool)
+    H, W = m.shape
+    pad = np.zeros((H, W + 2), np.int8)
+    pad[:, 1:-1] = m
+    d = np.diff(pad, axis=1)  # +1 where a run starts, -1 one past its end
+    rows, start = np.nonzero(d == 1)
+    _, end = np.nonzero(d == -1)  # row-major: the i-th end closes the i-th start
+    length = end - start
+    edges = np.zeros((H, W + 1), np.int32)  # +1 at a short run's start, -1 one past its end
+    short = length < min_run
+    np.add.at(edges, (rows[short], start[short]), 1)
+    np.add.at(edges, (rows[short], end[short]), -1)
+    return np.cumsum(edges[:, :W], axis=1) > 0
+
+
+def max_filter_rows(img: np.ndarray, size: int) -> np.ndarray:
+    """Running maximum along axis 1 over an odd window ``size``, clipped at the image edges:
+    ``ndimage.maximum_filter1d(img, size, axis=1)`` (its 'reflect' edge adds nothing new)."""
+    a = np.asarray(img)
+    h = size // 2
+    pad = np.full((a.shape[0], a.shape[1] + 2 * h), -np.inf, dtype=np.float64)
+    pad[:, h : h + a.shape[1]] = a
+    win = np.lib.stride_tricks.sliding_window_view(pad, size, axis=1)
+    return win.max(axis=-1).astype(a.dtype)
+
+
+def dilate_cross(mask: np.ndarray, iterations: int) -> np.ndarray:
+    """``iterations`` dilations of the (H, W) bool ``mask`` by the 4-neighbour cross, nothing
+    outside the image: ``ndimage.binary_dilation(mask, iterations=iterations)``."""
+    out = np.asarray(mask, bool).copy()
+    for _ in range(iterations):
+        grown = out.copy()
+        grown[1:] |= out[:-1]
+        grown[:-1] |= out[1:]
+        grown[:, 1:] |= out[:, :-1]
+        grown[:, :-1] |= out[:, 1:]
+        out = grown
+    return out

@@ -22,12 +22,12 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 
+from harvest import kernels
 from harvest.geometry import unique_voxels, voxel_downsample
 from harvest.perception.common import second_difference_sigma
 from harvest.perception.geometric_config import GeometricConfig
-from harvest.perception.sphere import fit_sphere_ransac, refine_sphere, solve4
+from harvest.perception.sphere import fit_sphere_ransac, refine_sphere
 from harvest.types import CameraIntrinsics
 
 
@@ -85,75 +85,6 @@ def depth_tolerance(z: np.ndarray | float, cfg: GeometricConfig) -> np.ndarray |
     return cfg.depth_tol + cfg.depth_tol_z2 * np.asarray(z) ** 2
 
 
-@njit(cache=True)
-def _window_fits(
-    cloud: np.ndarray,
-    su: np.ndarray,
-    sv: np.ndarray,
-    du: np.ndarray,
-    dv: np.ndarray,
-    gate: float,
-    min_valid: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Algebraic sphere |q|^2 = 2 c.q + d through each seed's window of the organised cloud, q
-    centred on the seed point (conditioning): window pixels (su + du[k, i], sv + dv[k, j]),
-    clipped to the image, with depth within ``gate`` of the seed's. Returns centres (K, 3),
-    radii (K,), rms residuals (K,) and whether the window had ``min_valid`` such pixels (K,)."""
-    H, W = cloud.shape[0], cloud.shape[1]
-    K, n = du.shape
-    centre = np.zeros((K, 3))
-    radius = np.zeros(K)
-    rms = np.zeros(K)
-    usable = np.zeros(K, np.bool_)
-    Q = np.empty((n * n, 3))
-    A = np.empty((4, 4))
-    b = np.empty(4)
-    for k in range(K):
-        p0 = cloud[sv[k], su[k]]
-        m = 0
-        for i in range(n):
-            u = min(max(su[k] + du[k, i], 0), W - 1)
-            for j in range(n):
-                v = min(max(sv[k] + dv[k, j], 0), H - 1)
-                z = cloud[v, u, 2]
-                if z > 0 and abs(z - p0[2]) < gate:
-                    for a in range(3):
-                        Q[m, a] = np.float64(cloud[v, u, a]) - np.float64(p0[a])
-                    m += 1
-        if m < min_valid:
-            continue
-        usable[k] = True
-        A[:] = 0.0
-        b[:] = 0.0
-        for t in range(m):
-            q2 = Q[t, 0] ** 2 + Q[t, 1] ** 2 + Q[t, 2] ** 2
-            for a in range(3):
-                b[a] += 2.0 * Q[t, a] * q2
-                A[a, 3] += 2.0 * Q[t, a]
-                for c in range(a, 3):
-                    A[a, c] += 4.0 * Q[t, a] * Q[t, c]
-            b[3] += q2
-        A[3, 3] = m
-        for a in range(4):
-            A[a, a] += 1e-12
-            for c in range(a):
-                A[a, c] = A[c, a]
-        A[3, 0], A[3, 1], A[3, 2] = A[0, 3], A[1, 3], A[2, 3]
-        if solve4(A, b) == 0.0:
-            usable[k] = False
-            continue
-        r = np.sqrt(max(b[3] + b[0] ** 2 + b[1] ** 2 + b[2] ** 2, 0.0))
-        e = 0.0
-        for t in range(m):
-            d = np.sqrt((Q[t, 0] - b[0]) ** 2 + (Q[t, 1] - b[1]) ** 2 + (Q[t, 2] - b[2]) ** 2) - r
-            e += d * d
-        radius[k] = r
-        rms[k] = np.sqrt(e / m)
-        for a in range(3):
-            centre[k, a] = b[a] + p0[a]
-    return centre, radius, rms, usable
-
-
 def sphere_candidates(
     cloud: np.ndarray, seeds_uv: np.ndarray, camera: CameraIntrinsics, cfg: GeometricConfig, frac: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -167,7 +98,7 @@ def sphere_candidates(
     half = np.clip(frac * camera.fx * np.mean(cfg.fruit_radius) / np.maximum(z0, 1e-3), 3, 40)
     g = np.linspace(-1.0, 1.0, n)
     d = (g[None, :] * half[:, None]).round().astype(np.int64)  # (K, n) window offsets [px]
-    centre, r, rms, usable = _window_fits(np.ascontiguousarray(cloud, dtype=np.float32), su, sv, d, d,
+    centre, r, rms, usable = kernels.window_fits(np.ascontiguousarray(cloud, dtype=np.float32), su, sv, d, d,
                                           float(cfg.window_depth_gate), float(cfg.window_min_valid * n * n))
     p0 = cloud[sv, su].astype(np.float64)
     centre, r, rms, p0 = centre[usable], r[usable], rms[usable], p0[usable]
@@ -184,12 +115,13 @@ def sphere_candidates(
 
 def vote(centres: np.ndarray, radii: np.ndarray, cfg: GeometricConfig) -> list[tuple[np.ndarray, float, int]]:
     """Greedy mean-shift-like merging of candidate centres: (centre, radius, votes)."""
-    from scipy.spatial import cKDTree
+    from harvest.geometry import ball_pairs
 
     if len(centres) == 0:
         return []
-    tree = cKDTree(centres)
-    counts = tree.query_ball_point(centres, r=cfg.vote_radius, return_length=True)
+    qi, pi = ball_pairs(centres, centres, cfg.vote_radius)
+    counts = np.bincount(qi, minlength=len(centres))
+    ends = np.cumsum(counts)
     order = np.argsort(-counts, kind="stable")
     order = order[counts[order] >= cfg.min_votes]
     used = np.zeros(len(centres), bool)
@@ -197,45 +129,13 @@ def vote(centres: np.ndarray, radii: np.ndarray, cfg: GeometricConfig) -> list[t
     for i in order:
         if used[i]:
             continue
-        idx = np.asarray(tree.query_ball_point(centres[i], r=cfg.vote_radius), dtype=int)
+        idx = pi[ends[i] - counts[i] : ends[i]]
         idx = idx[~used[idx]]
         if len(idx) < cfg.min_votes:
             continue
         used[idx] = True
         out.append((np.median(centres[idx], axis=0), float(np.median(radii[idx])), len(idx)))
     return out
-
-
-# 9 parameters: a numba kernel: flat arrays and scalars only
-@njit(cache=True)
-def _disc_pixels(
-    centre: np.ndarray, radius: float, fx: float, fy: float, cx: float, cy: float, H: int, W: int, scale: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    z = centre[2]
-    pu, pv = fx * centre[0] / z + cx, fy * centre[1] / z + cy
-    r_px = scale * fx * radius / max(z - radius * 0.5, 1e-3)
-    u0, u1 = int(max(pu - r_px, 0)), int(min(pu + r_px + 1, W))
-    v0, v1 = int(max(pv - r_px, 0)), int(min(pv + r_px + 1, H))
-    size = max(u1 - u0, 0) * max(v1 - v0, 0)
-    uu, vv = np.empty(size, np.int64), np.empty(size, np.int64)
-    front, rho = np.empty(size), np.empty(size)
-    c2 = centre[0] ** 2 + centre[1] ** 2 + centre[2] ** 2
-    lim2, r2 = (scale * radius) ** 2, radius**2
-    m = 0
-    for v in range(v0, v1):
-        y = (v + 0.5 - cy) / fy
-        for u in range(u0, u1):
-            x = (u + 0.5 - cx) / fx
-            inv = 1.0 / np.sqrt(x * x + y * y + 1.0)  # the unit ray's z
-            t = (x * centre[0] + y * centre[1] + centre[2]) * inv
-            perp2 = c2 - t * t
-            if perp2 >= lim2:
-                continue
-            uu[m], vv[m] = u, v
-            front[m] = (t - np.sqrt(r2 - perp2)) * inv if perp2 < r2 else np.nan  # z of the entry point
-            rho[m] = np.sqrt(max(perp2, 0.0))
-            m += 1
-    return uu[:m], vv[:m], front[:m], rho[:m]
 
 
 def disc_pixels(
@@ -245,7 +145,7 @@ def disc_pixels(
     front-surface depth along each ray (NaN where the ray misses the sphere) and each ray's
     distance from the centre [m]."""
     c = np.asarray(centre, dtype=np.float64).reshape(3)
-    return _disc_pixels(c, float(radius), float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
+    return kernels.disc_pixels(c, float(radius), float(camera.fx), float(camera.fy), float(camera.cx), float(camera.cy),
                         int(shape[0]), int(shape[1]), float(scale))
 
 
@@ -258,38 +158,11 @@ def check_free_space(
     when a small sphere hides under a larger, flatter surface (a wall, a bigger curved leaf)."""
     uu, vv, front, rho = disc_pixels(centre, radius, camera, depth.shape, scale=cfg.disc_scale)
     tol = float(depth_tolerance(centre[2], cfg))
-    on, n_behind, n_has, embedded = _free_space(np.ascontiguousarray(depth, dtype=np.float32), uu, vv, front, rho, tol,
+    on, n_behind, n_has, embedded = kernels.free_space(np.ascontiguousarray(depth, dtype=np.float32), uu, vv, front, rho, tol,
                                                 float(radius))
     n_on = int(on.sum())
     support = n_on / max(n_on + n_behind, 1)
     return support, np.stack([uu[on], vv[on]], 1), n_on / max(n_has, 1), embedded
-
-
-@njit(cache=True)
-def _free_space(
-    depth: np.ndarray, uu: np.ndarray, vv: np.ndarray, front: np.ndarray, rho: np.ndarray, tol: float, radius: float
-) -> tuple[np.ndarray, int, int, float]:
-    """check_free_space's pixel pass, compiled: (on-surface mask, pixels behind the surface,
-    pixels with depth, embedded)."""
-    n = len(uu)
-    on = np.zeros(n, np.bool_)
-    rim = np.empty(n)
-    n_behind, n_has, n_rim = 0, 0, 0
-    for i in range(n):
-        d = depth[vv[i], uu[i]]
-        f = front[i]
-        if not (d > 0 and f == f):
-            continue
-        n_has += 1
-        if abs(d - f) <= tol:
-            on[i] = True
-        elif d > f + tol:
-            n_behind += 1
-        if rho[i] > 0.55 * radius and f - d > -tol and f - d < 0.5 * radius:
-            rim[n_rim] = f - d
-            n_rim += 1
-    embedded = np.median(rim[:n_rim]) / tol if n_rim >= 10 else 0.0
-    return on, n_behind, n_has, embedded
 
 
 def find_fruits(
@@ -354,10 +227,10 @@ def clean_points(points: np.ndarray, voxel: float, neighbours: int, std_ratio: f
     anchored half a voxel below the minimum, as open3d's ``voxel_down_sample``), then statistical
     outlier removal (a point goes when its mean distance to its ``neighbours`` nearest points,
     itself included, is ``std_ratio`` sigmas above the cloud's mean, as open3d's
-    ``remove_statistical_outlier``). numpy and scipy's k-d tree: the same points as open3d
-    (``tests/test_geometric.py`` compares them), without open3d's ~1 s import on every
-    ``harvest plan`` call."""
-    from scipy.spatial import cKDTree
+    ``remove_statistical_outlier``). numpy only: the same points as open3d
+    (``tests/test_geometric.py`` compares them), without open3d's ~1 s import (or scipy's
+    0.4 s) on every ``harvest plan`` call."""
+    from harvest.geometry import knn_distances
 
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if not len(pts):
@@ -369,7 +242,7 @@ def clean_points(points: np.ndarray, voxel: float, neighbours: int, std_ratio: f
     down = sums / counts[:, None]
     if len(down) <= neighbours:
         return down
-    dist, _ = cKDTree(down).query(down, k=neighbours)
+    dist = knn_distances(down, neighbours)
     mean = dist.mean(axis=1)
     valid = mean > 0
     mu = float(mean[valid].mean())

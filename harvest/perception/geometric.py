@@ -24,14 +24,14 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
-from scipy import ndimage
-from scipy.sparse.csgraph import connected_components
 
 from harvest.perception.common import (
+    box_filter3,
     boxes_from_keypoints,
     colour_index,
     depth_at,
     depth_noise,
+    dilate_cross,
     exposure_problem,
     frame_problem,
     half_resolution,
@@ -240,6 +240,25 @@ def _fruit_ok(f: Fruit, idx: np.ndarray, cfg: GeometricConfig) -> bool:
     return bool(np.isfinite(f.noise) and f.rms <= (cfg.max_rms_noise if red else cfg.green_max_rms_noise) * f.noise)
 
 
+def _components(adjacent: np.ndarray) -> np.ndarray:
+    """(n,) component labels of the symmetric (n, n) bool adjacency, numbered in the order of
+    each component's lowest node: scipy's ``connected_components(directed=False)``."""
+    n = len(adjacent)
+    lab = np.full(n, -1)
+    k = 0
+    for start in range(n):
+        if lab[start] >= 0:
+            continue
+        lab[start] = k
+        stack = [start]
+        while stack:
+            for j in np.flatnonzero(adjacent[stack.pop()] & (lab < 0)):
+                lab[j] = k
+                stack.append(int(j))
+        k += 1
+    return lab
+
+
 def group_fruits(fruits: list[Fruit], cfg: GeometricConfig, level: int = 0) -> list[list[Fruit]]:
     """Bunches: connected components of 'surfaces closer than link_gap', re-split with the next
     smaller gap while a group has too many fruits or is too large for one truss."""
@@ -248,7 +267,7 @@ def group_fruits(fruits: list[Fruit], cfg: GeometricConfig, level: int = 0) -> l
     C = np.array([f.centre for f in fruits])
     R = np.array([f.radius for f in fruits])
     D = np.linalg.norm(C[:, None] - C[None], axis=2)
-    _, lab = connected_components(D < R[:, None] + R[None] + cfg.link_gap[level], directed=False)
+    lab = _components(D < R[:, None] + R[None] + cfg.link_gap[level])
     out = []
     for k in np.unique(lab):
         g = [fruits[i] for i in np.flatnonzero(lab == k)]
@@ -282,14 +301,14 @@ def structure_maps(
     """Thin green structures at half resolution: 2x2 binning and a 3x3 box filter average the
     sensor noise out of dark greens before the hue test."""
     rgb2, depth2, cam2 = half_resolution(rgb, depth, camera)
-    rgb2 = ndimage.uniform_filter(rgb2, (3, 3, 1))
+    rgb2 = box_filter3(rgb2)
     h, sat, val = hsv_lut()
     green = (hue_in(h, *cfg.green_hue) & (sat > cfg.min_saturation) & (val > cfg.min_value))[colour_index(rgb2)]
     for f in fruits:  # fruit surfaces are not stems
         green[f.pixels[:, 1] // 2, f.pixels[:, 0] // 2] = False
     # a green far background (no depth) must not merge with stems into "wide" regions: keep green
     # pixels with depth in range and those close to them (stereo drops blobs of thin stems)
-    green &= ndimage.binary_dilation(green & (depth2 > 0), iterations=cfg.depth_gap_px)
+    green &= dilate_cross(green & (depth2 > 0), cfg.depth_gap_px)
     thin = thin_mask(green, max(3, int(cam2.fx * cfg.stem_max_width / z_med)))
     return StructureMaps(thin, np.where(thin, depth2, 0.0).astype(np.float32), cam2)
 
@@ -423,13 +442,13 @@ def _snap_to_depth(
 
 
 def compile_kernels() -> None:
-    """Compile the geometric method's numba kernels now (or load them from their disk cache), so
-    that the first frame does not pay for it (about 10 s once per install; ``scripts/setup.sh``
-    calls this). Tiny inputs go through the same wrappers a frame's data does, so the compiled
-    signatures are the ones a frame needs."""
+    """Run every kernel (``harvest.kernels``) once through the wrappers a frame's data goes
+    through (``scripts/setup.sh`` calls this): with the ahead-of-time extension, a check that the
+    wrappers pass the types it was compiled for; jitted, numba compiles them on import (about 10
+    s once per install, then its disk cache), not on the first frame."""
     from harvest.geometry import voxel_downsample
-    from harvest.perception.fruits import check_free_space, organised_cloud, sphere_candidates
-    from harvest.perception.sphere import fit_sphere_ransac, refine_sphere, sample_sphere_cap
+    from harvest.perception.fruits import check_free_space, clean_points, organised_cloud, sphere_candidates
+    from harvest.perception.sphere import fit_sphere_ransac, refine_sphere, sample_sphere_cap, sphere_through
     from harvest.types import D435I
 
     cfg = _default_config()
@@ -443,4 +462,6 @@ def compile_kernels() -> None:
     sphere_candidates(organised_cloud(depth, D435I), np.array([[320, 240]]), D435I, cfg, cfg.window_fracs[0])
     check_free_space(depth, c, 0.03, D435I, cfg)
     voxel_downsample(pts, cfg.voxel)
+    clean_points(pts, 0.002, 16, 2.0)
+    sphere_through(pts[:8].reshape(2, 4, 3))
     find_stem_2d(np.zeros((40, 40), np.float32), (0, 40), (0, 40), np.array([0.0, -1.0]), cfg.stem_max_angle, 1)

@@ -161,7 +161,7 @@ class GeometricConfig:
         lo, hi = self.fruit_radius
         if not 0 < lo < hi:
             raise ConfigError(f"need 0 < low < high, got {list(self.fruit_radius)}", field="fruit_radius")
-        for name in ("seed_step", "window_samples", "min_votes", "ransac_iterations", "min_fruit_pixels"):
+        for name in ("seed_step", "window_samples", "min_votes", "ransac_iterations", "min_fruit_pixels", "depth_gap_px"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"must be >= 1, got {getattr(self, name)}", field=name)
         if not 0 < self.min_support <= 1:

@@ -1,8 +1,9 @@
 """RANSAC sphere fitting for fruit point clouds (TPD §2.12).
 
-The inner loops (4-point solves, inlier counts, Gauss-Newton) are compiled with numba: as numpy
-calls on a few hundred points they cost 4-8 us of call overhead each, which made these fits 60 %
-of the geometric method's time.
+The inner loops (4-point solves, inlier counts, Gauss-Newton) are compiled kernels
+(``harvest.kernels``: ahead of time at install, else numba's jit): as numpy calls on a few hundred
+points they cost 4-8 us of call overhead each, which made these fits 60 % of the geometric
+method's time.
 
 The fit runs in three steps:
 1. Vectorised RANSAC: many random 4-point samples are solved at once (the algebraic sphere
@@ -20,7 +21,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+
+from harvest import kernels
 
 
 class SphereFit(NamedTuple):
@@ -36,143 +38,13 @@ class SphereFit(NamedTuple):
     """RMS geometric residual of the inliers [m]."""
 
 
-@njit(cache=True)
-def solve4(A: np.ndarray, b: np.ndarray) -> float:
-    """Solve the 4x4 system A x = b in place (Gaussian elimination, partial pivoting; b becomes
-    x). Returns det(A); 0 when singular (then b is left unsolved)."""
-    det = 1.0
-    for k in range(4):
-        p = k
-        for i in range(k + 1, 4):
-            if abs(A[i, k]) > abs(A[p, k]):
-                p = i
-        if A[p, k] == 0.0:
-            return 0.0
-        if p != k:
-            for j in range(4):
-                A[k, j], A[p, j] = A[p, j], A[k, j]
-            b[k], b[p] = b[p], b[k]
-            det = -det
-        det *= A[k, k]
-        for i in range(k + 1, 4):
-            f = A[i, k] / A[k, k]
-            for j in range(k, 4):
-                A[i, j] -= f * A[k, j]
-            b[i] -= f * b[k]
-    for k in range(3, -1, -1):
-        for j in range(k + 1, 4):
-            b[k] -= A[k, j] * b[j]
-        b[k] /= A[k, k]
-    return det
-
-
-@njit(cache=True)
-def _sphere_through(points: np.ndarray, min_det: float) -> tuple[np.ndarray, np.ndarray]:
-    K = points.shape[0]
-    c = np.full((K, 3), np.nan)
-    r = np.full(K, np.nan)
-    A = np.empty((4, 4))
-    b = np.empty(4)
-    for k in range(K):
-        for i in range(4):
-            for j in range(3):
-                A[i, j] = 2.0 * points[k, i, j]
-            A[i, 3] = 1.0
-            b[i] = points[k, i, 0] ** 2 + points[k, i, 1] ** 2 + points[k, i, 2] ** 2
-        if abs(solve4(A, b)) <= min_det:
-            continue
-        r2 = b[3] + b[0] ** 2 + b[1] ** 2 + b[2] ** 2
-        c[k, 0], c[k, 1], c[k, 2] = b[0], b[1], b[2]
-        if r2 > 0:
-            r[k] = np.sqrt(r2)
-    return c, r
-
-
 def sphere_through(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Algebraic spheres through batches of 4 points.
 
     points: (K, 4, 3). Returns centres (K, 3) and radii (K,); degenerate (coplanar) samples give
     NaN. Uses |p|^2 = 2 c.p + (r^2 - |c|^2), linear in (c, d).
     """
-    return _sphere_through(np.ascontiguousarray(points, dtype=np.float64), 1e-15)
-
-
-# 9 parameters: a numba kernel: flat arrays and scalars only
-@njit(cache=True)
-def _gauss_newton(
-    points: np.ndarray,
-    c0: np.ndarray,
-    r0: float,
-    r_min: float,
-    r_max: float,
-    iterations: int,
-    radius_prior: float,
-    prior_w2: float,
-    scale: float,
-) -> tuple[np.ndarray, float]:
-    """refine_sphere's loop, compiled: one pass over the points per iteration accumulates the
-    4x4 normal equations. radius_prior NaN: none; scale <= 0: unweighted."""
-    n_pts = points.shape[0]
-    c = c0.copy()
-    r = min(max(r0, r_min), r_max)
-    A = np.empty((4, 4))
-    g = np.empty(4)
-    J = np.empty(4)
-    for _ in range(iterations):
-        A[:] = 0.0
-        g[:] = 0.0
-        for i in range(n_pts):
-            dx, dy, dz = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
-            n = max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
-            res = n - r
-            J[0], J[1], J[2], J[3] = -dx / n, -dy / n, -dz / n, -1.0  # d res / d (c, r)
-            w = 1.0 / (1.0 + (res / scale) ** 2) if scale > 0 else 1.0  # Cauchy weights
-            for a in range(4):
-                g[a] -= w * J[a] * res
-                for b in range(a, 4):
-                    A[a, b] += w * J[a] * J[b]
-        for a in range(4):
-            A[a, a] += 1e-12
-            for b in range(a):
-                A[a, b] = A[b, a]
-        if radius_prior == radius_prior:  # not NaN
-            A[3, 3] += prior_w2
-            g[3] -= prior_w2 * (r - radius_prior)
-        if solve4(A, g) == 0.0:
-            break
-        for a in range(3):
-            c[a] += g[a]
-        r_free = r + g[3]
-        r_new = min(max(r_free, r_min), r_max)
-        if r_new != r_free:
-            # radius hit a bound: one Gauss-Newton step for the centre alone with r fixed
-            A[:] = 0.0
-            A[3, 3] = 1.0
-            J[:] = 0.0
-            for i in range(n_pts):
-                dx, dy, dz = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
-                n = max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
-                res = n - r_new
-                u0, u1, u2 = -dx / n, -dy / n, -dz / n
-                A[0, 0] += u0 * u0
-                A[0, 1] += u0 * u1
-                A[0, 2] += u0 * u2
-                A[1, 1] += u1 * u1
-                A[1, 2] += u1 * u2
-                A[2, 2] += u2 * u2
-                J[0] -= u0 * res
-                J[1] -= u1 * res
-                J[2] -= u2 * res
-            A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
-            for a in range(3):
-                A[a, a] += 1e-12
-            if solve4(A, J) != 0.0:
-                for a in range(3):
-                    c[a] += J[a]
-        r = r_new
-        if g[0] ** 2 + g[1] ** 2 + g[2] ** 2 + g[3] ** 2 < 1e-12:  # [m^2] converged
-            break
-    return c, r
+    return kernels.sphere_through(np.ascontiguousarray(points, dtype=np.float64), 1e-15)
 
 
 # 9 parameters: a numerical kernel: the fit and its robust-loss settings
@@ -195,7 +67,7 @@ def refine_sphere(
     scale [m], if given, makes it iteratively reweighted with Cauchy weights 1 / (1 + (res/scale)^2),
     so that the few outliers that pass an inlier gate cannot tilt a small cap.
     """
-    c, r = _gauss_newton(
+    c, r = kernels.gauss_newton(
         np.ascontiguousarray(points, dtype=np.float64),
         np.asarray(center, dtype=np.float64).reshape(3),
         float(radius),
@@ -207,93 +79,6 @@ def refine_sphere(
         -1.0 if scale is None else float(scale),
     )
     return c, float(r)
-
-
-@njit(cache=True)
-def _inlier_counts(points: np.ndarray, centres: np.ndarray, radii: np.ndarray, threshold: float) -> np.ndarray:
-    """(K,) number of points within ``threshold`` of each of K spheres' surfaces."""
-    counts = np.zeros(len(centres), np.int64)
-    for k in range(len(centres)):
-        cx, cy, cz, r = centres[k, 0], centres[k, 1], centres[k, 2], radii[k]
-        for i in range(len(points)):
-            d = np.sqrt((points[i, 0] - cx) ** 2 + (points[i, 1] - cy) ** 2 + (points[i, 2] - cz) ** 2)
-            if abs(d - r) < threshold:
-                counts[k] += 1
-    return counts
-
-
-# 10 parameters: a numba kernel: flat arrays and scalars only
-@njit(cache=True)
-def _ransac(
-    pts: np.ndarray,
-    idx: np.ndarray,
-    init_c: np.ndarray,
-    init_r: float,
-    r_min: float,
-    r_max: float,
-    radius_prior: float,
-    viewpoint: np.ndarray,
-    threshold: float,
-    prior_w2: float,
-) -> tuple[bool, np.ndarray, float, np.ndarray]:
-    """fit_sphere_ransac after its sampling, compiled: hypotheses through the sampled 4-point
-    sets ``idx`` (K, 4) (plus ``init_c``/``init_r`` unless NaN), the bounds / radius-prior /
-    behind-the-surface tests (``viewpoint`` NaN: none), the best inlier count, then two robust
-    refits re-selecting the inliers. Returns (found, centre, radius, inlier mask)."""
-    n = len(pts)
-    samples = np.empty((len(idx), 4, 3))
-    for k in range(len(idx)):
-        for j in range(4):
-            samples[k, j] = pts[idx[k, j]]
-    hc, hr = _sphere_through(samples, 1e-15)
-    has_init = init_r == init_r
-    K = len(hr) + (1 if has_init else 0)
-    centres = np.empty((K, 3))
-    radii = np.empty(K)
-    off = 0
-    if has_init:
-        centres[0], radii[0] = init_c, init_r
-        off = 1
-    centres[off:], radii[off:] = hc, hr
-    has_vp = viewpoint[0] == viewpoint[0]
-    mean = np.zeros(3)
-    for i in range(n):
-        mean += pts[i]
-    mean /= n
-    mean_range = np.sqrt(np.sum((mean - viewpoint) ** 2)) if has_vp else 0.0
-    ok = np.zeros(K, np.bool_)
-    for k in range(K):
-        rk = radii[k]
-        good = rk == rk and rk >= r_min * 0.8 and rk <= r_max * 1.25
-        if good and radius_prior == radius_prior:
-            good = abs(rk - radius_prior) < 0.4 * radius_prior
-        if good and has_vp:
-            good = np.sqrt(np.sum((centres[k] - viewpoint) ** 2)) > mean_range
-        ok[k] = good
-    if not ok.any():
-        # no valid hypothesis (e.g. a nearly flat patch): start from the centroid pushed back
-        # along the viewing ray by the mid radius, which the refinement then corrects
-        if not has_vp:
-            return False, np.zeros(3), 0.0, np.zeros(n, np.bool_)
-        ray = mean - viewpoint
-        ray /= max(np.sqrt(np.sum(ray**2)), 1e-9)
-        r0 = radius_prior if radius_prior == radius_prior else 0.5 * (r_min + r_max)
-        centres = (mean + ray * r0).reshape(1, 3)
-        radii = np.array([r0])
-    else:
-        centres, radii = centres[ok], radii[ok]
-    counts = _inlier_counts(pts, centres, radii, threshold)
-    best = int(np.argmax(counts))
-    c, r = centres[best].copy(), radii[best]
-    inl = np.abs(np.sqrt(((pts - c) ** 2).sum(1)) - r) < threshold
-    for k in range(2):  # refit, re-select inliers with a slightly looser gate
-        if inl.sum() < 4:
-            break
-        # the second pass starts converged: 3 iterations
-        c, r = _gauss_newton(pts[inl], c, r, r_min, r_max, 6 if k == 0 else 3, radius_prior, prior_w2,
-                             0.5 * threshold)
-        inl = np.abs(np.sqrt(((pts - c) ** 2).sum(1)) - r) < 1.5 * threshold
-    return True, c, r, inl
 
 
 # 10 parameters: a numerical kernel: points, normals and the RANSAC budget
@@ -330,7 +115,7 @@ def fit_sphere_ransac(
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     idx = gen.integers(0, n, size=(iterations, 4))
     nan3 = np.full(3, np.nan)
-    found, c, r, inl = _ransac(
+    found, c, r, inl = kernels.ransac(
         pts,
         idx,
         nan3 if initial is None else np.asarray(initial[0], float).reshape(3),

@@ -12,9 +12,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
-from scipy import ndimage
 
+from harvest import kernels
+from harvest.perception.common import max_filter_rows, short_runs
 from harvest.types import CameraIntrinsics
 
 
@@ -36,22 +36,7 @@ class StemLine(NamedTuple):
 def thin_mask(green: np.ndarray, max_width_px: int) -> np.ndarray:
     """Green pixels in horizontal runs shorter than ``max_width_px`` (stems, peduncles, petioles;
     leaves and fruits are wider). A horizontal white top-hat of the mask."""
-    opened = ndimage.binary_opening(green, structure=np.ones((1, max_width_px), bool))
-    return green & ~opened
-
-
-@njit(cache=True)
-def _sheared_column_means(band: np.ndarray, u0: int, u1: int, shift: np.ndarray) -> np.ndarray:
-    """Mean of ``band`` (rows, W) along each line u = u0 + j + shift[row], j in [0, u1 - u0);
-    columns outside the image count 0."""
-    n_rows, W = band.shape
-    out = np.zeros(u1 - u0)
-    for i in range(n_rows):
-        for j in range(u1 - u0):
-            c = u0 + j + shift[i]
-            if 0 <= c < W:
-                out[j] += band[i, c]
-    return out / n_rows
+    return short_runs(green, max_width_px)
 
 
 def find_stem_2d(
@@ -74,14 +59,14 @@ def find_stem_2d(
     if v1 - v0 < 10 or u1 - u0 < 5:
         return None
     base = -up_uv[0] / up_uv[1] if abs(up_uv[1]) > 1e-6 else 0.0  # du/dv of the gravity axis
-    band = ndimage.maximum_filter1d(evidence[v0:v1].astype(np.float32), size=2 * band_px + 1, axis=1)
+    band = max_filter_rows(evidence[v0:v1].astype(np.float32), 2 * band_px + 1)
     vs = np.arange(v0, v1)
     best = None
 
     def score(ang: float) -> tuple[float, float, float]:
         a = np.tan(np.arctan(base) + ang)
         shift = np.round(a * (vs - v0)).astype(np.int64)  # u offset of the line at each row
-        cov = _sheared_column_means(band, int(u0), int(u1), shift)
+        cov = kernels.sheared_column_means(band, int(u0), int(u1), shift)
         j = int(np.argmax(cov))
         return float(u0 + j), float(a), float(cov[j])
 

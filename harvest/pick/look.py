@@ -164,15 +164,17 @@ def _blocked(origins: np.ndarray, targets: np.ndarray, prims: Sequence[Primitive
     hit = np.zeros(len(P), bool)
     shapes = [p for p in prims if p.kind in ("sphere", "capsule")]
     if shapes:
-        from scipy.spatial import cKDTree
+        from harvest.geometry import ball_pairs
 
-        # each primitive is tested on the samples within its bounding sphere only (k-d tree)
+        # each primitive is tested on the samples within its bounding sphere only
         centres = np.array([p.T_base_prim[:3, 3] for p in shapes])
         reach = np.array([p.size[0] + (p.size[1] / 2 if p.kind == "capsule" else 0.0) for p in shapes]) + 1e-9
-        for p, c, idx in zip(shapes, centres, cKDTree(P).query_ball_point(centres, reach)):
-            if not idx:
+        qi, pi = ball_pairs(P, centres, reach)
+        ends = np.cumsum(np.bincount(qi, minlength=len(shapes)))
+        for i, (p, c) in enumerate(zip(shapes, centres)):
+            idx = pi[(int(ends[i - 1]) if i else 0) : int(ends[i])]
+            if not len(idx):
                 continue
-            idx = np.asarray(idx)
             Q = P[idx]
             if p.kind == "sphere":
                 inside = np.linalg.norm(Q - c, axis=1) < p.size[0]

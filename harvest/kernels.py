@@ -1,0 +1,486 @@
+"""The compiled inner loops of the geometric method, in one module so they can be compiled ahead of time.
+
+As numpy calls on a few hundred points these loops cost 4-8 us of call overhead per call (they
+were 60 % of the geometric method's time), so they are numba code. Two ways to run them:
+- **Ahead of time** (the default): ``setup.py`` compiles every kernel with a signature into the
+  C extension ``harvest._kernels_aot`` at install (``numba.pycc``). Importing it takes under a
+  millisecond and needs no numba at run time, where a numba JIT start costs ~0.8 s of every
+  ``harvest plan`` process (its import and its CPU target's set-up, even from the disk cache).
+- **Just in time**, when that extension is missing or was built from another version of this
+  file (its ``source_hash`` differs: an edited checkout; ``pip install -e .`` rebuilds it), or
+  with ``HARVEST_KERNELS=jit`` in the environment: ``numba.njit(signature, cache=True)``, compiled
+  (or loaded from numba's disk cache) on import.
+
+This module imports nothing of harvest: ``setup.py`` loads it by path, before harvest installs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SIGNATURES: dict[str, str] = {}
+"""numba signature of every kernel that Python calls (what the ahead-of-time build exports)."""
+
+SOURCE_HASH = int(hashlib.sha1(Path(__file__).read_bytes()).hexdigest()[:15], 16)
+"""This file's version, compiled into the extension: a stale build is not used."""
+
+JIT_ONLY = os.environ.get("HARVEST_KERNELS") == "jit"
+"""Set by the ahead-of-time build itself, and by tests that compare the two."""
+
+
+def _load_aot() -> Any:
+    if JIT_ONLY:
+        return None
+    try:
+        from harvest import _kernels_aot
+    except ImportError:
+        return None
+    if _kernels_aot.source_hash() != SOURCE_HASH:
+        import warnings
+
+        warnings.warn("harvest._kernels_aot was built from another harvest/kernels.py: numba jits the kernels "
+                      "instead (~0.8 s a process; `pip install -e .` rebuilds the extension)", stacklevel=2)
+        return None
+    return _kernels_aot
+
+
+AOT = _load_aot()
+"""The compiled extension, or None (then the kernels are numba-jitted on import)."""
+
+
+def kernel(signature: str | None) -> Callable[[Callable[..., Any]], Any]:
+    """Compile a kernel: the ahead-of-time one when built, else numba's jit. ``signature`` None:
+    a helper that only other kernels call (compiled into them; plain Python when AOT is in use)."""
+
+    def wrap(fn: Callable[..., Any]) -> Any:
+        if signature is not None:
+            SIGNATURES[fn.__name__] = signature
+        if AOT is not None:
+            return getattr(AOT, fn.__name__) if signature is not None else fn
+        from numba import njit
+
+        # eager, with the same signature as the extension: the two accept the same arguments
+        return njit(signature, cache=True)(fn) if signature is not None else njit(cache=True)(fn)
+
+    return wrap
+
+
+@kernel(None)
+def solve4(A: np.ndarray, b: np.ndarray) -> float:
+    """Solve the 4x4 system A x = b in place (Gaussian elimination, partial pivoting; b becomes
+    x). Returns det(A); 0 when singular (then b is left unsolved)."""
+    det = 1.0
+    for k in range(4):
+        p = k
+        for i in range(k + 1, 4):
+            if abs(A[i, k]) > abs(A[p, k]):
+                p = i
+        if A[p, k] == 0.0:
+            return 0.0
+        if p != k:
+            for j in range(4):
+                A[k, j], A[p, j] = A[p, j], A[k, j]
+            b[k], b[p] = b[p], b[k]
+            det = -det
+        det *= A[k, k]
+        for i in range(k + 1, 4):
+            f = A[i, k] / A[k, k]
+            for j in range(k, 4):
+                A[i, j] -= f * A[k, j]
+            b[i] -= f * b[k]
+    for k in range(3, -1, -1):
+        for j in range(k + 1, 4):
+            b[k] -= A[k, j] * b[j]
+        b[k] /= A[k, k]
+    return det
+
+
+@kernel("Tuple((f8[:, :], f8[:]))(f8[:, :, :], f8)")
+def sphere_through(points: np.ndarray, min_det: float) -> tuple[np.ndarray, np.ndarray]:
+    K = points.shape[0]
+    c = np.full((K, 3), np.nan)
+    r = np.full(K, np.nan)
+    A = np.empty((4, 4))
+    b = np.empty(4)
+    for k in range(K):
+        for i in range(4):
+            for j in range(3):
+                A[i, j] = 2.0 * points[k, i, j]
+            A[i, 3] = 1.0
+            b[i] = points[k, i, 0] ** 2 + points[k, i, 1] ** 2 + points[k, i, 2] ** 2
+        if abs(solve4(A, b)) <= min_det:
+            continue
+        r2 = b[3] + b[0] ** 2 + b[1] ** 2 + b[2] ** 2
+        c[k, 0], c[k, 1], c[k, 2] = b[0], b[1], b[2]
+        if r2 > 0:
+            r[k] = np.sqrt(r2)
+    return c, r
+
+
+# 9 parameters: a numba kernel: flat arrays and scalars only
+@kernel("Tuple((f8[:], f8))(f8[:, :], f8[:], f8, f8, f8, i8, f8, f8, f8)")
+def gauss_newton(
+    points: np.ndarray,
+    c0: np.ndarray,
+    r0: float,
+    r_min: float,
+    r_max: float,
+    iterations: int,
+    radius_prior: float,
+    prior_w2: float,
+    scale: float,
+) -> tuple[np.ndarray, float]:
+    """refine_sphere's loop, compiled: one pass over the points per iteration accumulates the
+    4x4 normal equations. radius_prior NaN: none; scale <= 0: unweighted."""
+    n_pts = points.shape[0]
+    c = c0.copy()
+    r = min(max(r0, r_min), r_max)
+    A = np.empty((4, 4))
+    g = np.empty(4)
+    J = np.empty(4)
+    for _ in range(iterations):
+        A[:] = 0.0
+        g[:] = 0.0
+        for i in range(n_pts):
+            dx, dy, dz = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
+            n = max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+            res = n - r
+            J[0], J[1], J[2], J[3] = -dx / n, -dy / n, -dz / n, -1.0  # d res / d (c, r)
+            w = 1.0 / (1.0 + (res / scale) ** 2) if scale > 0 else 1.0  # Cauchy weights
+            for a in range(4):
+                g[a] -= w * J[a] * res
+                for b in range(a, 4):
+                    A[a, b] += w * J[a] * J[b]
+        for a in range(4):
+            A[a, a] += 1e-12
+            for b in range(a):
+                A[a, b] = A[b, a]
+        if radius_prior == radius_prior:  # not NaN
+            A[3, 3] += prior_w2
+            g[3] -= prior_w2 * (r - radius_prior)
+        if solve4(A, g) == 0.0:
+            break
+        for a in range(3):
+            c[a] += g[a]
+        r_free = r + g[3]
+        r_new = min(max(r_free, r_min), r_max)
+        if r_new != r_free:
+            # radius hit a bound: one Gauss-Newton step for the centre alone with r fixed
+            A[:] = 0.0
+            A[3, 3] = 1.0
+            J[:] = 0.0
+            for i in range(n_pts):
+                dx, dy, dz = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
+                n = max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-9)
+                res = n - r_new
+                u0, u1, u2 = -dx / n, -dy / n, -dz / n
+                A[0, 0] += u0 * u0
+                A[0, 1] += u0 * u1
+                A[0, 2] += u0 * u2
+                A[1, 1] += u1 * u1
+                A[1, 2] += u1 * u2
+                A[2, 2] += u2 * u2
+                J[0] -= u0 * res
+                J[1] -= u1 * res
+                J[2] -= u2 * res
+            A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+            for a in range(3):
+                A[a, a] += 1e-12
+            if solve4(A, J) != 0.0:
+                for a in range(3):
+                    c[a] += J[a]
+        r = r_new
+        if g[0] ** 2 + g[1] ** 2 + g[2] ** 2 + g[3] ** 2 < 1e-12:  # [m^2] converged
+            break
+    return c, r
+
+
+@kernel(None)
+def inlier_counts(points: np.ndarray, centres: np.ndarray, radii: np.ndarray, threshold: float) -> np.ndarray:
+    """(K,) number of points within ``threshold`` of each of K spheres' surfaces."""
+    counts = np.zeros(len(centres), np.int64)
+    for k in range(len(centres)):
+        cx, cy, cz, r = centres[k, 0], centres[k, 1], centres[k, 2], radii[k]
+        for i in range(len(points)):
+            d = np.sqrt((points[i, 0] - cx) ** 2 + (points[i, 1] - cy) ** 2 + (points[i, 2] - cz) ** 2)
+            if abs(d - r) < threshold:
+                counts[k] += 1
+    return counts
+
+
+# 10 parameters: a numba kernel: flat arrays and scalars only
+@kernel("Tuple((b1, f8[:], f8, b1[:]))(f8[:, :], i8[:, :], f8[:], f8, f8, f8, f8, f8[:], f8, f8)")
+def ransac(
+    pts: np.ndarray,
+    idx: np.ndarray,
+    init_c: np.ndarray,
+    init_r: float,
+    r_min: float,
+    r_max: float,
+    radius_prior: float,
+    viewpoint: np.ndarray,
+    threshold: float,
+    prior_w2: float,
+) -> tuple[bool, np.ndarray, float, np.ndarray]:
+    """fit_sphere_ransac after its sampling, compiled: hypotheses through the sampled 4-point
+    sets ``idx`` (K, 4) (plus ``init_c``/``init_r`` unless NaN), the bounds / radius-prior /
+    behind-the-surface tests (``viewpoint`` NaN: none), the best inlier count, then two robust
+    refits re-selecting the inliers. Returns (found, centre, radius, inlier mask)."""
+    n = len(pts)
+    samples = np.empty((len(idx), 4, 3))
+    for k in range(len(idx)):
+        for j in range(4):
+            samples[k, j] = pts[idx[k, j]]
+    hc, hr = sphere_through(samples, 1e-15)
+    has_init = init_r == init_r
+    K = len(hr) + (1 if has_init else 0)
+    centres = np.empty((K, 3))
+    radii = np.empty(K)
+    off = 0
+    if has_init:
+        centres[0], radii[0] = init_c, init_r
+        off = 1
+    centres[off:], radii[off:] = hc, hr
+    has_vp = viewpoint[0] == viewpoint[0]
+    mean = np.zeros(3)
+    for i in range(n):
+        mean += pts[i]
+    mean /= n
+    mean_range = np.sqrt(np.sum((mean - viewpoint) ** 2)) if has_vp else 0.0
+    ok = np.zeros(K, np.bool_)
+    for k in range(K):
+        rk = radii[k]
+        good = rk == rk and rk >= r_min * 0.8 and rk <= r_max * 1.25
+        if good and radius_prior == radius_prior:
+            good = abs(rk - radius_prior) < 0.4 * radius_prior
+        if good and has_vp:
+            good = np.sqrt(np.sum((centres[k] - viewpoint) ** 2)) > mean_range
+        ok[k] = good
+    if not ok.any():
+        # no valid hypothesis (e.g. a nearly flat patch): start from the centroid pushed back
+        # along the viewing ray by the mid radius, which the refinement then corrects
+        if not has_vp:
+            return False, np.zeros(3), 0.0, np.zeros(n, np.bool_)
+        ray = mean - viewpoint
+        ray /= max(np.sqrt(np.sum(ray**2)), 1e-9)
+        r0 = radius_prior if radius_prior == radius_prior else 0.5 * (r_min + r_max)
+        centres = (mean + ray * r0).reshape(1, 3)
+        radii = np.array([r0])
+    else:
+        centres, radii = centres[ok], radii[ok]
+    counts = inlier_counts(pts, centres, radii, threshold)
+    best = int(np.argmax(counts))
+    c, r = centres[best].copy(), radii[best]
+    inl = np.abs(np.sqrt(((pts - c) ** 2).sum(1)) - r) < threshold
+    for k in range(2):  # refit, re-select inliers with a slightly looser gate
+        if inl.sum() < 4:
+            break
+        # the second pass starts converged: 3 iterations
+        c, r = gauss_newton(pts[inl], c, r, r_min, r_max, 6 if k == 0 else 3, radius_prior, prior_w2,
+                             0.5 * threshold)
+        inl = np.abs(np.sqrt(((pts - c) ** 2).sum(1)) - r) < 1.5 * threshold
+    return True, c, r, inl
+
+
+@kernel("Tuple((f8[:, :], f8[:], f8[:], b1[:]))(f4[:, :, :], i8[:], i8[:], i8[:, :], i8[:, :], f8, f8)")
+def window_fits(
+    cloud: np.ndarray,
+    su: np.ndarray,
+    sv: np.ndarray,
+    du: np.ndarray,
+    dv: np.ndarray,
+    gate: float,
+    min_valid: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Algebraic sphere |q|^2 = 2 c.q + d through each seed's window of the organised cloud, q
+    centred on the seed point (conditioning): window pixels (su + du[k, i], sv + dv[k, j]),
+    clipped to the image, with depth within ``gate`` of the seed's. Returns centres (K, 3),
+    radii (K,), rms residuals (K,) and whether the window had ``min_valid`` such pixels (K,)."""
+    H, W = cloud.shape[0], cloud.shape[1]
+    K, n = du.shape
+    centre = np.zeros((K, 3))
+    radius = np.zeros(K)
+    rms = np.zeros(K)
+    usable = np.zeros(K, np.bool_)
+    Q = np.empty((n * n, 3))
+    A = np.empty((4, 4))
+    b = np.empty(4)
+    for k in range(K):
+        p0 = cloud[sv[k], su[k]]
+        m = 0
+        for i in range(n):
+            u = min(max(su[k] + du[k, i], 0), W - 1)
+            for j in range(n):
+                v = min(max(sv[k] + dv[k, j], 0), H - 1)
+                z = cloud[v, u, 2]
+                if z > 0 and abs(z - p0[2]) < gate:
+                    for a in range(3):
+                        Q[m, a] = np.float64(cloud[v, u, a]) - np.float64(p0[a])
+                    m += 1
+        if m < min_valid:
+            continue
+        usable[k] = True
+        A[:] = 0.0
+        b[:] = 0.0
+        for t in range(m):
+            q2 = Q[t, 0] ** 2 + Q[t, 1] ** 2 + Q[t, 2] ** 2
+            for a in range(3):
+                b[a] += 2.0 * Q[t, a] * q2
+                A[a, 3] += 2.0 * Q[t, a]
+                for c in range(a, 3):
+                    A[a, c] += 4.0 * Q[t, a] * Q[t, c]
+            b[3] += q2
+        A[3, 3] = m
+        for a in range(4):
+            A[a, a] += 1e-12
+            for c in range(a):
+                A[a, c] = A[c, a]
+        A[3, 0], A[3, 1], A[3, 2] = A[0, 3], A[1, 3], A[2, 3]
+        if solve4(A, b) == 0.0:
+            usable[k] = False
+            continue
+        r = np.sqrt(max(b[3] + b[0] ** 2 + b[1] ** 2 + b[2] ** 2, 0.0))
+        e = 0.0
+        for t in range(m):
+            d = np.sqrt((Q[t, 0] - b[0]) ** 2 + (Q[t, 1] - b[1]) ** 2 + (Q[t, 2] - b[2]) ** 2) - r
+            e += d * d
+        radius[k] = r
+        rms[k] = np.sqrt(e / m)
+        for a in range(3):
+            centre[k, a] = b[a] + p0[a]
+    return centre, radius, rms, usable
+
+
+# 9 parameters: a numba kernel: flat arrays and scalars only
+@kernel("Tuple((i8[:], i8[:], f8[:], f8[:]))(f8[:], f8, f8, f8, f8, f8, i8, i8, f8)")
+def disc_pixels(
+    centre: np.ndarray, radius: float, fx: float, fy: float, cx: float, cy: float, H: int, W: int, scale: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    z = centre[2]
+    pu, pv = fx * centre[0] / z + cx, fy * centre[1] / z + cy
+    r_px = scale * fx * radius / max(z - radius * 0.5, 1e-3)
+    u0, u1 = int(max(pu - r_px, 0)), int(min(pu + r_px + 1, W))
+    v0, v1 = int(max(pv - r_px, 0)), int(min(pv + r_px + 1, H))
+    size = max(u1 - u0, 0) * max(v1 - v0, 0)
+    uu, vv = np.empty(size, np.int64), np.empty(size, np.int64)
+    front, rho = np.empty(size), np.empty(size)
+    c2 = centre[0] ** 2 + centre[1] ** 2 + centre[2] ** 2
+    lim2, r2 = (scale * radius) ** 2, radius**2
+    m = 0
+    for v in range(v0, v1):
+        y = (v + 0.5 - cy) / fy
+        for u in range(u0, u1):
+            x = (u + 0.5 - cx) / fx
+            inv = 1.0 / np.sqrt(x * x + y * y + 1.0)  # the unit ray's z
+            t = (x * centre[0] + y * centre[1] + centre[2]) * inv
+            perp2 = c2 - t * t
+            if perp2 >= lim2:
+                continue
+            uu[m], vv[m] = u, v
+            front[m] = (t - np.sqrt(r2 - perp2)) * inv if perp2 < r2 else np.nan  # z of the entry point
+            rho[m] = np.sqrt(max(perp2, 0.0))
+            m += 1
+    return uu[:m], vv[:m], front[:m], rho[:m]
+
+
+@kernel("Tuple((b1[:], i8, i8, f8))(f4[:, :], i8[:], i8[:], f8[:], f8[:], f8, f8)")
+def free_space(
+    depth: np.ndarray, uu: np.ndarray, vv: np.ndarray, front: np.ndarray, rho: np.ndarray, tol: float, radius: float
+) -> tuple[np.ndarray, int, int, float]:
+    """check_free_space's pixel pass, compiled: (on-surface mask, pixels behind the surface,
+    pixels with depth, embedded)."""
+    n = len(uu)
+    on = np.zeros(n, np.bool_)
+    rim = np.empty(n)
+    n_behind, n_has, n_rim = 0, 0, 0
+    for i in range(n):
+        d = depth[vv[i], uu[i]]
+        f = front[i]
+        if not (d > 0 and f == f):
+            continue
+        n_has += 1
+        if abs(d - f) <= tol:
+            on[i] = True
+        elif d > f + tol:
+            n_behind += 1
+        if rho[i] > 0.55 * radius and f - d > -tol and f - d < 0.5 * radius:
+            rim[n_rim] = f - d
+            n_rim += 1
+    embedded = np.median(rim[:n_rim]) / tol if n_rim >= 10 else 0.0
+    return on, n_behind, n_has, embedded
+
+
+@kernel("f8[:, :](f8[:, :], i8[:])")
+def centroids_by_code(points: np.ndarray, codes: np.ndarray) -> np.ndarray:
+    """Mean of the points sharing a code, one row per distinct code in ascending order (one pass
+    over the points sorted by code)."""
+    order = np.argsort(codes, kind="mergesort")
+    out = np.empty((len(codes), 3))
+    m, n, i = 0, 0, 0
+    while i < len(order):
+        c = codes[order[i]]
+        sx = sy = sz = 0.0
+        n = 0
+        while i < len(order) and codes[order[i]] == c:
+            p = points[order[i]]
+            sx += p[0]
+            sy += p[1]
+            sz += p[2]
+            n += 1
+            i += 1
+        out[m, 0], out[m, 1], out[m, 2] = sx / n, sy / n, sz / n
+        m += 1
+    return out[:m]
+
+
+@kernel("f8[:](f4[:, :], i8, i8, i8[:])")
+def sheared_column_means(band: np.ndarray, u0: int, u1: int, shift: np.ndarray) -> np.ndarray:
+    """Mean of ``band`` (rows, W) along each line u = u0 + j + shift[row], j in [0, u1 - u0);
+    columns outside the image count 0."""
+    n_rows, W = band.shape
+    out = np.zeros(u1 - u0)
+    for i in range(n_rows):
+        for j in range(u1 - u0):
+            c = u0 + j + shift[i]
+            if 0 <= c < W:
+                out[j] += band[i, c]
+    return out / n_rows
+
+
+
+@kernel("f8[:, :](f8[:, :], i8)")
+def knn_brute(points: np.ndarray, k: int) -> np.ndarray:
+    """(N, k) ascending distances from each point to its k nearest points (itself included)."""
+    n = points.shape[0]
+    out = np.empty((n, k))
+    d = np.empty(n)
+    for i in range(n):
+        for j in range(n):
+            dx, dy, dz = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
+            d[j] = np.sqrt(dx**2 + dy**2 + dz**2)
+        out[i] = np.sort(d)[:k]
+    return out
+
+
+def build(output_dir: str) -> Any:
+    """The ``numba.pycc.CC`` that compiles every signed kernel into ``harvest._kernels_aot``."""
+    from numba.pycc import CC
+
+    cc = CC("_kernels_aot", __name__)  # loaded as harvest.kernels: the extension is harvest._kernels_aot
+    cc.output_dir = output_dir
+    cc.verbose = False
+    for name, sig in SIGNATURES.items():
+        cc.export(name, sig)(globals()[name].py_func)
+    h = SOURCE_HASH
+
+    def source_hash() -> int:
+        return h
+
+    cc.export("source_hash", "i8()")(source_hash)
+    return cc
