@@ -186,7 +186,7 @@ def cmd_detect(a) -> int:
     from harvest.io.frame import detections_to_json, read_frame, write_json
     from harvest.perception import detect
 
-    frame = read_frame(a.frame_dir)
+    frame = read_frame(a.frame_dir, labels=bool(a.preview), scene=False)  # the preview draws the truth
     res = detect(frame, a.method, a.model)
     data = detections_to_json(res.detections, status=res.status.value, reason=res.reason, timings_ms=dict(res.timings_ms))
     if a.out:
@@ -220,7 +220,7 @@ def cmd_plan(a) -> int:
         cfg = replace(cfg, method=a.method)
     robot = load_robot(a.robot)
     q0 = _q_start(a.q_start, robot)
-    frames = [read_frame(d) for d in a.frame_dir]
+    frames = [read_frame(d, labels=a.use_labels, scene=False) for d in a.frame_dir]
     # with --q-start, the last of several frames is the look frame captured there (checked)
     look_frame = True if (len(frames) > 1 and q0 is not None and robot.T_flange_camera is not None) else None
     plan = plan_pick(frames[0] if len(frames) == 1 else frames, robot, q0, cfg, use_labels=a.use_labels,

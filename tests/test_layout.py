@@ -120,11 +120,12 @@ def test_stage_packages():
     for pkg in ("io", "scene", "perception", "motion", "pick", "sim", "viewer", "eval", "train"):
         assert f"harvest.{pkg}" in mods, pkg
     flat = sorted(m for m in mods if m.count(".") == 1 and (ROOT / f"{m.split('.')[1]}.py").exists())
-    assert flat == ["harvest.cli", "harvest.config", "harvest.errors", "harvest.geometry", "harvest.types"]
+    assert flat == ["harvest.cli", "harvest.config", "harvest.errors", "harvest.geometry", "harvest.kernels",
+                    "harvest.types"]
 
 
 LAYERS = (
-    ("harvest.io", "harvest.geometry", "harvest.types", "harvest.errors", "harvest.config"),
+    ("harvest.io", "harvest.geometry", "harvest.kernels", "harvest.types", "harvest.errors", "harvest.config"),
     ("harvest.scene", "harvest.perception"),
     ("harvest.motion",),
     ("harvest.pick",),

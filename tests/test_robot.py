@@ -99,7 +99,7 @@ def test_bad_yaml_names_the_key(tmp_path, mutate, key):
 def test_shipped_convex_hulls_are_scipys_hulls_of_todays_meshes():
     """load_robot takes each link mesh's hull from harvest/motion/convex_hulls.npz (no scipy on
     the plan path): every mesh of both robots must be in it, equal to scipy's ConvexHull. When
-    example-robot-data changes its meshes, `python -m harvest.motion.hulls` regenerates it."""
+    example-robot-data changes its meshes, `python -m harvest.motion.robot --write-hulls` regenerates it."""
     from harvest.motion import hulls
     from harvest.motion.robot import Robot, load_robot_config
 
@@ -110,6 +110,6 @@ def test_shipped_convex_hulls_are_scipys_hulls_of_todays_meshes():
     shipped = hulls._shipped()
     for v in hulls._ASKED:
         key = hulls.vertices_key(v)
-        assert key in shipped, "a mesh without a shipped hull: run python -m harvest.motion.hulls"
+        assert key in shipped, "a mesh without a shipped hull: run python -m harvest.motion.robot --write-hulls"
         for got, want in zip(shipped[key], hulls.scipy_hull(v)):
             np.testing.assert_array_equal(got, want)

@@ -414,8 +414,9 @@ def _read_png(path: Path) -> np.ndarray:
         raise FrameError(f"corrupt or truncated PNG ({type(e).__name__}: {e})", source=str(path)) from None
 
 
-def read_frame(folder: str | Path, *, labels: bool = True) -> Frame:
-    """Read and validate a frame folder."""
+def read_frame(folder: str | Path, *, labels: bool = True, scene: bool | None = None) -> Frame:
+    """Read and validate a frame folder; ``labels.json`` with ``labels`` and ``scene.json`` with
+    ``scene`` (default: as ``labels``), where present: a plan from perception reads neither."""
     folder = Path(folder)
     if not folder.is_dir():
         raise FrameError("not a frame folder (expected rgb.png, depth.png, camera.json)", source=str(folder))
@@ -447,7 +448,7 @@ def read_frame(folder: str | Path, *, labels: bool = True) -> Frame:
     lab = scn = None
     if labels and (folder / "labels.json").exists():
         lab = labels_from_json(read_json(folder / "labels.json"), str(folder / "labels.json"))
-    if labels and (folder / "scene.json").exists():
+    if (labels if scene is None else scene) and (folder / "scene.json").exists():
         scn = scene_from_json(read_json(folder / "scene.json"), str(folder / "scene.json"))
     return Frame(rgb=rgb, depth=depth, camera=camera, T_base_camera=T, labels=lab, scene=scn, path=folder)
 

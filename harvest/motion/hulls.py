@@ -5,7 +5,7 @@ plan``: the hulls of the meshes that ``robots/*.yaml`` name are computed once wi
 looked up by the sha1 of the mesh's vertices; any other mesh (another robot, another
 example-robot-data version) falls back to scipy. Regenerate after such a change:
 
-    python -m harvest.motion.hulls
+    python -m harvest.motion.robot --write-hulls
 """
 
 from __future__ import annotations
@@ -51,19 +51,10 @@ def convex_hull(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return _shipped().get(vertices_key(v)) or scipy_hull(v)
 
 
-def main() -> None:
-    from harvest.motion import hulls  # the module the loader calls, not this __main__
-    from harvest.motion.robot import load_robot, robot_names
-
-    for name in robot_names():
-        load_robot(name)
+def write(meshes: list[np.ndarray]) -> None:
+    """Ship scipy's hulls of ``meshes`` (N_i, 3) in ``convex_hulls.npz``."""
     arrays: dict[str, Any] = {}
-    for v in hulls._ASKED:
+    for v in meshes:
         key = vertices_key(v)
         arrays[key + ".v"], arrays[key + ".s"] = scipy_hull(v)
     np.savez_compressed(HULLS_FILE, **arrays)
-    print(f"{len(hulls._ASKED)} meshes of {', '.join(robot_names())}: {len(arrays) // 2} hulls -> {HULLS_FILE}")
-
-
-if __name__ == "__main__":
-    main()

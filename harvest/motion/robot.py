@@ -222,3 +222,22 @@ def load_robot(name_or_path: str) -> Robot:
     if path.suffix in (".yaml", ".yml"):
         key = str(path.resolve())
     return _load_cached(key)
+
+
+def write_convex_hulls() -> None:
+    """Regenerate ``harvest/motion/convex_hulls.npz`` from every robot in ``robots/``."""
+    from harvest.motion import hulls
+
+    hulls._ASKED.clear()
+    for name in robot_names():
+        Robot(*load_robot_config(name))
+    hulls.write(hulls._ASKED)
+    print(f"{len(hulls._ASKED)} meshes of {', '.join(robot_names())} -> {hulls.HULLS_FILE}")
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:] != ["--write-hulls"]:
+        sys.exit("usage: python -m harvest.motion.robot --write-hulls")
+    write_convex_hulls()
