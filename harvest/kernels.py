@@ -456,15 +456,25 @@ def sheared_column_means(band: np.ndarray, u0: int, u1: int, shift: np.ndarray) 
 
 @kernel("f8[:, :](f8[:, :], i8)")
 def knn_brute(points: np.ndarray, k: int) -> np.ndarray:
-    """(N, k) ascending distances from each point to its k nearest points (itself included)."""
+    """(N, k) ascending distances from each point to its k nearest points (itself included):
+    every pair, each row's k smallest kept by insertion (k is small: ~N^2 work, no sort)."""
     n = points.shape[0]
     out = np.empty((n, k))
-    d = np.empty(n)
     for i in range(n):
+        best = out[i]
+        m = 0
         for j in range(n):
             dx, dy, dz = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
-            d[j] = np.sqrt(dx**2 + dy**2 + dz**2)
-        out[i] = np.sort(d)[:k]
+            d = np.sqrt(dx**2 + dy**2 + dz**2)
+            if m == k and d >= best[k - 1]:
+                continue
+            pos = m if m < k else k - 1  # the slot to fill, then sift it down into order
+            while pos > 0 and best[pos - 1] > d:
+                best[pos] = best[pos - 1]
+                pos -= 1
+            best[pos] = d
+            if m < k:
+                m += 1
     return out
 
 
