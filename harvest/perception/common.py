@@ -207,14 +207,19 @@ def frame_problem(rgb: np.ndarray, depth: np.ndarray, camera: CameraIntrinsics) 
 
 def box_filter3(img: np.ndarray) -> np.ndarray:
     """3x3 mean over the first two axes of a uint8 (H, W[, C]) image, edges reflected, each axis
-    truncated to uint8 in turn: ``ndimage.uniform_filter(img, (3, 3[, 1]))``."""
+    truncated to uint8 in turn: ``ndimage.uniform_filter(img, (3, 3[, 1]))`` (integer sums:
+    for them trunc(s / 3) is s // 3)."""
     out = np.asarray(img)
     for axis in (0, 1):
-        a = out.astype(np.float64)
-        p = np.concatenate([np.take(a, [0], axis), a, np.take(a, [-1], axis)], axis)
-        n = a.shape[axis]
-        s = np.take(p, range(n), axis) + np.take(p, range(1, n + 1), axis) + np.take(p, range(2, n + 2), axis)
-        out = np.trunc(s / 3).astype(np.uint8)
+        a = np.moveaxis(out, axis, 0).astype(np.uint16)
+        if len(a) < 2:
+            continue  # one row: its reflected neighbours are itself
+        s = a.copy()
+        s[1:] += a[:-1]
+        s[:-1] += a[1:]
+        s[0] += a[0]  # the reflected neighbour past each edge is the edge itself
+        s[-1] += a[-1]
+        out = np.moveaxis((s // 3).astype(np.uint8), 0, axis)
     return out
 
 
@@ -238,13 +243,17 @@ def short_runs(mask: np.ndarray, min_run: int) -> np.ndarray:
 
 def max_filter_rows(img: np.ndarray, size: int) -> np.ndarray:
     """Running maximum along axis 1 over an odd window ``size``, clipped at the image edges:
-    ``ndimage.maximum_filter1d(img, size, axis=1)`` (its 'reflect' edge adds nothing new)."""
+    ``ndimage.maximum_filter1d(img, size, axis=1)`` (its 'reflect' edge adds nothing new). Maxima
+    over doubling spans, then two overlapping ones per window (O(W log size))."""
     a = np.asarray(img)
-    h = size // 2
-    pad = np.full((a.shape[0], a.shape[1] + 2 * h), -np.inf, dtype=np.float64)
-    pad[:, h : h + a.shape[1]] = a
-    win = np.lib.stride_tricks.sliding_window_view(pad, size, axis=1)
-    return win.max(axis=-1).astype(a.dtype)
+    h, W = size // 2, a.shape[1]
+    m = np.full((a.shape[0], W + 2 * h), -np.inf, dtype=np.float64)
+    m[:, h : h + W] = a
+    span = 1
+    while 2 * span <= size:
+        m = np.maximum(m[:, :-span], m[:, span:])  # m[:, j] = max of span*2 from j
+        span *= 2
+    return np.maximum(m[:, :W], m[:, size - span : size - span + W]).astype(a.dtype)
 
 
 def dilate_cross(mask: np.ndarray, iterations: int) -> np.ndarray:
