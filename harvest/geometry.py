@@ -186,49 +186,32 @@ def min_cost_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rows[order], cols[order]
 
 
-_OFFSETS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], np.int64)
-
-
 def ball_pairs(points: np.ndarray, queries: np.ndarray, radius: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(query index, point index) arrays of every point within ``radius`` [m] (inclusive; a
     scalar or one per query) of each query, sorted by query then point: what scipy's
     ``cKDTree.query_ball_point`` finds, without scipy's ~0.4 s import on every ``harvest plan``.
     Queries are grouped by radius within a factor of 2; each group searches a uniform grid of
-    cells as wide as its largest radius (the 27 cells around a query hold all its neighbours)."""
-    P = np.asarray(points, float).reshape(-1, 3)
-    Q = np.asarray(queries, float).reshape(-1, 3)
+    cells as wide as its largest radius (the 27 cells around a query hold all its neighbours;
+    ``kernels.grid_ball_pairs``)."""
+    P = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    Q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
     r = np.broadcast_to(np.asarray(radius, float), (len(Q),))
     empty = np.zeros(0, np.int64)
     if not len(P) or not len(Q):
         return empty, empty
+    r = np.array(r, dtype=np.float64)  # writable and contiguous, as the kernel's signature says
     scale = np.floor(np.log2(np.maximum(r, 1e-9))).astype(np.int64)
-    parts = [_grid_pairs(P, Q, r, np.flatnonzero(scale == s)) for s in np.unique(scale)]
+    classes = np.unique(scale)
+    parts = []
+    for s in classes:
+        which = np.flatnonzero(scale == s)
+        parts.append(kernels.grid_ball_pairs(P, Q, which, r, max(float(r[which].max()), 1e-9)))
+    if len(parts) == 1:
+        return parts[0]  # one class: already grouped by query, points ascending
     qi = np.concatenate([q for q, _ in parts])
     pi = np.concatenate([p for _, p in parts])
     srt = np.argsort(qi * len(P) + pi)
     return qi[srt], pi[srt]
-
-
-def _grid_pairs(P: np.ndarray, Q: np.ndarray, r: np.ndarray, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ball_pairs for the queries ``which`` (indices into Q), on one grid; unsorted."""
-    cell = max(float(r[which].max()), 1e-9)
-    lo = P.min(axis=0)
-    kp = np.floor((P - lo) / cell).astype(np.int64)
-    dims = kp.max(axis=0) + 1
-    code = (kp[:, 0] * dims[1] + kp[:, 1]) * dims[2] + kp[:, 2]
-    order = np.argsort(code, kind="stable")
-    sorted_code = code[order]
-    c = np.floor((Q[which] - lo) / cell).astype(np.int64)[:, None, :] + _OFFSETS[None]  # (M, 27, 3)
-    inside = np.all((c >= 0) & (c < dims), axis=2)
-    qc = np.where(inside, (c[..., 0] * dims[1] + c[..., 1]) * dims[2] + c[..., 2], -1).ravel()
-    a = np.searchsorted(sorted_code, qc, "left")
-    n = np.searchsorted(sorted_code, qc, "right") - a
-    total = int(n.sum())
-    qi = np.repeat(which[np.arange(len(qc)) // len(_OFFSETS)], n)
-    pi = order[np.arange(total) - np.repeat(np.cumsum(n) - n, n) + np.repeat(a, n)]
-    d = P[pi] - Q[qi]
-    near = d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2 <= r[qi] ** 2
-    return qi[near], pi[near]
 
 
 def knn_distances(points: np.ndarray, k: int) -> np.ndarray:

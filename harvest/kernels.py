@@ -478,6 +478,68 @@ def knn_brute(points: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
+@kernel("Tuple((i8[:], i8[:]))(f8[:, :], f8[:, :], i8[:], f8[:], f8)")
+def grid_ball_pairs(points: np.ndarray, queries: np.ndarray, which: np.ndarray, radii: np.ndarray,
+                    cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """(query, point) index pairs within ``radii[q]`` (inclusive) of the queries ``which``, on a
+    grid of ``cell`` >= every such radius: each query scans its 27 neighbouring cells. Grouped by
+    query in ``which`` order, points ascending within a query."""
+    n = points.shape[0]
+    lo = np.empty(3)
+    for a in range(3):
+        lo[a] = points[:, a].min()
+    kp = np.empty((n, 3), np.int64)
+    dims = np.zeros(3, np.int64)
+    for i in range(n):
+        for a in range(3):
+            kp[i, a] = int(np.floor((points[i, a] - lo[a]) / cell))
+            dims[a] = max(dims[a], kp[i, a] + 1)
+    code = (kp[:, 0] * dims[1] + kp[:, 1]) * dims[2] + kp[:, 2]
+    order = np.argsort(code, kind="mergesort")
+    sorted_code = code[order]
+    cap = 64 * len(which) + 64
+    qi = np.empty(cap, np.int64)
+    pi = np.empty(cap, np.int64)
+    m = 0
+    buf = np.empty(n, np.int64)
+    for w in range(len(which)):
+        q = which[w]
+        r2 = radii[q] ** 2
+        c0 = int(np.floor((queries[q, 0] - lo[0]) / cell))
+        c1 = int(np.floor((queries[q, 1] - lo[1]) / cell))
+        c2 = int(np.floor((queries[q, 2] - lo[2]) / cell))
+        k = 0
+        for a in range(c0 - 1, c0 + 2):
+            if a < 0 or a >= dims[0]:
+                continue
+            for b in range(c1 - 1, c1 + 2):
+                if b < 0 or b >= dims[1]:
+                    continue
+                for c in range(c2 - 1, c2 + 2):
+                    if c < 0 or c >= dims[2]:
+                        continue
+                    key = (a * dims[1] + b) * dims[2] + c
+                    j = np.searchsorted(sorted_code, key)
+                    while j < n and sorted_code[j] == key:
+                        i = order[j]
+                        dx, dy, dz = points[i, 0] - queries[q, 0], points[i, 1] - queries[q, 1], points[i, 2] - queries[q, 2]
+                        if dx**2 + dy**2 + dz**2 <= r2:
+                            buf[k] = i
+                            k += 1
+                        j += 1
+        if m + k > cap:
+            cap = 2 * (m + k)
+            qi2, pi2 = np.empty(cap, np.int64), np.empty(cap, np.int64)
+            qi2[:m], pi2[:m] = qi[:m], pi[:m]
+            qi, pi = qi2, pi2
+        found = np.sort(buf[:k])
+        for t in range(k):
+            qi[m + t] = q
+            pi[m + t] = found[t]
+        m += k
+    return qi[:m], pi[:m]
+
+
 def build(output_dir: str) -> Any:
     """The ``numba.pycc.CC`` that compiles every signed kernel into ``harvest._kernels_aot``."""
     from numba.pycc import CC
