@@ -199,15 +199,21 @@ def ball_pairs(points: np.ndarray, queries: np.ndarray, radius: float | np.ndarr
     empty = np.zeros(0, np.int64)
     if not len(P) or not len(Q):
         return empty, empty
+    finite = np.isfinite(P).all(axis=1)
+    if not finite.all():  # a non-finite point is near nothing: search the others, map back
+        keep = np.flatnonzero(finite)
+        qi, pi = ball_pairs(P[keep], Q, radius)
+        return qi, keep[pi]
     r = np.array(r, dtype=np.float64)  # writable and contiguous, as the kernel's signature says
-    scale = np.floor(np.log2(np.maximum(r, 1e-9))).astype(np.int64)
-    classes = np.unique(scale)
-    parts = []
+    ok = np.isfinite(Q).all(axis=1) & np.isfinite(r)  # a non-finite query or radius finds nothing
+    scale = np.floor(np.log2(np.maximum(np.where(ok, r, 1.0), 1e-9))).astype(np.int64)
+    classes = np.unique(scale[ok])
+    parts = [(empty, empty)]
     for s in classes:
-        which = np.flatnonzero(scale == s)
+        which = np.flatnonzero(ok & (scale == s))
         parts.append(kernels.grid_ball_pairs(P, Q, which, r, max(float(r[which].max()), 1e-9)))
-    if len(parts) == 1:
-        return parts[0]  # one class: already grouped by query, points ascending
+    if len(parts) <= 2:
+        return parts[-1]  # one class: already grouped by query, points ascending
     qi = np.concatenate([q for q, _ in parts])
     pi = np.concatenate([p for _, p in parts])
     srt = np.argsort(qi * len(P) + pi)

@@ -453,7 +453,6 @@ def sheared_column_means(band: np.ndarray, u0: int, u1: int, shift: np.ndarray) 
     return out / n_rows
 
 
-
 @kernel("f8[:, :](f8[:, :], i8)")
 def knn_brute(points: np.ndarray, k: int) -> np.ndarray:
     """(N, k) ascending distances from each point to its k nearest points (itself included):

@@ -185,5 +185,15 @@ def test_ball_pairs_and_knn_distances_match_scipys_kd_tree():
         np.testing.assert_array_equal(knn_distances(P, k), cKDTree(P).query(P, k=k)[0].reshape(len(P), k))
     empty = ball_pairs(np.zeros((0, 3)), Q, 0.1)
     assert len(empty[0]) == len(empty[1]) == 0
+    # a non-finite point is near nothing, a non-finite query finds nothing (a depth artefact)
+    P = rng.random((50, 3))
+    P[7] = np.nan
+    Q = np.vstack([P[:3], [[np.nan, 0.0, 0.0]]])
+    qi, pi = ball_pairs(P, Q, 0.3)
+    finite = np.isfinite(P).all(axis=1)
+    for i in range(3):
+        want = np.flatnonzero(finite & (np.linalg.norm(np.nan_to_num(P - Q[i], nan=1e9), axis=1) <= 0.3))
+        assert pi[qi == i].tolist() == want.tolist()
+    assert 3 not in qi and 7 not in pi
     with pytest.raises(ValueError, match="k=5"):
         knn_distances(np.zeros((3, 3)), 5)

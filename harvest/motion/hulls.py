@@ -40,7 +40,7 @@ def scipy_hull(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 _ASKED: list[np.ndarray] = []
-"""Every mesh asked for in this process (what ``main`` writes)."""
+"""Every mesh asked for in this process (what ``harvest.motion.robot.write_convex_hulls`` ships)."""
 
 
 def convex_hull(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
