@@ -3,7 +3,8 @@
     python benchmarks/bench_speed.py --frames data/heldout [--baseline 5272d07] [--n 30] \\
         [--motion-scenes 40] [--robots ur5 panda] [--cold 10] [--sim-scenes 20]
 
-The baseline is checked out into a temporary git worktree and imported from there (same venv);
+The baseline is checked out into a temporary git worktree and imported from there (same venv;
+both revisions' kernels built ahead of time where they have ``harvest/kernels.py``, else jitted);
 both revisions time the same frame folders (read from disk, so generator changes do not
 matter) in alternating worker processes (baseline, now, now, baseline over two halves of the
 frames, so machine drift hits both). Prints median and p95 per measure, the goal beside:
@@ -116,7 +117,11 @@ def main() -> None:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(base), a.baseline], check=True,
                        capture_output=True)
         try:
-            for src in (base, ROOT):  # numba caches kernels per source path: compile both before timing
+            for src in (base, ROOT):
+                if (src / "harvest" / "kernels.py").exists():  # the ahead-of-time kernels, as an install has them
+                    subprocess.run([sys.executable, "setup.py", "-q", "build_ext", "--inplace"], cwd=src, check=True,
+                                   capture_output=True)
+                # numba caches jitted kernels per source path: compile both before timing
                 subprocess.run([sys.executable, "-c", "from harvest.perception.geometric import compile_kernels; "
                                 "compile_kernels()"], env=dict(os.environ, PYTHONPATH=str(src)), check=True,
                                cwd=tempfile.gettempdir(), capture_output=True)
