@@ -59,4 +59,5 @@ def test_a_plan_process_imports_no_scipy_numba_or_open3d(tmp_path):
     r = _python(code)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "plan.json").exists()
-    assert r.stdout.strip().splitlines()[-1] == "[]"
+    imported = r.stdout.strip().splitlines()[-1]
+    assert imported == "[]", f"a plan imported {imported} (numba: harvest._kernels_aot missing or stale? pip install -e .)"
