@@ -35,7 +35,8 @@ ik:  # inverse kinematics
   max_goals: 6
 planner:  # OMPL and the start state
   name: RRTConnect          # RRTConnect RRT RRTstar InformedRRTstar BITstar KPIECE1 BKPIECE1 LBKPIECE1 FMT BFMT
-  planner_time: 0.5            # [s]
+  planner_time: 3.0            # [s] a guard for slow machines: the iterations end a search first
+  planner_iterations: 1000     # OMPL loop iterations per search (repeatable under any load; ~0.3-0.8 s here)
   simplify_time: 0.05          # [s]
   planner_range: 0.0           # [rad] 0 = OMPL default
   plan_resolution: 0.03        # [rad] OMPL motion-check step

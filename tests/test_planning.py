@@ -92,3 +92,17 @@ def test_planning_silences_ompl_only_while_it_runs():
         assert ou.getLogLevel() == ou.LOG_WARN
     finally:
         ou.setLogLevel(before)
+
+
+def test_the_iteration_limit_ends_a_search_the_same_way_under_any_load():
+    """A search ends after planner_iterations loop iterations, not after a wall-clock time, so
+    a seeded run repeats exactly on a busy machine (the time limit is only a guard); 0 leaves
+    the time limit alone. RRT*, which refines until told to stop, shows where the search ends."""
+    robot = load_robot("ur5")
+    sc, goals = _blocked_problem(robot)
+    capped = PlannerConfig(name="RRTstar", planner_time=60.0, planner_iterations=300, seed=1)
+    a, b = (plan_path(sc, robot.q_home, goals, capped) for _ in range(2))
+    assert a.path is None and "300 iterations" in a.reason and a.plan_ms < 20_000  # not the 60 s guard
+    assert b.path is None and b.reason == a.reason
+    timed = plan_path(sc, robot.q_home, goals, PlannerConfig(planner_time=1e-6, planner_iterations=0, seed=1))
+    assert timed.path is None and "0.00 s" in timed.reason

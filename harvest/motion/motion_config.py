@@ -120,8 +120,12 @@ class PlannerConfig:
 
     name: str = "RRTConnect"
     """OMPL planner, one of PLANNERS (the flat name of earlier releases: ``planner``)."""
-    planner_time: float = 0.5
-    """[s] planner time limit."""
+    planner_time: float = 3.0
+    """[s] planner time limit: a guard for a slow machine (``planner_iterations`` ends a search
+    first on this one)."""
+    planner_iterations: int = 1000
+    """OMPL planner loop iterations per search (0: the time limit alone). Iterations, not
+    seconds, so that a run repeats exactly under any machine load; ~0.3-0.8 s here."""
     simplify_time: float = 0.05
     """[s] OMPL path simplification budget."""
     planner_range: float = 0.0
@@ -234,6 +238,9 @@ def _check(section: Any) -> None:
                  "plan_resolution", "dt", "approach_cone_deg"):
         if name in have and get(name) <= 0:
             raise ConfigError(f"must be > 0, got {get(name)}", field=name)
+    if "planner_iterations" in have and get("planner_iterations") < 0:
+        raise ConfigError(f"must be >= 0 (0: the time limit alone), got {get('planner_iterations')}",
+                          field="planner_iterations")
     if isinstance(section, PlannerConfig) and section.name not in PLANNERS:
         raise ConfigError(f"unknown planner {section.name!r} (valid: {', '.join(PLANNERS)})", field="name")
     if "cut_fraction_range" in have:

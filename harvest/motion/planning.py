@@ -112,6 +112,20 @@ class PlanOutcome(NamedTuple):
     """How many times a path failed the dense check and was replanned."""
 
 
+def _termination(iterations: int, seconds: float) -> tuple[ob.PlannerTerminationCondition, list[int]]:
+    """Stop after ``iterations`` planner loop iterations (0: no such limit) or ``seconds``: the
+    iterations end a search on any machine at the same point, so a run repeats exactly whatever
+    the load; the seconds only guard against a very slow machine. Also the iteration counter."""
+    spent = [0]
+
+    def out_of_iterations() -> bool:
+        spent[0] += 1
+        return 0 < iterations < spent[0]
+
+    return ob.plannerOrTerminationCondition(ob.PlannerTerminationCondition(out_of_iterations),
+                                            ob.timedPlannerTerminationCondition(seconds)), spent
+
+
 def _make_setup(scene: CollisionScene, lower: np.ndarray, upper: np.ndarray, resolution: float, planner: str, rng_range: float):
     n = len(lower)
     space = ob.RealVectorStateSpace(n)
@@ -162,6 +176,7 @@ def plan_path(
     ``config.planner_time``; every path re-checked at ``check_resolution`` [rad]."""
     cfg = config if config is not None else PlannerConfig()
     planner, time_limit, simplify_time, planner_range = cfg.name, cfg.planner_time, cfg.simplify_time, cfg.planner_range
+    iterations = cfg.planner_iterations
     plan_resolution, repairs, seed = cfg.plan_resolution, cfg.repairs, cfg.seed
     robot = scene.robot
     q_start = np.asarray(q_start, float)
@@ -184,10 +199,12 @@ def plan_path(
         for g in goals:
             goal.addState(_state(space, g))
         ss.setGoal(goal)
-        solved = ss.solve(time_limit)
+        ptc, spent = _termination(iterations, time_limit)
+        solved = ss.solve(ptc)
         plan_ms += (time.perf_counter() - t0) * 1e3
         if not solved or not ss.haveExactSolutionPath():
-            return PlanOutcome(None, -1, f"{planner} found no path in {time_limit:.2f} s", plan_ms, simplify_ms, attempt)
+            budget = f"{iterations} iterations" if 0 < iterations < spent[0] else f"{time_limit:.2f} s"
+            return PlanOutcome(None, -1, f"{planner} found no path in {budget}", plan_ms, simplify_ms, attempt)
         t0 = time.perf_counter()
         sol = ss.getSolutionPath()
         if simplify_time > 0:
