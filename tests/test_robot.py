@@ -103,12 +103,12 @@ def test_shipped_convex_hulls_are_scipys_hulls_of_todays_meshes():
     from harvest.motion import hulls
     from harvest.motion.robot import Robot, load_robot_config
 
-    hulls._ASKED.clear()
-    for name in ("ur5", "panda"):
-        Robot(*load_robot_config(name))  # a fresh build, not load_robot's cached one
-    assert len(hulls._ASKED) >= 10
+    with hulls.recorded_meshes() as meshes:
+        for name in ("ur5", "panda"):
+            Robot(*load_robot_config(name))  # a fresh build, not load_robot's cached one
+    assert len(meshes) >= 10
     shipped = hulls._shipped()
-    for v in hulls._ASKED:
+    for v in meshes:
         key = hulls.vertices_key(v)
         assert key in shipped, "a mesh without a shipped hull: run python -m harvest.motion.robot --write-hulls"
         for got, want in zip(shipped[key], hulls.scipy_hull(v)):

@@ -10,8 +10,10 @@ example-robot-data version) falls back to scipy. Regenerate after such a change:
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -39,15 +41,28 @@ def scipy_hull(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return hull.vertices.astype(np.int64), hull.simplices.astype(np.int64)
 
 
-_ASKED: list[np.ndarray] = []
-"""Every mesh asked for in this process (what ``harvest.motion.robot.write_convex_hulls`` ships)."""
+_RECORDING: list[np.ndarray] | None = None
+"""Inside :func:`recorded_meshes`: every mesh asked for, else None (nothing is kept)."""
+
+
+@contextlib.contextmanager
+def recorded_meshes() -> Iterator[list[np.ndarray]]:
+    """The (N, 3) vertices of every mesh :func:`convex_hull` is asked for inside the block
+    (what ``harvest.motion.robot.write_convex_hulls`` ships)."""
+    global _RECORDING
+    _RECORDING = []
+    try:
+        yield _RECORDING
+    finally:
+        _RECORDING = None
 
 
 def convex_hull(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(hull vertex indices (K,), triangles (T, 3) as indices into ``vertices``) of a mesh's
     (N, 3) vertices: scipy's ``ConvexHull`` ``vertices`` and ``simplices``."""
     v = np.asarray(vertices, dtype=np.float64)
-    _ASKED.append(v)
+    if _RECORDING is not None:
+        _RECORDING.append(v)
     return _shipped().get(vertices_key(v)) or scipy_hull(v)
 
 

@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from harvest.errors import HarvestError
+from harvest.geometry import ball_pairs, curved_mask
 from harvest.motion.collision import CollisionScene, build_scene, skeleton_primitives
 from harvest.motion.cut_pose import cut_candidates, cut_point
 from harvest.motion.ik import (
@@ -63,8 +64,6 @@ def filter_points(points: np.ndarray, cut: np.ndarray, prims: Sequence[Primitive
     the peduncle), except those on a curved surface (a fruit is rigid, whichever bunch it is
     on: ``geometry.curved_mask``), and points on already-modelled skeleton geometry
     (spheres/capsules, within ``points_skeleton_clear``)."""
-    from harvest.geometry import curved_mask
-
     pts = np.asarray(points, float).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     keep = np.linalg.norm(pts - cut, axis=1) > config.points_clear_radius
@@ -81,8 +80,6 @@ def filter_points(points: np.ndarray, cut: np.ndarray, prims: Sequence[Primitive
     idx = np.flatnonzero(keep)
     # candidate pairs: the point within the primitive's bounding sphere (a grid query, not the
     # dense points x primitives matrix); exact distance on those
-    from harvest.geometry import ball_pairs
-
     j, i = ball_pairs(pts[idx], c, half + r + 1e-9)
     rel = pts[idx[i]] - c[j]
     z = np.clip((rel * ax[j]).sum(1), -half[j], half[j])

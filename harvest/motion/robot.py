@@ -228,11 +228,11 @@ def write_convex_hulls() -> None:
     """Regenerate ``harvest/motion/convex_hulls.npz`` from every robot in ``robots/``."""
     from harvest.motion import hulls
 
-    hulls._ASKED.clear()
-    for name in robot_names():
-        Robot(*load_robot_config(name))
-    hulls.write(hulls._ASKED)
-    print(f"{len(hulls._ASKED)} meshes of {', '.join(robot_names())} -> {hulls.HULLS_FILE}")
+    with hulls.recorded_meshes() as meshes:
+        for name in robot_names():
+            Robot(*load_robot_config(name))
+    hulls.write(meshes)
+    print(f"{len(meshes)} meshes of {', '.join(robot_names())} -> {hulls.HULLS_FILE}")
 
 
 if __name__ == "__main__":

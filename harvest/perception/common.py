@@ -200,9 +200,8 @@ def frame_problem(rgb: np.ndarray, depth: np.ndarray, camera: CameraIntrinsics) 
     return None
 
 
-
 # Image operations of the geometric method in numpy: scipy.ndimage's results, without its
-# ~0.3 s import on every `harvest plan` (tests/test_perception_common.py compares them).
+# ~0.3 s import on every `harvest plan` (tests/test_geometric.py compares them).
 
 
 def box_filter3(img: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 
 from harvest import kernels
-from harvest.geometry import unique_voxels, voxel_downsample
+from harvest.geometry import ball_pairs, knn_distances, unique_voxels, voxel_downsample
 from harvest.perception.common import second_difference_sigma
 from harvest.perception.geometric_config import GeometricConfig
 from harvest.perception.sphere import fit_sphere_ransac, refine_sphere
@@ -115,8 +115,6 @@ def sphere_candidates(
 
 def vote(centres: np.ndarray, radii: np.ndarray, cfg: GeometricConfig) -> list[tuple[np.ndarray, float, int]]:
     """Greedy mean-shift-like merging of candidate centres: (centre, radius, votes)."""
-    from harvest.geometry import ball_pairs
-
     if len(centres) == 0:
         return []
     qi, pi = ball_pairs(centres, centres, cfg.vote_radius)
@@ -227,10 +225,9 @@ def clean_points(points: np.ndarray, voxel: float, neighbours: int, std_ratio: f
     anchored half a voxel below the minimum, as open3d's ``voxel_down_sample``), then statistical
     outlier removal (a point goes when its mean distance to its ``neighbours`` nearest points,
     itself included, is ``std_ratio`` sigmas above the cloud's mean, as open3d's
-    ``remove_statistical_outlier``). numpy only: the same points as open3d
-    (``tests/test_geometric.py`` compares them), without open3d's ~1 s import (or scipy's
-    0.4 s) on every ``harvest plan`` call."""
-    from harvest.geometry import knn_distances
+    ``remove_statistical_outlier``). numpy and a compiled k-nearest-neighbour kernel: the same
+    points as open3d (``tests/test_geometric.py`` compares them), without open3d's ~1 s import
+    (or scipy's 0.4 s) on every ``harvest plan`` call."""
 
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if not len(pts):

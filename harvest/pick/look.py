@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harvest.errors import HarvestError
-from harvest.geometry import inv_T
+from harvest.geometry import ball_pairs, inv_T
 from harvest.scene.camera import look_at
 from harvest.types import CameraIntrinsics, Detection, Frame, Primitive, Trajectory
 
@@ -164,8 +164,6 @@ def _blocked(origins: np.ndarray, targets: np.ndarray, prims: Sequence[Primitive
     hit = np.zeros(len(P), bool)
     shapes = [p for p in prims if p.kind in ("sphere", "capsule")]
     if shapes:
-        from harvest.geometry import ball_pairs
-
         # each primitive is tested on the samples within its bounding sphere only
         centres = np.array([p.T_base_prim[:3, 3] for p in shapes])
         reach = np.array([p.size[0] + (p.size[1] / 2 if p.kind == "capsule" else 0.0) for p in shapes]) + 1e-9

@@ -5,8 +5,8 @@ by a frame and its patches; with ``aug_style`` > 0 also appearance far past one 
 (another generator's or a real camera's colours): per-channel tone curves, a rotation of every
 colour about the grey axis (any hue), a channel permutation or grey, so that the boxes and
 keypoints must come from shape and depth (``aug_style_patches`` off: the frame only, so the
-keypoint head keeps its colour cue; a fraction: that share of frames' patches too). Ripeness is measured from colour outside the network,
-so the network's colour invariance costs it nothing. Depth: range-dependent noise, random pixel dropout and rectangular
+keypoint head keeps its colour cue; a fraction: that share of frames' patches too). Ripeness is
+measured from colour outside the network, so the network's colour invariance costs it nothing. Depth: range-dependent noise, random pixel dropout and rectangular
 holes (IR shadows, black or shiny surfaces), drawn independently for the RPN input and patches.
 """
 
@@ -108,17 +108,16 @@ def augment_batch(torch, t, frames, cfg, g):
     # the patches share the frame's colour draws; the style's only for the share of frames that
     # aug_style_patches names (a fraction draws which frames, so true and false draw as before)
     share = float(cfg.aug_style_patches) if style else 0.0
-    pcol = t["p_col"][sel].float() / 255.0
     if 0.0 < share < 1.0:
         styled = (torch.rand(b, generator=g) < share)[local]
-        col = torch.empty_like(pcol)
-        for on, params_on in ((styled, base + style), (~styled, base)):
-            if bool(on.any()):
-                col[on] = _colour(torch, pcol[on], tuple(p[local[on]] for p in params_on) + (g,))
-        col = col - 0.5
     else:
-        shared = base + style if share >= 1.0 else base
-        col = _colour(torch, pcol, tuple(p[local] for p in shared) + (g,)) - 0.5
+        styled = torch.full((len(sel),), share >= 1.0)
+    pcol = t["p_col"][sel].float() / 255.0
+    col = torch.empty_like(pcol)
+    for on, params_on in ((styled, base + style), (~styled, base)):
+        if bool(on.any()):
+            col[on] = _colour(torch, pcol[on], tuple(p[local[on]] for p in params_on) + (g,))
+    col = col - 0.5
     xyz = t["p_xyz"][sel].float()
     if ad > 0 and len(sel):
         valid = xyz[:, 3] > 0
