@@ -1,6 +1,7 @@
 """Cut-pose search benchmark (issue 27): latency of ``cut_candidates`` on the planning scenes
 of held-out labelled frames, the current search beside the previous one (cee5edb's
-configs/motion.yaml: 16 approach angles, tilts 0/20/40 deg, 7 cut points), warm, one process.
+configs/motion.yaml: 16 approach angles, tilts 0/20/40 deg, 7 cut points) and the current one
+without its local refinement (``refine_seeds: 0``), warm, one process.
 
     python benchmarks/bench_cut_pose.py [--scenes 40] [--robots ur5 panda] [--seed 200000]
 
@@ -26,7 +27,7 @@ from harvest.scene.dataset import make_scene
 
 PREVIOUS = dict(cut_fraction_range=(0.15, 0.85), cut_distance_offsets=(0.0, -0.008, 0.008, -0.016, 0.016, -0.024, 0.024),
                 approach_angles=16, approach_tilts_deg=(0.0, 20.0, 40.0), max_cut_candidates=8, pedicel_brush_diameter=0.0,
-                cut_separation_deg=0.0)
+                cut_separation_deg=0.0, refine_seeds=0)
 GOAL = {"ok_median": 15.0, "ok_p95": 60.0, "fail_median": 150.0}
 
 
@@ -71,7 +72,8 @@ def main() -> None:
         robot = load_robot(name)
         jobs = jobs_for(robot, range(a.seed, a.seed + a.scenes), now)
         print(f"{name}: {len(jobs)} scenes with a ripe target (labels)")
-        for label, cfg in (("previous (cee5edb)", before), ("current", now)):
+        for label, cfg in (("previous (cee5edb)", before), ("current, no refinement", now.with_(refine_seeds=0)),
+                           ("current", now)):
             ok, fail, found = [], [], 0
             search(robot, cfg, jobs[0])  # warm
             for job in jobs:
@@ -79,7 +81,7 @@ def main() -> None:
                 n = search(robot, cfg, job)[1]
                 (ok if n else fail).append(t)
                 found += bool(n)
-            print(f"  {label:<20} free cut pose in {found:2d}/{len(jobs)}   "
+            print(f"  {label:<22} free cut pose in {found:2d}/{len(jobs)}   "
                   f"success median {pct(ok, 50):6.1f} ms p95 {pct(ok, 95):6.1f} ms   "
                   f"failure median {pct(fail, 50):6.1f} ms p95 {pct(fail, 95):6.1f} ms")
         print(f"  goal: success median <= {GOAL['ok_median']} ms, p95 <= {GOAL['ok_p95']} ms; "

@@ -25,6 +25,8 @@ cut_pose:  # the cut-pose search (harvest.motion.cut_pose)
   approach_tolerance: 0.001    # [m] TCP deviation from the straight approach line allowed when merging IK steps
   max_cut_candidates: 16
   cut_separation_deg: 25.0     # [deg] the cut poses tried by IK are spread over approaches this far apart (0: by cost only)
+  refine_seeds: 4              # no grid pose free: search finer about this many least-blocked ones (0: off)
+  refine_rounds: 1             # local grids, each at half the spacing of the one before
   retreat: true
   rail_axis: [0.0, 1.0, 0.0]   # the platform's rail, along the row (base frame)
   rail_range: 0.6              # [m] farthest rail shift searched when no cut pose is reachable (0: no search)

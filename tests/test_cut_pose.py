@@ -2,10 +2,12 @@
 
 from dataclasses import replace
 
+import coal
 import numpy as np
 import pytest
 
 from harvest.motion.collision import skeleton_primitives
+from harvest.motion.collision_shapes import coal_shape
 from harvest.motion.cut_pose import cut_candidates, cut_point, tool_boxes
 from harvest.motion.motion_config import CutPoseConfig
 from harvest.motion.motion_scenes import motion_scene, simple_plant
@@ -287,3 +289,48 @@ def test_out_of_reach_gives_the_shortest_rail_shift():
     if shift > cfg.rail_step:
         short = plan_motion(robot, [far], 0, robot.q_home, cfg.with_(rail_range=shift - cfg.rail_step))
         assert short.status == PlanStatus.OUT_OF_REACH and "rail_shift" not in short.info
+
+
+def _ring(name: str, y: float, centre: np.ndarray, radius: float = 0.08, n: int = 32) -> list[Primitive]:
+    """A hard ring of thin capsules (1 mm) about the peduncle (along y) in the plane at ``y``,
+    ``radius`` [m] from its axis: every approach crosses it with the back of the tool."""
+    from harvest.geometry import capsule_between
+
+    a = np.linspace(0.0, 2 * np.pi, n + 1)
+    pts = centre[None] + radius * np.column_stack([np.cos(a), np.zeros(n + 1), np.sin(a)])
+    pts[:, 1] = y
+    return [capsule_between(f"{name}{i}", pts[i], pts[i + 1], 0.001, "stem", 1) for i in range(n)]
+
+
+def test_refinement_finds_a_pocket_between_grid_points():
+    """Two rings about the peduncle leave the tool room only between the grid's cut points and
+    tilts: the grid finds nothing, the local search about its least-blocked poses finds a way
+    in, and every pose it returns clears both rings' planes with the pieces that reach them."""
+    robot = load_robot("ur5")
+    sk = _lone_skeleton()
+    boxes = tool_boxes(robot)
+    far = boxes[:, 0, 2] < -0.06  # the pieces that reach the ring, 8 cm behind the cut
+    e = float(np.abs(boxes[far][:, :, 0]).max())  # their half-extent along the tangent (untilted)
+    p, _ = cut_point(sk, 0.03, (0.05, 0.95))
+    pocket, half = 0.006, 0.0015  # untilted, the tool fits only 6 +- 1.5 mm from the preferred cut
+    ya, yb = p[1] + pocket - half - e - 0.001, p[1] + pocket + half + e + 0.001
+    walls = _ring("a", ya, p) + _ring("b", yb, p)
+    cfg = replace(CP, cut_fraction_range=(0.05, 0.95), cut_distance_offsets=(0.0, 0.012), approach_tilts_deg=(0.0,),
+                  max_cut_candidates=8, refine_seeds=0)
+    none, counts = cut_candidates(robot, sk, 0, walls, cfg)
+    assert none == [] and counts["corridor_blocked"] > 0 and "refined" not in counts
+    cands, counts = cut_candidates(robot, sk, 0, walls, replace(cfg, refine_seeds=4))
+    assert cands and counts["refined"] > 0
+    for c in cands:
+        R = c.T_base_tcp[:3, :3]
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
+        for lo, hi in boxes:  # each piece's box along the straight sweep, every 2 mm, exactly (coal)
+            box = coal.Box(*(hi - lo))
+            for s in np.linspace(0.0, 1.0, 51):
+                T = c.T_base_tcp.copy()
+                T[:3, 3] = (1 - s) * c.T_base_tcp[:3, 3] + s * c.T_base_precut[:3, 3] + R @ ((lo + hi) / 2)
+                for w in walls:
+                    res = coal.CollisionResult()
+                    coal.collide(box, coal.Transform3s(T[:3, :3], T[:3, 3]), coal_shape(w),
+                                 coal.Transform3s(w.T_base_prim[:3, :3], w.T_base_prim[:3, 3]), coal.CollisionRequest(), res)
+                    assert not res.isCollision()

@@ -41,6 +41,9 @@ def test_config_loads_and_validates(tmp_path, cfg):
     bad.write_text("planner: {plan_resolution: 0.001}\n")
     with pytest.raises(ConfigError, match="plan_resolution"):
         load_motion_config(bad)
+    bad.write_text("cut_pose: {refine_seeds: -1}\n")
+    with pytest.raises(ConfigError, match="cut_pose.refine_seeds"):
+        load_motion_config(bad)
 
 
 def test_sections_and_the_flat_names_of_earlier_releases(tmp_path, cfg):

@@ -156,27 +156,37 @@ def _obstacle_samples(
 
 
 # 9 parameters: a vectorised kernel over the candidate frames and the obstacle samples
-def _free_mask(p, A, X, Y, centres, radii, swept, hull, reach) -> np.ndarray:
-    """(B,) True where the swept tool of candidate b (TCP axes X[b], Y[b], A[b] at the cut p)
-    clears every covering sphere: a union-box test for all, then per piece for the touching."""
-    near = np.einsum("ij,ij->i", centres - p, centres - p) < (reach + radii) ** 2
+def _penetration(P, A, X, Y, centres, radii, swept, hull, reach) -> np.ndarray:
+    """(B,) how deep [m] the swept tool of candidate b (TCP axes X[b], Y[b], A[b] at the cut
+    point P, one (3,) for all or (B, 3)) reaches into the covering spheres: 0 where it clears
+    every one. A union-box test for all, then per piece for the touching."""
+    P = np.asarray(P, float)
+    p = P if P.ndim == 1 else P.mean(axis=0)
+    spread = 0.0 if P.ndim == 1 else float(np.linalg.norm(P - p, axis=1).max())
+    near = np.einsum("ij,ij->i", centres - p, centres - p) < (reach + spread + radii) ** 2
     c0, r = centres[near] - p, radii[near]
     B = len(A)
+    pen = np.zeros(B)
     if not len(r):
-        return np.ones(B, bool)
+        return pen
     # obstacle centres in every candidate's TCP frame, one (N, B) matrix per axis (BLAS)
     x, y, z = c0 @ X.T, c0 @ Y.T, c0 @ A.T
+    if P.ndim == 2:  # each candidate's own cut point: shift its frame's origin
+        d = P - p
+        x, y, z = (x - np.einsum("ij,ij->i", d, X), y - np.einsum("ij,ij->i", d, Y), z - np.einsum("ij,ij->i", d, A))
     lo, hi = hull
     d2 = (np.maximum(np.maximum(lo[0] - x, x - hi[0]), 0.0) ** 2 + np.maximum(np.maximum(lo[1] - y, y - hi[1]), 0.0) ** 2
           + np.maximum(np.maximum(lo[2] - z, z - hi[2]), 0.0) ** 2)
     n, b = np.nonzero(d2 < (r**2)[:, None])  # touching the union box
     if not len(b):
-        return np.ones(B, bool)
+        return pen
     c = np.stack([x[n, b], y[n, b], z[n, b]], axis=1)
-    hit = np.any(_box_distance2(c[:, None, :], swept[None, :, 0], swept[None, :, 1]) < (r[n] ** 2)[:, None], axis=1)
-    blocked = np.zeros(B, bool)
-    blocked[b[hit]] = True
-    return ~blocked
+    d2p = _box_distance2(c[:, None, :], swept[None, :, 0], swept[None, :, 1])
+    hit = d2p < (r[n] ** 2)[:, None]
+    rows = hit.any(axis=1)
+    depth = np.where(hit, r[n][:, None] - np.sqrt(d2p), 0.0).max(axis=1)
+    np.maximum.at(pen, b[rows], np.maximum(depth[rows], 1e-12))  # a hit is > 0 however shallow
+    return pen
 
 
 GROUPS_ENOUGH = 3
@@ -193,6 +203,55 @@ def _swept(boxes: np.ndarray, backoff: float) -> tuple[np.ndarray, np.ndarray]:
     turned = np.stack([np.minimum(turned[:, 0], turned[:, 1]), np.maximum(turned[:, 0], turned[:, 1])], 1)
     swept = np.unique(np.round(np.concatenate([swept, turned]), 9), axis=0)
     return swept, np.array([swept[:, 0].min(0), swept[:, 1].max(0)])
+
+
+REFINE_SIDE = 5
+"""Points per axis of the local grid about each seed (offset, roll, tilt): 5^3 = 125 poses."""
+REFINE_BATCH = REFINE_SIDE**3
+
+
+def _refine_steps(offsets: Sequence[float], n_angles: int, tilts: np.ndarray) -> np.ndarray:
+    """Local grid spacing (offset [m], roll, tilt [rad]): the coarse grid's spacing split so the
+    local grid about a point reaches half way to its neighbours."""
+    def gap(v: np.ndarray, default: float) -> float:
+        d = np.diff(np.unique(np.round(v, 9)))
+        return float(d.min()) if len(d) else default
+
+    return np.array([gap(np.asarray(offsets, float), 0.004), 2 * np.pi / n_angles,
+                     gap(tilts, np.radians(20.0))]) / (REFINE_SIDE - 1)
+
+
+def _local_grid(seeds: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """(len(seeds) * REFINE_SIDE^3, 3) grid points about each seed (offset, roll, tilt)."""
+    k = np.arange(REFINE_SIDE) - REFINE_SIDE // 2
+    g = np.stack(np.meshgrid(k, k, k, indexing="ij"), axis=-1).reshape(-1, 3) * steps
+    return (seeds[:, None, :] + g[None]).reshape(-1, 3)
+
+
+def _frames(skel: BunchSkeleton, grid: np.ndarray, config: CutPoseConfig, p0: np.ndarray, t: np.ndarray,
+            cos_cone: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Cut points P, approaches A, TCP x axes X, costs and the in-cone mask of the grid points
+    (offset, roll, tilt), built as the coarse search builds its own (the cut on the straight
+    P3-P4, roll about the tangent from the robot-facing side)."""
+    p3, p4 = (np.asarray(skel.keypoints[n], float) for n in ("P3", "P4"))
+    length = float(np.linalg.norm(p4 - p3))
+    lo, hi = config.cut_fraction_range
+    P = p3 + np.clip(config.cut_distance + grid[:, :1], lo * length, hi * length) * t  # as cut_point
+    axis = np.column_stack([P[:, 0], P[:, 1], np.zeros(len(P))])
+    axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-9)
+    u = axis - (axis @ t)[:, None] * t
+    flat = np.linalg.norm(u, axis=1) < 1e-6  # tangent along the cone axis: any perpendicular will do
+    u[flat] = np.cross(t, [0.0, 0.0, 1.0])
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    w = np.cross(t, u)
+    th, ph = grid[:, 1], grid[:, 2]
+    A = np.cos(ph)[:, None] * (np.cos(th)[:, None] * u + np.sin(th)[:, None] * w) + np.sin(ph)[:, None] * t
+    X = t - (A @ t)[:, None] * A
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
+    cos_axis = np.einsum("ij,ij->i", A, axis)
+    cost = (config.offset_weight * np.linalg.norm(P - p0, axis=1) + np.arccos(np.clip(cos_axis, -1, 1))
+            + config.tilt_weight * np.abs(ph))
+    return P, A, X, cost, cos_axis >= cos_cone - 1e-9
 
 
 def cut_candidates(
@@ -264,12 +323,14 @@ def cut_candidates(
         x /= np.linalg.norm(x, axis=1, keepdims=True)
         base = config.offset_weight * float(np.linalg.norm(p - p0))
         cost = base + np.arccos(np.clip(a @ axis, -1, 1)) + config.tilt_weight * tilt
-        groups.append((base, p, a, x, cost))
+        grid = np.column_stack([np.full(len(th) * len(tilts), off), np.repeat(th, len(tilts)), np.tile(tilts, n_angles)])
+        groups.append((base, p, a, x, cost, grid[inside]))
     groups.sort(key=lambda g: g[0])
     found: list[tuple[float, int, np.ndarray, np.ndarray, np.ndarray]] = []
+    blocked: list[tuple[np.ndarray, np.ndarray]] = []  # (grid (k, 3): offset, roll, tilt; penetration (k,))
     need = (max_candidates + 1) // 2  # each free approach gives two poses
     pool = need * (2 if min_separation_deg > 0 else 1)  # free approaches to choose the spread ones from
-    for gi, (base, p, a, x, cost) in enumerate(groups):
+    for gi, (base, p, a, x, cost, grid) in enumerate(groups):
         # enough spread approaches in hand: stop once later cut points cannot beat the best
         # ``need``, or after GROUPS_ENOUGH cut points (the budget: nearer cut points rank first)
         if len(found) >= pool and (base >= found[need - 1][0] or gi >= GROUPS_ENOUGH):
@@ -278,13 +339,47 @@ def cut_candidates(
         if not len(a):
             continue
         y = np.cross(a, x)
-        free = _free_mask(p, a, x, y, centres, radii, swept_all, hull, tool_reach)
-        if len(s_radii) and free.any():
-            free &= _free_mask(p, a, x, y, s_centres, s_radii, swept_jaw, hull_jaw, tool_reach)
+        pen = _penetration(p, a, x, y, centres, radii, swept_all, hull, tool_reach)
+        if len(s_radii) and (pen <= 0).any():
+            pen = np.maximum(pen, _penetration(p, a, x, y, s_centres, s_radii, swept_jaw, hull_jaw, tool_reach))
+        free = pen <= 0
         counts["corridor_blocked"] += 2 * int((~free).sum())
+        blocked.append((grid, pen))
         for k in np.flatnonzero(free):
             found.append((float(cost[k]), len(found), p, a[k], np.column_stack([x[k], y[k], a[k]])))
         found.sort(key=lambda f: f[:2])
+    if not found and config.refine_seeds > 0 and blocked:
+        # nothing free on the grid: crowded trusses leave narrow pockets between its points,
+        # so search finer around the least-blocked candidates (the corridor cost is unchanged)
+        tangent = cut_point(skel, cut_distance, fraction_range)[1]
+        steps = _refine_steps(distance_offsets, n_angles, tilts)
+        extra = 2.0 * float(np.sum(steps[0] * 2.0 ** -np.arange(config.refine_rounds)))
+        obstacles = (_obstacle_samples([q for q, b in zip(blockers, soft) if not b], p0, reach + extra),
+                     _obstacle_samples([q for q, b in zip(blockers, soft) if b], p0, reach + extra))
+        grid = np.concatenate([g for g, _ in blocked])
+        pen = np.concatenate([q for _, q in blocked])
+        seeds = grid[np.argsort(pen, kind="stable")[: config.refine_seeds]]
+        for rnd in range(config.refine_rounds):
+            local = _local_grid(seeds, steps / 2.0**rnd)
+            P, A, X, cost, inside = _frames(skel, local, config, p0, tangent, cos_cone)
+            local, P, A, X, cost = local[inside], P[inside], A[inside], X[inside], cost[inside]
+            counts["refined"] = counts.get("refined", 0) + 2 * len(local)
+            if not len(local):
+                break
+            Y = np.cross(A, X)
+            pen = np.zeros(len(local))
+            for i in range(0, len(local), REFINE_BATCH):  # near one seed each: a tight obstacle cull
+                sl = slice(i, i + REFINE_BATCH)
+                pen[sl] = _penetration(P[sl], A[sl], X[sl], Y[sl], *obstacles[0], swept_all, hull, tool_reach)
+                if len(obstacles[1][1]):
+                    pen[sl] = np.maximum(pen[sl], _penetration(P[sl], A[sl], X[sl], Y[sl], *obstacles[1], swept_jaw,
+                                                               hull_jaw, tool_reach))
+            for k in np.flatnonzero(pen <= 0):
+                found.append((float(cost[k]), len(found), P[k], A[k], np.column_stack([X[k], Y[k], A[k]])))
+            if found:
+                found.sort(key=lambda f: f[:2])
+                break
+            seeds = local[np.argsort(pen, kind="stable")[: config.refine_seeds]]
     if min_separation_deg > 0:
         cos_sep = np.cos(np.radians(min_separation_deg))
         spread: list[int] = []

@@ -86,6 +86,11 @@ class CutPoseConfig:
     cut_separation_deg: float = 0.0
     """[deg] the cut poses given to IK are spread: each next one is the cheapest free approach at
     least this far from those taken (0: by cost alone)."""
+    refine_seeds: int = 4
+    """When no grid pose is free: the least-blocked ones searched about on a finer local grid
+    (0: no refinement)."""
+    refine_rounds: int = 1
+    """Local grids, each about the least-blocked poses of the one before at half its spacing."""
     retreat: bool = True
     """Back out along the approach to the pre-cut pose after the cut."""
     rail_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
@@ -263,7 +268,7 @@ def _check(section: Any) -> None:
             raise ConfigError(f"must be a nonzero direction, got {list(get('rail_axis'))}", field="rail_axis")
     if "start_escape" in have and get("start_escape") < 0:
         raise ConfigError(f"must be >= 0, got {get('start_escape')}", field="start_escape")
-    for name in ("ik_random_seeds", "repairs", "timing_repairs"):
+    for name in ("ik_random_seeds", "repairs", "timing_repairs", "refine_seeds", "refine_rounds"):
         if name in have and get(name) < 0:
             raise ConfigError(f"must be >= 0, got {get(name)}", field=name)
 
