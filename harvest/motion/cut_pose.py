@@ -8,7 +8,8 @@ towards it by the tilts), kept inside a cone about the horizontal robot-to-plant
 plant faces the robot). A candidate is rejected when a tool piece's box, swept from the pre-cut
 pose to the cut, hits a fruit, a stem or another bunch's peduncle; the target's own peduncle is
 what the cutter closes on and is exempt, and under the pedicel rule its thin stalks block only
-the jaws.
+the jaws. Where nothing on the grid is free (fruits touching the knee), a finer local grid about
+the least-blocked poses finds the pockets between its points.
 """
 
 from __future__ import annotations
@@ -279,6 +280,10 @@ def cut_candidates(
     jaws, not the back of the tool. ``cut_separation_deg`` > 0 spreads the candidates: each
     next one is the cheapest free approach at least that far from every one taken (the rest by
     cost after), since an arm that cannot reach one approach rarely reaches its neighbour.
+    When no grid pose is free, ``refine_seeds`` > 0 searches a finer local grid (slide, roll,
+    lean; half way to the grid's neighbours) about that many least-blocked poses, those whose
+    swept tool enters the obstacles least, for ``refine_rounds`` rounds at halving spacing
+    (counts['refined']: the poses it checked).
     """
     cut_distance, fraction_range, backoff = config.cut_distance, config.cut_fraction_range, config.backoff
     distance_offsets, n_angles, tilts_deg = config.cut_distance_offsets, config.approach_angles, config.approach_tilts_deg
@@ -350,7 +355,7 @@ def cut_candidates(
         found.sort(key=lambda f: f[:2])
     if not found and config.refine_seeds > 0 and blocked:
         # nothing free on the grid: crowded trusses leave narrow pockets between its points,
-        # so search finer around the least-blocked candidates (the corridor cost is unchanged)
+        # so search finer about the least-blocked poses (ranked by the same cost once free)
         tangent = cut_point(skel, cut_distance, fraction_range)[1]
         steps = _refine_steps(distance_offsets, n_angles, tilts)
         extra = 2.0 * float(np.sum(steps[0] * 2.0 ** -np.arange(config.refine_rounds)))
