@@ -233,7 +233,9 @@ def _frames(skel: BunchSkeleton, grid: np.ndarray, config: CutPoseConfig, p0: np
             cos_cone: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Cut points P, approaches A, TCP x axes X, costs and the in-cone mask of the grid points
     (offset, roll, tilt), built as the coarse search builds its own (the cut on the straight
-    P3-P4, roll about the tangent from the robot-facing side)."""
+    P3-P4, roll about the tangent from the robot-facing side). A vectorised twin of the coarse
+    loop's per-cut-point frames, kept apart: sharing it moves their last bits (path lengths of
+    the --deterministic plans)."""
     p3, p4 = (np.asarray(skel.keypoints[n], float) for n in ("P3", "P4"))
     length = float(np.linalg.norm(p4 - p3))
     lo, hi = config.cut_fraction_range
@@ -292,7 +294,7 @@ def cut_candidates(
     is_jaw = np.isin(np.asarray(robot.tool_geometry_ids), np.asarray(robot.jaw_geometry_ids))
     swept_all, hull = _swept(boxes, backoff)
     swept_jaw, hull_jaw = _swept(boxes[is_jaw], backoff)
-    p0, _ = cut_point(skel, cut_distance, fraction_range)
+    p0, tangent = cut_point(skel, cut_distance, fraction_range)  # the chord's: the same at every cut point
     # only obstacles that can reach the swept tool matter: cull by distance before sampling
     tool_reach = float(np.linalg.norm(np.maximum(np.abs(swept_all[:, 0]), np.abs(swept_all[:, 1])), axis=1).max())
     reach = tool_reach + max(np.abs(distance_offsets), default=0.0)
@@ -356,7 +358,6 @@ def cut_candidates(
     if not found and config.refine_seeds > 0 and blocked:
         # nothing free on the grid: crowded trusses leave narrow pockets between its points,
         # so search finer about the least-blocked poses (ranked by the same cost once free)
-        tangent = cut_point(skel, cut_distance, fraction_range)[1]
         steps = _refine_steps(distance_offsets, n_angles, tilts)
         extra = 2.0 * float(np.sum(steps[0] * 2.0 ** -np.arange(config.refine_rounds)))
         obstacles = (_obstacle_samples([q for q, b in zip(blockers, soft) if not b], p0, reach + extra),

@@ -228,7 +228,6 @@ def clean_points(points: np.ndarray, voxel: float, neighbours: int, std_ratio: f
     ``remove_statistical_outlier``). numpy and a compiled k-nearest-neighbour kernel: the same
     points as open3d (``tests/test_geometric.py`` compares them), without open3d's ~1 s import
     (or scipy's 0.4 s) on every ``harvest plan`` call."""
-
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if not len(pts):
         return pts

@@ -6,8 +6,9 @@ by a frame and its patches; with ``aug_style`` > 0 also appearance far past one 
 colour about the grey axis (any hue), a channel permutation or grey, so that the boxes and
 keypoints must come from shape and depth (``aug_style_patches`` off: the frame only, so the
 keypoint head keeps its colour cue; a fraction: that share of frames' patches too). Ripeness is
-measured from colour outside the network, so the network's colour invariance costs it nothing. Depth: range-dependent noise, random pixel dropout and rectangular
-holes (IR shadows, black or shiny surfaces), drawn independently for the RPN input and patches.
+measured from colour outside the network, so the network's colour invariance costs it nothing.
+Depth: range-dependent noise, random pixel dropout and rectangular holes (IR shadows, black or
+shiny surfaces), drawn independently for the RPN input and patches.
 """
 
 from __future__ import annotations
