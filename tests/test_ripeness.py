@@ -139,3 +139,41 @@ def test_bad_ripeness_in_labels_names_the_field():
     data["bunches"][0]["fruit_ripeness"] = {"XX": 0.5}
     with pytest.raises(HarvestError, match="fruit_ripeness"):
         labels_from_json(data, "labels.json")
+
+
+def _called_green(frame, dets, hue_alone: bool) -> int:
+    from harvest.perception.ripeness import with_ripeness
+    from harvest.types import DetectionResult, DetectStatus
+
+    cfg = load_pipeline_config()
+    if hue_alone:
+        rs = [estimate_ripeness(frame, d) for d in dets]
+        out = [dataclasses.replace(d, ripeness=r.truss, ripeness_sigma=r.sigma, fruit_ripeness=r.fruits) for d, r in zip(dets, rs)]
+    else:
+        out = list(with_ripeness(frame, DetectionResult(DetectStatus.OK, "", tuple(dets))).detections)
+    return sum(1 for d, b in zip(out, frame.labels.bunches)
+               if b.ripeness < 0.5 and d.ripeness is not None and is_ripe(d, cfg))
+
+
+@pytest.mark.parametrize("kind", ["magenta light", "deeper green foliage"])
+def test_a_strong_cast_or_another_foliage_green_calls_no_green_truss_ripe(kind):
+    # a magenta grow light turns green fruit red for the hue alone; the foliage's white balance
+    # undoes it, and the lower of the two readings keeps a foliage of another green from
+    # reddening green fruit in turn
+    hue_alone = today = 0
+    for seed in (200006, 200014):
+        plant, rf = make_scene(seed, split="heldout")
+        frame = rf.frame
+        if kind == "magenta light":
+            rgb = _shift(frame.rgb, (1.5, 0.6, 1.6))
+        else:  # only stems, peduncles, calyxes and leaves change colour
+            rgb = frame.rgb.copy()
+            fol = np.isin(rf.part, (1, 2, 3, 5, 6))
+            rgb[fol] = _shift(frame.rgb[fol][None], (0.6, 1.0, 0.6))[0]
+        shifted = dataclasses.replace(frame, rgb=rgb)
+        dets = [_as_detection(b) for b in frame.labels.bunches]
+        hue_alone += _called_green(shifted, dets, hue_alone=True)
+        today += _called_green(shifted, dets, hue_alone=False)
+    if kind == "magenta light":
+        assert hue_alone >= 2  # the failure this guards against
+    assert today == 0

@@ -19,6 +19,18 @@ are grey). A fruit with fewer than ``MIN_PIXELS`` such pixels has no measurement
 **Uncertainty.** Per fruit the spread of its pixels' ripeness (MAD) over sqrt(n), plus
 ``SIGMA_FLOOR`` for the white balance the hue cannot undo; per truss the pixel-weighted mean
 of its fruits with the fruits' spread and that floor.
+
+**Strong casts** (grow lights, a camera's white balance, another renderer's tone). The hue
+survives a white balance of +-12 %, not a magenta LED light: with linear gains (1.5, 0.6, 1.6)
+50 of 103 green trusses on 30 held-out frames read as ripe. The plant's foliage is a colour
+reference the scene carries: :func:`foliage_colour` measures it around the detections, and
+the von Kries gains that turn it into a healthy leaf's reflectance (``LEAF_REFLECTANCE``)
+undo a cast. They also "undo" a foliage that is simply another green (a darker or bluer leaf
+palette) and then redden green fruit, so neither reading is trusted alone: a truss counts as
+ripe as far as the lower of the two readings says (:func:`with_ripeness`), and it keeps the
+larger sigma. On those 30 frames, through 7 casts and 4 foliage palettes, no green truss is
+called ripe (the hue alone: up to 50 of 103), at 41 instead of 46 of 111 ripe trusses called
+ripe with no cast (``benchmarks/bench_ripeness_casts.py``).
 """
 
 from __future__ import annotations
@@ -49,7 +61,10 @@ def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
 
 def lab_hue_chroma(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(n, 3) uint8 sRGB -> CIELAB (D65) hue angle [deg, -180..180] and chroma, per pixel."""
-    lin = _srgb_to_linear(np.asarray(rgb, dtype=np.float64).reshape(-1, 3))
+    return _hue_chroma_linear(_srgb_to_linear(np.asarray(rgb, dtype=np.float64).reshape(-1, 3)))
+
+
+def _hue_chroma_linear(lin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     M = np.array([[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]])
     xyz = lin @ M.T / np.array([0.95047, 1.0, 1.08883])
     f = np.where(xyz > 0.008856, np.cbrt(xyz), 7.787 * xyz + 16.0 / 116.0)
@@ -98,8 +113,9 @@ class Ripeness:
     fruit_sigma: dict[str, float]
 
 
-def estimate_ripeness(frame: Frame, det: Detection) -> Ripeness:
-    """Ripeness of the truss ``det`` and of each of its fruits seen in ``frame``."""
+def estimate_ripeness(frame: Frame, det: Detection, gains: np.ndarray | None = None) -> Ripeness:
+    """Ripeness of the truss ``det`` and of each of its fruits seen in ``frame``; ``gains``: (3,)
+    linear-light channel gains applied to the pixels first (a white balance)."""
     fruits: dict[str, float] = {}
     sig: dict[str, float] = {}
     counts: dict[str, int] = {}
@@ -112,7 +128,8 @@ def estimate_ripeness(frame: Frame, det: Detection) -> Ripeness:
         px = fruit_pixels(frame, np.asarray(det.kpts2d[k]), z, float(det.fruit_radius.get(k, 0.025)))
         if len(px) < MIN_PIXELS:
             continue
-        hue, chroma = lab_hue_chroma(px)
+        lin = _srgb_to_linear(px.astype(np.float64))
+        hue, chroma = _hue_chroma_linear(lin if gains is None else np.clip(lin * gains, 0.0, 1.0))
         hue = hue[chroma >= MIN_CHROMA]
         if len(hue) < MIN_PIXELS:
             continue
@@ -131,13 +148,90 @@ def estimate_ripeness(frame: Frame, det: Detection) -> Ripeness:
     return Ripeness(truss, float(np.hypot(SIGMA_FLOOR, spread)), fruits, sig)
 
 
+LEAF_REFLECTANCE = (0.06, 0.13, 0.05)
+"""Linear R, G, B reflectance of a healthy green leaf (~6 % at 650 nm, ~13 % at 550 nm, ~5 % at
+450 nm: the chlorophyll spectrum's red and blue absorption), the reference the foliage of a
+frame is white-balanced to. Its CIELAB hue is 138 deg."""
+FOLIAGE_GROW = 0.75
+"""The foliage window: a detection's 2D box grown by this share of its size on every side ..."""
+FOLIAGE_DEPTH = 0.1
+"""[m] ... at most this far in depth beyond its keypoints (the leaves and stems around it)."""
+FOLIAGE_FRUIT = 1.3
+"""Fruit discs of this many projected radii are not foliage."""
+MIN_FOLIAGE_PIXELS = 200
+MAX_GAIN = 10.0
+"""A white balance outside [1 / MAX_GAIN, MAX_GAIN] per channel is no foliage at all. Within it
+even a wrong one is safe: the lower reading is kept (a strong magenta light needs 0.18 on red)."""
+
+
+def foliage_colour(frame: Frame, dets: tuple[Detection, ...] | list[Detection]) -> np.ndarray | None:
+    """(3,) median linear RGB of the foliage around ``dets`` in ``frame`` (stems, peduncles,
+    leaves: the pixels in each grown box within the bunch's depth range, off its fruits), or None
+    where fewer than ``MIN_FOLIAGE_PIXELS`` qualify."""
+    H, W = frame.depth.shape
+    m = np.zeros((H, W), bool)
+    for d in dets:
+        zs = [float(p[2]) for p in d.kpts3d.values() if np.isfinite(p[2]) and p[2] > 0]
+        if not zs:
+            continue
+        cu, cv, w, h = (float(x) for x in d.bbox2d)
+        x0, x1 = int(max(0, cu - (0.5 + FOLIAGE_GROW) * w)), int(min(W, cu + (0.5 + FOLIAGE_GROW) * w + 1))
+        y0, y1 = int(max(0, cv - (0.5 + FOLIAGE_GROW) * h)), int(min(H, cv + (0.5 + FOLIAGE_GROW) * h + 1))
+        if x1 > x0 and y1 > y0:
+            win = frame.depth[y0:y1, x0:x1]
+            m[y0:y1, x0:x1] |= (win > min(zs) - FOLIAGE_DEPTH) & (win < max(zs) + FOLIAGE_DEPTH)
+    for d in dets:
+        for k in FRUIT_NAMES:
+            if k not in d.kpts2d or k not in d.kpts3d or not float(d.kpts3d[k][2]) > 0:
+                continue
+            r = FOLIAGE_FRUIT * float(d.fruit_radius.get(k, 0.025)) * frame.camera.fx / max(float(d.kpts3d[k][2]), 0.05)
+            u, v = (float(x) for x in d.kpts2d[k])
+            x0, x1, y0, y1 = int(max(0, u - r)), int(min(W, u + r + 1)), int(max(0, v - r)), int(min(H, v + r + 1))
+            if x1 > x0 and y1 > y0:
+                yy, xx = np.mgrid[y0:y1, x0:x1]
+                m[y0:y1, x0:x1] &= (xx + 0.5 - u) ** 2 + (yy + 0.5 - v) ** 2 > r * r
+    px = frame.rgb[m]
+    mx = px.max(axis=1) if len(px) else np.zeros(0)
+    px = px[(mx > 20) & (mx < 250)]
+    if len(px) < MIN_FOLIAGE_PIXELS:
+        return None
+    return np.median(_srgb_to_linear(px.astype(np.float64)), axis=0)
+
+
+def foliage_gains(foliage: np.ndarray | None) -> np.ndarray | None:
+    """(3,) linear gains (green kept) that white-balance ``foliage`` to ``LEAF_REFLECTANCE``, or
+    None where there is no foliage colour or it needs more than ``MAX_GAIN``."""
+    if foliage is None or not np.all(np.asarray(foliage) > 0):
+        return None
+    ref = np.asarray(LEAF_REFLECTANCE)
+    g = (ref / ref[1]) / (np.asarray(foliage, float) / float(foliage[1]))
+    return g if np.all((g > 1.0 / MAX_GAIN) & (g < MAX_GAIN)) else None
+
+
+def robust_ripeness(frame: Frame, det: Detection, gains: np.ndarray | None) -> Ripeness:
+    """The lower of ``det``'s two readings, as the frame shows it and white-balanced by
+    ``gains`` (the foliage's), with the larger sigma: a cast and a foliage of another green
+    cannot be told apart, and either reading alone calls green trusses ripe under the other."""
+    r = estimate_ripeness(frame, det)
+    if gains is None:
+        return r
+    b = estimate_ripeness(frame, det, gains)
+    if r.truss is None or b.truss is None:
+        return r if b.truss is None else b
+    lo = r if r.truss <= b.truss else b
+    fruits = {k: min(v, b.fruits.get(k, v)) for k, v in r.fruits.items()} | {k: v for k, v in b.fruits.items() if k not in r.fruits}
+    return dataclasses.replace(lo, sigma=max(float(r.sigma or 0.0), float(b.sigma or 0.0)), fruits=fruits)
+
+
 def with_ripeness(frame: Frame, result: DetectionResult) -> DetectionResult:
-    """``result`` with every detection's ripeness, its sigma and the per-fruit ripeness measured."""
+    """``result`` with every detection's ripeness, its sigma and the per-fruit ripeness measured
+    (:func:`robust_ripeness`, white-balanced by the foliage around all of them)."""
     if not result.detections:
         return result
+    gains = foliage_gains(foliage_colour(frame, result.detections))
     dets = []
     for d in result.detections:
-        r = estimate_ripeness(frame, d)
+        r = robust_ripeness(frame, d, gains)
         dets.append(dataclasses.replace(d, ripeness=r.truss, ripeness_sigma=r.sigma,
                                         fruit_ripeness={k: round(v, 4) for k, v in r.fruits.items()}))
     return dataclasses.replace(result, detections=tuple(dets))

@@ -35,7 +35,7 @@ def labels_as_detections(frame: Frame) -> DetectionResult:
     """The frame's ground-truth labels dressed as detections (``--use-labels``). Labels without
     ``ripeness`` get it measured from the frame's colour at the labelled fruits, as perception
     does (harvest.perception.ripeness)."""
-    from harvest.perception.ripeness import estimate_ripeness
+    from harvest.perception.ripeness import foliage_colour, foliage_gains, robust_ripeness
 
     if frame.labels is None:
         src = f"{frame.path}/labels.json" if frame.path else "labels.json"
@@ -58,9 +58,10 @@ def labels_as_detections(frame: Frame) -> DetectionResult:
         )
         for b in frame.labels.bunches
     ]
+    gains = foliage_gains(foliage_colour(frame, dets)) if any(d.ripeness is None for d in dets) else None
     for i, d in enumerate(dets):
         if d.ripeness is None:
-            r = estimate_ripeness(frame, d)
+            r = robust_ripeness(frame, d, gains)
             dets[i] = replace(d, ripeness=r.truss, ripeness_sigma=r.sigma, fruit_ripeness=r.fruits)
     if not dets:
         return DetectionResult(DetectStatus.NO_BUNCH, "labels.json lists no bunch", ())
