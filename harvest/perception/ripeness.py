@@ -113,12 +113,10 @@ class Ripeness:
     fruit_sigma: dict[str, float]
 
 
-def estimate_ripeness(frame: Frame, det: Detection, gains: np.ndarray | None = None) -> Ripeness:
-    """Ripeness of the truss ``det`` and of each of its fruits seen in ``frame``; ``gains``: (3,)
-    linear-light channel gains applied to the pixels first (a white balance)."""
-    fruits: dict[str, float] = {}
-    sig: dict[str, float] = {}
-    counts: dict[str, int] = {}
+def fruit_samples(frame: Frame, det: Detection) -> dict[str, np.ndarray]:
+    """Fruit letter -> (n, 3) linear-light colours of its pixels (:func:`fruit_pixels`), for the
+    fruits of ``det`` seen in ``frame`` with at least ``MIN_PIXELS`` of them."""
+    out: dict[str, np.ndarray] = {}
     for k in FRUIT_NAMES:
         if k not in det.kpts2d or k not in det.kpts3d or det.visibility.get(k) in ("occluded", "out_of_view"):
             continue
@@ -126,9 +124,18 @@ def estimate_ripeness(frame: Frame, det: Detection, gains: np.ndarray | None = N
         if not np.isfinite(z) or z <= 0:
             continue
         px = fruit_pixels(frame, np.asarray(det.kpts2d[k]), z, float(det.fruit_radius.get(k, 0.025)))
-        if len(px) < MIN_PIXELS:
-            continue
-        lin = _srgb_to_linear(px.astype(np.float64))
+        if len(px) >= MIN_PIXELS:
+            out[k] = _srgb_to_linear(px.astype(np.float64))
+    return out
+
+
+def ripeness_of_samples(samples: dict[str, np.ndarray], gains: np.ndarray | None = None) -> Ripeness:
+    """The truss and fruit ripeness of :func:`fruit_samples`; ``gains``: (3,) linear-light
+    channel gains applied to the pixels first (a white balance)."""
+    fruits: dict[str, float] = {}
+    sig: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    for k, lin in samples.items():
         hue, chroma = _hue_chroma_linear(lin if gains is None else np.clip(lin * gains, 0.0, 1.0))
         hue = hue[chroma >= MIN_CHROMA]
         if len(hue) < MIN_PIXELS:
@@ -146,6 +153,12 @@ def estimate_ripeness(frame: Frame, det: Detection, gains: np.ndarray | None = N
     truss = float(np.sum(w * v) / w.sum())
     spread = float(np.std(v)) / np.sqrt(len(v)) if len(v) > 1 else float(next(iter(sig.values())))
     return Ripeness(truss, float(np.hypot(SIGMA_FLOOR, spread)), fruits, sig)
+
+
+def estimate_ripeness(frame: Frame, det: Detection, gains: np.ndarray | None = None) -> Ripeness:
+    """Ripeness of the truss ``det`` and of each of its fruits seen in ``frame``; ``gains``: (3,)
+    linear-light channel gains applied to the pixels first (a white balance)."""
+    return ripeness_of_samples(fruit_samples(frame, det), gains)
 
 
 LEAF_REFLECTANCE = (0.06, 0.13, 0.05)
@@ -212,10 +225,11 @@ def robust_ripeness(frame: Frame, det: Detection, gains: np.ndarray | None) -> R
     """The lower of ``det``'s two readings, as the frame shows it and white-balanced by
     ``gains`` (the foliage's), with the larger sigma: a cast and a foliage of another green
     cannot be told apart, and either reading alone calls green trusses ripe under the other."""
-    r = estimate_ripeness(frame, det)
+    samples = fruit_samples(frame, det)
+    r = ripeness_of_samples(samples)
     if gains is None:
         return r
-    b = estimate_ripeness(frame, det, gains)
+    b = ripeness_of_samples(samples, gains)
     if r.truss is None or b.truss is None:
         return r if b.truss is None else b
     lo = r if r.truss <= b.truss else b
