@@ -2,7 +2,7 @@
 ripe and how many green ones it calls ripe, per cast, for the colour hue alone (the rule before
 the foliage white balance) and for today's `with_ripeness`.
 
-    python benchmarks/bench_ripeness_casts.py [--seeds 200000:200030]
+    python benchmarks/bench_ripeness_casts.py [--seeds 200000:200030] [--plot docs/ripeness_casts.png]
 
 Each held-out frame is rendered once; a cast multiplies every pixel in linear light (a lamp or
 a camera's white balance), a foliage palette only the stem, peduncle, calyx and leaf pixels
@@ -40,6 +40,7 @@ def _to_srgb(lin: np.ndarray) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="200000:200030", help="held-out seeds a:b")
+    ap.add_argument("--plot", default=None, help="also draw the table as a PNG here")
     args = ap.parse_args()
     a, b = (int(x) for x in args.seeds.split(":"))
     cfg = load_pipeline_config()
@@ -72,6 +73,38 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for name, r in rows.items():
         print(f"| {name} | {r[0, 0]}/{r[0, 1]} | {r[1, 0]}/{r[1, 1]} | {r[0, 2]}/{r[0, 3]} | {r[1, 2]}/{r[1, 3]} |")
+    if args.plot:
+        _plot(rows, args.plot, b - a)
+
+
+def _plot(rows: dict[str, np.ndarray], path: str, n_frames: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(rows)
+    y = np.arange(len(names))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 0.42 * len(names) + 1.4), sharey=True)
+    for ax, col, title in ((axes[0], 2, "green trusses called ripe (lower is safer)"),
+                           (axes[1], 0, "ripe trusses called ripe (higher picks more)")):
+        for i, (label, colour, dy) in enumerate((("hue alone", "#c44e52", -0.2), ("today", "#4c72b0", 0.2))):
+            share = [rows[k][i, col] / max(rows[k][i, col + 1], 1) for k in names]
+            ax.barh(y + dy, share, height=0.38, color=colour, label=label)
+            for yy, k, v in zip(y, names, share):
+                ax.text(v + 0.01, yy + dy, f"{rows[k][i, col]}/{rows[k][i, col + 1]}", va="center", fontsize=7)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlim(0, 1)
+        ax.xaxis.set_major_formatter(matplotlib.ticker.PercentFormatter(1.0))
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].set_yticks(y, names)
+    axes[0].invert_yaxis()
+    axes[1].legend(loc="lower right", fontsize=9)
+    fig.suptitle(f"The harvest rule under colour casts and foliage palettes ({n_frames} held-out frames, labelled keypoints)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":
