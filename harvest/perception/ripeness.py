@@ -28,9 +28,10 @@ the von Kries gains that turn it into a healthy leaf's reflectance (``LEAF_REFLE
 undo a cast. They also "undo" a foliage that is simply another green (a darker or bluer leaf
 palette) and then redden green fruit, so neither reading is trusted alone: a truss counts as
 ripe as far as the lower of the two readings says (:func:`with_ripeness`), and it keeps the
-larger sigma. On those 30 frames, through 7 casts and 4 foliage palettes, no green truss is
-called ripe (the hue alone: up to 50 of 103), at 41 instead of 46 of 111 ripe trusses called
-ripe with no cast (``benchmarks/bench_ripeness_casts.py``).
+larger sigma; readings within ``SIGMA_FLOOR`` of each other keep the one as seen (the floor
+already covers that much white balance). On those 30 frames, through 7 casts and 4 foliage
+palettes, no green truss is called ripe (the hue alone: up to 50 of 103), at 43 instead of 46
+of 111 ripe trusses called ripe with no cast (``benchmarks/bench_ripeness_casts.py``).
 """
 
 from __future__ import annotations
@@ -224,7 +225,8 @@ def foliage_gains(foliage: np.ndarray | None) -> np.ndarray | None:
 def robust_ripeness(frame: Frame, det: Detection, gains: np.ndarray | None) -> Ripeness:
     """The lower of ``det``'s two readings, as the frame shows it and white-balanced by
     ``gains`` (the foliage's), with the larger sigma: a cast and a foliage of another green
-    cannot be told apart, and either reading alone calls green trusses ripe under the other."""
+    cannot be told apart, and either reading alone calls green trusses ripe under the other.
+    Readings within ``SIGMA_FLOOR`` of each other keep the one as seen."""
     samples = fruit_samples(frame, det)
     r = ripeness_of_samples(samples)
     if gains is None:
@@ -232,6 +234,8 @@ def robust_ripeness(frame: Frame, det: Detection, gains: np.ndarray | None) -> R
     b = ripeness_of_samples(samples, gains)
     if r.truss is None or b.truss is None:
         return r if b.truss is None else b
+    if abs(r.truss - b.truss) <= SIGMA_FLOOR:  # within the white balance the floor already covers
+        return r
     lo = r if r.truss <= b.truss else b
     fruits = {k: min(v, b.fruits.get(k, v)) for k, v in r.fruits.items()} | {k: v for k, v in b.fruits.items() if k not in r.fruits}
     return dataclasses.replace(lo, sigma=max(float(r.sigma or 0.0), float(b.sigma or 0.0)), fruits=fruits)
