@@ -177,3 +177,25 @@ def test_a_strong_cast_or_another_foliage_green_calls_no_green_truss_ripe(kind):
     if kind == "magenta light":
         assert hue_alone >= 2  # the failure this guards against
     assert today == 0
+
+
+def test_robust_ripeness_keeps_the_reading_as_seen_unless_the_white_balance_moves_it_past_the_floor():
+    from harvest.perception.ripeness import SIGMA_FLOOR, robust_ripeness
+
+    frame = make_scene(200003, split="heldout")[1].frame
+    d = next(_as_detection(b) for b in frame.labels.bunches if estimate_ripeness(frame, _as_detection(b)).truss)
+    seen = estimate_ripeness(frame, d)
+    # no white balance to speak of: the reading as seen, unchanged
+    assert robust_ripeness(frame, d, np.ones(3)) == seen
+    assert robust_ripeness(frame, d, None) == seen
+    # a white balance that greens the fruit by more than the floor: the lower reading wins,
+    # with the larger sigma, and no fruit reads riper than either reading has it
+    green = np.array([0.3, 1.0, 1.0])
+    wb = estimate_ripeness(frame, d, green)
+    assert seen.truss - wb.truss > SIGMA_FLOOR
+    got = robust_ripeness(frame, d, green)
+    assert got.truss == wb.truss and got.sigma == max(seen.sigma, wb.sigma)
+    assert all(v <= min(seen.fruits.get(k, 1.0), wb.fruits.get(k, 1.0)) + 1e-12 for k, v in got.fruits.items())
+    # one that reddens it: the reading as seen stays the lower one
+    red = np.array([3.0, 1.0, 1.0])
+    assert robust_ripeness(frame, d, red).truss == seen.truss
