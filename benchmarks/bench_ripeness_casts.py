@@ -17,9 +17,10 @@ import dataclasses
 
 import numpy as np
 
-from harvest.perception.ripeness import _srgb_to_linear, estimate_ripeness, with_ripeness
+from harvest.perception.ripeness import _srgb_to_linear, estimate_ripeness, linear_to_srgb, with_ripeness
 from harvest.pick.pipeline import is_ripe, load_pipeline_config
 from harvest.scene.dataset import make_scene
+from harvest.scene.render import PART_IDS
 from harvest.types import Detection, DetectionResult, DetectStatus
 
 CASTS = {
@@ -28,13 +29,7 @@ CASTS = {
 }
 PALETTES = {"bluer foliage": (0.8, 1.0, 1.5), "yellower foliage": (1.5, 1.0, 0.6), "deeper green foliage": (0.6, 1.0, 0.6),
             "greyer foliage": (1.6, 1.0, 1.6)}
-FOLIAGE_PARTS = (1, 2, 3, 5, 6)  # stem, peduncle, subpeduncle, calyx, leaf in the part map
-
-
-def _to_srgb(lin: np.ndarray) -> np.ndarray:
-    lin = np.clip(lin, 0.0, 1.0)
-    s = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
-    return np.clip(np.rint(s * 255), 0, 255).astype(np.uint8)
+FOLIAGE_PARTS = tuple(PART_IDS[n] for n in ("stem", "peduncle", "subpeduncle", "calyx", "leaf"))
 
 
 def main() -> None:
@@ -57,7 +52,7 @@ def main() -> None:
                 img = lin.copy()
                 fol = np.isin(rf.part, FOLIAGE_PARTS)
                 img[fol] *= np.asarray(PALETTES[name])
-            f2 = dataclasses.replace(fr, rgb=_to_srgb(img))
+            f2 = dataclasses.replace(fr, rgb=linear_to_srgb(img))
             today = with_ripeness(f2, DetectionResult(DetectStatus.OK, "", dets)).detections
             for d, d1, truth in zip(dets, today, fr.labels.bunches):
                 if truth.ripeness is None:

@@ -9,9 +9,10 @@ import pytest
 from harvest.errors import HarvestError
 from harvest.io.frame import labels_from_json, labels_to_json
 from harvest.motion.robot import load_robot
-from harvest.perception.ripeness import estimate_ripeness, ripeness_of_hue
+from harvest.perception.ripeness import estimate_ripeness, linear_to_srgb, ripeness_of_hue
 from harvest.pick.pipeline import is_ripe, labels_as_detections, load_pipeline_config, plan_pick
 from harvest.scene.dataset import make_scene
+from harvest.scene.render import PART_IDS
 from harvest.types import Detection, PlanStatus
 
 
@@ -33,9 +34,7 @@ def _shift(rgb: np.ndarray, gains) -> np.ndarray:
     """A white-balance / exposure change: per-channel gains in linear light."""
     c = rgb / 255.0
     lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4) * np.asarray(gains)
-    lin = np.clip(lin, 0, 1)
-    s = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * lin ** (1 / 2.4) - 0.055)
-    return np.clip(np.rint(s * 255), 0, 255).astype(np.uint8)
+    return linear_to_srgb(lin)
 
 
 def test_hue_scale_runs_from_green_to_red():
@@ -168,7 +167,7 @@ def test_a_strong_cast_or_another_foliage_green_calls_no_green_truss_ripe(kind):
             rgb = _shift(frame.rgb, (1.5, 0.6, 1.6))
         else:  # only stems, peduncles, calyxes and leaves change colour
             rgb = frame.rgb.copy()
-            fol = np.isin(rf.part, (1, 2, 3, 5, 6))
+            fol = np.isin(rf.part, [PART_IDS[n] for n in ("stem", "peduncle", "subpeduncle", "calyx", "leaf")])
             rgb[fol] = _shift(frame.rgb[fol][None], (0.6, 1.0, 0.6))[0]
         shifted = dataclasses.replace(frame, rgb=rgb)
         dets = [_as_detection(b) for b in frame.labels.bunches]

@@ -60,6 +60,13 @@ def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
 
 
+def linear_to_srgb(lin: np.ndarray) -> np.ndarray:
+    """Linear light (clipped to [0, 1]) -> uint8 sRGB, the inverse of the decoding above."""
+    c = np.clip(lin, 0.0, 1.0)
+    s = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+    return np.clip(np.rint(s * 255), 0, 255).astype(np.uint8)
+
+
 def lab_hue_chroma(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(n, 3) uint8 sRGB -> CIELAB (D65) hue angle [deg, -180..180] and chroma, per pixel."""
     return _hue_chroma_linear(_srgb_to_linear(np.asarray(rgb, dtype=np.float64).reshape(-1, 3)))
@@ -81,23 +88,32 @@ def ripeness_of_hue(hue_deg: np.ndarray) -> np.ndarray:
     return np.interp(-h, -np.asarray(HUE_KEYS), np.asarray(RIPENESS_KEYS))
 
 
-def fruit_pixels(frame: Frame, uv: np.ndarray, z: float, radius: float) -> np.ndarray:
-    """(n, 3) uint8 colours of the fruit pixels in the disc around ``uv`` (fruit centre at depth
-    ``z`` [m], radius ``radius`` [m]); see the module docstring for which pixels count."""
-    cam = frame.camera
-    r_px = max(1.5, DISC * radius * cam.fx / max(z, 1e-3))
-    H, W = frame.depth.shape
+def _disc(shape: tuple[int, ...], uv: np.ndarray, r_px: float) -> tuple[tuple[slice, slice], np.ndarray] | None:
+    """The window (rows, columns) of an image of ``shape`` (H, W) that holds the disc of radius
+    ``r_px`` [px] about ``uv`` (pixel centres at +0.5), and the disc's mask in it; None where
+    the disc lies outside the image."""
+    H, W = shape[:2]
     u0, v0 = float(uv[0]), float(uv[1])
     x0, x1 = int(max(0, np.floor(u0 - r_px))), int(min(W, np.ceil(u0 + r_px) + 1))
     y0, y1 = int(max(0, np.floor(v0 - r_px))), int(min(H, np.ceil(v0 + r_px) + 1))
     if x1 <= x0 or y1 <= y0:
-        return np.zeros((0, 3), np.uint8)
+        return None
     yy, xx = np.mgrid[y0:y1, x0:x1]
-    disc = (xx + 0.5 - u0) ** 2 + (yy + 0.5 - v0) ** 2 <= r_px**2
-    d = frame.depth[y0:y1, x0:x1]
+    return (slice(y0, y1), slice(x0, x1)), (xx + 0.5 - u0) ** 2 + (yy + 0.5 - v0) ** 2 <= r_px**2
+
+
+def fruit_pixels(frame: Frame, uv: np.ndarray, z: float, radius: float) -> np.ndarray:
+    """(n, 3) uint8 colours of the fruit pixels in the disc around ``uv`` (fruit centre at depth
+    ``z`` [m], radius ``radius`` [m]); see the module docstring for which pixels count."""
+    cam = frame.camera
+    found = _disc(frame.depth.shape, uv, max(1.5, DISC * radius * cam.fx / max(z, 1e-3)))
+    if found is None:
+        return np.zeros((0, 3), np.uint8)
+    win, disc = found
+    d = frame.depth[win]
     # the visible surface lies between the front of the fruit and its centre (plus depth noise)
     on = (d > z - 1.6 * radius - 0.01) & (d < z + 0.5 * radius + 0.01)
-    rgb = frame.rgb[y0:y1, x0:x1][disc & on]
+    rgb = frame.rgb[win][disc & on]
     if len(rgb) == 0:
         return rgb.reshape(0, 3)
     mx, mn = rgb.max(axis=1), rgb.min(axis=1)
@@ -199,11 +215,9 @@ def foliage_colour(frame: Frame, dets: tuple[Detection, ...] | list[Detection]) 
             if k not in d.kpts2d or k not in d.kpts3d or not float(d.kpts3d[k][2]) > 0:
                 continue
             r = FOLIAGE_FRUIT * float(d.fruit_radius.get(k, 0.025)) * frame.camera.fx / max(float(d.kpts3d[k][2]), 0.05)
-            u, v = (float(x) for x in d.kpts2d[k])
-            x0, x1, y0, y1 = int(max(0, u - r)), int(min(W, u + r + 1)), int(max(0, v - r)), int(min(H, v + r + 1))
-            if x1 > x0 and y1 > y0:
-                yy, xx = np.mgrid[y0:y1, x0:x1]
-                m[y0:y1, x0:x1] &= (xx + 0.5 - u) ** 2 + (yy + 0.5 - v) ** 2 > r * r
+            found = _disc(m.shape, d.kpts2d[k], r)
+            if found is not None:
+                m[found[0]] &= ~found[1]
     px = frame.rgb[m]
     mx = px.max(axis=1) if len(px) else np.zeros(0)
     px = px[(mx > 20) & (mx < 250)]
