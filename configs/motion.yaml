@@ -11,6 +11,8 @@ scene:  # the planning scene's obstacles
   points_voxel: 0.02           # [m] cloud obstacle voxel size
   points_clear_radius: 0.05    # [m] cloud points this close to the cut point are ignored (leaves get pushed aside), unless on a curved surface (a fruit)
   points_skeleton_clear: 0.01  # [m] cloud points on modelled skeleton geometry are ignored
+  unseen_voxel: 0.04           # [m] cells of the unseen space (what no depth ray carved is an obstacle; pipeline.yaml unseen_space)
+  unseen_reach: null           # [m] unseen cells farther than this from the cut point are dropped (null: none)
 cut_pose:  # the cut-pose search (harvest.motion.cut_pose)
   cut_distance: 0.03           # [m] from the stem (P3) along P3-P4
   cut_fraction_range: [0.05, 0.95]  # the cut stays within these fractions of |P3P4|

@@ -13,6 +13,9 @@ w_facing: 0.5               # peduncle pointing at the robot: easier approach
 comfort: 0.75               # [m] farther bunches rank lower by w_reach per meter
 w_reach: 2.0
 use_cloud: true              # add the frame's own point cloud as obstacles (leaves, wires, neighbours)
+hidden_stems: true           # vertical lines in the cloud (stems, twine) continue through the space no frame carved
+unseen_space: false          # all of that space is an obstacle (behind surfaces, outside the views); cells: motion.yaml unseen_voxel
+unseen_outside_view: true    #   cells outside every frame's picture are unknown too (false: only behind what a frame saw)
 push_leaves: true            # no way in with every cloud point hard: plan again with the non-line-like points (leaves) pushed aside
 leaf_speed: 0.5              # fraction of the velocity/acceleration limits while pushing through leaves
 perception_margin: 0.01      # [m] fallback extra motion margin from perception when detections carry no sigma3d

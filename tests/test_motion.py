@@ -38,6 +38,12 @@ def test_config_loads_and_validates(tmp_path, cfg):
     bad.write_text("scene: {margin: -1}\n")
     with pytest.raises(ConfigError, match="scene.margin"):
         load_motion_config(bad)
+    bad.write_text("scene: {unseen_voxel: 0}\n")
+    with pytest.raises(ConfigError, match="scene.unseen_voxel"):
+        load_motion_config(bad)
+    bad.write_text("scene: {unseen_reach: -0.1}\n")
+    with pytest.raises(ConfigError, match="scene.unseen_reach"):
+        load_motion_config(bad)
     bad.write_text("planner: {plan_resolution: 0.001}\n")
     with pytest.raises(ConfigError, match="plan_resolution"):
         load_motion_config(bad)

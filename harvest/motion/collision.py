@@ -5,7 +5,8 @@ stem S1-S2-P3 extended beyond both ends (and joined to the next bunch up on the 
 the peduncle P3-P4-P5, each fruit as a sphere plus a cover for its hidden stalk. Radii grow
 by the safety margin, which is exact for spheres and capsules and lets coal's broad phase
 (which ignores per-pair security margins) do the work. Extra exact primitives are inflated the
-same way. An optional point cloud becomes one voxel octree, dilated by the margin.
+same way. An optional point cloud becomes one voxel octree, dilated by the margin; the optional
+unseen space another, of its own cells.
 
 Two checks ("modes"):
   - 'transit': every moving robot link against everything, plus SRDF self-collision;
@@ -70,13 +71,14 @@ class CollisionScene:
         octree: coal.OcTree | None = None,
         floor_z: float | None = None,
         brush_diameter: float = 0.0,
+        unseen: coal.OcTree | None = None,
     ):
         self.robot = robot
         self.primitives = tuple(primitives)
         self.target = target
         self.brush = tuple(brushable(p, target, brush_diameter) for p in self.primitives)
         """Per primitive: whether the tool's back may brush it (the pedicel rule)."""
-        self._octree, self._floor_z = octree, floor_z
+        self._octree, self._floor_z, self._unseen = octree, floor_z, unseen
         self.model, self.data = robot.model, robot.model.createData()
         gm = robot.collision_model
         self._gd = pin.GeometryData(gm)
@@ -113,6 +115,8 @@ class CollisionScene:
         extra = []
         if octree is not None:
             extra.append(coal.CollisionObject(octree, coal.Transform3s()))
+        if unseen is not None:
+            extra.append(coal.CollisionObject(unseen, coal.Transform3s()))
         if floor_z is not None:
             extra.append(coal.CollisionObject(coal.Box(20.0, 20.0, 2.0), coal.Transform3s(np.eye(3), np.array([0.0, 0.0, floor_z - 1.0]))))
         for o in extra:
@@ -124,7 +128,7 @@ class CollisionScene:
         self._trees = trees
         self._has_brush = any(self.brush)
         self._names = [p.name for p in self.primitives] + (["points"] if octree is not None else []) + (
-            ["floor"] if floor_z is not None else [])
+            ["unseen"] if unseen is not None else []) + (["floor"] if floor_z is not None else [])
         self.escape_ignored: tuple[str, ...] = ()
         self._cb = coal.CollisionCallBackDefault()
         self.n_checks = 0
@@ -171,10 +175,10 @@ class CollisionScene:
         return self._hit(self._trees["brush"], self._rigid)
 
     def soft_at_start(self, name: str) -> bool:
-        """Whether obstacle ``name`` is soft or perceived: cloud voxels, leaves, and fruits (with
-        their stalks) of bunches other than the target. Stems, peduncles, the structure, the
-        floor and the target bunch are hard."""
-        if name == "points":
+        """Whether obstacle ``name`` is soft or perceived: cloud voxels, unseen space, leaves,
+        and fruits (with their stalks) of bunches other than the target. Stems, peduncles, the
+        structure, the floor and the target bunch are hard."""
+        if name in ("points", "unseen"):
             return True
         for p in self.primitives:
             if p.name == name:
@@ -211,9 +215,10 @@ class CollisionScene:
         if self._pin_scene is None:
             gm = self.robot.collision_model.clone()
             n_robot = gm.ngeoms
-            names = [p.name for p in self.primitives] + (["points"] if self._octree is not None else [])
-            shapes = [coal_shape(p) for p in self.primitives] + ([self._octree] if self._octree is not None else [])
-            poses = [pin.SE3(p.T_base_prim) for p in self.primitives] + ([pin.SE3.Identity()] if self._octree is not None else [])
+            trees = [(n, t) for n, t in (("points", self._octree), ("unseen", self._unseen)) if t is not None]
+            names = [p.name for p in self.primitives] + [n for n, _ in trees]
+            shapes = [coal_shape(p) for p in self.primitives] + [t for _, t in trees]
+            poses = [pin.SE3(p.T_base_prim) for p in self.primitives] + [pin.SE3.Identity() for _ in trees]
             if self._floor_z is not None:
                 names.append("floor")
                 shapes.append(coal.Box(20.0, 20.0, 2.0))
@@ -278,10 +283,13 @@ def build_scene(
     config: SceneConfig,
     obstacles: Sequence[Primitive] = (),
     points: np.ndarray | None = None,
+    unseen: np.ndarray | None = None,
 ) -> CollisionScene:
     """The planning scene: all skeletons and extra primitives inflated by ``config.margin``
     (the target bunch's own fruits by ``target_fruit_margin``), plus the (already filtered)
-    point cloud as a voxel octree (``points_voxel``) dilated by the margin, the floor slab
+    point cloud as a voxel octree (``points_voxel``) dilated by the margin, the ``unseen``
+    space's cell centres as an octree of ``unseen_voxel`` cells (not dilated: a cell is unseen
+    unless wholly seen empty, ``harvest.pick.unseen``), the floor slab
     (``floor_z``), and the pedicel rule (``pedicel_brush_diameter`` > 0, :func:`brushable`).
     Primitives and points farther than ``workspace_radius`` [m] from the base origin (beyond any
     link's reach) are dropped; stems run ``stem_extension`` beyond their keypoints."""
@@ -302,7 +310,12 @@ def build_scene(
         points = np.asarray(points, float).reshape(-1, 3)
         points = points[np.linalg.norm(points, axis=1) < workspace_radius + voxel]
     octree = point_octree(points, voxel, margin) if points is not None else None
-    return CollisionScene(robot, prims, target, octree, floor_z, brush_diameter)
+    cells = None
+    if unseen is not None:
+        unseen = np.asarray(unseen, float).reshape(-1, 3)
+        cells = point_octree(unseen[np.linalg.norm(unseen, axis=1) < workspace_radius + config.unseen_voxel],
+                             config.unseen_voxel, 0.0)
+    return CollisionScene(robot, prims, target, octree, floor_z, brush_diameter, cells)
 
 
 def points_in_robot(robot: Robot, q: np.ndarray, points: np.ndarray, pad: float | np.ndarray) -> np.ndarray:

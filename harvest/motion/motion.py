@@ -41,7 +41,7 @@ from harvest.motion.robot import Robot
 from harvest.motion.timing import TimedPath, time_path
 from harvest.types import BunchSkeleton, CutPose, MotionResult, PlanStatus, Primitive
 
-__all__ = ["MotionConfig", "load_motion_config", "plan_motion", "plan_geometric", "GeometricPlan", "filter_points",
+__all__ = ["MotionConfig", "load_motion_config", "plan_motion", "plan_geometric", "GeometricPlan", "filter_points", "filter_unseen",
            "planning_scene", "rail_shift"]
 
 
@@ -95,16 +95,31 @@ def planning_scene(
     config: MotionConfig,
     obstacles: Sequence[Primitive] = (),
     points: np.ndarray | None = None,
+    unseen: np.ndarray | None = None,
 ) -> tuple[CollisionScene, np.ndarray | None]:
     """The collision scene ``plan_motion`` plans in (the skeletons' inflated obstacles, the extra
-    ``obstacles`` and the cloud ``points`` after ``filter_points`` around the target's cut point)
-    and those filtered points."""
+    ``obstacles``, the cloud ``points`` after ``filter_points`` around the target's cut point,
+    and the ``unseen`` space's cells after ``filter_unseen``) and those filtered points."""
+    p_cut, _ = cut_point(skeletons[target], config.cut_distance, config.cut_fraction_range)
     if points is not None:
-        p_cut, _ = cut_point(skeletons[target], config.cut_distance, config.cut_fraction_range)
         prims = [p for b, s in enumerate(skeletons) for p in skeleton_primitives(s, b, 0.0, config.stem_extension)]
         points = filter_points(points, p_cut, prims, config)
-    scene = build_scene(robot, skeletons, target, config.scene, obstacles, points)
+    if unseen is not None:
+        unseen = filter_unseen(unseen, p_cut, config)
+    scene = build_scene(robot, skeletons, target, config.scene, obstacles, points, unseen)
     return scene, points
+
+
+def filter_unseen(cells: np.ndarray, cut: np.ndarray, config: MotionConfig) -> np.ndarray:
+    """The unseen cells (centres (N, 3)) but those reaching within ``points_clear_radius`` of
+    the cut point: the jaws close behind the peduncle, where no camera that sees it sees."""
+    c = np.asarray(cells, float).reshape(-1, 3)
+    h = config.unseen_voxel * np.sqrt(3.0) / 2
+    d = np.linalg.norm(c - cut, axis=1)
+    keep = d > config.points_clear_radius + h
+    if config.unseen_reach is not None:
+        keep &= d - h <= config.unseen_reach
+    return c[keep]
 
 
 def _check_input(robot: Robot, skeletons: Sequence[BunchSkeleton], target: int, q_start: np.ndarray) -> np.ndarray:
@@ -221,10 +236,10 @@ class GeometricPlan(NamedTuple):
     info: dict[str, float | int | str]
 
 
-# 9 parameters: plan_geometric's state, split out of it (issue 29)
+# 10 parameters: plan_geometric's state, split out of it (issue 29)
 def _start_state(scene: CollisionScene, robot: Robot, skeletons: Sequence[BunchSkeleton], target: int, q0: np.ndarray,
                  config: MotionConfig, obstacles: Sequence[Primitive], points: np.ndarray | None,
-                 info: dict[str, float | int | str]) -> tuple[bool, str]:
+                 unseen: np.ndarray | None, info: dict[str, float | int | str]) -> tuple[bool, str]:
     """Whether the plan starts by escaping an overlap at ``q0`` (and builds the scene's
     'escape' check), or the reason q_start is invalid ('' when it is not)."""
     if not scene.collides(q0, "transit"):
@@ -236,7 +251,7 @@ def _start_state(scene: CollisionScene, robot: Robot, skeletons: Sequence[BunchS
         # only real contact refuses: a hard obstacle the robot overlaps by the margin alone
         # (not at margin 0) is left like a soft one, its margin-free shape still checked
         bare, _ = planning_scene(robot, skeletons, target, config.with_(margin=0.0, target_fruit_margin=0.0),
-                                 obstacles, points)
+                                 obstacles, points, unseen)
         real = {b for _, b in bare.colliding_pairs(q0, "transit")}
         names = {b for _, b in hard}
         exact = [p for p in bare.primitives if p.name in names]
@@ -325,6 +340,7 @@ def _polyline(path: np.ndarray, chain: np.ndarray, retreat: bool, escaping: bool
     return full, modes, stop
 
 
+# 8 parameters: the robot, the scene's inputs (skeletons, target, extra obstacles, cloud, unseen cells), start, config
 def plan_geometric(
     robot: Robot,
     skeletons: Sequence[BunchSkeleton],
@@ -333,6 +349,7 @@ def plan_geometric(
     config: MotionConfig,
     obstacles: Sequence[Primitive] = (),
     points: np.ndarray | None = None,
+    unseen: np.ndarray | None = None,
 ) -> GeometricPlan | MotionResult:
     """Scene, start state, cut pose, IK and path of ``plan_motion``: a GeometricPlan, or the failure."""
     q0 = _check_input(robot, skeletons, target, q_start)
@@ -348,11 +365,11 @@ def plan_geometric(
         bad = [robot.joint_names[j] for j in np.flatnonzero((q0 < robot.lower) | (q0 > robot.upper))]
         return fail(PlanStatus.START_INVALID, f"q_start outside the joint limits at {bad}")
     # --- scene and start state ---
-    scene, points = planning_scene(robot, skeletons, target, config, obstacles, points)
+    scene, points = planning_scene(robot, skeletons, target, config, obstacles, points, unseen)
     if points is not None:
         info["n_points"] = int(len(points))
     clock.lap("scene")
-    escaping, invalid = _start_state(scene, robot, skeletons, target, q0, config, obstacles, points, info)
+    escaping, invalid = _start_state(scene, robot, skeletons, target, q0, config, obstacles, points, unseen, info)
     if invalid:
         return fail(PlanStatus.START_INVALID, invalid)
     # --- cut pose ---
@@ -408,6 +425,7 @@ def plan_geometric(
     return GeometricPlan(scene, path, modes, stop, cut, [g[1][0] for g in goals], clock, info)
 
 
+# 8 parameters: the robot, the scene's inputs (skeletons, target, extra obstacles, cloud, unseen cells), start, config
 def plan_motion(
     robot: Robot,
     skeletons: Sequence[BunchSkeleton],
@@ -416,22 +434,24 @@ def plan_motion(
     config: MotionConfig,
     obstacles: Sequence[Primitive] = (),
     points: np.ndarray | None = None,
+    unseen: np.ndarray | None = None,
 ) -> MotionResult:
-    """Plan a pick of bunch ``target`` (skeletons, obstacles and points in the robot base frame):
-    the trajectory q_start -> pre-cut -> cut (at rest) -> pre-cut, densely validated, or a
-    status saying why not. Raises HarvestError for malformed input only."""
-    res = _plan_and_time(robot, skeletons, target, q_start, config, obstacles, points)
+    """Plan a pick of bunch ``target`` (skeletons, obstacles, points and unseen cells in the
+    robot base frame): the trajectory q_start -> pre-cut -> cut (at rest) -> pre-cut, densely
+    validated, or a status saying why not. Raises HarvestError for malformed input only."""
+    res = _plan_and_time(robot, skeletons, target, q_start, config, obstacles, points, unseen)
     if res.status == PlanStatus.VALIDATION_FAILED and config.margin_repair > 0:
         # repair: the checked polyline grazes something between its 0.01 rad check points;
         # plan again with every obstacle grown a little (the failing path is never returned)
         grown = config.with_(margin=config.margin + config.margin_repair)
-        again = _plan_and_time(robot, skeletons, target, q_start, grown, obstacles, points)
+        again = _plan_and_time(robot, skeletons, target, q_start, grown, obstacles, points, unseen)
         info = {**again.info, "margin_repair": config.margin_repair}
         ms = {k: res.timings_ms.get(k, 0.0) + again.timings_ms.get(k, 0.0) for k in {*res.timings_ms, *again.timings_ms}}
         return replace(again, info=info, timings_ms=ms)
     return res
 
 
+# 8 parameters: the robot, the scene's inputs (skeletons, target, extra obstacles, cloud, unseen cells), start, config
 def _plan_and_time(
     robot: Robot,
     skeletons: Sequence[BunchSkeleton],
@@ -440,8 +460,9 @@ def _plan_and_time(
     config: MotionConfig,
     obstacles: Sequence[Primitive],
     points: np.ndarray | None,
+    unseen: np.ndarray | None = None,
 ) -> MotionResult:
-    geo = plan_geometric(robot, skeletons, target, q_start, config, obstacles, points)
+    geo = plan_geometric(robot, skeletons, target, q_start, config, obstacles, points, unseen)
     if isinstance(geo, MotionResult):
         return geo
     scene, path, modes, stop, cut, _, clock, info = geo

@@ -47,6 +47,11 @@ class SceneConfig:
     """[m] cloud points this close to the cut point are dropped: the cutter pushes leaves aside."""
     points_skeleton_clear: float = 0.01
     """[m] cloud points this close to a skeleton primitive are dropped (already modelled)."""
+    unseen_voxel: float = 0.04
+    """[m] cell size of the unseen space (``harvest.pick.unseen``): the cells no frame's depth
+    rays carved are obstacles, except within ``points_clear_radius`` of the cut."""
+    unseen_reach: float | None = None
+    """[m] unseen cells farther than this from the cut point are dropped (None: none are)."""
 
     def validate(self) -> None:
         _check(self)
@@ -239,10 +244,12 @@ def _check(section: Any) -> None:
         raise ConfigError(f"must be >= 0 [m], got {get('pedicel_brush_diameter')}", field="pedicel_brush_diameter")
     if "target_fruit_margin" in have and get("target_fruit_margin") < 0:
         raise ConfigError(f"must be >= 0, got {get('target_fruit_margin')}", field="target_fruit_margin")
-    for name in ("margin", "points_voxel", "backoff", "approach_step", "planner_time", "check_resolution",
+    for name in ("margin", "points_voxel", "unseen_voxel", "backoff", "approach_step", "planner_time", "check_resolution",
                  "plan_resolution", "dt", "approach_cone_deg"):
         if name in have and get(name) <= 0:
             raise ConfigError(f"must be > 0, got {get(name)}", field=name)
+    if "unseen_reach" in have and get("unseen_reach") is not None and get("unseen_reach") <= 0:
+        raise ConfigError(f"must be > 0 [m] or null (no limit), got {get('unseen_reach')}", field="unseen_reach")
     if "planner_iterations" in have and get("planner_iterations") < 0:
         raise ConfigError(f"must be >= 0 (0: the time limit alone), got {get('planner_iterations')}",
                           field="planner_iterations")

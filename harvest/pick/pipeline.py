@@ -6,6 +6,7 @@ planner): those come back as a :class:`PickPlan` with a ``status`` and a ``reaso
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -336,6 +337,8 @@ class _Scene:
     complete: list[int]
     extra: list[Primitive]
     points: np.ndarray | None
+    unseen: np.ndarray | None = None
+    """(N, 3) base-frame centres of the cells no frame carved (``harvest.pick.unseen``)."""
 
 
 def _on_truss(points: np.ndarray, sk: BunchSkeleton, pad: float) -> np.ndarray:
@@ -410,13 +413,37 @@ def _bounded_extensions(sks: Sequence[BunchSkeleton], extension: float, free: Fr
             else sk for b, sk in enumerate(sks)]
 
 
-# 7 parameters: the views, their detections, the config, and the robot where it stands
+def _axis_samples(p: Primitive, step: float = 0.01) -> np.ndarray:
+    """(K, 3) points every ``step`` [m] along a capsule's axis."""
+    T, half = p.T_base_prim, p.size[1] / 2
+    n = max(2, int(np.ceil(2 * half / step)) + 1)
+    return T[:3, 3] + np.linspace(-half, half, n)[:, None] * T[:3, 2]
+
+
+def _aisle_depth(frame: Frame, cfg: PipelineConfig, robot: Any, q0: np.ndarray) -> float:
+    """[m] how far from ``frame``'s image plane the nearest surface it measured lies, the robot
+    itself left out (its self-filter): the aisle, where nothing of the plant row is."""
+    from harvest.motion.collision import points_in_robot
+    from harvest.pick.cloud import depth_points
+
+    pts = depth_points(frame, cfg.cloud_voxel, cfg.cloud_min_range, cfg.cloud_max_range, cfg.cloud_min_support)
+    if len(pts):
+        pts = pts[~points_in_robot(robot, q0, pts, cfg.self_filter_pad)]
+    if not len(pts):
+        return 0.0
+    T = np.asarray(frame.T_base_camera, float)
+    return max(float(((pts - T[:3, 3]) @ T[:3, 2]).min()), 0.0)
+
+
+# 8 parameters: the views, their detections, the configs, and the robot where it stands
 def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineConfig, robot: Any,
-           q0: np.ndarray, near_cut: int | None = None, stem_extension: float = 0.0) -> _Scene:
+           q0: np.ndarray, near_cut: int | None = None, stem_extension: float = 0.0,
+           scene_cfg: Any = None) -> _Scene:
     """``near_cut``: the index (into ``dets``) of a target seen in the look frames: their cloud
     points within ``cfg.look.cloud_clear`` of its cut zone are dropped (the far frame's stay).
     ``stem_extension`` [m]: the motion config's; each skeleton's extensions end before the
-    robot's body at ``q0`` (known free space)."""
+    robot's body at ``q0`` (known free space). ``scene_cfg`` (the motion config's scene
+    section): with ``cfg.unseen_space``, the unseen cells of every frame (else none)."""
     frame = frames[0]
     skeletons = [skeleton_of(d, frame.T_base_camera, cfg) for d in dets]
     free = _free_space(robot, q0) if robot is not None else None
@@ -447,7 +474,26 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
             up = (k["S1"] - k["P3"]) / max(float(np.linalg.norm(k["S1"] - k["P3"])), 1e-9)
             stems.append((k["P3"] - up * cfg.keep_verticals_reach, k["S1"], skeletons[i].stem_radius + cfg.cloud_explain_floor))
         extra.extend(thin_verticals(points, cut_zones, cfg.keep_verticals_reach, cfg.cloud_voxel, stems))
-    return _Scene(dets, skeletons, complete, extra, points)
+    unseen = None
+    if (cfg.unseen_space or cfg.hidden_stems) and scene_cfg is not None and robot is not None:
+        from harvest.pick import unseen as us
+
+        size = scene_cfg.unseen_voxel
+        aisle = functools.cache(lambda: _aisle_depth(frame, cfg, robot, q0))  # only if a stem goes on
+
+        def hidden(p: np.ndarray) -> np.ndarray:
+            return us.classify(frames, us.cell_centres(p, size), size, cfg.cloud_min_range, free, aisle())[0]
+
+        if cfg.hidden_stems and points is not None:
+            known = [_axis_samples(p) for p in extra if p.part == "stem" and p.kind == "capsule"] + [
+                np.linspace(skeletons[i].keypoints["S1"], skeletons[i].keypoints["P3"], 20) for i in complete]
+            extra.extend(us.hidden_stems(points, hidden, cfg.cloud_voxel, cfg.stem_radius, cfg.stem_z_range, known))
+        if cfg.unseen_space:
+            floor = scene_cfg.floor_z if scene_cfg.floor_z is not None else cfg.stem_z_range[0]
+            carved = us.unseen_cells(frames, size, scene_cfg.workspace_radius, (floor, cfg.stem_z_range[1]),
+                                     cfg.cloud_min_range, free, aisle_depth=aisle())
+            unseen = carved.cells if cfg.unseen_outside_view else carved.cells[carved.in_view]
+    return _Scene(dets, skeletons, complete, extra, points, unseen)
 
 
 def _no_target(sc: _Scene, cfg: PipelineConfig) -> tuple[PlanStatus, str]:
@@ -481,7 +527,7 @@ def _look_for(sc: _Scene, target: int, robot: Any, q0: np.ndarray, tcfg: Any, cf
     sks = [sc.skeletons[i] for i in sc.complete]
     t = sc.complete.index(target)
     # a look move brushes nothing: the pedicel rule holds for the cut's approach only
-    scene, _ = planning_scene(robot, sks, t, tcfg.with_(pedicel_brush_diameter=0.0), sc.extra, sc.points)
+    scene, _ = planning_scene(robot, sks, t, tcfg.with_(pedicel_brush_diameter=0.0), sc.extra, sc.points, sc.unseen)
     prims = [p for b, s in enumerate(sks) for p in skeleton_primitives(s, b, 0.0, tcfg.stem_extension)]
     occluders = [p for p in prims if not (p.bunch == t and p.part == "peduncle")] + \
         [p for p in sc.extra if p.kind in ("sphere", "capsule")]
@@ -496,7 +542,7 @@ def _plan_cut(robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tc
     pushed, once more through them (``_through_leaves``)."""
     from harvest.motion.motion import plan_motion
 
-    motion = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points)
+    motion = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points, unseen=sc.unseen)
     if motion.status in (PlanStatus.IK_FAILED, PlanStatus.PLANNER_FAILED) and cfg.push_leaves and sc.points is not None:
         motion = _through_leaves(motion, robot, sks, t_i, q0, tcfg.with_(speed_scale=cfg.leaf_speed), sc, attempts, target)
     return motion
@@ -520,7 +566,7 @@ def _through_leaves(failed: MotionResult, robot: Any, sks: list[BunchSkeleton], 
     if hard.all():
         return failed
     attempts.append({"index": target, "status": failed.status.value, "reason": failed.reason, "leaves": "hard"})
-    again = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points[hard])
+    again = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points[hard], unseen=sc.unseen)
     ms = {k: failed.timings_ms.get(k, 0.0) + again.timings_ms.get(k, 0.0) for k in {*failed.timings_ms, *again.timings_ms}}
     if again.status != PlanStatus.OK or again.trajectory is None:
         return replace(failed, timings_ms=ms)
@@ -632,7 +678,7 @@ def plan_pick(
         return PickPlan(PlanStatus.NO_DETECTION, res.reason or "no bunch detected", detections=(), timings_ms=timings, **base)
     t1 = time.perf_counter()
     sc = _scene(frames[:1] if with_look else frames, res.detections, cfg, robot, q0,
-                stem_extension=mcfg.stem_extension)
+                stem_extension=mcfg.stem_extension, scene_cfg=None if with_look else mcfg.scene)
     order = [i for i in rank_targets(sc.dets, sc.skeletons, cfg) if not _was_picked(sc.skeletons[i], picked)]
     looks_taken = 0
     attempts: list[dict[str, Any]] = []
@@ -689,7 +735,8 @@ def plan_pick(
                   for v, r in enumerate(results)]
         rest = _fuse([replace(r, detections=o) for r, o in zip(results, others)], frames)
         dets = tuple(rest.detections) + (target_det,)
-        sc = _scene(frames, dets, cfg, robot, q0, near_cut=len(dets) - 1, stem_extension=mcfg.stem_extension)
+        sc = _scene(frames, dets, cfg, robot, q0, near_cut=len(dets) - 1, stem_extension=mcfg.stem_extension,
+                    scene_cfg=mcfg.scene)
         target_i = len(dets) - 1
         if not is_complete(sc.skeletons[target_i]):
             timings["total"] = (time.perf_counter() - t0) * 1e3
@@ -724,10 +771,11 @@ def plan_pick(
         tcfg = _target_config(sc, target, mcfg, cfg, n, use_labels, looked=with_look and n == 0)
         if robot.T_flange_camera is not None and lk.needs_look(sc.dets[target], looks_taken, lcfg):
             # a look pays only if the cut is possible where the far frame puts the cut zone: probe
-            # it without the perception margins first (a blocked target is not worth a look)
+            # it without the perception margins first (a blocked target is not worth a look), and
+            # without the unseen space, which the look is there to see
             t2 = time.perf_counter()
             probe_cfg = tcfg.with_(margin=mcfg.margin, target_fruit_margin=mcfg.target_fruit_margin)
-            probe = _plan_cut(robot, sks, t_i, q0, probe_cfg, sc, cfg, [], target)
+            probe = _plan_cut(robot, sks, t_i, q0, probe_cfg, replace(sc, unseen=None), cfg, [], target)
             if probe.status == PlanStatus.START_INVALID:
                 motion = probe
                 break

@@ -60,6 +60,17 @@ class PipelineConfig:
     keypoint) would otherwise explain away every point within ~15 cm of it, a neighbour's
     undetected fruit included."""
     use_cloud: bool = True
+    unseen_space: bool = False
+    """Unseen space is not free (``harvest.pick.unseen``): the workspace cells no frame's depth
+    rays carved (behind surfaces, outside every view; not the aisle behind the far camera, not
+    the robot where it stands) are obstacles for the arm, except near the cut."""
+    hidden_stems: bool = True
+    """Every vertical line the cloud shows (a stem or twine, detected bunch or not) continues up
+    and down through the space no frame carved, as a widening stem capsule, until the rays
+    prove a cell empty (``harvest.pick.unseen.hidden_stems``)."""
+    unseen_outside_view: bool = True
+    """With ``unseen_space``: the cells outside every frame's picture are unknown too (False:
+    free; only the space behind the surfaces a frame saw is unknown)."""
     push_leaves: bool = True
     """When the arm finds no way in with every cloud point hard (IK or planner failure), plan
     once more with the cloud points on flat sheets (leaves; not stems, twine or wires, which
