@@ -255,6 +255,7 @@ def hidden_stems(
         return out
     axes = [np.asarray(m, float).reshape(-1, 3) for m in modelled if len(m)]
     known = np.concatenate(axes) if axes else np.zeros((0, 3))
+    lines = []  # (chain number, (a_x, b_x, a_y, b_y), z0, z1) of the lines that may go on
     for n, idx in enumerate(_chains(cand, voxel)):
         c = cand[idx]
         z0, z1 = float(c[:, 2].min()), float(c[:, 2].max())
@@ -264,23 +265,36 @@ def hidden_stems(
             continue
         A = np.column_stack([np.ones(len(c)), c[:, 2]])
         (ax, bx), (ay, by) = (np.linalg.lstsq(A, c[:, k], rcond=None)[0] for k in (0, 1))
-        if np.hypot(bx, by) > STEM_MAX_LEAN:
-            continue
+        if np.hypot(bx, by) <= STEM_MAX_LEAN:
+            lines.append((n, (ax, bx, ay, by), z0, z1))
 
-        def at(z: float, ax=ax, bx=bx, ay=ay, by=by) -> np.ndarray:
-            return np.array([ax + bx * z, ay + by * z, z])
+    def at(line: tuple[float, float, float, float], z: np.ndarray | float) -> np.ndarray:
+        ax, bx, ay, by = line
+        z = np.asarray(z, float)
+        return np.stack([ax + bx * z, ay + by * z, z], axis=-1)
 
+    # every line's samples up and down, classified in one call
+    runs = []
+    for n, line, z0, z1 in lines:
         for sign, start, stop in ((1.0, z1, z_range[1]), (-1.0, z0, z_range[0])):
             zs = start + sign * step * np.arange(1, max(int(np.floor(abs(stop - start) / step)), 0) + 1)
-            hidden = unseen(np.stack([at(float(z)) for z in zs])) if len(zs) else np.zeros(0, bool)
-            n_on = int(np.argmin(hidden)) if not hidden.all() else len(zs)  # up to the first carved cell
-            end = float(zs[n_on - 1]) if n_on else start
-            length = abs(end - start)
-            k = 0
-            while k * 0.1 < length:  # 10 cm pieces, each as wide as its far end needs
-                za = start + sign * k * 0.1
-                zb = start + sign * min((k + 1) * 0.1, length)
-                r = radius + min(STEM_GROWTH * abs(zb - start), STEM_MAX_GROWTH)
-                out.append(capsule_between(f"hidden_stem{n}_{'up' if sign > 0 else 'down'}{k}", at(za), at(zb), r, "stem", -1))
-                k += 1
+            runs.append((n, line, sign, start, zs))
+    if not runs:
+        return out
+    samples = np.concatenate([at(line, zs) for _, line, _, _, zs in runs if len(zs)] or [np.zeros((0, 3))])
+    hidden_all = unseen(samples) if len(samples) else np.zeros(0, bool)
+    offset = 0
+    for n, line, sign, start, zs in runs:
+        hidden = hidden_all[offset : offset + len(zs)]
+        offset += len(zs)
+        n_on = int(np.argmin(hidden)) if not hidden.all() else len(zs)  # up to the first carved cell
+        length = abs(float(zs[n_on - 1]) - start) if n_on else 0.0
+        k = 0
+        while k * 0.1 < length:  # 10 cm pieces, each as wide as its far end needs
+            za = start + sign * k * 0.1
+            zb = start + sign * min((k + 1) * 0.1, length)
+            r = radius + min(STEM_GROWTH * abs(zb - start), STEM_MAX_GROWTH)
+            out.append(capsule_between(f"hidden_stem{n}_{'up' if sign > 0 else 'down'}{k}", at(line, za), at(line, zb), r,
+                                       "stem", -1))
+            k += 1
     return out
