@@ -443,7 +443,9 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
     points within ``cfg.look.cloud_clear`` of its cut zone are dropped (the far frame's stay).
     ``stem_extension`` [m]: the motion config's; each skeleton's extensions end before the
     robot's body at ``q0`` (known free space). ``scene_cfg`` (the motion config's scene
-    section): with ``cfg.unseen_space``, the unseen cells of every frame (else none)."""
+    section) turns on the unseen-space steps (``harvest.pick.unseen``): with
+    ``cfg.hidden_stems`` the cloud's stems continue through what no frame carved, with
+    ``cfg.unseen_space`` those cells are obstacles too; None skips both."""
     frame = frames[0]
     skeletons = [skeleton_of(d, frame.T_base_camera, cfg) for d in dets]
     free = _free_space(robot, q0) if robot is not None else None
