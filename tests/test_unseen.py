@@ -79,11 +79,13 @@ def test_a_second_view_carves_what_the_first_could_not_see():
     assert not _in(unseen_cells([far, side], VOXEL, 1.6, (-1.0, 1.0)), behind)
 
 
-@pytest.mark.parametrize("seed,split", [(21, "all"), (200003, "heldout")])
+@pytest.mark.parametrize("seed,split", [(21, "all"), (200003, "heldout"), (200018, "heldout")])
 def test_every_real_part_seen_or_hidden_lies_in_an_unseen_cell(seed, split):
     """The safety property: no cell called free holds any of the plant (stems, twine, peduncles,
     stalks, fruits, leaves: their axes and centres), whether the camera saw it or not; only the
-    aisle (nearer than the nearest measured surface) and the robot's body are assumed empty."""
+    aisle (nearer than the nearest measured surface) and the robot's body are assumed empty.
+    200018: a 2.4 mm twine the depth camera does not see, beside the cut where a labels plan
+    touches it (most of it beyond the aisle; a quarter leans into it)."""
     plant, rf = make_scene(seed, split=split)
     frame = rf.frame
     robot = load_robot("ur5")
