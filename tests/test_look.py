@@ -321,3 +321,39 @@ def test_the_close_views_fruits_replace_the_far_frames_copies_of_them():
     assert det.method3d["OA"] == "look:dp" and np.allclose(det.kpts3d["P3"], close.kpts3d["P3"])
     extra = _close_fruits(close, np.eye(4), 0, cfg, skip=tuple(m.values()))
     assert [p.name for p in extra] == ["look_b0_OC"]
+
+
+def test_a_truss_the_far_frame_cannot_call_green_is_looked_at_and_the_close_view_decides(ur5, scene, monkeypatch):
+    """No truss ripe for sure in the far frame, but the ripe ones read 0.45 +- 0.10 (their upper
+    bound reaches 0.5): the planner looks at one instead of giving up, and the close view's
+    reading is the harvest rule's; a close view that reads it green gets no cut."""
+    import harvest.pick.pipeline as pipeline
+
+    plant, rf = scene
+    far = rf.frame
+
+    def perceived(res, ripeness=None):
+        return dataclasses.replace(res, detections=tuple(dataclasses.replace(
+            d, source="tpmv2", sigma3d={k: 0.002 for k in d.kpts3d},
+            **({} if ripeness is None else ripeness(d))) for d in res.detections))
+
+    def unsure(d):  # the truly ripe ones cannot be told from green far away; the green ones can
+        return {"ripeness": 0.45, "ripeness_sigma": 0.10} if d.ripeness >= 0.5 else {"ripeness_sigma": 0.0}
+
+    far_res = perceived(labels_as_detections(far), unsure)
+    close_ripeness: dict = {}
+    monkeypatch.setattr(pipeline, "_detect", lambda f, m, mo, u: far_res if f is far else perceived(
+        labels_as_detections(f), close_ripeness.get("rule")))
+    first = plan_pick(far, ur5)
+    assert first.status == PlanStatus.LOOK, first.reason
+    assert "no truss is ripe for sure" in first.reason
+    looked = first.target
+    assert far_res.detections[looked].ripeness == 0.45  # one of the unsure (truly ripe) trusses
+    f2 = render_look_frame(plant, ur5, first.look.q, 1).frame
+    cut = plan_pick([far, f2], ur5, first.look.q, look_frame=True)
+    assert cut.status == PlanStatus.OK, cut.reason
+    assert cut.detections[cut.target].ripeness >= 0.5  # the close view's reading, not the far 0.45
+    close_ripeness["rule"] = lambda d: {"ripeness": 0.1, "ripeness_sigma": 0.02}
+    green = plan_pick([far, f2], ur5, first.look.q, look_frame=True)
+    assert green.status == PlanStatus.NO_RIPE_TARGET and green.motion is None
+    assert "the look read the target's ripeness 0.10" in green.reason

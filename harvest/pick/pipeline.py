@@ -79,6 +79,16 @@ def is_ripe(det: Detection, cfg: PipelineConfig) -> bool:
     return all(v >= cfg.ripe_fruit_min for v in det.fruit_ripeness.values())
 
 
+def maybe_ripe(det: Detection, cfg: PipelineConfig) -> bool:
+    """Not ripe by the harvest rule, but not green for sure either: no reading at all, or one
+    whose upper bound (ripeness + ripe_k * sigma) reaches ripe_min. A close look decides it."""
+    if is_ripe(det, cfg):
+        return False
+    if det.ripeness is None:
+        return True
+    return det.ripeness + cfg.ripe_k * float(det.ripeness_sigma or 0.0) >= cfg.ripe_min
+
+
 def to_base(T_base_camera: np.ndarray, p: np.ndarray) -> np.ndarray:
     return T_base_camera[:3, :3] @ np.asarray(p, dtype=float) + T_base_camera[:3, 3]
 
@@ -684,9 +694,14 @@ def plan_pick(
     order = [i for i in rank_targets(sc.dets, sc.skeletons, cfg) if not _was_picked(sc.skeletons[i], picked)]
     looks_taken = 0
     attempts: list[dict[str, Any]] = []
-    if order and with_look:
+    # no truss ripe for sure: a truss the far frame cannot call green may be looked at, and the
+    # close view's reading decides (robots with a wrist camera, perception only)
+    unsure = [] if order or robot.T_flange_camera is None or lcfg.mode == "never" or use_labels else [
+        i for i in rank_targets(sc.dets, sc.skeletons, cfg, ripe_only=False)
+        if maybe_ripe(sc.dets[i], cfg) and not _was_picked(sc.skeletons[i], picked)]
+    if (order or unsure) and with_look:
         looks_taken = len(frames) - 1
-        far_target = _looked_at(sc, order, np.asarray(frames[-1].T_base_camera, float))
+        far_target = _looked_at(sc, order or unsure, np.asarray(frames[-1].T_base_camera, float))
         # find the far frame's target in each look frame (an earlier look may have been at another target)
         pred = sc.skeletons[far_target].keypoints["P3"]
         sigma = lk.cut_sigma(sc.dets[far_target])
@@ -721,6 +736,17 @@ def plan_pick(
         close_ref = _in_reference(close_det, frames[-1].T_base_camera, frame)  # the reference camera's coordinates
         matched = _close_fruit_matches(sc.dets[far_target], close_ref, cfg)
         target_det = _with_cut_zone(sc.dets[far_target], close_ref, matched)
+        if not order:  # a look to read the ripeness: the close view's reading is the harvest rule's
+            if not is_ripe(close_det, cfg):
+                timings["total"] = (time.perf_counter() - t0) * 1e3
+                seen = "?" if close_det.ripeness is None else (
+                    f"{close_det.ripeness:.2f} +- {float(close_det.ripeness_sigma or 0.0):.2f}")
+                why = (f"the look read the target's ripeness {seen}: not ripe by the rule (ripeness - "
+                       f"{cfg.ripe_k:g} sigma >= {cfg.ripe_min:g}, every fruit >= {cfg.ripe_fruit_min:g})")
+                return PickPlan(PlanStatus.NO_RIPE_TARGET, why, detections=sc.dets, target=far_target,
+                                timings_ms=timings, attempts=tuple(attempts), **base)
+            target_det = replace(target_det, ripeness=close_det.ripeness, ripeness_sigma=close_det.ripeness_sigma,
+                                 fruit_ripeness=close_det.fruit_ripeness)
         # a look frame's other bunches are partial views (cut by the image border, their stems and
         # fruits from priors): they join the obstacle model only where the far frame confirms them
         # (P3 within the fusion's association distance); their depth is in the cloud either way
@@ -756,10 +782,13 @@ def plan_pick(
         order = [target_i] + [i for i in rank_targets(sc.dets, sc.skeletons, cfg)
                               if i != target_i and not _was_picked(sc.skeletons[i], picked)]
     timings["scene_build"] = (time.perf_counter() - t1) * 1e3
-    if not order:
+    to_read = bool(unsure) and not with_look and looks_taken < lcfg.max_looks
+    if not order and not to_read:
         timings["total"] = (time.perf_counter() - t0) * 1e3
         status, why = _no_target(sc, cfg)
         return PickPlan(status, why, detections=sc.dets, obstacles=tuple(sc.extra), timings_ms=timings, **base)
+    if to_read:
+        order = unsure  # only looks: none of these is cut before the close view calls it ripe
     from harvest.motion.collision import skeleton_primitives
 
     shown: list[Primitive] = []
@@ -771,7 +800,7 @@ def plan_pick(
     for n, target in enumerate(order[: cfg.max_targets]):
         t_i = sc.complete.index(target)
         tcfg = _target_config(sc, target, mcfg, cfg, n, use_labels, looked=with_look and n == 0)
-        if robot.T_flange_camera is not None and lk.needs_look(sc.dets[target], looks_taken, lcfg):
+        if to_read or (robot.T_flange_camera is not None and lk.needs_look(sc.dets[target], looks_taken, lcfg)):
             # a look pays only if the cut is possible where the far frame puts the cut zone: probe
             # it without the perception margins first (a blocked target is not worth a look), and
             # without the unseen space, which the look is there to see
@@ -791,9 +820,14 @@ def plan_pick(
             if not isinstance(lp, str):
                 timings["total"] = (time.perf_counter() - t0) * 1e3
                 sig = lk.cut_sigma(sc.dets[target])
-                why = (f"look {lp.index} of at most {lcfg.max_looks}: the cut zone is known to "
-                       f"{'?' if not np.isfinite(sig) else f'{sig * 1e3:.1f}'} mm (cut at <= {lcfg.sigma_max * 1e3:.1f} mm); "
-                       f"move to look.q, capture a frame, plan again with it and --q-start look.q")
+                d = sc.dets[target]
+                why = (f"look {lp.index} of at most {lcfg.max_looks}: " + (
+                    f"no truss is ripe for sure, this one reads ripeness "
+                    f"{'?' if d.ripeness is None else f'{d.ripeness:.2f} +- {float(d.ripeness_sigma or 0.0):.2f}'}"
+                    if to_read else
+                    f"the cut zone is known to {'?' if not np.isfinite(sig) else f'{sig * 1e3:.1f}'} mm "
+                    f"(cut at <= {lcfg.sigma_max * 1e3:.1f} mm)") +
+                    "; move to look.q, capture a frame, plan again with it and --q-start look.q")
                 motion = MotionResult(PlanStatus.LOOK, why, trajectory=lp.trajectory,
                                       info={"look_visibility": round(lp.visibility, 3), "look_distance": lp.distance})
                 attempts.append({"index": target, "status": "look", "reason": why})
@@ -801,6 +835,8 @@ def plan_pick(
                                 obstacles=tuple(shown + sc.extra), timings_ms=timings, attempts=tuple(attempts),
                                 look=lp, **base)
             attempts.append({"index": target, "status": "no_look", "reason": lp})
+        if to_read:
+            continue  # not ripe for sure, and no look to read it: never cut
         sig = lk.cut_sigma(sc.dets[target])
         if robot.T_flange_camera is not None and lcfg.mode != "never" and not use_labels and sig > lcfg.max_cut_sigma:
             # a robot that can look does not cut where no view measured the cut zone
@@ -817,6 +853,10 @@ def plan_pick(
         if motion.status == PlanStatus.OK or motion.status == PlanStatus.START_INVALID:
             break
     timings["total"] = (time.perf_counter() - t0) * 1e3
+    if to_read and (motion is None or motion.status != PlanStatus.START_INVALID):  # no look at the unsure ones
+        status, why = _no_target(sc, cfg)
+        return PickPlan(status, f"{why}; no look to read the unsure one(s) could be planned", detections=sc.dets,
+                        obstacles=tuple(sc.extra), timings_ms=timings, attempts=tuple(attempts), **base)
     assert motion is not None
     reason = motion.reason
     n_tried = len({a["index"] for a in attempts if a["status"] not in ("look_frame",)})
