@@ -11,11 +11,14 @@ planner may move through:
     of the space the arm swings through near its base, all of it aisle);
   - the robot's own body where it stands (``free``: known free space).
 Every other cell within the workspace (behind a surface, outside every view, or where no ray
-returned) is unknown and is an obstacle (``unseen_cells``), so the arm does not swing through
-a neighbouring plant's stem hidden behind a leaf or outside the picture. The cells near the
-cut are exempt in ``harvest.motion.motion.filter_unseen`` (the jaws close behind the
-peduncle, where no camera sees). Cells are the cloud octree's voxels (``points_voxel``), so
-the two merge into one octree.
+returned) is unseen (:func:`classify`, :func:`unseen_cells`). Two uses (``configs/pipeline.yaml``):
+  - ``hidden_stems`` (default): every vertical line the cloud shows continues through unseen
+    cells as a widening stem capsule (:func:`hidden_stems`): a stem hidden behind a leaf or
+    below the picture is an obstacle where it may be;
+  - ``unseen_space``: all unseen cells are obstacles for the arm (a second octree of
+    ``unseen_voxel`` cells, minus those near the cut: ``harvest.motion.motion.filter_unseen``,
+    since the jaws close behind the peduncle, where no camera sees). Off by default: from one
+    far view it leaves few ways in (docs/pipeline.md, "Unseen space").
 """
 
 from __future__ import annotations
