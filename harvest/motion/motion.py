@@ -112,7 +112,8 @@ def planning_scene(
 
 def filter_unseen(cells: np.ndarray, cut: np.ndarray, config: MotionConfig) -> np.ndarray:
     """The unseen cells (centres (N, 3)) but those reaching within ``points_clear_radius`` of
-    the cut point: the jaws close behind the peduncle, where no camera that sees it sees."""
+    the cut point (and, with ``unseen_reach``, those farther than that): the jaws close behind
+    the peduncle, where the cameras that see it cannot."""
     c = np.asarray(cells, float).reshape(-1, 3)
     h = config.unseen_voxel * np.sqrt(3.0) / 2
     d = np.linalg.norm(c - cut, axis=1)

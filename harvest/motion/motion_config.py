@@ -48,8 +48,9 @@ class SceneConfig:
     points_skeleton_clear: float = 0.01
     """[m] cloud points this close to a skeleton primitive are dropped (already modelled)."""
     unseen_voxel: float = 0.04
-    """[m] cell size of the unseen space (``harvest.pick.unseen``): the cells no frame's depth
-    rays carved are obstacles, except within ``points_clear_radius`` of the cut."""
+    """[m] cell size of the unseen space (``harvest.pick.unseen``): with the pipeline's
+    ``unseen_space``, the cells no frame's depth rays carved are obstacles, except within
+    ``points_clear_radius`` of the cut."""
     unseen_reach: float | None = None
     """[m] unseen cells farther than this from the cut point are dropped (None: none are)."""
 
