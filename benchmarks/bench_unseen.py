@@ -36,14 +36,7 @@ REACH = 1.0
 
 
 def _stem_points(plant) -> np.ndarray:
-    out = []
-    for p in plant.scene.primitives:
-        if p.part != "stem":
-            continue
-        T, half = p.T_base_prim, p.size[1] / 2
-        n = max(2, int(np.ceil(2 * half / 0.01)) + 1)
-        out.append(T[:3, 3] + np.linspace(-half, half, n)[:, None] * T[:3, 2])
-    pts = np.concatenate(out)
+    pts = np.concatenate([P._axis_samples(p) for p in plant.scene.primitives if p.part == "stem"])
     return pts[(np.linalg.norm(pts, axis=1) < REACH) & (pts[:, 2] > -0.05)]
 
 
@@ -131,14 +124,14 @@ def plot(path: str, seed: int, split: str, use_labels: bool) -> None:
     first = {"true": True, "hidden": True, "fit": True}
     for q in plant.scene.primitives:
         if q.part == "stem":
-            a = _axis(q)
+            a = P._axis_samples(q)
             m = np.abs(a[:, 1] - y0) <= 0.04
             if m.any():
                 ax.plot(a[m, 0], a[m, 2], color="#228833", lw=2.5, label="true stem" if first["true"] else None)
                 first["true"] = False
     for q in sc.extra:
         if q.part == "stem" and q.kind == "capsule":
-            a = _axis(q)
+            a = P._axis_samples(q)
             if (np.abs(a[:, 1] - y0) <= 0.04).any():
                 key = "hidden" if q.name.startswith("hidden") else "fit"
                 colour = "#ee7733" if key == "hidden" else "#66ccee"
@@ -156,12 +149,6 @@ def plot(path: str, seed: int, split: str, use_labels: bool) -> None:
     fig.tight_layout()
     fig.savefig(path)
     print(f"wrote {path}")
-
-
-def _axis(q) -> np.ndarray:
-    T, half = q.T_base_prim, q.size[1] / 2
-    k = max(2, int(np.ceil(2 * half / 0.01)) + 1)
-    return T[:3, 3] + np.linspace(-half, half, k)[:, None] * T[:3, 2]
 
 
 def main() -> None:

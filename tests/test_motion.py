@@ -23,33 +23,20 @@ def cfg():
 def test_config_loads_and_validates(tmp_path, cfg):
     assert cfg.planner.name == "RRTConnect" and cfg.check_resolution == 0.01
     bad = tmp_path / "m.yaml"
-    bad.write_text("planner: Dijkstra\n")
-    with pytest.raises(ConfigError, match="planner.*RRTConnect"):
-        load_motion_config(bad)
-    bad.write_text("margin: -1\n")
-    with pytest.raises(ConfigError, match="margin"):
-        load_motion_config(bad)
-    bad.write_text("marginn: 0.1\n")
-    with pytest.raises(ConfigError, match="marginn"):
-        load_motion_config(bad)
-    bad.write_text("planner: {name: Dijkstra}\n")
-    with pytest.raises(ConfigError, match="planner.name.*RRTConnect"):
-        load_motion_config(bad)
-    bad.write_text("scene: {margin: -1}\n")
-    with pytest.raises(ConfigError, match="scene.margin"):
-        load_motion_config(bad)
-    bad.write_text("scene: {unseen_voxel: 0}\n")
-    with pytest.raises(ConfigError, match="scene.unseen_voxel"):
-        load_motion_config(bad)
-    bad.write_text("scene: {unseen_reach: -0.1}\n")
-    with pytest.raises(ConfigError, match="scene.unseen_reach"):
-        load_motion_config(bad)
-    bad.write_text("planner: {plan_resolution: 0.001}\n")
-    with pytest.raises(ConfigError, match="plan_resolution"):
-        load_motion_config(bad)
-    bad.write_text("cut_pose: {refine_seeds: -1}\n")
-    with pytest.raises(ConfigError, match="cut_pose.refine_seeds"):
-        load_motion_config(bad)
+    for text, names in (
+        ("planner: Dijkstra", "planner.*RRTConnect"),
+        ("margin: -1", "margin"),
+        ("marginn: 0.1", "marginn"),
+        ("planner: {name: Dijkstra}", "planner.name.*RRTConnect"),
+        ("scene: {margin: -1}", "scene.margin"),
+        ("scene: {unseen_voxel: 0}", "scene.unseen_voxel"),
+        ("scene: {unseen_reach: -0.1}", "scene.unseen_reach"),
+        ("planner: {plan_resolution: 0.001}", "plan_resolution"),
+        ("cut_pose: {refine_seeds: -1}", "cut_pose.refine_seeds"),
+    ):
+        bad.write_text(text + "\n")
+        with pytest.raises(ConfigError, match=names):
+            load_motion_config(bad)
 
 
 def test_sections_and_the_flat_names_of_earlier_releases(tmp_path, cfg):

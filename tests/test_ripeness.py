@@ -9,7 +9,7 @@ import pytest
 from harvest.errors import HarvestError
 from harvest.io.frame import labels_from_json, labels_to_json
 from harvest.motion.robot import load_robot
-from harvest.perception.ripeness import estimate_ripeness, linear_to_srgb, ripeness_of_hue
+from harvest.perception.ripeness import _srgb_to_linear, estimate_ripeness, linear_to_srgb, ripeness_of_hue
 from harvest.pick.pipeline import is_ripe, labels_as_detections, load_pipeline_config, plan_pick
 from harvest.scene.dataset import make_scene
 from harvest.scene.render import PART_IDS
@@ -32,9 +32,7 @@ def _estimates(frame):
 
 def _shift(rgb: np.ndarray, gains) -> np.ndarray:
     """A white-balance / exposure change: per-channel gains in linear light."""
-    c = rgb / 255.0
-    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4) * np.asarray(gains)
-    return linear_to_srgb(lin)
+    return linear_to_srgb(_srgb_to_linear(rgb) * np.asarray(gains))
 
 
 def test_hue_scale_runs_from_green_to_red():

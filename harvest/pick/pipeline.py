@@ -89,6 +89,13 @@ def maybe_ripe(det: Detection, cfg: PipelineConfig) -> bool:
     return det.ripeness + cfg.ripe_k * float(det.ripeness_sigma or 0.0) >= cfg.ripe_min
 
 
+def _ripeness_text(det: Detection) -> str:
+    """A detection's ripeness reading for a reason: '0.61 +- 0.05', or '?' without one."""
+    if det.ripeness is None:
+        return "?"
+    return f"{det.ripeness:.2f} +- {float(det.ripeness_sigma or 0.0):.2f}"
+
+
 def to_base(T_base_camera: np.ndarray, p: np.ndarray) -> np.ndarray:
     return T_base_camera[:3, :3] @ np.asarray(p, dtype=float) + T_base_camera[:3, 3]
 
@@ -160,13 +167,28 @@ def cloud_points(frame: Frame, skeletons: list[BunchSkeleton], cfg: PipelineConf
     """Frame depth as base-frame obstacle points (see :mod:`harvest.pick.cloud`): valid range,
     speckle removal, the robot self-filter at ``q_start`` (with ``robot``), minus the points the
     skeletons' fruits and peduncles explain (their radius + k * sigma3d); stem points stay."""
+    return _unexplained(observed_points(frame, cfg, robot, q_start), skeletons, cfg, sigmas)
+
+
+def observed_points(frame: Frame, cfg: PipelineConfig, robot: Any = None, q_start: np.ndarray | None = None) -> np.ndarray:
+    """The frame's depth as base-frame points, one per ``cloud_voxel``: valid range, speckle
+    removal, and (with ``robot``) the robot self-filter at ``q_start``: all a frame measured
+    but the robot itself."""
     from harvest.motion.collision import points_in_robot
-    from harvest.pick.cloud import depth_points, explained
+    from harvest.pick.cloud import depth_points
 
     pts = depth_points(frame, cfg.cloud_voxel, cfg.cloud_min_range, cfg.cloud_max_range, cfg.cloud_min_support)
     if robot is not None and len(pts):
         q = robot.q_home if q_start is None else q_start
         pts = pts[~points_in_robot(robot, q, pts, cfg.self_filter_pad)]
+    return pts
+
+
+def _unexplained(pts: np.ndarray, skeletons: list[BunchSkeleton], cfg: PipelineConfig,
+                 sigmas: list[dict[str, float]] | None = None) -> np.ndarray:
+    """``pts`` minus those the skeletons' fruits and peduncles explain (``cloud.explained``)."""
+    from harvest.pick.cloud import explained
+
     sg = sigmas if sigmas is not None else [{} for _ in skeletons]
     return pts[~explained(pts, skeletons, sg, cfg.cloud_explain_k, cfg.cloud_explain_floor, cfg.cloud_explain_max)]
 
@@ -430,15 +452,12 @@ def _axis_samples(p: Primitive, step: float = 0.01) -> np.ndarray:
     return T[:3, 3] + np.linspace(-half, half, n)[:, None] * T[:3, 2]
 
 
-def _aisle_depth(frame: Frame, cfg: PipelineConfig, robot: Any, q0: np.ndarray) -> float:
+def _aisle_depth(frame: Frame, cfg: PipelineConfig, robot: Any, q0: np.ndarray,
+                 observed: np.ndarray | None = None) -> float:
     """[m] how far from ``frame``'s image plane the nearest surface it measured lies, the robot
-    itself left out (its self-filter): the aisle, where nothing of the plant row is."""
-    from harvest.motion.collision import points_in_robot
-    from harvest.pick.cloud import depth_points
-
-    pts = depth_points(frame, cfg.cloud_voxel, cfg.cloud_min_range, cfg.cloud_max_range, cfg.cloud_min_support)
-    if len(pts):
-        pts = pts[~points_in_robot(robot, q0, pts, cfg.self_filter_pad)]
+    itself left out (its self-filter): the aisle, where nothing of the plant row is.
+    ``observed``: the frame's :func:`observed_points` when they are already at hand."""
+    pts = observed_points(frame, cfg, robot, q0) if observed is None else observed
     if not len(pts):
         return 0.0
     T = np.asarray(frame.T_base_camera, float)
@@ -468,7 +487,8 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
             extra.extend(partial_primitives(sk, i))
     sigmas = [{k: float(v) for k, v in d.sigma3d.items()} for d in dets]
     # several views: the union of their clouds (each filtered the same way)
-    clouds = [cloud_points(f, skeletons, cfg, robot, q0, sigmas) for f in frames] if cfg.use_cloud else []
+    observed = [observed_points(f, cfg, robot, q0) for f in frames] if cfg.use_cloud else []
+    clouds = [_unexplained(o, skeletons, cfg, sigmas) for o in observed]
     if near_cut is not None and cfg.look.cloud_clear > 0 and len(clouds) > 1:
         clouds[1:] = [c[~_on_truss(c, skeletons[near_cut], cfg.look.cloud_clear)] for c in clouds[1:]]
     points = np.vstack(clouds) if cfg.use_cloud else None
@@ -491,7 +511,8 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
         from harvest.pick import unseen as us
 
         size = scene_cfg.unseen_voxel
-        aisle = functools.cache(lambda: _aisle_depth(frame, cfg, robot, q0))  # only if a stem goes on
+        # only if a stem goes on, from the far frame's points where the cloud measured them
+        aisle = functools.cache(lambda: _aisle_depth(frame, cfg, robot, q0, observed[0] if observed else None))
 
         def hidden(p: np.ndarray) -> np.ndarray:
             return us.classify(frames, us.cell_centres(p, size), size, cfg.cloud_min_range, free, aisle())[0]
@@ -739,9 +760,7 @@ def plan_pick(
         if not order:  # a look to read the ripeness: the close view's reading is the harvest rule's
             if not is_ripe(close_det, cfg):
                 timings["total"] = (time.perf_counter() - t0) * 1e3
-                seen = "?" if close_det.ripeness is None else (
-                    f"{close_det.ripeness:.2f} +- {float(close_det.ripeness_sigma or 0.0):.2f}")
-                why = (f"the look read the target's ripeness {seen}: not ripe by the rule (ripeness - "
+                why = (f"the look read the target's ripeness {_ripeness_text(close_det)}: not ripe by the rule (ripeness - "
                        f"{cfg.ripe_k:g} sigma >= {cfg.ripe_min:g}, every fruit >= {cfg.ripe_fruit_min:g})")
                 return PickPlan(PlanStatus.NO_RIPE_TARGET, why, detections=sc.dets, target=far_target,
                                 timings_ms=timings, attempts=tuple(attempts), **base)
@@ -820,10 +839,8 @@ def plan_pick(
             if not isinstance(lp, str):
                 timings["total"] = (time.perf_counter() - t0) * 1e3
                 sig = lk.cut_sigma(sc.dets[target])
-                d = sc.dets[target]
                 why = (f"look {lp.index} of at most {lcfg.max_looks}: " + (
-                    f"no truss is ripe for sure, this one reads ripeness "
-                    f"{'?' if d.ripeness is None else f'{d.ripeness:.2f} +- {float(d.ripeness_sigma or 0.0):.2f}'}"
+                    f"no truss is ripe for sure, this one reads ripeness {_ripeness_text(sc.dets[target])}"
                     if to_read else
                     f"the cut zone is known to {'?' if not np.isfinite(sig) else f'{sig * 1e3:.1f}'} mm "
                     f"(cut at <= {lcfg.sigma_max * 1e3:.1f} mm)") +
