@@ -9,6 +9,7 @@ scene:  # the planning scene's obstacles
   workspace_radius: 1.3        # [m] obstacles/points farther from the base are dropped
   floor_z: -0.05               # [m] floor slab top in the base frame (null: none)
   points_voxel: 0.02           # [m] cloud obstacle voxel size
+  points_dilation: sparse      # how cloud voxels keep the margin: sparse (few occupied neighbours, e.g. a twine's scattered returns: by whole voxels; densely measured: the margin alone) | vertical (only sparse ones on vertical lines grow; labels plans: pipeline.yaml) | voxel (all grow) | exact (none)
   points_clear_radius: 0.05    # [m] cloud points this close to the cut point are ignored (leaves get pushed aside), unless on a curved surface (a fruit)
   points_skeleton_clear: 0.01  # [m] cloud points on modelled skeleton geometry are ignored
   unseen_voxel: 0.04           # [m] cells of the unseen space (what no depth ray carved is an obstacle; pipeline.yaml unseen_space)

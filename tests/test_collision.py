@@ -150,7 +150,81 @@ def test_points_block_like_obstacles():
     assert sc.collides(robot.q_home)
     far = build_scene(robot, [], -1, _cfg(margin=0.005), points=blob + [0.0, 0.0, 0.5])
     assert not far.collides(robot.q_home)
-    assert point_octree(np.zeros((0, 3)), 0.02, 0.0) is None
+    assert point_octree(np.zeros((0, 3)), 0.02) is None
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_a_cloud_voxel_keeps_exactly_the_margin(name):
+    """With ``points_dilation: exact`` a cloud point's voxel collides with the robot iff the
+    voxel's box lies within the margin of a robot geometry, in every mode and in the
+    diagnostics; ``voxel`` blocks all of that and more: the voxels within ceil(margin / voxel)
+    cells too (at 2 cm voxels a 5 mm margin is 2 cm)."""
+    import coal
+    import pinocchio as pin
+
+    robot = load_robot(name)
+    q = robot.q_home
+    voxel, margin = 0.02, 0.005
+    gm = robot.collision_model
+    gd = pin.GeometryData(gm)
+    pin.forwardKinematics(robot.model, robot.data, q)
+    pin.updateGeometryPlacements(robot.model, robot.data, gm, gd)
+    movers = [coal.CollisionObject(gm.geometryObjects[i].geometry, coal.Transform3s(gd.oMg[i].rotation, gd.oMg[i].translation))
+              for i in range(gm.ngeoms) if gm.geometryObjects[i].parentJoint > 0]
+    tcp = robot.fk_tcp(q)[:3, 3]
+    rng = np.random.default_rng(3)
+    outcomes = {"hit": 0, "free within a voxel of the margin": 0}
+    voxel_only = 0
+    for _ in range(60):
+        p = tcp + rng.normal(0.0, 0.06, 3)
+        cell = (np.floor(p / voxel) + 0.5) * voxel
+        box = coal.CollisionObject(coal.Box(voxel, voxel, voxel), coal.Transform3s(np.eye(3), cell))
+        d = min(coal.distance(box, m, coal.DistanceRequest(), coal.DistanceResult()) for m in movers)
+        if abs(d - margin) < 2e-4:
+            continue  # numerically on the boundary
+        sc = build_scene(robot, [], -1, _cfg(margin=margin, points_dilation="exact"), points=p[None])
+        want = d < margin
+        assert sc.collides(q, "transit") == want and sc.collides(q, "approach") == want, d
+        assert bool(sc.colliding_pairs(q)) == want, d
+        assert (sc.min_distance(q)[0] < 0) == want, d
+        grown = build_scene(robot, [], -1, _cfg(margin=margin, points_dilation="voxel"), points=p[None]).collides(q, "transit")
+        assert grown or not want, d  # the whole-voxel dilation contains the exact margin
+        outcomes["hit"] += want
+        outcomes["free within a voxel of the margin"] += not want and d < margin + voxel
+        voxel_only += grown and not want
+    assert min(outcomes.values()) > 0, outcomes  # both sides of the margin were exercised
+    assert voxel_only > 0  # and the dilation blocks more
+
+
+def test_sparse_voxels_grow_and_dense_ones_keep_the_margin():
+    """``points_dilation: sparse``: a voxel with few occupied neighbours (a twine's scattered
+    returns) gets the whole-voxel clearance, a densely measured block the exact margin;
+    ``vertical`` grows only the sparse voxels on a vertical line or alone."""
+    from harvest.motion.collision_shapes import sparse_voxels
+
+    voxel, margin = 0.02, 0.005
+    line = np.stack([np.zeros(12), np.zeros(12), np.arange(12) * voxel], 1) + 0.003
+    r = np.arange(3) * voxel
+    block = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3) + [0.303, 0.003, 0.003]
+    across = np.stack([np.arange(12) * voxel, np.full(12, 0.1), np.zeros(12)], 1) + 0.003  # a stalk seen across
+    mask = sparse_voxels(np.concatenate([line, block, across]), voxel)
+    assert mask[:12].all() and not mask[12:39].any() and mask[39:].all()
+    upright = sparse_voxels(np.concatenate([line, block, across, [[0.5, 0.5, 0.5]]]), voxel, vertical=True)
+    assert upright[:12].all() and not upright[12:51].any() and upright[51]  # a lone return stays grown
+    robot = load_robot("ur5")
+    q = robot.q_home
+    tcp = robot.fk_tcp(q)[:3, 3]
+    rng = np.random.default_rng(5)
+    differ = {"single": 0, "block": 0}
+    for _ in range(40):
+        p = tcp + rng.normal(0.0, 0.05, 3)
+        for kind, pts in (("single", p[None]), ("block", p + np.stack(np.meshgrid(*[np.arange(-1, 2) * voxel] * 3,
+                                                                                     indexing="ij"), -1).reshape(-1, 3))):
+            got = {m: build_scene(robot, [], -1, _cfg(margin=margin, points_dilation=m), points=pts).collides(q)
+                   for m in ("voxel", "exact", "sparse")}
+            assert got["sparse"] == got["voxel" if kind == "single" else "exact"], (kind, got)
+            differ[kind] += got["voxel"] != got["exact"]
+    assert min(differ.values()) > 0, differ  # the two rules disagreed on both kinds
 
 
 def test_min_distance_is_positive_when_free(scene_ur5):

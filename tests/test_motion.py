@@ -31,6 +31,7 @@ def test_config_loads_and_validates(tmp_path, cfg):
         ("scene: {margin: -1}", "scene.margin"),
         ("scene: {unseen_voxel: 0}", "scene.unseen_voxel"),
         ("scene: {unseen_reach: -0.1}", "scene.unseen_reach"),
+        ("scene: {points_dilation: sphere}", "scene.points_dilation.*voxel, exact"),
         ("planner: {plan_resolution: 0.001}", "plan_resolution"),
         ("cut_pose: {refine_seeds: -1}", "cut_pose.refine_seeds"),
     ):

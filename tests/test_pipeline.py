@@ -94,7 +94,7 @@ def test_leaves_are_pushed_at_reduced_speed_only_when_there_is_no_other_way():
     from harvest.types import PlanStatus, SceneGeometry
 
     robot = load_robot("ur5")
-    plant, rendered = make_scene(200013, split="heldout")
+    plant, rendered = make_scene(200030, split="heldout")
     cfg = load_pipeline_config()
     cfg = _replace(cfg, look=_replace(cfg.look, max_looks=0, mode="never"))
     off = plan_pick(rendered.frame, robot, robot.q_home, _replace(cfg, push_leaves=False), use_labels=True)
@@ -142,3 +142,30 @@ def test_a_stem_extension_ends_before_the_robots_body(ur5):
     assert 0.0 < bounded.stem_extension[1] < 0.6
     assert not stem_low_in_robot(bounded)
     assert _bounded_extensions([sk], 0.6, lambda c, r: np.zeros(len(c), bool))[0] is sk  # nothing known: unchanged
+
+
+def test_labels_plans_keep_the_voxel_clearance_for_twine_only(tmp_path):
+    """--use-labels plans against cloud voxels that keep the margin alone except sparse ones on
+    vertical lines (the labelled skeletons that explain the other points away are exact); from
+    frames the motion config's rule holds; an unknown rule is refused naming the field."""
+    from dataclasses import replace
+
+    from harvest.errors import ConfigError
+    from harvest.motion.motion import load_motion_config
+    from harvest.pick import pipeline as pp
+
+    cfg = load_pipeline_config()
+    mcfg = load_motion_config()
+    frame = make_scene(200001, split="heldout")[1].frame
+    robot = load_robot("ur5")
+    sc = pp._scene([frame], labels_as_detections(frame).detections, cfg, robot, robot.q_home)
+    target = rank_targets(sc.dets, sc.skeletons, cfg)[0]
+    for use_labels, want in ((True, "vertical"), (False, "sparse")):
+        assert pp._target_config(sc, target, mcfg, cfg, 0, use_labels).points_dilation == want
+    assert (cfg.labels_points_dilation, mcfg.points_dilation) == ("vertical", "sparse")
+    with pytest.raises(ValueError, match="labels_points_dilation"):
+        replace(cfg, labels_points_dilation="sphere").validate()
+    bad = tmp_path / "p.yaml"
+    bad.write_text("labels_points_dilation: sphere\n")
+    with pytest.raises(ConfigError, match="labels_points_dilation"):
+        load_pipeline_config(bad)

@@ -5,8 +5,9 @@ stem S1-S2-P3 extended beyond both ends (and joined to the next bunch up on the 
 the peduncle P3-P4-P5, each fruit as a sphere plus a cover for its hidden stalk. Radii grow
 by the safety margin, which is exact for spheres and capsules and lets coal's broad phase
 (which ignores per-pair security margins) do the work. Extra exact primitives are inflated the
-same way. An optional point cloud becomes one voxel octree, dilated by the margin; the optional
-unseen space another, of its own cells.
+same way. An optional point cloud becomes one voxel octree whose cells keep the margin, grown
+by whole voxels or exactly (coal's security margin on the octree's pairs, its bounding box grown
+by it for the broad phase); the optional unseen space another, of its own cells.
 
 Two checks ("modes"):
   - 'transit': every moving robot link against everything, plus SRDF self-collision;
@@ -35,6 +36,7 @@ from harvest.motion.collision_shapes import (  # noqa: F401  (re-exported: the s
     inflate,
     point_octree,
     skeleton_primitives,
+    sparse_voxels,
     stem_links,
 )
 from harvest.motion.motion_config import SceneConfig
@@ -63,6 +65,7 @@ class CollisionScene:
     they never move.
     """
 
+    # 9 parameters: the robot, each kind of obstacle (primitives, the cloud's two octrees, the unseen cells, the floor) and the rules (target, pedicel brush, the cloud's margin)
     def __init__(
         self,
         robot: Robot,
@@ -72,13 +75,17 @@ class CollisionScene:
         floor_z: float | None = None,
         brush_diameter: float = 0.0,
         unseen: coal.OcTree | None = None,
+        octree_margin: float = 0.0,
+        octree_grown: coal.OcTree | None = None,
     ):
         self.robot = robot
         self.primitives = tuple(primitives)
         self.target = target
         self.brush = tuple(brushable(p, target, brush_diameter) for p in self.primitives)
         """Per primitive: whether the tool's back may brush it (the pedicel rule)."""
-        self._octree, self._floor_z, self._unseen = octree, floor_z, unseen
+        self._octree, self._floor_z, self._unseen, self._grown = octree, floor_z, unseen, octree_grown
+        self.octree_margin = float(octree_margin)
+        """[m] clearance every cloud voxel keeps (the octree is not dilated: its pairs carry it)."""
         self.model, self.data = robot.model, robot.model.createData()
         gm = robot.collision_model
         self._gd = pin.GeometryData(gm)
@@ -113,12 +120,32 @@ class CollisionScene:
             trees["all"].registerObject(o)
             trees["target" if (p.bunch == target and p.part == "peduncle") else "soft"].registerObject(o)
         extra = []
+        # ``octree`` keeps ``octree_margin`` exactly: its own tree, queried with the margin as
+        # coal's security margin (a voxel grown by the margin, where whole voxels grew 5 mm into
+        # 20 mm); the broad phase ignores security margins, so its box grows. ``octree_grown``
+        # holds voxels already grown by whole voxels: an obstacle like any other.
+        self._points_tree: coal.DynamicAABBTreeCollisionManager | None = None
+        self._cb_points = coal.CollisionCallBackDefault()
+        self._cb_points.data.request.security_margin = self.octree_margin
+        self._escape_points = octree is not None
         if octree is not None:
-            extra.append(coal.CollisionObject(octree, coal.Transform3s()))
+            o = coal.CollisionObject(octree, coal.Transform3s())
+            o.computeAABB()
+            box = o.getAABB()
+            box.min_ = np.asarray(box.min_) - self.octree_margin
+            box.max_ = np.asarray(box.max_) + self.octree_margin
+            self._points_tree = coal.DynamicAABBTreeCollisionManager()
+            self._points_tree.registerObject(o)
+            self._points_tree.setup()
+            self._points_object = o
         if unseen is not None:
             extra.append(coal.CollisionObject(unseen, coal.Transform3s()))
+        if octree_grown is not None:  # cloud voxels grown by whole voxels: no margin of their own
+            extra.append(coal.CollisionObject(octree_grown, coal.Transform3s()))
         if floor_z is not None:
             extra.append(coal.CollisionObject(coal.Box(20.0, 20.0, 2.0), coal.Transform3s(np.eye(3), np.array([0.0, 0.0, floor_z - 1.0]))))
+        if octree is not None:
+            self._objects.append(self._points_object)  # in _names' order; queried in its own tree
         for o in extra:
             self._objects.append(o)
             trees["all"].registerObject(o)
@@ -128,19 +155,22 @@ class CollisionScene:
         self._trees = trees
         self._has_brush = any(self.brush)
         self._names = [p.name for p in self.primitives] + (["points"] if octree is not None else []) + (
-            ["unseen"] if unseen is not None else []) + (["floor"] if floor_z is not None else [])
+            ["unseen"] if unseen is not None else []) + (["points"] if octree_grown is not None else []) + (
+            ["floor"] if floor_z is not None else [])
         self.escape_ignored: tuple[str, ...] = ()
         self._cb = coal.CollisionCallBackDefault()
         self.n_checks = 0
         self._pin_scene: tuple[pin.GeometryModel, dict[str, pin.GeometryData]] | None = None
+        self._margin_pairs = np.zeros(0, bool)
 
     def _mode(self, mode: str) -> str:
         if mode not in MODES:
             raise HarvestError(f"unknown collision mode {mode!r} (valid: {', '.join(MODES)})")
         return mode
 
-    def _hit(self, tree: coal.DynamicAABBTreeCollisionManager, robot_tree: coal.DynamicAABBTreeCollisionManager) -> bool:
-        cb = self._cb
+    def _hit(self, tree: coal.DynamicAABBTreeCollisionManager, robot_tree: coal.DynamicAABBTreeCollisionManager,
+             cb: coal.CollisionCallBackDefault | None = None) -> bool:
+        cb = self._cb if cb is None else cb
         cb.data.result.clear()
         cb.data.done = False
         tree.collide(robot_tree, cb)
@@ -156,8 +186,11 @@ class CollisionScene:
         if pin.computeCollisions(self._self_manager, True):
             return True
         self._movers.update()
+        points = self._points_tree
         if mode == "escape" and "escape" in self._trees:
-            return self._hit(self._trees["escape"], self._movers)
+            if self._hit(self._trees["escape"], self._movers):
+                return True
+            return points is not None and self._escape_points and self._hit(points, self._movers, self._cb_points)
         if mode in ("transit", "escape"):
             if self._hit(self._trees["all"], self._movers):
                 return True
@@ -169,6 +202,8 @@ class CollisionScene:
             self._arm.update()
             if self._hit(self._trees["target"], self._arm):
                 return True
+        if points is not None and self._hit(points, self._movers, self._cb_points):
+            return True
         if not self._has_brush:
             return False
         self._rigid.update()
@@ -191,9 +226,11 @@ class CollisionScene:
         leaves their margin but never enters them)."""
         tree = coal.DynamicAABBTreeCollisionManager()
         skip = set(ignored)
+        points = self._points_object if self._points_tree is not None else None
         for name, o in zip(self._names, self._objects):
-            if name not in skip:
+            if name not in skip and o is not points:  # the margin-keeping cloud has its own tree
                 tree.registerObject(o)
+        self._escape_points = "points" not in skip
         for p in exact:
             o = _coal_object(p)
             self._objects.append(o)  # kept alive with the scene
@@ -215,7 +252,8 @@ class CollisionScene:
         if self._pin_scene is None:
             gm = self.robot.collision_model.clone()
             n_robot = gm.ngeoms
-            trees = [(n, t) for n, t in (("points", self._octree), ("unseen", self._unseen)) if t is not None]
+            trees = [(n, t) for n, t in (("points", self._octree), ("unseen", self._unseen), ("points", self._grown))
+                     if t is not None]
             names = [p.name for p in self.primitives] + [n for n, _ in trees]
             shapes = [coal_shape(p) for p in self.primitives] + [t for _, t in trees]
             poses = [pin.SE3(p.T_base_prim) for p in self.primitives] + [pin.SE3.Identity() for _ in trees]
@@ -248,6 +286,14 @@ class CollisionScene:
             back = tool - set(self.robot.jaw_geometry_ids)
             for gd in (gds["transit"], gds["approach"]):
                 off(gd, back, brushed)
+            self._margin_pairs = np.zeros(len(gm.collisionPairs), bool)  # pairs with the cloud keep its margin
+            if self._octree is not None:
+                pid = n_robot + len(self.primitives)
+                for k, cp in enumerate(gm.collisionPairs):
+                    if pid in (cp.first, cp.second):
+                        self._margin_pairs[k] = True
+                        for gd in (gds["transit"], gds["approach"]):
+                            gd.collisionRequests[k].security_margin = self.octree_margin
             self._pin_scene = (gm, gds)
         return self._pin_scene
 
@@ -270,7 +316,7 @@ class CollisionScene:
         best, names = np.inf, ("", "")
         for k, cp in enumerate(gm.collisionPairs):
             if gd.activeCollisionPairs[k]:
-                d = gd.distanceResults[k].min_distance
+                d = gd.distanceResults[k].min_distance - (self.octree_margin if self._margin_pairs[k] else 0.0)
                 if d < best:
                     best, names = d, (gm.geometryObjects[cp.first].name, gm.geometryObjects[cp.second].name)
         return float(best), names
@@ -287,7 +333,8 @@ def build_scene(
 ) -> CollisionScene:
     """The planning scene: all skeletons and extra primitives inflated by ``config.margin``
     (the target bunch's own fruits by ``target_fruit_margin``), plus the (already filtered)
-    point cloud as a voxel octree (``points_voxel``) dilated by the margin, the ``unseen``
+    point cloud as a voxel octree (``points_voxel``) whose voxels keep the margin
+    (``points_dilation``: by whole voxels, or exactly), the ``unseen``
     space's cell centres as an octree of ``unseen_voxel`` cells (not dilated: a cell is unseen
     unless wholly seen empty, ``harvest.pick.unseen``), the floor slab
     (``floor_z``), and the pedicel rule (``pedicel_brush_diameter`` > 0, :func:`brushable`).
@@ -309,13 +356,23 @@ def build_scene(
     if points is not None:
         points = np.asarray(points, float).reshape(-1, 3)
         points = points[np.linalg.norm(points, axis=1) < workspace_radius + voxel]
-    octree = point_octree(points, voxel, margin) if points is not None else None
+    grow = int(np.ceil(margin / voxel - 1e-9))
+    octree = grown = None
+    exact = config.points_dilation != "voxel"
+    if points is not None and config.points_dilation in ("sparse", "vertical"):
+        # barely resolved: grown by whole voxels; densely measured: the margin alone
+        thin = sparse_voxels(points, voxel, vertical=config.points_dilation == "vertical")
+        octree = point_octree(points[~thin], voxel) if (~thin).any() else None
+        grown = point_octree(points[thin], voxel, grow) if thin.any() else None
+    elif points is not None:
+        octree = point_octree(points, voxel, 0 if exact else grow)
     cells = None
     if unseen is not None:
         unseen = np.asarray(unseen, float).reshape(-1, 3)
         cells = point_octree(unseen[np.linalg.norm(unseen, axis=1) < workspace_radius + config.unseen_voxel],
-                             config.unseen_voxel, 0.0)
-    return CollisionScene(robot, prims, target, octree, floor_z, brush_diameter, cells)
+                             config.unseen_voxel)
+    return CollisionScene(robot, prims, target, octree, floor_z, brush_diameter, cells,
+                          octree_margin=margin if exact else 0.0, octree_grown=grown)
 
 
 def points_in_robot(robot: Robot, q: np.ndarray, points: np.ndarray, pad: float | np.ndarray) -> np.ndarray:

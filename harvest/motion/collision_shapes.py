@@ -15,7 +15,7 @@ import coal
 import numpy as np
 
 from harvest.errors import HarvestError
-from harvest.geometry import capsule_between, sphere_at, unique_keys
+from harvest.geometry import capsule_between, sphere_at, unique_keys, voxel_codes
 from harvest.types import FRUIT_NAMES, BunchSkeleton, Primitive
 
 SUBPEDUNCLE_RADIUS = 0.0025  # [m]
@@ -183,16 +183,56 @@ def coal_shape(p: Primitive) -> coal.CollisionGeometry:
     return shapes[p.kind]()
 
 
-def point_octree(points: np.ndarray, voxel: float, margin: float) -> coal.OcTree | None:
-    """Voxel octree of a point cloud, dilated by ``margin`` (conservative)."""
+def point_octree(points: np.ndarray, voxel: float, grow: int = 0) -> coal.OcTree | None:
+    """Voxel octree of a point cloud: every ``voxel`` [m] grid cell holding a point, and the
+    cells within ``grow`` cells of one (a whole-voxel dilation; an exact margin is the scene's:
+    ``CollisionScene(octree_margin=)``)."""
     if points is None or len(points) == 0:
         return None
     keys = np.floor(points / voxel).astype(np.int64)
-    k = int(np.ceil(margin / voxel - 1e-9))
-    if k > 0:
-        r = np.arange(-k, k + 1)
+    if grow > 0:
+        r = np.arange(-grow, grow + 1)
         offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
         keys = (keys[:, None, :] + offsets[None]).reshape(-1, 3)
     return coal.makeOctree((unique_keys(keys) + 0.5) * voxel, voxel)
 
 
+
+
+SPARSE_NEIGHBOURS = 4
+"""A cloud voxel with at most this many of its 26 neighbours occupied is a sparse return:
+a support twine the depth camera resolves in a few pixels, a stem's edge, a leaf's rim."""
+
+
+def sparse_voxels(points: np.ndarray, voxel: float, max_neighbours: int = SPARSE_NEIGHBOURS,
+                  vertical: bool = False) -> np.ndarray:
+    """(N,) True for the ``points`` whose ``voxel`` [m] cell has at most ``max_neighbours``
+    occupied cells among its 26 neighbours: where the cloud sees a thin or barely resolved
+    structure rather than a densely measured surface. ``vertical``: only those on a vertical
+    line (a cell directly above or below is occupied) or alone (none is), as a support twine
+    or a stem runs, floor to wire; a leaf's rim or a stalk seen across are not."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    if not len(pts):
+        return np.zeros(0, bool)
+    keys = np.floor(pts / voxel).astype(np.int64)
+    lo = keys.min(0) - 1
+    span = keys.max(0) - lo + 2  # neighbours stay on the grid: no aliasing
+    codes = np.unique(voxel_codes(keys, lo, span))
+    cells = unique_keys(keys)
+    r = np.arange(-1, 2)
+    offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
+    offsets = offsets[np.any(offsets != 0, axis=1)]
+    count = np.zeros(len(cells), int)
+    stacked = np.zeros(len(cells), bool)
+    for off in offsets:
+        n = voxel_codes(cells + off, lo, span)
+        i = np.clip(np.searchsorted(codes, n), 0, len(codes) - 1)
+        hit = codes[i] == n
+        count += hit
+        if off[0] == 0 and off[1] == 0:
+            stacked |= hit
+    thin = count <= max_neighbours
+    if vertical:
+        thin &= stacked | (count == 0)
+    cell_of = np.searchsorted(codes, voxel_codes(keys, lo, span))  # cells are in code order
+    return thin[cell_of]

@@ -43,6 +43,16 @@ class SceneConfig:
     """[m] top of a floor slab in the base frame (None: no floor)."""
     points_voxel: float = 0.02
     """[m] voxel size of the optional point-cloud obstacles."""
+    points_dilation: str = "sparse"
+    """How a cloud voxel keeps the margin: 'voxel', grown by whole voxels (at 2 cm, a 5 mm
+    margin becomes 2 cm); 'exact', by the margin alone (coal's security margin on the octree's
+    pairs); 'sparse', by whole voxels where the voxel has at most SPARSE_NEIGHBOURS occupied
+    neighbours (a support twine the depth camera resolves in a few returns, a stem's edge), by
+    the margin alone where the cloud measured a surface densely; 'vertical', as 'sparse' but
+    only sparse voxels on a vertical line or alone grow (twine and stems run floor to wire).
+    All voxels exact let labels plans through twine the camera barely sees, and frame plans
+    into what a wrongly placed skeleton explained away; 'vertical' frame plans too, once in
+    80 runs (a peduncle): plans from labels use it (the pipeline's labels_points_dilation)."""
     points_clear_radius: float = 0.05
     """[m] cloud points this close to the cut point are dropped: the cutter pushes leaves aside."""
     points_skeleton_clear: float = 0.01
@@ -225,6 +235,8 @@ class MotionConfig:
         return replace(self, **{s: replace(getattr(self, s), **kw) for s, kw in by_section.items()})
 
 
+POINTS_DILATIONS = ("voxel", "exact", "sparse", "vertical")
+
 SECTIONS: dict[str, type] = {"scene": SceneConfig, "cut_pose": CutPoseConfig, "ik": IKConfig,
                              "planner": PlannerConfig, "timing": TimingConfig, "validate": ValidateConfig}
 _SECTION_OF: dict[str, str] = {f.name: s for s, cls in SECTIONS.items() for f in fields(cls)}
@@ -249,6 +261,9 @@ def _check(section: Any) -> None:
                  "plan_resolution", "dt", "approach_cone_deg"):
         if name in have and get(name) <= 0:
             raise ConfigError(f"must be > 0, got {get(name)}", field=name)
+    if "points_dilation" in have and get("points_dilation") not in POINTS_DILATIONS:
+        raise ConfigError(f"unknown points_dilation {get('points_dilation')!r} (valid: {', '.join(POINTS_DILATIONS)})",
+                          field="points_dilation")
     if "unseen_reach" in have and get("unseen_reach") is not None and get("unseen_reach") <= 0:
         raise ConfigError(f"must be > 0 [m] or null (no limit), got {get('unseen_reach')}", field="unseen_reach")
     if "planner_iterations" in have and get("planner_iterations") < 0:

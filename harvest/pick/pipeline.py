@@ -547,6 +547,8 @@ def _target_config(sc: _Scene, target: int, mcfg: Any, cfg: PipelineConfig, n: i
     if not use_labels:
         m, mf = _margins(sc.dets[target], [sc.dets[i] for i in sc.complete if i != target], cfg, looked)
         tcfg = tcfg.with_(margin=tcfg.margin + m, target_fruit_margin=tcfg.target_fruit_margin + mf)
+    else:  # exact skeletons explained the cloud away: only possible twine keeps the voxel clearance
+        tcfg = tcfg.with_(points_dilation=cfg.labels_points_dilation)
     return tcfg
 
 

@@ -78,6 +78,11 @@ class PipelineConfig:
     at ``leaf_speed``; the plan says so (``motion.info['pushes_leaves']``)."""
     leaf_speed: float = 0.5
     """Fraction of the velocity and acceleration limits when pushing through leaves."""
+    labels_points_dilation: str = "vertical"
+    """The motion scene's ``points_dilation`` when planning from labels (the motion config's
+    from frames): the labelled skeletons explain the cloud's points away exactly, so only
+    what may be a barely resolved twine or stem keeps the whole-voxel clearance; a perceived
+    cut zone 3-4 cm off explains away parts of what the jaws then meet."""
     fit_stems: bool = True
     """Follow each detected bunch's stem through the cloud, from stem_z_range[0] (floor) to
     stem_z_range[1] (wire); the fitted capsules are obstacles beside the straight prior."""
@@ -134,6 +139,11 @@ class PipelineConfig:
         if not 0 <= self.margin_lo <= min(self.margin_hi, self.fruit_margin_hi):
             raise ValueError("needs 0 <= margin_lo <= margin_hi, fruit_margin_hi")
         self.look.validate()
+        from harvest.motion.motion_config import POINTS_DILATIONS
+
+        if self.labels_points_dilation not in POINTS_DILATIONS:
+            raise ValueError(f"labels_points_dilation '{self.labels_points_dilation}' is not valid "
+                             f"(valid: {', '.join(POINTS_DILATIONS)})")
         if not self.cut_candidate_budget or min(self.cut_candidate_budget) < 1:
             raise ValueError(f"cut_candidate_budget needs values >= 1, got {self.cut_candidate_budget}")
 
