@@ -334,7 +334,8 @@ def build_scene(
     """The planning scene: all skeletons and extra primitives inflated by ``config.margin``
     (the target bunch's own fruits by ``target_fruit_margin``), plus the (already filtered)
     point cloud as a voxel octree (``points_voxel``) whose voxels keep the margin
-    (``points_dilation``: by whole voxels, or exactly), the ``unseen``
+    (``points_dilation``: by whole voxels, exactly, or by whole voxels only where the cloud is
+    sparse), the ``unseen``
     space's cell centres as an octree of ``unseen_voxel`` cells (not dilated: a cell is unseen
     unless wholly seen empty, ``harvest.pick.unseen``), the floor slab
     (``floor_z``), and the pedicel rule (``pedicel_brush_diameter`` > 0, :func:`brushable`).
