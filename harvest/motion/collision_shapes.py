@@ -197,8 +197,6 @@ def point_octree(points: np.ndarray, voxel: float, grow: int = 0) -> coal.OcTree
     return coal.makeOctree((unique_keys(keys) + 0.5) * voxel, voxel)
 
 
-
-
 SPARSE_NEIGHBOURS = 4
 """A cloud voxel with at most this many of its 26 neighbours occupied is a sparse return:
 a support twine the depth camera resolves in a few pixels, a stem's edge, a leaf's rim."""
