@@ -16,28 +16,11 @@ import argparse
 import time
 
 import numpy as np
+from bench_cut_pose import labels_targets, pct  # the same labels-path scenes
 
 from harvest.motion.motion import load_motion_config, planning_scene
 from harvest.motion.motion_config import POINTS_DILATIONS
 from harvest.motion.robot import load_robot
-from harvest.pick import pipeline as pp
-from harvest.scene.dataset import make_scene
-
-
-def jobs_for(robot, seeds):
-    pcfg = pp.load_pipeline_config()
-    out = []
-    for seed in seeds:
-        frame = make_scene(seed, split="heldout")[1].frame
-        sc = pp._scene([frame], pp.labels_as_detections(frame).detections, pcfg, robot, robot.q_home)
-        order = pp.rank_targets(sc.dets, sc.skeletons, pcfg)
-        if order:
-            out.append(([sc.skeletons[i] for i in sc.complete], sc.complete.index(order[0]), sc.extra, sc.points))
-    return out
-
-
-def pct(x, q):
-    return float(np.percentile(x, q)) if len(x) else float("nan")
 
 
 def main() -> None:
@@ -50,7 +33,7 @@ def main() -> None:
     cfg = load_motion_config()
     for name in a.robots:
         robot = load_robot(name)
-        jobs = jobs_for(robot, range(a.seed, a.seed + a.scenes))
+        jobs = labels_targets(robot, range(a.seed, a.seed + a.scenes))
         qs = robot.q_home + np.random.default_rng(0).normal(0.0, 0.4, (a.checks, len(robot.q_home)))
         build = {m: [] for m in POINTS_DILATIONS}
         check = {m: [] for m in POINTS_DILATIONS}

@@ -42,19 +42,25 @@ def search(robot, cfg, job) -> tuple[float, int]:
     return (time.perf_counter() - t0) * 1e3, len(cands)
 
 
-def jobs_for(robot, seeds, cfg):
+def labels_targets(robot, seeds):
+    """Per held-out frame ``seed`` with a ripe target, the labels path of ``harvest plan
+    --use-labels``: (complete skeletons, the first-ranked target's index among them, the extra
+    obstacles, the frame's cloud)."""
     pcfg = pp.load_pipeline_config()
     out = []
     for seed in seeds:
-        _, rendered = make_scene(seed, split="heldout")
-        frame = rendered.frame
+        frame = make_scene(seed, split="heldout")[1].frame
         sc = pp._scene([frame], pp.labels_as_detections(frame).detections, pcfg, robot, robot.q_home)
         order = pp.rank_targets(sc.dets, sc.skeletons, pcfg)
-        if not order:
-            continue
-        sks = [sc.skeletons[i] for i in sc.complete]
-        ti = sc.complete.index(order[0])
-        scene, _ = planning_scene(robot, sks, ti, cfg, sc.extra, sc.points)
+        if order:
+            out.append(([sc.skeletons[i] for i in sc.complete], sc.complete.index(order[0]), sc.extra, sc.points))
+    return out
+
+
+def jobs_for(robot, seeds, cfg):
+    out = []
+    for sks, ti, extra, points in labels_targets(robot, seeds):
+        scene, _ = planning_scene(robot, sks, ti, cfg, extra, points)
         out.append((sks[ti], ti, scene.primitives))
     return out
 

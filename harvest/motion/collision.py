@@ -357,23 +357,21 @@ def build_scene(
     if points is not None:
         points = np.asarray(points, float).reshape(-1, 3)
         points = points[np.linalg.norm(points, axis=1) < workspace_radius + voxel]
-    grow = int(np.ceil(margin / voxel - 1e-9))
     octree = grown = None
-    exact = config.points_dilation != "voxel"
-    if points is not None and config.points_dilation in ("sparse", "vertical"):
-        # barely resolved: grown by whole voxels; densely measured: the margin alone
-        thin = sparse_voxels(points, voxel, vertical=config.points_dilation == "vertical")
-        octree = point_octree(points[~thin], voxel) if (~thin).any() else None
-        grown = point_octree(points[thin], voxel, grow) if thin.any() else None
-    elif points is not None:
-        octree = point_octree(points, voxel, 0 if exact else grow)
+    if points is not None:
+        # the voxels that grow by whole voxels (barely resolved), the rest keep the margin alone
+        mode = config.points_dilation
+        thin = (np.full(len(points), mode == "voxel") if mode in ("voxel", "exact")
+                else sparse_voxels(points, voxel, vertical=mode == "vertical"))
+        octree = point_octree(points[~thin], voxel)
+        grown = point_octree(points[thin], voxel, int(np.ceil(margin / voxel - 1e-9)))
     cells = None
     if unseen is not None:
         unseen = np.asarray(unseen, float).reshape(-1, 3)
         cells = point_octree(unseen[np.linalg.norm(unseen, axis=1) < workspace_radius + config.unseen_voxel],
                              config.unseen_voxel)
-    return CollisionScene(robot, prims, target, octree, floor_z, brush_diameter, cells,
-                          octree_margin=margin if exact else 0.0, octree_grown=grown)
+    return CollisionScene(robot, prims, target, octree, floor_z, brush_diameter, cells, octree_margin=margin,
+                          octree_grown=grown)
 
 
 def points_in_robot(robot: Robot, q: np.ndarray, points: np.ndarray, pad: float | np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ import coal
 import numpy as np
 
 from harvest.errors import HarvestError
-from harvest.geometry import capsule_between, sphere_at, unique_keys, voxel_codes
+from harvest.geometry import capsule_between, sphere_at, unique_keys, unique_voxels, voxel_codes
 from harvest.types import FRUIT_NAMES, BunchSkeleton, Primitive
 
 SUBPEDUNCLE_RADIUS = 0.0025  # [m]
@@ -213,10 +213,10 @@ def sparse_voxels(points: np.ndarray, voxel: float, max_neighbours: int = SPARSE
     if not len(pts):
         return np.zeros(0, bool)
     keys = np.floor(pts / voxel).astype(np.int64)
+    cells, cell_of, _ = unique_voxels(keys)  # in lexicographic order
     lo = keys.min(0) - 1
     span = keys.max(0) - lo + 2  # neighbours stay on the grid: no aliasing
-    codes = np.unique(voxel_codes(keys, lo, span))
-    cells = unique_keys(keys)
+    codes = voxel_codes(cells, lo, span)  # sorted, as the cells are
     r = np.arange(-1, 2)
     offsets = np.stack(np.meshgrid(r, r, r, indexing="ij"), -1).reshape(-1, 3)
     offsets = offsets[np.any(offsets != 0, axis=1)]
@@ -232,5 +232,4 @@ def sparse_voxels(points: np.ndarray, voxel: float, max_neighbours: int = SPARSE
     thin = count <= max_neighbours
     if vertical:
         thin &= stacked | (count == 0)
-    cell_of = np.searchsorted(codes, voxel_codes(keys, lo, span))  # cells are in code order
     return thin[cell_of]
