@@ -1,5 +1,7 @@
 """plan_pick: frame -> verified plan, on seeded synthetic scenes."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -78,6 +80,40 @@ def test_rank_targets_skips_far_and_incomplete():
         assert np.linalg.norm(sks[i].keypoints["P3"]) <= cfg.reach
         assert all(k in sks[i].keypoints for k in ("S1", "S2", "P3", "P4", "P5"))
     assert len(set(order)) == len(order)
+
+
+def test_rank_targets_with_a_rail_takes_what_a_platform_move_brings_within_reach():
+    cfg = load_pipeline_config()
+    _, rf = make_scene(3)
+    det = labels_as_detections(rf.frame).detections[0]
+    sk0 = skeleton_of(det, rf.frame.T_base_camera, cfg)
+
+    def at(p3):  # the same truss moved so that its P3 lies at p3 (base frame)
+        shift = np.asarray(p3, float) - sk0.keypoints["P3"]
+        return type(sk0)({k: v + shift for k, v in sk0.keypoints.items()}, sk0.fruit_radius)
+
+    ripe = replace(det, ripeness=0.9, ripeness_sigma=0.05, fruit_ripeness={}, score=0.9)
+    sks = [at([0.6, 0.0, 0.3]), at([0.6, -0.9, 0.3]), at([0.6, 1.6, 0.3]), at([1.2, 0.0, 0.3])]
+    dets = (ripe,) * len(sks)
+    rail = (np.array([0.0, 1.0, 0.0]), 0.6)
+    assert rank_targets(dets, sks, cfg) == [0]  # within reach from this base
+    # 1.08 m away, 0.6 m along the row: a move of -0.6 m brings it within reach; 1.7 m along the
+    # row is beyond the rail's range, 1.2 m straight ahead is beyond reach wherever the platform is
+    assert rank_targets(dets, sks, cfg, rail=rail) == [1]
+
+
+def test_a_ripe_truss_beyond_reach_answers_with_the_rail_shift(ur5):
+    # held-out scene 200000: from this base nothing ripe is within reach; two ripe trusses are
+    # 0.85-0.9 m along the row
+    _, rf = make_scene(200000, split="heldout")
+    plan = plan_pick(rf.frame, ur5, use_labels=True)
+    assert plan.status == PlanStatus.OUT_OF_REACH, plan.reason
+    shift = plan.motion.info["rail_shift"]
+    assert 0.05 <= abs(shift) <= 0.6 and "after a rail shift" in plan.reason
+    from harvest.motion.motion_config import load_motion_config
+
+    fixed = plan_pick(rf.frame, ur5, use_labels=True, motion_config=load_motion_config().with_(rail_range=0.0))
+    assert fixed.status == PlanStatus.NO_RIPE_TARGET
 
 
 def test_leaves_are_pushed_at_reduced_speed_only_when_there_is_no_other_way():
@@ -169,3 +205,18 @@ def test_labels_plans_keep_the_voxel_clearance_for_twine_only(tmp_path):
     bad.write_text("labels_points_dilation: sphere\n")
     with pytest.raises(ConfigError, match="labels_points_dilation"):
         load_pipeline_config(bad)
+
+
+def test_the_modelled_stem_axis_runs_as_far_as_the_stem_capsules():
+    from harvest.pick.pipeline import _stem_axis
+
+    cfg = load_pipeline_config()
+    _, rf = make_scene(3)
+    sk = skeleton_of(labels_as_detections(rf.frame).detections[0], rf.frame.T_base_camera, cfg)
+    k = sk.keypoints
+    up = (k["S1"] - k["P3"]) / np.linalg.norm(k["S1"] - k["P3"])
+    axis = _stem_axis(sk, 0.6)
+    assert np.allclose(axis[0], k["P3"] - 0.6 * up) and np.allclose(axis[-1], k["S1"] + 0.6 * up)
+    assert np.linalg.norm(np.diff(axis, axis=0), axis=1).max() <= 0.01 + 1e-9
+    short = _stem_axis(replace(sk, stem_extension=(0.1, 0.2)), 0.6)  # ends before the robot's body
+    assert np.allclose(short[0], k["P3"] - 0.2 * up) and np.allclose(short[-1], k["S1"] + 0.1 * up)

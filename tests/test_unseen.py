@@ -190,6 +190,28 @@ def test_sheets_steep_lines_stubs_and_modelled_stems_are_not_continued():
     assert not hidden_stems(stem, _lookup(hidden), 0.02, 0.007, (0.0, 0.7), modelled=[stem + [0.005, 0.0, 0.0]])
 
 
+def test_a_continued_stem_ends_where_it_reaches_a_modelled_stem():
+    from harvest.pick.unseen import STEM_JOIN, hidden_stems
+
+    hidden = _cells([0.3, -0.3, 0.0], [0.9, 0.3, 0.99])  # all unseen: only the join can stop it
+    seen = _column(0.61, 0.01, 0.20, 0.40)  # the stem, seen below a truss
+    # the truss's stem, modelled from 0.6 m up, 25 mm beside the straight line: the stem bent
+    modelled = np.linspace([0.635, 0.01, 0.60], [0.635, 0.01, 0.95], 36)
+    free = hidden_stems(seen, _lookup(hidden), 0.02, 0.007, (0.0, 0.95))
+    joined = hidden_stems(seen, _lookup(hidden), 0.02, 0.007, (0.0, 0.95), modelled=[modelled])
+
+    def top(caps):
+        return max(c.T_base_prim[2, 3] + c.size[1] / 2 * abs(c.T_base_prim[2, 2]) for c in caps)
+
+    assert top(free) >= 0.93  # on through the unseen space to the wire
+    # up until the widened line reaches the modelled stem (25 mm = STEM_JOIN + 5 mm of widening,
+    # 0.1 m past the evidence), not through the truss
+    assert 0.40 < top(joined) <= 0.62
+    assert STEM_JOIN < 0.025
+    # below the evidence nothing is modelled: it goes on down to the floor either way
+    assert min(c.T_base_prim[2, 3] - c.size[1] / 2 * abs(c.T_base_prim[2, 2]) for c in joined) <= 0.02
+
+
 def test_a_plan_that_may_not_enter_unseen_space_never_does():
     """With ``unseen_space`` on, the returned trajectory (every sample) stays out of every cell
     no ray carved, but those around the cut (the cut point slides along the peduncle by at most

@@ -133,15 +133,21 @@ def partial_primitives(sk: BunchSkeleton, index: int) -> list[Primitive]:
 
 
 def rank_targets(dets: tuple[Detection, ...], skeletons: list[BunchSkeleton], cfg: PipelineConfig,
-                 ripe_only: bool = True) -> list[int]:
+                 ripe_only: bool = True, rail: tuple[np.ndarray, float] | None = None) -> list[int]:
     """Candidate targets, best first: ripe by the harvest rule (``ripe_only``), well seen,
-    confident, and within reach."""
+    confident, and within reach. With ``rail`` (unit axis in the base frame, range [m]): only
+    those beyond reach that a platform move along the rail by at most the range brings within it."""
     scored = []
     for i, (d, sk) in enumerate(zip(dets, skeletons)):
         if d.score < cfg.min_score or not is_complete(sk):
             continue
-        if np.linalg.norm(sk.keypoints["P3"]) > cfg.reach:
+        p3 = np.asarray(sk.keypoints["P3"], float)
+        if rail is None and np.linalg.norm(p3) > cfg.reach:
             continue
+        if rail is not None:
+            along = float(np.clip(p3 @ rail[0], -rail[1], rail[1]))  # the move that brings it nearest
+            if np.linalg.norm(p3) <= cfg.reach or np.linalg.norm(p3 - along * rail[0]) > cfg.reach:
+                continue
         if ripe_only and not is_ripe(d, cfg):
             continue
         n_vis = sum(1 for v in d.visibility.values() if v == "visible")
@@ -452,6 +458,18 @@ def _axis_samples(p: Primitive, step: float = 0.01) -> np.ndarray:
     return T[:3, 3] + np.linspace(-half, half, n)[:, None] * T[:3, 2]
 
 
+def _stem_axis(sk: BunchSkeleton, extension: float, step: float = 0.01) -> np.ndarray:
+    """(K, 3) points every ``step`` [m] along the stem the skeleton models: S1 -> P3 continued
+    as its capsules continue (``extension`` [m], shortened by the skeleton's own limits)."""
+    k = sk.keypoints
+    s1, p3 = np.asarray(k["S1"], float), np.asarray(k["P3"], float)
+    up = (s1 - p3) / max(float(np.linalg.norm(s1 - p3)), 1e-9)
+    ext_up, ext_down = (min(extension, e) for e in (sk.stem_extension or (extension, extension)))
+    a, b = p3 - up * ext_down, s1 + up * ext_up
+    n = max(2, int(np.ceil(float(np.linalg.norm(b - a)) / step)) + 1)
+    return np.linspace(a, b, n)
+
+
 def _aisle_depth(frame: Frame, cfg: PipelineConfig, robot: Any, q0: np.ndarray,
                  observed: np.ndarray | None = None) -> float:
     """[m] how far from ``frame``'s image plane the nearest surface it measured lies, the robot
@@ -519,7 +537,7 @@ def _scene(frames: Sequence[Frame], dets: tuple[Detection, ...], cfg: PipelineCo
 
         if cfg.hidden_stems and points is not None:
             known = [_axis_samples(p) for p in extra if p.part == "stem" and p.kind == "capsule"] + [
-                np.linspace(skeletons[i].keypoints["S1"], skeletons[i].keypoints["P3"], 20) for i in complete]
+                _stem_axis(skeletons[i], stem_extension) for i in complete]
             extra.extend(us.hidden_stems(points, hidden, cfg.cloud_voxel, cfg.stem_radius, cfg.stem_z_range, known))
         if cfg.unseen_space:
             floor = scene_cfg.floor_z if scene_cfg.floor_z is not None else cfg.stem_z_range[0]
@@ -722,9 +740,16 @@ def plan_pick(
     unsure = [] if order or robot.T_flange_camera is None or lcfg.mode == "never" or use_labels else [
         i for i in rank_targets(sc.dets, sc.skeletons, cfg, ripe_only=False)
         if maybe_ripe(sc.dets[i], cfg) and not _was_picked(sc.skeletons[i], picked)]
-    if (order or unsure) and with_look:
+    beyond: list[int] = []
+    if not order and mcfg.rail_range > 0:
+        # nothing ripe within reach: a ripe truss a rail move brings within it is an answer
+        # (out_of_reach and the shift, from the motion stage's search), not "nothing ripe"
+        axis = np.asarray(mcfg.rail_axis, float)
+        beyond = [i for i in rank_targets(sc.dets, sc.skeletons, cfg, rail=(axis / np.linalg.norm(axis), mcfg.rail_range))
+                  if not _was_picked(sc.skeletons[i], picked)]
+    if (order or unsure or beyond) and with_look:
         looks_taken = len(frames) - 1
-        far_target = _looked_at(sc, order or unsure, np.asarray(frames[-1].T_base_camera, float))
+        far_target = _looked_at(sc, order or unsure + beyond, np.asarray(frames[-1].T_base_camera, float))
         # find the far frame's target in each look frame (an earlier look may have been at another target)
         pred = sc.skeletons[far_target].keypoints["P3"]
         sigma = lk.cut_sigma(sc.dets[far_target])
@@ -759,7 +784,7 @@ def plan_pick(
         close_ref = _in_reference(close_det, frames[-1].T_base_camera, frame)  # the reference camera's coordinates
         matched = _close_fruit_matches(sc.dets[far_target], close_ref, cfg)
         target_det = _with_cut_zone(sc.dets[far_target], close_ref, matched)
-        if not order:  # a look to read the ripeness: the close view's reading is the harvest rule's
+        if far_target in unsure:  # a look to read the ripeness: the close view's reading is the harvest rule's
             if not is_ripe(close_det, cfg):
                 timings["total"] = (time.perf_counter() - t0) * 1e3
                 why = (f"the look read the target's ripeness {_ripeness_text(close_det)}: not ripe by the rule (ripeness - "
@@ -804,12 +829,14 @@ def plan_pick(
                               if i != target_i and not _was_picked(sc.skeletons[i], picked)]
     timings["scene_build"] = (time.perf_counter() - t1) * 1e3
     to_read = bool(unsure) and not with_look and looks_taken < lcfg.max_looks
-    if not order and not to_read:
+    if not order and not to_read and not beyond:
         timings["total"] = (time.perf_counter() - t0) * 1e3
         status, why = _no_target(sc, cfg)
         return PickPlan(status, why, detections=sc.dets, obstacles=tuple(sc.extra), timings_ms=timings, **base)
     if to_read:
-        order = unsure  # only looks: none of these is cut before the close view calls it ripe
+        order = unsure + beyond  # only looks at these first: none is cut before the close view calls it ripe
+    elif not order:
+        order = beyond
     from harvest.motion.collision import skeleton_primitives
 
     shown: list[Primitive] = []
@@ -821,7 +848,8 @@ def plan_pick(
     for n, target in enumerate(order[: cfg.max_targets]):
         t_i = sc.complete.index(target)
         tcfg = _target_config(sc, target, mcfg, cfg, n, use_labels, looked=with_look and n == 0)
-        if to_read or (robot.T_flange_camera is not None and lk.needs_look(sc.dets[target], looks_taken, lcfg)):
+        reading = to_read and target in unsure
+        if reading or (robot.T_flange_camera is not None and lk.needs_look(sc.dets[target], looks_taken, lcfg)):
             # a look pays only if the cut is possible where the far frame puts the cut zone: probe
             # it without the perception margins first (a blocked target is not worth a look), and
             # without the unseen space, which the look is there to see
@@ -843,7 +871,7 @@ def plan_pick(
                 sig = lk.cut_sigma(sc.dets[target])
                 why = (f"look {lp.index} of at most {lcfg.max_looks}: " + (
                     f"no truss is ripe for sure, this one reads ripeness {_ripeness_text(sc.dets[target])}"
-                    if to_read else
+                    if reading else
                     f"the cut zone is known to {'?' if not np.isfinite(sig) else f'{sig * 1e3:.1f}'} mm "
                     f"(cut at <= {lcfg.sigma_max * 1e3:.1f} mm)") +
                     "; move to look.q, capture a frame, plan again with it and --q-start look.q")
@@ -854,7 +882,7 @@ def plan_pick(
                                 obstacles=tuple(shown + sc.extra), timings_ms=timings, attempts=tuple(attempts),
                                 look=lp, **base)
             attempts.append({"index": target, "status": "no_look", "reason": lp})
-        if to_read:
+        if reading:
             continue  # not ripe for sure, and no look to read it: never cut
         sig = lk.cut_sigma(sc.dets[target])
         if robot.T_flange_camera is not None and lcfg.mode != "never" and not use_labels and sig > lcfg.max_cut_sigma:
@@ -872,7 +900,8 @@ def plan_pick(
         if motion.status == PlanStatus.OK or motion.status == PlanStatus.START_INVALID:
             break
     timings["total"] = (time.perf_counter() - t0) * 1e3
-    if to_read and (motion is None or motion.status != PlanStatus.START_INVALID):  # no look at the unsure ones
+    tried_beyond = any(a["index"] in beyond for a in attempts)
+    if to_read and not tried_beyond and (motion is None or motion.status != PlanStatus.START_INVALID):  # no look at the unsure ones
         status, why = _no_target(sc, cfg)
         return PickPlan(status, f"{why}; no look to read the unsure one(s) could be planned", detections=sc.dets,
                         obstacles=tuple(sc.extra), timings_ms=timings, attempts=tuple(attempts), **base)

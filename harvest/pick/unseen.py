@@ -223,6 +223,8 @@ STEM_MAX_LEAN = 0.5
 """Horizontal metres per metre of height: steeper lines are no stem (a leaf's midrib, a wire)."""
 STEM_GROWTH, STEM_MAX_GROWTH = 0.05, 0.02
 """A continued stem's capsule widens by this much [m per m] from the evidence, to at most this [m]."""
+STEM_JOIN = 0.02
+"""[m] a line this close to a modelled stem axis (plus its widening, once continued) is that stem."""
 
 
 # 7 parameters: the cloud and its voxel, what is unseen, the stem prior, heights, what is modelled
@@ -245,6 +247,10 @@ def hidden_stems(
     (points (K, 3)) are left alone: the detected bunches' stems are followed already
     (``cloud.fit_stems``), and continuing them again along their own straight lean closed the
     corridor at their cut zones (held-out labels picks 25 -> 21 of 40, UR5; 23 -> 17, Panda).
+    For the same reason a continuation ends where it comes within STEM_JOIN (plus its widening)
+    of a modelled axis: a stem seen below a truss and continued straight up reaches the truss's
+    own stem, which the skeleton models there, and a stem that bends is not where the straight
+    line goes (held-out 200003: 3 cm beside the real stem at the cut zone).
     """
     from harvest.geometry import capsule_between
 
@@ -264,7 +270,7 @@ def hidden_stems(
         z0, z1 = float(c[:, 2].min()), float(c[:, 2].max())
         if len(c) < 4 or z1 - z0 < STEM_MIN_SPAN:
             continue
-        if len(known) and np.median(np.min(np.linalg.norm(c[:, None] - known[None], axis=2), axis=1)) < 0.02:
+        if len(known) and np.median(np.min(np.linalg.norm(c[:, None] - known[None], axis=2), axis=1)) < STEM_JOIN:
             continue
         A = np.column_stack([np.ones(len(c)), c[:, 2]])
         (ax, bx), (ay, by) = (np.linalg.lstsq(A, c[:, k], rcond=None)[0] for k in (0, 1))
@@ -286,6 +292,15 @@ def hidden_stems(
         return out
     samples = np.concatenate([at(line, zs) for _, line, _, _, zs in runs if len(zs)] or [np.zeros((0, 3))])
     hidden_all = unseen(samples) if len(samples) else np.zeros(0, bool)
+    if len(known) and len(samples):
+        from harvest.geometry import ball_pairs
+
+        grow = np.concatenate([np.minimum(STEM_GROWTH * step * np.arange(1, len(zs) + 1), STEM_MAX_GROWTH)
+                               for *_, zs in runs if len(zs)])
+        qi, ki = ball_pairs(known, samples, STEM_JOIN + STEM_MAX_GROWTH)  # candidates, then each its own reach
+        d = np.full(len(samples), np.inf)
+        np.minimum.at(d, qi, np.linalg.norm(samples[qi] - known[ki], axis=1))
+        hidden_all &= d > STEM_JOIN + grow
     offset = 0
     for n, line, sign, start, zs in runs:
         hidden = hidden_all[offset : offset + len(zs)]
