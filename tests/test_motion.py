@@ -34,6 +34,7 @@ def test_config_loads_and_validates(tmp_path, cfg):
         ("scene: {points_dilation: sphere}", "scene.points_dilation.*voxel, exact"),
         ("planner: {plan_resolution: 0.001}", "plan_resolution"),
         ("cut_pose: {refine_seeds: -1}", "cut_pose.refine_seeds"),
+        ("cut_pose: {more_cut_candidates: -1}", "cut_pose.more_cut_candidates"),
     ):
         bad.write_text(text + "\n")
         with pytest.raises(ConfigError, match=names):

@@ -220,3 +220,21 @@ def test_the_modelled_stem_axis_runs_as_far_as_the_stem_capsules():
     assert np.linalg.norm(np.diff(axis, axis=0), axis=1).max() <= 0.01 + 1e-9
     short = _stem_axis(replace(sk, stem_extension=(0.1, 0.2)), 0.6)  # ends before the robot's body
     assert np.allclose(short[0], k["P3"] - 0.2 * up) and np.allclose(short[-1], k["S1"] + 0.1 * up)
+
+
+def test_a_second_round_of_cut_poses_reaches_a_truss_the_first_could_not(ur5):
+    # held-out 200008: IK reaches the best truss's first 16 cut poses, but each arm pose or
+    # approach is blocked; the wider search's new poses include a free one
+    from harvest.motion.motion_config import load_motion_config
+
+    plant, rf = make_scene(200008, split="heldout")
+    mcfg = load_motion_config()
+    assert mcfg.more_cut_candidates > mcfg.max_cut_candidates
+    one = plan_pick(rf.frame, ur5, use_labels=True, motion_config=mcfg.with_(more_cut_candidates=0))
+    assert one.status != PlanStatus.OK
+    plan = plan_pick(rf.frame, ur5, use_labels=True, motion_config=mcfg)
+    assert plan.status == PlanStatus.OK, plan.reason
+    assert plan.motion.info["n_cut_candidates_more"] > 0
+    rigid = type(plant.scene)(tuple(p for p in plant.scene.primitives if p.part != "leaf"))
+    rep = verify_trajectory(ur5, plan.motion.trajectory, rigid, plan.target, plan.motion.cut.point, q_start=ur5.q_home)
+    assert rep.ok, rep.failures

@@ -383,6 +383,16 @@ def plan_geometric(
     rng = np.random.default_rng(config.seed)
     seeds = np.vstack([q0[None], robot.q_home[None], random_seeds(robot, config.ik_random_seeds, rng)])
     goals, direct, tried, line_ms, solved = _ik_goals(robot, scene, q0, cands, seeds, config)
+    if not goals and solved and config.more_cut_candidates > len(cands):
+        # reachable, but every arm pose or approach was blocked: a wider search, its new poses
+        more, _ = _cut_poses(robot, skeletons[target], target, scene,
+                             config.with_(max_cut_candidates=config.more_cut_candidates))
+        new = [c for c in more if not any(np.allclose(c.T_base_tcp, d.T_base_tcp, atol=1e-9) for d in cands)]
+        info["n_cut_candidates_more"] = len(new)
+        if new:
+            again = _ik_goals(robot, scene, q0, new, seeds, config.with_(max_cut_candidates=len(new)))
+            goals, direct, line_ms = again.goals, again.direct, line_ms + again.line_ms
+            tried, solved = tried + again.tried, solved + again.solved
     info["n_goals"] = len(goals)
     clock.lap("ik")
     clock.ms["ik"] -= line_ms

@@ -99,6 +99,9 @@ class CutPoseConfig:
     (IK waypoints are merged while they do; 0.01 rad of orientation)."""
     max_cut_candidates: int = 8
     """Cut poses tried with IK, best first."""
+    more_cut_candidates: int = 0
+    """When IK reaches some of those poses but none with a collision-free arm and a free straight
+    approach: search this many and try the ones not tried yet (0: no second round)."""
     cut_separation_deg: float = 0.0
     """[deg] the cut poses given to IK are spread: each next one is the cheapest free approach at
     least this far from those taken (0: by cost alone)."""
@@ -281,6 +284,8 @@ def _check(section: Any) -> None:
     for name in ("approach_angles", "max_cut_candidates", "ik_max_solutions", "max_goals"):
         if name in have and get(name) < 1:
             raise ConfigError(f"must be >= 1, got {get(name)}", field=name)
+    if "more_cut_candidates" in have and get("more_cut_candidates") < 0:
+        raise ConfigError(f"must be >= 0, got {get('more_cut_candidates')}", field="more_cut_candidates")
     if "speed_scale" in have and not 0 < get("speed_scale") <= 1:
         raise ConfigError(f"must be in (0, 1], got {get('speed_scale')}", field="speed_scale")
     if "rail_range" in have:

@@ -562,6 +562,8 @@ def _target_config(sc: _Scene, target: int, mcfg: Any, cfg: PipelineConfig, n: i
     """The motion config for the ``n``-th target tried: its cut-pose budget and perception margins."""
     budget = cfg.cut_candidate_budget[min(n, len(cfg.cut_candidate_budget) - 1)]
     tcfg = mcfg.with_(max_cut_candidates=min(mcfg.max_cut_candidates, budget))
+    if n > 0:  # fail fast: only the best target gets a second round of cut poses
+        tcfg = tcfg.with_(more_cut_candidates=0)
     if not use_labels:
         m, mf = _margins(sc.dets[target], [sc.dets[i] for i in sc.complete if i != target], cfg, looked)
         tcfg = tcfg.with_(margin=tcfg.margin + m, target_fruit_margin=tcfg.target_fruit_margin + mf)
