@@ -55,6 +55,13 @@ def _rachis_points_within(k: dict[str, np.ndarray], c: np.ndarray, reach: float)
     return [allp[i] for i in near], [float(bow[i]) for i in near]
 
 
+def stem_extensions(skel: BunchSkeleton, stem_extension: float) -> tuple[float, float]:
+    """[m] (above S1, below P3): how far the skeleton's stem capsules continue past its
+    keypoints: ``stem_extension``, shortened by the skeleton's own limits."""
+    up, down = skel.stem_extension or (stem_extension, stem_extension)
+    return min(stem_extension, up), min(stem_extension, down)
+
+
 _CACHE: dict[tuple, tuple[Primitive, ...]] = {}
 _CACHE_SIZE = 512
 
@@ -97,7 +104,7 @@ def _skeleton_primitives(
     up = k["S1"] - k["P3"]
     up /= max(np.linalg.norm(up), 1e-9)
     rs = skel.stem_radius + margin
-    ext_up, ext_down = (min(stem_extension, e) for e in (skel.stem_extension or (stem_extension, stem_extension)))
+    ext_up, ext_down = stem_extensions(skel, stem_extension)
     out.append(capsule_between(f"b{bunch}_stem", k["S1"] + up * ext_up, k["S2"], rs, "stem", bunch))
     out.append(capsule_between(f"b{bunch}_stem_low", k["S2"], k["P3"] - up * ext_down, rs, "stem", bunch))
     r = skel.peduncle_radius + margin

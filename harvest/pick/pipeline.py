@@ -461,10 +461,12 @@ def _axis_samples(p: Primitive, step: float = 0.01) -> np.ndarray:
 def _stem_axis(sk: BunchSkeleton, extension: float, step: float = 0.01) -> np.ndarray:
     """(K, 3) points every ``step`` [m] along the stem the skeleton models: S1 -> P3 continued
     as its capsules continue (``extension`` [m], shortened by the skeleton's own limits)."""
+    from harvest.motion.collision_shapes import stem_extensions
+
     k = sk.keypoints
     s1, p3 = np.asarray(k["S1"], float), np.asarray(k["P3"], float)
     up = (s1 - p3) / max(float(np.linalg.norm(s1 - p3)), 1e-9)
-    ext_up, ext_down = (min(extension, e) for e in (sk.stem_extension or (extension, extension)))
+    ext_up, ext_down = stem_extensions(sk, extension)
     a, b = p3 - up * ext_down, s1 + up * ext_up
     n = max(2, int(np.ceil(float(np.linalg.norm(b - a)) / step)) + 1)
     return np.linspace(a, b, n)
