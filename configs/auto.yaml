@@ -8,7 +8,7 @@ head_min_conf: 0.15  # Below this mean structure confidence the geometric detect
 cut_agree: 0.04  # [m] the head's fitted P3 replaces a geometric one only this close to it.
 # Logistic bunch score over (rpn_score, geo_score, geo_match, head_conf, trusted_share, cut_fit, close);
 # fitted by benchmarks/fit_auto_score.py on validation frames of the training split.
-score_weights: [5.6902, 3.3000, -0.0013, 6.4852, -0.1165, 0.1246, 0.9621]
-score_bias: -5.8420
+score_weights: [5.8007, 3.3208, 0.1360, 6.3464, 0.7044, 0.0701, 0.5700]
+score_bias: -6.6218
 keep_score: 0.35  # Operating point: detections scoring below are dropped.
-fitted_on: "200 frames of data/val_far, data/val_close (train split), 998 candidates, at c1f582f"
+fitted_on: "250 frames of data/val_far, data/val_close (train split), 1282 candidates, at 3f3cde6"

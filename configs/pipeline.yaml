@@ -30,7 +30,7 @@ cloud_min_range: 0.16        # [m] sensor minimum range: nearer depth is junk (p
 cloud_max_range: 1.2         # [m] depth beyond this is background
 cloud_min_support: 8         # depth samples a voxel's 3x3x3 neighbourhood needs (speckle / flying pixels)
 self_filter_pad: 0.04        # [m] points this close to the robot at q_start are the robot (self-filter)
-cloud_explain_k: 2.0         # points within fruit/peduncle radius + floor + k * sigma3d are the skeleton's own
+cloud_explain_k: 0.0         # points within fruit/peduncle radius + floor + k * sigma3d are the skeleton's own (0: nominal geometry only)
 cloud_explain_floor: 0.012   # [m] depth noise + voxel centroid offset; stem points are never dropped
 cloud_explain_max: 0.02      # [m] cap on the k * sigma3d part (a fruit 5-7 cm off would explain away ~15 cm around it)
 fit_stems: true              # follow each detected bunch's stem through the cloud (lean, bend), floor to wire

@@ -269,10 +269,12 @@ def flat_sheet(ev: np.ndarray, flatness: float) -> np.ndarray:
         return ev[:, 0] < flatness * np.maximum(ev[:, 1], 1e-12)
 
 
-def curved_mask(points: np.ndarray, query: np.ndarray, radius: float = 0.05, min_neighbours: int = 5,
-                linearity: float = 0.8, flatness: float = LEAF_FLATNESS) -> np.ndarray:
-    """(M,) True for the rows ``query`` of ``points`` (N, 3) [m] whose neighbourhood is curved:
-    neither line-like (stems, twine) nor a flat sheet (leaves), as a fruit's surface is; False
-    for too few neighbours."""
+def rigid_mask(points: np.ndarray, query: np.ndarray, radius: float = 0.05, min_neighbours: int = 5,
+               flatness: float = LEAF_FLATNESS) -> np.ndarray:
+    """(M,) True for the rows ``query`` of ``points`` (N, 3) [m] whose neighbourhood is not a
+    flat sheet: curved (a fruit's surface) or line-like (a stem, a peduncle, twine: a measured
+    line has width, so its smallest two eigenvalues are of a size), which a cutter cannot push
+    aside as it pushes a leaf; False for a sheet or too few neighbours. Testing line-likeness
+    first as well kept leaf rims hard and cost 3 UR5 picks in 160 held-out runs (11th session)."""
     ev = shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours, query)
-    return ~np.isnan(ev[:, 0]) & ~line_like(ev, linearity) & ~flat_sheet(ev, flatness)
+    return ~np.isnan(ev[:, 0]) & ~flat_sheet(ev, flatness)

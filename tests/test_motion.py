@@ -155,9 +155,10 @@ def test_points_instead_of_primitives(cfg, scenes):
     assert n_ok >= 3
 
 
-def test_points_near_the_cut_stay_where_they_are_curved(cfg):
-    """The cut's clear zone drops a leaf's flat sheet and a line (the peduncle) but keeps a
-    fruit's curved surface: a fruit no skeleton models is rigid however close to the cut."""
+def test_points_near_the_cut_stay_where_they_are_rigid(cfg):
+    """The cut's clear zone drops a leaf's flat sheet but keeps a fruit's curved surface and a
+    line (a neighbour's peduncle, a twine): what no skeleton models is rigid however close to
+    the cut, unless it is a leaf."""
     from harvest.motion.motion import filter_points
 
     rng = np.random.default_rng(2)
@@ -168,10 +169,15 @@ def test_points_near_the_cut_stay_where_they_are_curved(cfg):
     fruit = cut + [0.045, 0.0, 0.0] + 0.03 * d
     uv = rng.uniform(-0.04, 0.04, (300, 2))
     leaf = cut + np.column_stack([-0.02 + 0 * uv[:, 0], uv[:, 0], uv[:, 1]])
-    line = cut + np.column_stack([np.zeros(60), np.linspace(-0.04, 0.04, 60), np.zeros(60)]) + [0.0, 0.0, -0.03]
+    # a peduncle's depth returns: the camera-facing half of a 4 mm wide stalk, 0.5 mm noise
+    phi = rng.uniform(0.0, np.pi, 120)
+    line = cut + np.column_stack([-0.002 * np.sin(phi), np.linspace(-0.04, 0.04, 120), 0.002 * np.cos(phi) - 0.03])
+    line += rng.normal(0.0, 0.0005, line.shape)
     # one at a time: a neighbourhood (5 cm) of one shape only
     near = [np.linalg.norm(filter_points(x, cut, [], cfg) - cut, axis=1) <= cfg.points_clear_radius
             for x in (fruit, leaf, line)]
     n_fruit = int((np.linalg.norm(fruit - cut, axis=1) <= cfg.points_clear_radius).sum())
     assert near[0].sum() >= 0.9 * n_fruit > 0
-    assert not near[1].any() and not near[2].any()
+    n_line = int((np.linalg.norm(line - cut, axis=1) <= cfg.points_clear_radius).sum())
+    assert not near[1].any()
+    assert near[2].sum() >= 0.9 * n_line > 0

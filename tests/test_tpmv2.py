@@ -143,21 +143,33 @@ def test_black_or_blown_out_image_is_a_bad_frame_not_a_bunch(level):
     assert res.status == DetectStatus.BAD_FRAME and "saturated or black" in res.reason
 
 
+def test_a_frame_without_depth_is_a_bad_frame_not_a_bunch():
+    """A real scene's colour with no depth at all: no 3D keypoint could stand on anything, so the
+    network's proposals are not detections (stage 9 proposed one there)."""
+    import harvest.scene.dataset as dataset
+
+    frame = dataset.make_scene(200000, split="heldout")[1].frame
+    f = Frame(frame.rgb, np.zeros_like(frame.depth), frame.camera, frame.T_base_camera)
+    res = detect_tpmv2(f)
+    assert res.status == DetectStatus.BAD_FRAME and "no valid depth" in res.reason
+
+
 FLOOR_SEEDS = tuple(range(200000, 200012))
 """Held-out parameter-region frames (never trained on) for the shipped model's accuracy floor."""
-FLOOR_RECALL = 0.57
-FLOOR_PCK3D = 0.33
-FLOOR_CUT_ZONE_MM = 22.0
-"""Below (above) what the shipped model measures on FLOOR_SEEDS (recall 0.61, PCK3D@20 0.37,
-cut-zone median 16 mm), so that a model change that regresses it fails here; the model shipped
-before it (6d6a411) measured 0.52, 0.31 and 31 mm and fails all three. The full evaluation is
-in harvest/models/MODEL_CARD.md."""
-AUTO_FLOOR_RECALL = 0.57
-AUTO_FLOOR_PCK3D = 0.33
+FLOOR_RECALL = 0.68
+FLOOR_PCK3D = 0.42
+FLOOR_CUT_ZONE_MM = 14.0
+"""Below (above) what the shipped model (stage 9) measures on FLOOR_SEEDS (recall 0.727,
+PCK3D@20 0.461, cut-zone median 10.0 mm), so that a model change that regresses it fails here;
+the model shipped before it (stage 4, 999bec3) measured 0.61, 0.37 and 16 mm and fails all
+three. The full evaluation is in harvest/models/MODEL_CARD.md."""
+AUTO_FLOOR_RECALL = 0.68
+AUTO_FLOOR_PCK3D = 0.37
 AUTO_FLOOR_CUT_ZONE_MM = 24.0
-"""``auto`` (both proposal sources, the fitted score) on FLOOR_SEEDS measures recall 0.61,
-PCK3D@20 0.35, cut zone 21 mm; the auto of 6d6a411 (TPMv2 first, geometric for unsure bunches,
-the model of then) measured 0.52, 0.325 and 26 mm, and fails all three."""
+"""``auto`` (both proposal sources, the fitted score) with stage 9 on FLOOR_SEEDS measures
+recall 0.727, PCK3D@20 0.401, cut zone 20.9 mm; with stage 4 (999bec3) 0.61, 0.35 and 21 mm,
+failing the first two; the auto of 6d6a411 (TPMv2 first, geometric for unsure bunches, the
+model of then) measured 0.52, 0.325 and 26 mm, and fails all three."""
 
 
 def _floor_metrics(detect) -> dict:

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from harvest.errors import HarvestError
-from harvest.geometry import ball_pairs, curved_mask
+from harvest.geometry import ball_pairs, rigid_mask
 from harvest.motion.collision import CollisionScene, build_scene, skeleton_primitives
 from harvest.motion.cut_pose import cut_candidates, cut_point
 from harvest.motion.ik import (
@@ -60,16 +60,17 @@ class _Clock:
 
 
 def filter_points(points: np.ndarray, cut: np.ndarray, prims: Sequence[Primitive], config: MotionConfig) -> np.ndarray:
-    """Drop cloud points near the cut point (the cutter pushes leaves aside there and closes on
-    the peduncle), except those on a curved surface (a fruit is rigid, whichever bunch it is
-    on: ``geometry.curved_mask``), and points on already-modelled skeleton geometry
-    (spheres/capsules, within ``points_skeleton_clear``)."""
+    """Drop cloud points near the cut point that lie on a flat sheet (the cutter pushes leaves
+    aside there), keeping the rigid ones: a fruit's curved surface or a line-like stem,
+    peduncle or twine, whichever bunch it belongs to (``geometry.rigid_mask``; the target's
+    own peduncle is explained by its skeleton upstream), and drop points on already-modelled
+    skeleton geometry (spheres/capsules, within ``points_skeleton_clear``)."""
     pts = np.asarray(points, float).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     keep = np.linalg.norm(pts - cut, axis=1) > config.points_clear_radius
     near = np.flatnonzero(~keep)
     if len(near):
-        keep[near] = curved_mask(pts, near)
+        keep[near] = rigid_mask(pts, near)
     if not len(prims) or not keep.any():
         return pts[keep]
     # all primitives at once: spheres are capsules of zero length along their z

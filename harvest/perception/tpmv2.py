@@ -121,6 +121,8 @@ def run_tpmv2(
     exposure = exposure_problem(rgb)
     if exposure is not None:  # the network proposes bunches in a blank image; nothing can be seen
         return DetectionResult(DetectStatus.BAD_FRAME, exposure, ()), []
+    if not np.any(depth > 0):  # nor in a frame without depth: no 3D keypoint stands on anything
+        return DetectionResult(DetectStatus.BAD_FRAME, "no valid depth (all zero or NaN)", ()), []
     # any capture size: shrink to fit the network's square, map 2D outputs back at the end
     rgb, depth, cam, _ = C.canonical(rgb, depth, cam)
     back = np.array([frame.camera.width / cam.width, frame.camera.height / cam.height])

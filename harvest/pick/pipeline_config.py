@@ -50,9 +50,11 @@ class PipelineConfig:
     self_filter_pad: float = 0.04
     """Cloud points this close to the robot's body at q_start are the robot itself [m]; at
     least the motion margin plus the voxel, so no cloud voxel overlaps the start."""
-    cloud_explain_k: float = 2.0
+    cloud_explain_k: float = 0.0
     """Cloud points within a fruit's (peduncle's) radius + cloud_explain_floor + this many
-    sigma3d of its keypoint are explained by the skeleton and dropped; stem points never are."""
+    sigma3d of its keypoint are explained by the skeleton and dropped; stem points never are.
+    0: a skeleton explains its nominal geometry only; grown by its sigma, a skeleton misplaced
+    by 2-3 cm explained away the real peduncle beside it (stage 9, validation 100005)."""
     cloud_explain_floor: float = 0.012
     """[m] depth noise plus the voxel centroid's offset from the surface."""
     cloud_explain_max: float = 0.02
