@@ -130,6 +130,39 @@ def test_lost_target_answers_a_reason_not_a_cut(ur5, scene, look_plan):
     assert "not found again in the look frame" in plan.reason
 
 
+def test_a_target_the_far_model_leaves_no_way_in_to_is_looked_at(ur5):
+    """Held-out 100020 (UR5, from frames): IK finds no collision-free arm pose for any target
+    in the far frame's model, whose fruits stand centimetres off; the close view then frees
+    one (the simulation picks it). So the best target with a look pose is looked at, and the
+    look move is verified on ground truth; with ``look_past_blocked: false`` the plan gives up."""
+    plant, rf = make_scene(100020, split="heldout")
+    plan = plan_pick(rf.frame, ur5)
+    assert plan.status == PlanStatus.LOOK, plan.reason
+    assert "leaves no way in (ik_failed)" in plan.reason
+    probes = [a for a in plan.attempts if a["status"] == "look_probe"]
+    assert probes and all(a["reason"].startswith("ik_failed") for a in probes)
+    rep = verify_trajectory(ur5, plan.motion.trajectory, _rigid(plant), -10**6, None, q_start=plan.q_start)
+    assert rep.ok, rep.failures
+    cfg = load_pipeline_config()
+    cfg = dataclasses.replace(cfg, look=dataclasses.replace(cfg.look, look_past_blocked=False))
+    assert plan_pick(rf.frame, ur5, config=cfg).status == PlanStatus.IK_FAILED
+
+
+def test_a_truss_to_look_at_that_a_rail_move_brings_within_reach_answers_the_shift(ur5):
+    """Held-out 200035 (UR5, from frames): no truss is ripe for sure, and the unsure one whose
+    ripeness a look would read is out of the arm's reach here but not after a 5 cm rail move:
+    the answer is out_of_reach with that shift (a platform move, then the look), not
+    no_ripe_target."""
+    from harvest.motion.motion import load_motion_config
+
+    plant, rf = make_scene(200035, split="heldout")
+    plan = plan_pick(rf.frame, ur5)
+    assert plan.status == PlanStatus.OUT_OF_REACH, plan.reason
+    shift = plan.motion.info["rail_shift"]
+    assert shift is not None and 0 < abs(shift) <= load_motion_config().rail_range
+    assert any(a["status"] == "look_probe" and a["reason"].startswith("out_of_reach") for a in plan.attempts)
+
+
 def _cli(*args):
     return subprocess.run([sys.executable, "-m", "harvest.cli", *map(str, args)], capture_output=True, text=True,
                           timeout=600)

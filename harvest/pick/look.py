@@ -38,6 +38,10 @@ class LookConfig:
     frame's fitted cut zone, sigma 6 mm, has its p90 at 6.4 mm), else look."""
     max_looks: int = 2
     """Looks per pick; after them the cut is planned from what was seen ..."""
+    look_past_blocked: bool = True
+    """When the far frame's model leaves no way in to any target (the probe without perception
+    margins finds no cut pose, IK or path), look at the first such target anyway: its cut zone
+    and fruits, centimetres off in the far view, may leave one in the close view."""
     max_cut_sigma: float = 0.03
     """[m] ... if its cut zone is known this well (max sigma3d of P3, P4; a fitted cut zone is
     25 mm, a prior's 50): a robot with a wrist camera does not cut where no view measured it

@@ -89,6 +89,12 @@ def maybe_ripe(det: Detection, cfg: PipelineConfig) -> bool:
     return det.ripeness + cfg.ripe_k * float(det.ripeness_sigma or 0.0) >= cfg.ripe_min
 
 
+_LOOK_PAST = (PlanStatus.IK_FAILED,)
+"""Probe answers (no way in where the far frame's model puts the target) that a look may
+overturn: the close view moves the cut zone and the target's fruits by centimetres. Out of
+reach is not among them: no view moves the truss."""
+
+
 def _ripeness_text(det: Detection) -> str:
     """A detection's ripeness reading for a reason: '0.61 +- 0.05', or '?' without one."""
     if det.ripeness is None:
@@ -849,6 +855,23 @@ def plan_pick(
     motion = None
     target = None
     sks = [sc.skeletons[i] for i in sc.complete]
+    # targets the far frame's model leaves no way in to: looked at when nothing else can be cut,
+    # since the close view may place the cut zone and fruits where there is one
+    blocked: list[tuple[int, Any, MotionResult]] = []
+    # targets a rail move brings within reach of a look or a cut: the answer when nothing else works
+    shifted: list[tuple[int, MotionResult]] = []
+
+    def _look_plan(lp: Any, target: int, why: str) -> PickPlan:
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        why = (f"look {lp.index} of at most {lcfg.max_looks}: {why}"
+               "; move to look.q, capture a frame, plan again with it and --q-start look.q")
+        look_motion = MotionResult(PlanStatus.LOOK, why, trajectory=lp.trajectory,
+                                   info={"look_visibility": round(lp.visibility, 3), "look_distance": lp.distance})
+        attempts.append({"index": target, "status": "look", "reason": why})
+        return PickPlan(PlanStatus.LOOK, why, detections=sc.dets, target=target, motion=look_motion,
+                        obstacles=tuple(shown + sc.extra), timings_ms=timings, attempts=tuple(attempts),
+                        look=lp, **base)
+
     for n, target in enumerate(order[: cfg.max_targets]):
         t_i = sc.complete.index(target)
         tcfg = _target_config(sc, target, mcfg, cfg, n, use_labels, looked=with_look and n == 0)
@@ -867,24 +890,20 @@ def plan_pick(
                 attempts.append({"index": target, "status": "look_probe", "reason": f"{probe.status.value}: {probe.reason}"})
                 motion = probe
                 timings["look"] = timings.get("look", 0.0) + (time.perf_counter() - t2) * 1e3
+                if probe.status in _LOOK_PAST:
+                    blocked.append((target, tcfg, probe))
+                elif probe.status == PlanStatus.OUT_OF_REACH and probe.info.get("rail_shift") is not None:
+                    shifted.append((target, probe))
                 continue
             lp = _look_for(sc, target, robot, q0, tcfg, cfg, looks_taken + 1)
             timings["look"] = timings.get("look", 0.0) + (time.perf_counter() - t2) * 1e3
             if not isinstance(lp, str):
-                timings["total"] = (time.perf_counter() - t0) * 1e3
                 sig = lk.cut_sigma(sc.dets[target])
-                why = (f"look {lp.index} of at most {lcfg.max_looks}: " + (
-                    f"no truss is ripe for sure, this one reads ripeness {_ripeness_text(sc.dets[target])}"
-                    if reading else
-                    f"the cut zone is known to {'?' if not np.isfinite(sig) else f'{sig * 1e3:.1f}'} mm "
-                    f"(cut at <= {lcfg.sigma_max * 1e3:.1f} mm)") +
-                    "; move to look.q, capture a frame, plan again with it and --q-start look.q")
-                motion = MotionResult(PlanStatus.LOOK, why, trajectory=lp.trajectory,
-                                      info={"look_visibility": round(lp.visibility, 3), "look_distance": lp.distance})
-                attempts.append({"index": target, "status": "look", "reason": why})
-                return PickPlan(PlanStatus.LOOK, why, detections=sc.dets, target=target, motion=motion,
-                                obstacles=tuple(shown + sc.extra), timings_ms=timings, attempts=tuple(attempts),
-                                look=lp, **base)
+                why = (f"no truss is ripe for sure, this one reads ripeness {_ripeness_text(sc.dets[target])}"
+                       if reading else
+                       f"the cut zone is known to {'?' if not np.isfinite(sig) else f'{sig * 1e3:.1f}'} mm "
+                       f"(cut at <= {lcfg.sigma_max * 1e3:.1f} mm)")
+                return _look_plan(lp, target, why)
             attempts.append({"index": target, "status": "no_look", "reason": lp})
         if reading:
             continue  # not ripe for sure, and no look to read it: never cut
@@ -903,8 +922,20 @@ def plan_pick(
             timings[stage] = timings.get(stage, 0.0) + float(ms)
         if motion.status == PlanStatus.OK or motion.status == PlanStatus.START_INVALID:
             break
+    done = motion is not None and motion.status in (PlanStatus.OK, PlanStatus.START_INVALID)
+    if lcfg.look_past_blocked and not done:
+        for target, tcfg, probe in blocked:
+            t2 = time.perf_counter()
+            lp = _look_for(sc, target, robot, q0, tcfg, cfg, looks_taken + 1)
+            timings["look"] = timings.get("look", 0.0) + (time.perf_counter() - t2) * 1e3
+            if not isinstance(lp, str):
+                return _look_plan(lp, target, f"the far frame's model leaves no way in ({probe.status.value}), "
+                                              "the close view measures the cut zone and the fruits around it")
+            attempts.append({"index": target, "status": "no_look", "reason": lp})
+    if shifted and not done:
+        target, motion = shifted[0]  # the answer: the platform moves, then the look or the cut
     timings["total"] = (time.perf_counter() - t0) * 1e3
-    tried_beyond = any(a["index"] in beyond for a in attempts)
+    tried_beyond = any(a["index"] in beyond for a in attempts) or (bool(shifted) and not done)
     if to_read and not tried_beyond and (motion is None or motion.status != PlanStatus.START_INVALID):  # no look at the unsure ones
         status, why = _no_target(sc, cfg)
         return PickPlan(status, f"{why}; no look to read the unsure one(s) could be planned", detections=sc.dets,
