@@ -46,6 +46,7 @@ look:                        # look, then cut (harvest.pick.look.LookConfig)
   sigma_k: 1.5               # cut when max sigma3d(P3, P4) <= cut_capture / sigma_k (6.7 mm), else look
   max_looks: 2               # looks per pick
   look_past_blocked: true    # no way in where the far frame puts every target: look at the first anyway
+  next_after_lost: true      # a look that does not find its target again: the far frame's next target, looked at or cut in turn
   max_cut_sigma: 0.03        # [m] after the looks, cut only where the cut zone is known this well (no view measured it: no cut)
   distances: [0.28, 0.32, 0.24]       # [m] camera to the cut zone (15-35 cm, inside the D405's range), preferred in order
   azimuths_deg: [0.0, -25.0, 25.0, -50.0, 50.0]   # about the cut zone -> robot direction

@@ -116,7 +116,8 @@ def test_cut_from_the_close_frame_is_verified_on_ground_truth(ur5, scene, look_p
     assert plant.bunches[true_idx].ripeness >= 0.5
 
 
-def test_lost_target_answers_a_reason_not_a_cut(ur5, scene, look_plan):
+def _lost_look(ur5, scene, look_plan):
+    """The look frame with the looked-at truss removed from its labels: the target is lost."""
     plant, rf = scene
     f2 = render_look_frame(plant, ur5, look_plan.look.q, 1).frame
     lk = look_plan.look
@@ -124,8 +125,16 @@ def test_lost_target_answers_a_reason_not_a_cut(ur5, scene, look_plan):
     p3 = T[:3, :3] @ lk.target["P3"] + T[:3, 3]
     kept = tuple(b for b in f2.labels.bunches if np.linalg.norm(b.kpts3d["P3"] - p3) > 0.01)
     assert len(kept) == len(f2.labels.bunches) - 1
-    f2 = dataclasses.replace(f2, labels=dataclasses.replace(f2.labels, bunches=kept))
-    plan = plan_pick([rf.frame, f2], ur5, lk.q, use_labels=True, look_frame=True)
+    return dataclasses.replace(f2, labels=dataclasses.replace(f2.labels, bunches=kept))
+
+
+def test_lost_target_answers_a_reason_not_a_cut(ur5, scene, look_plan):
+    """Without a next target (``next_after_lost: false``), a look that does not find its target
+    again answers why, and nothing is cut."""
+    cfg = load_pipeline_config()
+    cfg = dataclasses.replace(cfg, look=dataclasses.replace(cfg.look, next_after_lost=False))
+    f2 = _lost_look(ur5, scene, look_plan)
+    plan = plan_pick([scene[1].frame, f2], ur5, look_plan.look.q, cfg, use_labels=True, look_frame=True)
     assert plan.status == PlanStatus.NO_DETECTION and plan.motion is None
     assert "not found again in the look frame" in plan.reason
 
@@ -161,6 +170,28 @@ def test_a_truss_to_look_at_that_a_rail_move_brings_within_reach_answers_the_shi
     shift = plan.motion.info["rail_shift"]
     assert shift is not None and 0 < abs(shift) <= load_motion_config().rail_range
     assert any(a["status"] == "look_probe" and a["reason"].startswith("out_of_reach") for a in plan.attempts)
+def test_a_lost_target_gives_way_to_the_far_frames_next_one(ur5, scene, look_plan):
+    """The default: the far frame's next ripe target is cut (or looked at) from the look pose,
+    never the lost one, and the cut is verified on ground truth."""
+    plant, rf = scene
+    f2 = _lost_look(ur5, scene, look_plan)
+    plan = plan_pick([rf.frame, f2], ur5, look_plan.look.q, use_labels=True, look_frame=True)
+    assert plan.attempts[0]["status"] == "look_frame" and "not found again" in plan.attempts[0]["reason"]
+    lost = plan.attempts[0]["index"]
+    assert plan.status == PlanStatus.OK, plan.reason
+    assert plan.target != lost
+    det = plan.detections[plan.target]
+    assert np.linalg.norm(det.kpts3d["P3"] - plan.detections[lost].kpts3d["P3"]) > 0.05
+    traj = plan.motion.trajectory
+    assert np.allclose(traj.q[0], look_plan.look.q)
+    true_idx = int(np.argmin([np.linalg.norm(b.kpts3d["P3"] - det.kpts3d["P3"]) for b in rf.frame.labels.bunches]))
+    truth = plant.bunches[true_idx].keypoints
+    from harvest.geometry import closest_on_segment
+
+    cut_true = closest_on_segment(plan.motion.cut.point, truth["P3"], truth["P4"])
+    rep = verify_trajectory(ur5, traj, _rigid(plant), true_idx, cut_true, q_start=look_plan.look.q)
+    assert rep.ok, rep.failures
+    assert plant.bunches[true_idx].ripeness >= 0.5
 
 
 def _cli(*args):

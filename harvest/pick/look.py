@@ -39,9 +39,14 @@ class LookConfig:
     max_looks: int = 2
     """Looks per pick; after them the cut is planned from what was seen ..."""
     look_past_blocked: bool = True
-    """When the far frame's model leaves no way in to any target (the probe without perception
-    margins finds no cut pose, IK or path), look at the first such target anyway: its cut zone
-    and fruits, centimetres off in the far view, may leave one in the close view."""
+    """When the far frame's model leaves no way in to any target, look at the first whose probe
+    (without perception margins) found free approaches but no collision-free IK: its cut zone
+    and fruits, centimetres off in the far view, may leave an arm pose in the close view
+    (pipeline._LOOK_PAST; a crowded cut zone, no_cut_pose, is not looked into)."""
+    next_after_lost: bool = True
+    """When a look does not find its target again (the far frame put it where the close view
+    sees no bunch) and a look is left: the far frame's next target is looked at or cut, instead
+    of giving up (no_detection)."""
     max_cut_sigma: float = 0.03
     """[m] ... if its cut zone is known this well (max sigma3d of P3, P4; a fitted cut zone is
     25 mm, a prior's 50): a robot with a wrist camera does not cut where no view measured it

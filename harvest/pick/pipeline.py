@@ -757,6 +757,7 @@ def plan_pick(
         axis = np.asarray(mcfg.rail_axis, float)
         beyond = [i for i in rank_targets(sc.dets, sc.skeletons, cfg, rail=(axis / np.linalg.norm(axis), mcfg.rail_range))
                   if not _was_picked(sc.skeletons[i], picked)]
+    lost: tuple[int, str] | None = None  # the looked-at target, when the look did not find it again
     if (order or unsure or beyond) and with_look:
         looks_taken = len(frames) - 1
         far_target = _looked_at(sc, order or unsure + beyond, np.asarray(frames[-1].T_base_camera, float))
@@ -781,66 +782,76 @@ def plan_pick(
                 drop[v] = idx
         attempts.append({"index": far_target, "status": "look_frame", "reason": why or "found again in the look frame",
                          "cut_sigma_far": round(lk.cut_sigma(sc.dets[far_target]), 4)})
-        if idx is None:
+        if idx is None and (looks_taken >= lcfg.max_looks or not lcfg.next_after_lost):
             timings["total"] = (time.perf_counter() - t0) * 1e3
             return PickPlan(PlanStatus.NO_DETECTION, why, detections=sc.dets, target=far_target,
                             timings_ms=timings, attempts=tuple(attempts), **base)
-        # the close view decides the cut zone; every view's evidence is the obstacle model
-        close_det = results[-1].detections[idx]
-        if not use_labels:  # a close, aimed view: its fitted cut zone is known far better than a far one
-            from harvest.perception.refine import look_view_sigma
+        if idx is None:
+            # not found again (the far frame placed it where the close view sees none): the far
+            # frame's next target, looked at or cut in turn, planned in the far frame's scene
+            lost = (far_target, why)
+            order, unsure, beyond = ([i for i in x if i != far_target] for x in (order, unsure, beyond))
+            with_look = False
+        else:
+            # the close view decides the cut zone; every view's evidence is the obstacle model
+            close_det = results[-1].detections[idx]
+            if not use_labels:  # a close, aimed view: its fitted cut zone is known far better than a far one
+                from harvest.perception.refine import look_view_sigma
 
-            close_det = look_view_sigma(close_det)
-        close_ref = _in_reference(close_det, frames[-1].T_base_camera, frame)  # the reference camera's coordinates
-        matched = _close_fruit_matches(sc.dets[far_target], close_ref, cfg)
-        target_det = _with_cut_zone(sc.dets[far_target], close_ref, matched)
-        if far_target in unsure:  # a look to read the ripeness: the close view's reading is the harvest rule's
-            if not is_ripe(close_det, cfg):
+                close_det = look_view_sigma(close_det)
+            close_ref = _in_reference(close_det, frames[-1].T_base_camera, frame)  # the reference camera's coordinates
+            matched = _close_fruit_matches(sc.dets[far_target], close_ref, cfg)
+            target_det = _with_cut_zone(sc.dets[far_target], close_ref, matched)
+            if far_target in unsure:  # a look to read the ripeness: the close view's reading is the harvest rule's
+                if not is_ripe(close_det, cfg):
+                    timings["total"] = (time.perf_counter() - t0) * 1e3
+                    why = (f"the look read the target's ripeness {_ripeness_text(close_det)}: not ripe by the rule (ripeness - "
+                           f"{cfg.ripe_k:g} sigma >= {cfg.ripe_min:g}, every fruit >= {cfg.ripe_fruit_min:g})")
+                    return PickPlan(PlanStatus.NO_RIPE_TARGET, why, detections=sc.dets, target=far_target,
+                                    timings_ms=timings, attempts=tuple(attempts), **base)
+                target_det = replace(target_det, ripeness=close_det.ripeness, ripeness_sigma=close_det.ripeness_sigma,
+                                     fruit_ripeness=close_det.fruit_ripeness)
+            # a look frame's other bunches are partial views (cut by the image border, their stems and
+            # fruits from priors): they join the obstacle model only where the far frame confirms them
+            # (P3 within the fusion's association distance); their depth is in the cloud either way
+            from harvest.perception.fuse import ASSOCIATE
+
+            far_p3 = [to_base(frame.T_base_camera, d.kpts3d["P3"]) for j, d in enumerate(results[0].detections)
+                      if j != far_target and "P3" in d.kpts3d]
+
+            def confirmed(d: Detection, T: np.ndarray) -> bool:
+                return "P3" in d.kpts3d and any(float(np.linalg.norm(to_base(T, d.kpts3d["P3"]) - q)) < ASSOCIATE for q in far_p3)
+
+            others = [tuple(d for j, d in enumerate(r.detections) if drop.get(v) != j
+                            and (v == 0 or confirmed(d, frames[v].T_base_camera)))
+                      for v, r in enumerate(results)]
+            rest = _fuse([replace(r, detections=o) for r, o in zip(results, others)], frames)
+            dets = tuple(rest.detections) + (target_det,)
+            sc = _scene(frames, dets, cfg, robot, q0, near_cut=len(dets) - 1, stem_extension=mcfg.stem_extension,
+                        scene_cfg=mcfg.scene)
+            target_i = len(dets) - 1
+            if not is_complete(sc.skeletons[target_i]):
                 timings["total"] = (time.perf_counter() - t0) * 1e3
-                why = (f"the look read the target's ripeness {_ripeness_text(close_det)}: not ripe by the rule (ripeness - "
-                       f"{cfg.ripe_k:g} sigma >= {cfg.ripe_min:g}, every fruit >= {cfg.ripe_fruit_min:g})")
-                return PickPlan(PlanStatus.NO_RIPE_TARGET, why, detections=sc.dets, target=far_target,
-                                timings_ms=timings, attempts=tuple(attempts), **base)
-            target_det = replace(target_det, ripeness=close_det.ripeness, ripeness_sigma=close_det.ripeness_sigma,
-                                 fruit_ripeness=close_det.fruit_ripeness)
-        # a look frame's other bunches are partial views (cut by the image border, their stems and
-        # fruits from priors): they join the obstacle model only where the far frame confirms them
-        # (P3 within the fusion's association distance); their depth is in the cloud either way
-        from harvest.perception.fuse import ASSOCIATE
-
-        far_p3 = [to_base(frame.T_base_camera, d.kpts3d["P3"]) for j, d in enumerate(results[0].detections)
-                  if j != far_target and "P3" in d.kpts3d]
-
-        def confirmed(d: Detection, T: np.ndarray) -> bool:
-            return "P3" in d.kpts3d and any(float(np.linalg.norm(to_base(T, d.kpts3d["P3"]) - q)) < ASSOCIATE for q in far_p3)
-
-        others = [tuple(d for j, d in enumerate(r.detections) if drop.get(v) != j
-                        and (v == 0 or confirmed(d, frames[v].T_base_camera)))
-                  for v, r in enumerate(results)]
-        rest = _fuse([replace(r, detections=o) for r, o in zip(results, others)], frames)
-        dets = tuple(rest.detections) + (target_det,)
-        sc = _scene(frames, dets, cfg, robot, q0, near_cut=len(dets) - 1, stem_extension=mcfg.stem_extension,
-                    scene_cfg=mcfg.scene)
-        target_i = len(dets) - 1
-        if not is_complete(sc.skeletons[target_i]):
-            timings["total"] = (time.perf_counter() - t0) * 1e3
-            return PickPlan(PlanStatus.NO_DETECTION, "the target's cut zone is incomplete in the look frame",
-                            detections=sc.dets, target=target_i, timings_ms=timings, attempts=tuple(attempts), **base)
-        # the close view's own fruits of the target stand where its cut zone was measured: hard
-        # spheres beside the far frame's (whose error relative to that cut zone sent the jaws
-        # into the first fruit on held-out 200033), as the look frame's cloud there is cleared
-        t_b = sc.complete.index(target_i)
-        sc.extra.extend(_close_fruits(close_ref, frame.T_base_camera, t_b, cfg, skip=tuple(matched.values())))
-        # and what the close view measured of the fruit surfaces around the cut zone stays hard
-        # there: the planner clears cloud points near the cut (leaves are pushed aside), but a
-        # fruit 1-2 cm from where the frames put it would meet the jaws
-        sc.extra.extend(_fruit_surface(frames[-1], sc.skeletons[target_i], sc.extra, t_b, cfg))
-        order = [target_i] + [i for i in rank_targets(sc.dets, sc.skeletons, cfg)
-                              if i != target_i and not _was_picked(sc.skeletons[i], picked)]
+                return PickPlan(PlanStatus.NO_DETECTION, "the target's cut zone is incomplete in the look frame",
+                                detections=sc.dets, target=target_i, timings_ms=timings, attempts=tuple(attempts), **base)
+            # the close view's own fruits of the target stand where its cut zone was measured: hard
+            # spheres beside the far frame's (whose error relative to that cut zone sent the jaws
+            # into the first fruit on held-out 200033), as the look frame's cloud there is cleared
+            t_b = sc.complete.index(target_i)
+            sc.extra.extend(_close_fruits(close_ref, frame.T_base_camera, t_b, cfg, skip=tuple(matched.values())))
+            # and what the close view measured of the fruit surfaces around the cut zone stays hard
+            # there: the planner clears cloud points near the cut (leaves are pushed aside), but a
+            # fruit 1-2 cm from where the frames put it would meet the jaws
+            sc.extra.extend(_fruit_surface(frames[-1], sc.skeletons[target_i], sc.extra, t_b, cfg))
+            order = [target_i] + [i for i in rank_targets(sc.dets, sc.skeletons, cfg)
+                                  if i != target_i and not _was_picked(sc.skeletons[i], picked)]
     timings["scene_build"] = (time.perf_counter() - t1) * 1e3
     to_read = bool(unsure) and not with_look and looks_taken < lcfg.max_looks
     if not order and not to_read and not beyond:
         timings["total"] = (time.perf_counter() - t0) * 1e3
+        if lost is not None:
+            return PickPlan(PlanStatus.NO_DETECTION, f"{lost[1]}; no other target", detections=sc.dets, target=lost[0],
+                            timings_ms=timings, attempts=tuple(attempts), **base)
         status, why = _no_target(sc, cfg)
         return PickPlan(status, why, detections=sc.dets, obstacles=tuple(sc.extra), timings_ms=timings, **base)
     if to_read:
@@ -941,6 +952,10 @@ def plan_pick(
         return PickPlan(status, f"{why}; no look to read the unsure one(s) could be planned", detections=sc.dets,
                         obstacles=tuple(sc.extra), timings_ms=timings, attempts=tuple(attempts), **base)
     assert motion is not None
+    if lost is not None and motion.status not in (PlanStatus.OK, PlanStatus.START_INVALID, PlanStatus.OUT_OF_REACH):
+        # the next targets did not work out either: the answer is still that the look lost its target
+        return PickPlan(PlanStatus.NO_DETECTION, f"{lost[1]}; the next target: {motion.status.value}: {motion.reason}",
+                        detections=sc.dets, target=lost[0], timings_ms=timings, attempts=tuple(attempts), **base)
     reason = motion.reason
     n_tried = len({a["index"] for a in attempts if a["status"] not in ("look_frame",)})
     if motion.status != PlanStatus.OK and n_tried > 1:
