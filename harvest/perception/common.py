@@ -194,6 +194,11 @@ def frame_problem(rgb: np.ndarray, depth: np.ndarray, camera: CameraIntrinsics) 
         return f"depth {depth.shape} and rgb {rgb.shape[:2]} differ in size"
     if (camera.height, camera.width) != depth.shape:
         return f"camera says {camera.width}x{camera.height} but images are {depth.shape[1]}x{depth.shape[0]}"
+    return depth_problem(depth)
+
+
+def depth_problem(depth: np.ndarray) -> str | None:
+    """Why a depth image holds no measurement at all, or None."""
     d = np.asarray(depth)
     if not np.any(np.isfinite(d) & (d > 0)):
         return "no valid depth (all zero or NaN)"

@@ -19,7 +19,7 @@ import numpy as np
 from harvest.errors import ModelError
 from harvest.geometry import min_cost_assignment
 from harvest.perception import tpmv2_codec as C
-from harvest.perception.common import depth_noise, exposure_problem, sanitize_depth
+from harvest.perception.common import depth_noise, depth_problem, exposure_problem, sanitize_depth
 from harvest.perception.refine import refine_detection
 from harvest.perception.tpmv2_kcu import deproject, kcu
 from harvest.types import FRUIT_NAMES, STRUCTURE_NAMES, Detection, DetectionResult, DetectStatus, Frame
@@ -121,8 +121,9 @@ def run_tpmv2(
     exposure = exposure_problem(rgb)
     if exposure is not None:  # the network proposes bunches in a blank image; nothing can be seen
         return DetectionResult(DetectStatus.BAD_FRAME, exposure, ()), []
-    if not np.any(depth > 0):  # nor in a frame without depth: no 3D keypoint stands on anything
-        return DetectionResult(DetectStatus.BAD_FRAME, "no valid depth (all zero or NaN)", ()), []
+    no_depth = depth_problem(depth)
+    if no_depth is not None:  # nor in a frame without depth: no 3D keypoint stands on anything
+        return DetectionResult(DetectStatus.BAD_FRAME, no_depth, ()), []
     # any capture size: shrink to fit the network's square, map 2D outputs back at the end
     rgb, depth, cam, _ = C.canonical(rgb, depth, cam)
     back = np.array([frame.camera.width / cam.width, frame.camera.height / cam.height])

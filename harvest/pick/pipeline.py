@@ -883,6 +883,16 @@ def plan_pick(
                         obstacles=tuple(shown + sc.extra), timings_ms=timings, attempts=tuple(attempts),
                         look=lp, **base)
 
+    def _try_look(target: int, tcfg: Any, since: float, why: str) -> PickPlan | None:
+        """The look answer at ``target`` (``why`` says why it pays), or None with the reason
+        there is no look pose in ``attempts``; the time from ``since`` counts as the look's."""
+        lp = _look_for(sc, target, robot, q0, tcfg, cfg, looks_taken + 1)
+        timings["look"] = timings.get("look", 0.0) + (time.perf_counter() - since) * 1e3
+        if isinstance(lp, str):
+            attempts.append({"index": target, "status": "no_look", "reason": lp})
+            return None
+        return _look_plan(lp, target, why)
+
     for n, target in enumerate(order[: cfg.max_targets]):
         t_i = sc.complete.index(target)
         tcfg = _target_config(sc, target, mcfg, cfg, n, use_labels, looked=with_look and n == 0)
@@ -906,16 +916,14 @@ def plan_pick(
                 elif probe.status == PlanStatus.OUT_OF_REACH and probe.info.get("rail_shift") is not None:
                     shifted.append((target, probe))
                 continue
-            lp = _look_for(sc, target, robot, q0, tcfg, cfg, looks_taken + 1)
-            timings["look"] = timings.get("look", 0.0) + (time.perf_counter() - t2) * 1e3
-            if not isinstance(lp, str):
-                sig = lk.cut_sigma(sc.dets[target])
-                why = (f"no truss is ripe for sure, this one reads ripeness {_ripeness_text(sc.dets[target])}"
-                       if reading else
-                       f"the cut zone is known to {'?' if not np.isfinite(sig) else f'{sig * 1e3:.1f}'} mm "
-                       f"(cut at <= {lcfg.sigma_max * 1e3:.1f} mm)")
-                return _look_plan(lp, target, why)
-            attempts.append({"index": target, "status": "no_look", "reason": lp})
+            sig = lk.cut_sigma(sc.dets[target])
+            answer = _try_look(target, tcfg, t2, (
+                f"no truss is ripe for sure, this one reads ripeness {_ripeness_text(sc.dets[target])}"
+                if reading else
+                f"the cut zone is known to {'?' if not np.isfinite(sig) else f'{sig * 1e3:.1f}'} mm "
+                f"(cut at <= {lcfg.sigma_max * 1e3:.1f} mm)"))
+            if answer is not None:
+                return answer
         if reading:
             continue  # not ripe for sure, and no look to read it: never cut
         sig = lk.cut_sigma(sc.dets[target])
@@ -936,17 +944,16 @@ def plan_pick(
     done = motion is not None and motion.status in (PlanStatus.OK, PlanStatus.START_INVALID)
     if lcfg.look_past_blocked and not done:
         for target, tcfg, probe in blocked:
-            t2 = time.perf_counter()
-            lp = _look_for(sc, target, robot, q0, tcfg, cfg, looks_taken + 1)
-            timings["look"] = timings.get("look", 0.0) + (time.perf_counter() - t2) * 1e3
-            if not isinstance(lp, str):
-                return _look_plan(lp, target, f"the far frame's model leaves no way in ({probe.status.value}), "
-                                              "the close view measures the cut zone and the fruits around it")
-            attempts.append({"index": target, "status": "no_look", "reason": lp})
-    if shifted and not done:
+            answer = _try_look(target, tcfg, time.perf_counter(),
+                               f"the far frame's model leaves no way in ({probe.status.value}), "
+                               "the close view measures the cut zone and the fruits around it")
+            if answer is not None:
+                return answer
+    shift_answer = bool(shifted) and not done
+    if shift_answer:
         target, motion = shifted[0]  # the answer: the platform moves, then the look or the cut
     timings["total"] = (time.perf_counter() - t0) * 1e3
-    tried_beyond = any(a["index"] in beyond for a in attempts) or (bool(shifted) and not done)
+    tried_beyond = shift_answer or any(a["index"] in beyond for a in attempts)
     if to_read and not tried_beyond and (motion is None or motion.status != PlanStatus.START_INVALID):  # no look at the unsure ones
         status, why = _no_target(sc, cfg)
         return PickPlan(status, f"{why}; no look to read the unsure one(s) could be planned", detections=sc.dets,
