@@ -6,11 +6,20 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from harvest.errors import HarvestError
-from harvest.motion.collision import build_scene, inflate, point_octree, skeleton_primitives, stem_links
+from harvest.motion.collision import (
+    build_scene,
+    inflate,
+    linked_extensions,
+    point_octree,
+    skeleton_primitives,
+    stem_links,
+)
+from harvest.motion.cut_pose import cut_candidates, cut_point
+from harvest.motion.motion_config import load_motion_config
 from harvest.motion.motion_config import SceneConfig
 from harvest.motion.motion_scenes import motion_scene, simple_plant
 from harvest.motion.robot import load_robot
-from harvest.types import Primitive
+from harvest.types import BunchSkeleton, Primitive
 
 
 def _cfg(**kw):
@@ -59,6 +68,47 @@ def test_stem_links_join_bunches_on_one_stem():
     ms = simple_plant(2, n_bunches=3)
     links = stem_links(ms.skeletons, 0.0)
     assert len(links) == 2  # lowest -> middle -> top
+
+
+def _bunch(p3, s1_dir, out):
+    """A bare skeleton (no fruits) at ``p3``: stem up along ``s1_dir``, peduncle along ``out``."""
+    p3, up, out = (np.asarray(v, float) for v in (p3, s1_dir, out))
+    up = up / np.linalg.norm(up)
+    kp = {"S1": p3 + 0.09 * up, "S2": p3 + 0.03 * up, "P3": p3, "P4": p3 + 0.05 * out,
+          "P5": p3 + 0.05 * out + np.array([0.0, 0.0, -0.1])}
+    return BunchSkeleton(kp, {}, 0.007, 0.004)
+
+
+def test_a_bending_stem_extension_ends_at_its_link_not_beside_the_next_cut_zone():
+    """A stem bends between two bunches: the upper one leans 12 deg, so its straight 0.6 m
+    extension down would pass 2-3 cm from the lower bunch's cut zone. Between linked bunches the
+    link models the stem; each extension ends half way along it, above the lower cut zone, and
+    the lower bunch is cut."""
+    lower = _bunch([0.6, 0.0, 0.30], [0.0, 0.0, 1.0], [-0.6, 0.8, 0.0])
+    lean = np.radians(12.0)
+    upper = _bunch(lower.keypoints["S1"] + [0.02, 0.0, 0.12], [np.sin(lean), 0.0, np.cos(lean)], [-1.0, 0.0, 0.0])
+    sks = [lower, upper]
+    assert len(stem_links(sks, 0.0)) == 1
+    link = float(np.linalg.norm(upper.keypoints["P3"] - lower.keypoints["S1"]))
+    clipped = linked_extensions(sks, 0.6)
+    assert clipped[0].stem_extension == pytest.approx((link / 2, 0.6))
+    assert clipped[1].stem_extension == pytest.approx((0.6, link / 2))
+    # the straight continuation would have run past the lower cut zone: check it did
+    cut, _ = cut_point(lower, 0.03, (0.05, 0.95))
+    down = upper.keypoints["P3"] - upper.keypoints["S1"]
+    down /= np.linalg.norm(down)
+    s = np.linspace(0.0, 0.6, 601)
+    phantom = upper.keypoints["P3"] + s[:, None] * down
+    assert np.linalg.norm(phantom - cut, axis=1).min() < 0.03
+    cfg = load_motion_config()
+    robot = load_robot("ur5")
+    scene = build_scene(robot, sks, 0, cfg.scene)
+    cands, _ = cut_candidates(robot, lower, 0, scene.primitives, cfg.cut_pose, cfg.pedicel_brush_diameter)
+    assert cands  # the lower bunch is cut
+    for p in scene.primitives:  # and no stem piece of the upper bunch reaches below the link's middle
+        if p.part == "stem" and p.bunch == 1:
+            ends = p.T_base_prim[:3, 3] + np.outer([-0.5, 0.5], p.T_base_prim[:3, 2] * p.size[1])
+            assert ends[:, 2].min() >= lower.keypoints["S1"][2] + 0.5 * (upper.keypoints["P3"][2] - lower.keypoints["S1"][2]) - 0.02
 
 
 @settings(max_examples=60, deadline=None)

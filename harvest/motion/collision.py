@@ -34,6 +34,7 @@ from harvest.motion.collision_shapes import (  # noqa: F401  (re-exported: the s
     brushable,
     coal_shape,
     inflate,
+    linked_extensions,
     point_octree,
     skeleton_primitives,
     sparse_voxels,
@@ -345,7 +346,7 @@ def build_scene(
     floor_z, workspace_radius = config.floor_z, config.workspace_radius
     target_fruit_margin, brush_diameter = config.target_fruit_margin, config.pedicel_brush_diameter
     prims: list[Primitive] = []
-    for b, skel in enumerate(skeletons):
+    for b, skel in enumerate(linked_extensions(skeletons, stem_extension)):
         prims += skeleton_primitives(skel, b, margin, stem_extension, target_fruit_margin if b == target else None,
                                      fine_stalks=b == target)
     prims += stem_links(skeletons, margin)

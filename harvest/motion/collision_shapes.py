@@ -130,10 +130,9 @@ def _skeleton_primitives(
     return out
 
 
-def stem_links(skeletons: Sequence[BunchSkeleton], margin: float, max_gap: float = 0.4, max_offset: float = 0.05) -> list[Primitive]:
-    """Stem capsules joining bunches that share a stem: from one bunch's S1 to the P3 of the
-    next one up, when it lies within ``max_gap`` above and ``max_offset`` sideways. Straight
-    extensions alone would leave a leaning, bending stem uncovered between bunches."""
+def stem_chain(skeletons: Sequence[BunchSkeleton], max_gap: float = 0.4, max_offset: float = 0.05) -> list[tuple[int, int]]:
+    """Pairs (i, j) of bunches that share a stem, j the next one up: j's P3 lies within
+    ``max_gap`` above i's S1 and ``max_offset`` sideways of it."""
     order = sorted(range(len(skeletons)), key=lambda b: float(skeletons[b].keypoints["P3"][2]))
     out = []
     for i in order:
@@ -145,9 +144,39 @@ def stem_links(skeletons: Sequence[BunchSkeleton], margin: float, max_gap: float
             if j != i and 0 < dz < max_gap and dxy < max_offset and dz < best_d:
                 best, best_d = j, dz
         if best is not None:
-            r = max(skeletons[i].stem_radius, skeletons[best].stem_radius) + margin
-            out.append(capsule_between(f"b{i}_stem_to_b{best}", s1, np.asarray(skeletons[best].keypoints["P3"], float), r, "stem", -1))
+            out.append((i, best))
     return out
+
+
+def stem_links(skeletons: Sequence[BunchSkeleton], margin: float, max_gap: float = 0.4, max_offset: float = 0.05) -> list[Primitive]:
+    """Stem capsules joining bunches that share a stem (:func:`stem_chain`): from one bunch's S1
+    to the P3 of the next one up. Straight extensions alone would leave a leaning, bending stem
+    uncovered between bunches."""
+    out = []
+    for i, j in stem_chain(skeletons, max_gap, max_offset):
+        r = max(skeletons[i].stem_radius, skeletons[j].stem_radius) + margin
+        out.append(capsule_between(f"b{i}_stem_to_b{j}", np.asarray(skeletons[i].keypoints["S1"], float),
+                                   np.asarray(skeletons[j].keypoints["P3"], float), r, "stem", -1))
+    return out
+
+
+def linked_extensions(skeletons: Sequence[BunchSkeleton], stem_extension: float) -> list[BunchSkeleton]:
+    """``skeletons`` with the straight stem extensions between bunches on one stem ending half
+    way along their link (:func:`stem_links`), which models the stem there: continued past the
+    next bunch along one bunch's local lean, a bending stem's extension runs beside the real one
+    (a phantom stem 2-3 cm off the next bunch's cut zone, on held-out scenes)."""
+    ends = {b: list(stem_extensions(s, stem_extension)) for b, s in enumerate(skeletons)}
+    changed = set()
+    for i, j in stem_chain(skeletons):
+        half = 0.5 * float(np.linalg.norm(np.asarray(skeletons[j].keypoints["P3"], float)
+                                          - np.asarray(skeletons[i].keypoints["S1"], float)))
+        if half < ends[i][0]:
+            ends[i][0] = half
+            changed.add(i)
+        if half < ends[j][1]:
+            ends[j][1] = half
+            changed.add(j)
+    return [replace(s, stem_extension=(ends[b][0], ends[b][1])) if b in changed else s for b, s in enumerate(skeletons)]
 
 
 def inflate(p: Primitive, margin: float) -> Primitive:
