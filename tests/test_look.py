@@ -158,13 +158,14 @@ def test_a_target_the_far_model_leaves_no_way_in_to_is_looked_at(ur5):
 
 
 def test_a_truss_to_look_at_that_a_rail_move_brings_within_reach_answers_the_shift(ur5):
-    """Held-out 200035 (UR5, from frames): no truss is ripe for sure, and the unsure one whose
-    ripeness a look would read is out of the arm's reach here but not after a 5 cm rail move:
-    the answer is out_of_reach with that shift (a platform move, then the look), not
-    no_ripe_target."""
+    """Held-out 100027 (UR5, from frames): the ripe trusses' cut zones are unsure, so each is
+    probed for a look; the one left to look at is out of the arm's reach here but not after a
+    5 cm rail move: the answer is out_of_reach with that shift (a platform move, then the look),
+    not a failure. (200035 showed this until its neighbour's phantom stem went: its look is now
+    planned from here.)"""
     from harvest.motion.motion import load_motion_config
 
-    plant, rf = make_scene(200035, split="heldout")
+    plant, rf = make_scene(100027, split="heldout")
     plan = plan_pick(rf.frame, ur5)
     assert plan.status == PlanStatus.OUT_OF_REACH, plan.reason
     shift = plan.motion.info["rail_shift"]
