@@ -15,8 +15,7 @@ from harvest.motion.collision import (
     stem_links,
 )
 from harvest.motion.cut_pose import cut_candidates, cut_point
-from harvest.motion.motion_config import load_motion_config
-from harvest.motion.motion_config import SceneConfig
+from harvest.motion.motion_config import SceneConfig, load_motion_config
 from harvest.motion.motion_scenes import motion_scene, simple_plant
 from harvest.motion.robot import load_robot
 from harvest.types import BunchSkeleton, Primitive

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from harvest.motion.collision import skeleton_primitives
+from harvest.motion.collision import linked_extensions, skeleton_primitives
 from harvest.motion.motion import load_motion_config, plan_motion
 from harvest.motion.robot import load_robot
 from harvest.motion.verify import verify_trajectory
@@ -51,8 +51,11 @@ def test_ok_plans_are_safe(robot_name, seed, target_pick, dq):
     t = np.clip((res.cut.point - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
     rep = verify_trajectory(robot, traj, rigid, target, a + t * (b - a), q_start=q0)
     assert rep.ok, (rep.failures, rep.collisions)
+    # the other bunches as the planner models them (a stem's extensions end half way along its
+    # link to the next bunch on it, where the link models the stem)
+    modelled = linked_extensions(skeletons, CFG.stem_extension)
     others = SceneGeometry(
-        tuple(p for i, sk in enumerate(skeletons) if i != target for p in skeleton_primitives(sk, i, 0.0, CFG.stem_extension))
+        tuple(p for i, sk in enumerate(modelled) if i != target for p in skeleton_primitives(sk, i, 0.0, CFG.stem_extension))
     )
     if others.primitives:
         rep = verify_trajectory(robot, traj, others, -1, None, margin=0.9 * CFG.margin)
