@@ -27,7 +27,7 @@ cut_pose:  # the cut-pose search (harvest.motion.cut_pose)
   approach_step: 0.01          # [m] Cartesian IK step of the approach
   approach_tolerance: 0.001    # [m] TCP deviation from the straight approach line allowed when merging IK steps
   max_cut_candidates: 16
-  more_cut_candidates: 32      # IK reached poses but every arm pose or approach was blocked: search this many, try the new ones (0: off)
+  more_cut_candidates: 64      # IK reached poses but every arm pose or approach was blocked: search this many, try the new ones (0: off)
   cut_separation_deg: 25.0     # [deg] the cut poses tried by IK are spread over approaches this far apart (0: by cost only)
   refine_seeds: 4              # no grid pose free: search finer about this many least-blocked ones (0: off)
   refine_rounds: 1             # local grids, each at half the spacing of the one before

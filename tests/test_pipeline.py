@@ -238,3 +238,20 @@ def test_a_second_round_of_cut_poses_reaches_a_truss_the_first_could_not(ur5):
     rigid = type(plant.scene)(tuple(p for p in plant.scene.primitives if p.part != "leaf"))
     rep = verify_trajectory(ur5, plan.motion.trajectory, rigid, plan.target, plan.motion.cut.point, q_start=ur5.q_home)
     assert rep.ok, rep.failures
+
+
+def test_a_second_round_of_64_reaches_a_truss_that_32_could_not(ur5):
+    # held-out 100032 (labels): IK reaches poses of the first 16 but every arm pose is blocked;
+    # 32 more poses hold no way in, 64 do (configs/motion.yaml more_cut_candidates)
+    from harvest.motion.motion_config import load_motion_config
+
+    plant, rf = make_scene(100032, split="heldout")
+    mcfg = load_motion_config()
+    assert mcfg.more_cut_candidates >= 64
+    fewer = plan_pick(rf.frame, ur5, use_labels=True, motion_config=mcfg.with_(more_cut_candidates=32))
+    assert fewer.status == PlanStatus.IK_FAILED, fewer.reason
+    plan = plan_pick(rf.frame, ur5, use_labels=True, motion_config=mcfg)
+    assert plan.status == PlanStatus.OK, plan.reason
+    rigid = type(plant.scene)(tuple(p for p in plant.scene.primitives if p.part != "leaf"))
+    rep = verify_trajectory(ur5, plan.motion.trajectory, rigid, plan.target, plan.motion.cut.point, q_start=ur5.q_home)
+    assert rep.ok, rep.failures
