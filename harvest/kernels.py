@@ -1,4 +1,4 @@
-"""The compiled inner loops of the geometric method, in one module so they can be compiled ahead of time.
+"""The compiled inner loops of the geometric method and the collision certificates, in one module so they can be compiled ahead of time.
 
 As numpy calls on a few hundred points these loops cost 4-8 us of call overhead per call (they
 were 60 % of the geometric method's time), so they are numba code. Two ways to run them:
@@ -537,6 +537,195 @@ def grid_ball_pairs(points: np.ndarray, queries: np.ndarray, which: np.ndarray, 
             pi[m + t] = found[t]
         m += k
     return qi[:m], pi[:m]
+
+
+@kernel("i4[:, :, :](i8[:, :], i8[:, :], i8[:])")
+def occupancy_table(lo: np.ndarray, hi: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """Summed-volume table of a ``dims`` cell grid in which the boxes of cells ``lo[k]`` to
+    ``hi[k]`` (inclusive, clipped to the grid) are occupied: ``S[x, y, z]`` counts the occupied
+    cells below (x, y, z), so S has one more cell per axis than the grid."""
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    occ = np.zeros((nx, ny, nz), np.uint8)
+    for k in range(lo.shape[0]):
+        x0, y0, z0 = max(lo[k, 0], 0), max(lo[k, 1], 0), max(lo[k, 2], 0)
+        x1, y1, z1 = min(hi[k, 0], nx - 1), min(hi[k, 1], ny - 1), min(hi[k, 2], nz - 1)
+        for x in range(x0, x1 + 1):
+            for y in range(y0, y1 + 1):
+                for z in range(z0, z1 + 1):
+                    occ[x, y, z] = 1
+    S = np.zeros((nx + 1, ny + 1, nz + 1), np.int32)
+    for x in range(nx):
+        for y in range(ny):
+            row = 0
+            for z in range(nz):
+                row += occ[x, y, z]
+                S[x + 1, y + 1, z + 1] = row + S[x, y + 1, z + 1] + S[x + 1, y, z + 1] - S[x, y, z + 1]
+    return S
+
+
+# 8 parameters: a numba kernel: flat arrays and scalars only
+@kernel("b1[:](f8[:, :, :, :], i8[:], f8[:, :], f8[:, :, :], i4[:, :, :], f8[:], f8, f8)")
+def boxes_free(frames: np.ndarray, joint: np.ndarray, centre: np.ndarray, half_axes: np.ndarray,
+               S: np.ndarray, origin: np.ndarray, cell: float, floor_z: float) -> np.ndarray:
+    """(N,) for joint frames (N, J, 4, 4): whether every box k (``centre[k]``, ``half_axes[k]``
+    in joint ``joint[k]``'s frame), posed, has a world AABB above ``floor_z`` that touches no
+    occupied cell of the summed-volume table ``S`` (:func:`occupancy_table`, cells of ``cell``
+    [m] from ``origin``)."""
+    n = frames.shape[0]
+    mx, my, mz = S.shape[0] - 1, S.shape[1] - 1, S.shape[2] - 1
+    out = np.ones(n, np.bool_)
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    top = np.array([mx, my, mz])
+    for i in range(n):
+        for k in range(joint.shape[0]):
+            if joint[k] == 0:  # the base's geometry never moves: not in the scene test
+                continue
+            T = frames[i, joint[k]]
+            empty = True
+            for a in range(3):
+                c = T[a, 3]
+                h = 0.0
+                for b in range(3):
+                    c += T[a, b] * centre[k, b]
+                    r = 0.0
+                    for d in range(3):
+                        r += T[a, d] * half_axes[k, d, b]
+                    h += abs(r)
+                if a == 2 and c - h <= floor_z:
+                    empty = False
+                lo[a] = max(int(np.floor((c - h - origin[a]) / cell)), 0)
+                hi[a] = min(int(np.floor((c + h - origin[a]) / cell)) + 1, top[a])
+                if hi[a] <= lo[a]:
+                    lo[a] = -1  # outside the grid on this axis: no obstacle cell
+            if empty and lo[0] >= 0 and lo[1] >= 0 and lo[2] >= 0:
+                x0, y0, z0, x1, y1, z1 = lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
+                count = (S[x1, y1, z1] - S[x0, y1, z1] - S[x1, y0, z1] - S[x1, y1, z0]
+                         + S[x0, y0, z1] + S[x0, y1, z0] + S[x1, y0, z0] - S[x0, y0, z0])
+                empty = count == 0
+            if not empty:
+                out[i] = False
+                break
+    return out
+
+
+@kernel(None)
+def segments_distance2(P: np.ndarray, u: int, v: int) -> float:
+    """Squared distance between segments ``P[u]`` and ``P[v]`` (rows: end a (3), end b (3))
+    (Ericson, Real-Time Collision Detection 5.1.9), in scalars: no temporaries."""
+    d1x, d1y, d1z = P[u, 3] - P[u, 0], P[u, 4] - P[u, 1], P[u, 5] - P[u, 2]
+    d2x, d2y, d2z = P[v, 3] - P[v, 0], P[v, 4] - P[v, 1], P[v, 5] - P[v, 2]
+    rx, ry, rz = P[u, 0] - P[v, 0], P[u, 1] - P[v, 1], P[u, 2] - P[v, 2]
+    a = d1x * d1x + d1y * d1y + d1z * d1z
+    e = d2x * d2x + d2y * d2y + d2z * d2z
+    f = d2x * rx + d2y * ry + d2z * rz
+    eps = 1e-12
+    s, t = 0.0, 0.0
+    if a <= eps and e <= eps:
+        s, t = 0.0, 0.0
+    elif a <= eps:
+        t = min(max(f / e, 0.0), 1.0)
+    else:
+        c = d1x * rx + d1y * ry + d1z * rz
+        if e <= eps:
+            s = min(max(-c / a, 0.0), 1.0)
+        else:
+            b = d1x * d2x + d1y * d2y + d1z * d2z
+            den = a * e - b * b
+            s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > eps else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                s, t = min(max(-c / a, 0.0), 1.0), 0.0
+            elif t > 1.0:
+                s, t = min(max((b - c) / a, 0.0), 1.0), 1.0
+    dx = rx + d1x * s - d2x * t
+    dy = ry + d1y * s - d2y * t
+    dz = rz + d1z * s - d2z * t
+    return dx * dx + dy * dy + dz * dz
+
+
+@kernel(None)
+def pose_box(T: np.ndarray, centre: np.ndarray, half_axes: np.ndarray, C: np.ndarray, W: np.ndarray, row: int) -> None:
+    """Writes box ``centre`` (3,), ``half_axes`` (3, 3) posed by ``T`` (4, 4) into ``C[row]``, ``W[row]``."""
+    for x in range(3):
+        C[row, x] = T[x, 3] + T[x, 0] * centre[0] + T[x, 1] * centre[1] + T[x, 2] * centre[2]
+        for c in range(3):
+            W[row, x, c] = T[x, 0] * half_axes[0, c] + T[x, 1] * half_axes[1, c] + T[x, 2] * half_axes[2, c]
+
+
+@kernel(None)
+def separated_on(L0: float, L1: float, L2: float, C: np.ndarray, W: np.ndarray, u: int, v: int) -> bool:
+    """Whether axis L separates posed boxes u and v (any length: both sides scale with it)."""
+    d = abs(L0 * (C[v, 0] - C[u, 0]) + L1 * (C[v, 1] - C[u, 1]) + L2 * (C[v, 2] - C[u, 2]))
+    r = 0.0
+    for c in range(3):
+        r += abs(L0 * W[u, 0, c] + L1 * W[u, 1, c] + L2 * W[u, 2, c])
+        r += abs(L0 * W[v, 0, c] + L1 * W[v, 1, c] + L2 * W[v, 2, c])
+    return d > r
+
+
+@kernel(None)
+def boxes_meet(C: np.ndarray, W: np.ndarray, u: int, v: int) -> bool:
+    """Whether posed boxes u and v overlap: no separating axis among their 15 candidates."""
+    for c in range(3):
+        if separated_on(W[u, 0, c], W[u, 1, c], W[u, 2, c], C, W, u, v):
+            return False
+        if separated_on(W[v, 0, c], W[v, 1, c], W[v, 2, c], C, W, u, v):
+            return False
+    for i in range(3):
+        a0, a1, a2 = W[u, 0, i], W[u, 1, i], W[u, 2, i]
+        for j in range(3):
+            b0, b1, b2 = W[v, 0, j], W[v, 1, j], W[v, 2, j]
+            if separated_on(a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0, C, W, u, v):
+                return False
+    return True
+
+
+# 9 parameters: a numba kernel: flat arrays and scalars only
+@kernel("b1[:](f8[:, :, :, :], i8[:], f8[:, :], i8[:], f8[:, :], f8[:, :, :], i8[:], i8[:], i8[:])")
+def geometries_apart(frames: np.ndarray, joint: np.ndarray, caps: np.ndarray, box_joint: np.ndarray,
+                     centre: np.ndarray, half_axes: np.ndarray, first_box: np.ndarray, first: np.ndarray,
+                     second: np.ndarray) -> np.ndarray:
+    """(N,) for joint frames (N, J, 4, 4): whether every geometry pair (``first[p]``,
+    ``second[p]``) is apart: its capsules ``caps`` (rows a (3), b (3), radius in joint
+    ``joint[g]``'s frame) are, or else no box of one overlaps a box of the other (boxes
+    ``first_box[g]`` to ``first_box[g + 1]`` of geometry g)."""
+    n, m, k = frames.shape[0], joint.shape[0], box_joint.shape[0]
+    out = np.ones(n, np.bool_)
+    P = np.empty((m, 7))
+    C = np.empty((k, 3))
+    W = np.empty((k, 3, 3))
+    posed = np.zeros(k, np.bool_)
+    for i in range(n):
+        for g in range(m):
+            T = frames[i, joint[g]]
+            for x in range(3):
+                P[g, x] = T[x, 3] + T[x, 0] * caps[g, 0] + T[x, 1] * caps[g, 1] + T[x, 2] * caps[g, 2]
+                P[g, 3 + x] = T[x, 3] + T[x, 0] * caps[g, 3] + T[x, 1] * caps[g, 4] + T[x, 2] * caps[g, 5]
+            P[g, 6] = caps[g, 6]
+        posed[:] = False
+        for p in range(first.shape[0]):
+            u, v = first[p], second[p]
+            if segments_distance2(P, u, v) > (P[u, 6] + P[v, 6]) ** 2:
+                continue
+            for b in range(first_box[u], first_box[u + 1]):
+                if not posed[b]:
+                    pose_box(frames[i, box_joint[b]], centre[b], half_axes[b], C, W, b)
+                    posed[b] = True
+            for b in range(first_box[v], first_box[v + 1]):
+                if not posed[b]:
+                    pose_box(frames[i, box_joint[b]], centre[b], half_axes[b], C, W, b)
+                    posed[b] = True
+            for bu in range(first_box[u], first_box[u + 1]):
+                for bv in range(first_box[v], first_box[v + 1]):
+                    if boxes_meet(C, W, bu, bv):
+                        out[i] = False
+                        break
+                if not out[i]:
+                    break
+            if not out[i]:
+                break
+    return out
 
 
 def build(output_dir: str) -> Any:

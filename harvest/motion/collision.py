@@ -29,6 +29,13 @@ import pinocchio as pin
 
 from harvest.errors import HarvestError
 from harvest.geometry import closest_on_segment, cross3, segment_pose  # noqa: F401  (re-exported)
+from harvest.motion.certify import (
+    OccupancyGrid,
+    geometries_apart,
+    occupancy_grid,
+    octree_boxes,
+    primitive_boxes,
+)
 from harvest.motion.collision_shapes import (  # noqa: F401  (re-exported: the scene's building blocks)
     bounding_radius,
     brushable,
@@ -45,6 +52,8 @@ from harvest.motion.robot import Robot
 from harvest.types import BunchSkeleton, Primitive
 
 MODES = ("transit", "approach", "escape")
+CERTIFY_BATCH = 16
+"""``first_collision`` certifies batches at least this long (a certificate costs ~0.3 ms a batch)."""
 SOFT_START_PARTS = ("leaf", "fruit", "subpeduncle")
 """Parts of non-target bunches (and leaves) that may overlap the robot at q_start: soft or
 perceived, so the robot may move out of them (see ``CollisionScene.set_escape``)."""
@@ -162,6 +171,8 @@ class CollisionScene:
         self._cb = coal.CollisionCallBackDefault()
         self.n_checks = 0
         self._pin_scene: tuple[pin.GeometryModel, dict[str, pin.GeometryData]] | None = None
+        self._grid: OccupancyGrid | None = None  # the certificates' obstacle grid, built on first use
+        self._escape_exact: tuple[Primitive, ...] = ()
         self._margin_pairs = np.zeros(0, bool)
 
     def _mode(self, mode: str) -> str:
@@ -177,14 +188,18 @@ class CollisionScene:
         tree.collide(robot_tree, cb)
         return cb.data.result.isCollision()
 
+    def _self_collides(self, q: np.ndarray) -> bool:
+        """Poses the robot's geometry at ``q`` (for the scene queries that follow) and checks
+        its SRDF self-collision pairs."""
+        pin.forwardKinematics(self.model, self.data, q)
+        pin.updateGeometryPlacements(self.model, self.data, self.robot.collision_model, self._gd)
+        self._self_manager.update(False)
+        return pin.computeCollisions(self._self_manager, True)
+
     def collides(self, q: np.ndarray, mode: str = "transit") -> bool:
         """True if configuration ``q`` touches the (inflated) scene or itself."""
         self.n_checks += 1
-        model, data = self.model, self.data
-        pin.forwardKinematics(model, data, q)
-        pin.updateGeometryPlacements(model, data, self.robot.collision_model, self._gd)
-        self._self_manager.update(False)
-        if pin.computeCollisions(self._self_manager, True):
+        if self._self_collides(q):
             return True
         self._movers.update()
         points = self._points_tree
@@ -232,21 +247,49 @@ class CollisionScene:
             if name not in skip and o is not points:  # the margin-keeping cloud has its own tree
                 tree.registerObject(o)
         self._escape_points = "points" not in skip
+        self._escape_exact = tuple(exact)
         for p in exact:
             o = _coal_object(p)
             self._objects.append(o)  # kept alive with the scene
             tree.registerObject(o)
         tree.setup()
         self._trees["escape"] = tree
+        self._grid = None  # the certificates see every object
         self.escape_ignored = tuple(sorted(skip))
 
     def first_collision(self, qs: np.ndarray, mode: str = "transit") -> int:
-        """Index of the first colliding row of ``qs`` (N, nq), or -1 if all are free."""
+        """Index of the first colliding row of ``qs`` (N, nq), or -1 if all are free. Batches of
+        ``CERTIFY_BATCH`` or more are certified first (``harvest.motion.certify``): the rows
+        certified free skip the exact check (and count as checks), so the answer is the same."""
         self._mode(mode)
+        cert = self.certificates(qs) if len(qs) >= CERTIFY_BATCH else None
         for i, q in enumerate(qs):
+            if cert is not None and cert[0][i]:
+                self.n_checks += 1
+                if cert[1][i] or not self._self_collides(q):
+                    continue
+                return i
             if self.collides(q, mode):
                 return i
         return -1
+
+    def certificates(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(N,) bools for configurations ``qs`` (N, nq): certified free of every obstacle in
+        every mode, and certified free of self-collision (``harvest.motion.certify``); a False is
+        not a collision, only no certificate. None where the robot has no boxes."""
+        boxes, chain = self.robot.collision_boxes, self.robot.ik_chain
+        if boxes is None or chain is None:
+            return None
+        if self._grid is None:
+            boxes_lo, boxes_hi = zip(*[primitive_boxes(list(self.primitives) + list(self._escape_exact))] + [
+                octree_boxes(t, m) for t, m in ((self._octree, self.octree_margin), (self._unseen, 0.0), (self._grown, 0.0))
+                if t is not None])
+            self._grid = occupancy_grid(np.concatenate(boxes_lo), np.concatenate(boxes_hi), boxes.reach, self._floor_z)
+            gm = self.robot.collision_model
+            pairs = [(cp.first, cp.second) for k, cp in enumerate(gm.collisionPairs) if self._gd.activeCollisionPairs[k]]
+            self._self_pairs = np.array(pairs, np.int64).reshape(-1, 2).T.copy()
+        frames = chain.frames(np.asarray(qs, float))
+        return self._grid.free(boxes, frames), geometries_apart(boxes, frames, *self._self_pairs)
 
     # --- diagnostics (slow path: one pinocchio pair per robot geometry and obstacle) ---------
     def _pin(self) -> tuple[pin.GeometryModel, dict[str, pin.GeometryData]]:

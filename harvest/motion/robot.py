@@ -18,6 +18,7 @@ import pinocchio as pin
 from harvest.errors import ConfigError
 from harvest.motion.analytic_ik import AnalyticIK
 from harvest.motion.batch_ik import SerialChain
+from harvest.motion.certify import RobotBoxes, robot_boxes
 from harvest.motion.hulls import convex_hull
 from harvest.motion.robot_config import (
     CutterPrimitive,
@@ -200,6 +201,12 @@ class Robot:
     def tcp_jacobian(self, q: np.ndarray) -> np.ndarray:
         """(6, nq) TCP Jacobian in the LOCAL frame (linear rows first), at ``q``."""
         return pin.computeFrameJacobian(self.model, self.data, np.asarray(q, dtype=float), self.tcp_id, pin.LOCAL)
+
+    @functools.cached_property
+    def collision_boxes(self) -> RobotBoxes | None:
+        """The collision model as joint-frame boxes for batched certificates
+        (``harvest.motion.certify``; built on first use, ~10 ms), or None without a serial chain."""
+        return None if self.ik_chain is None else robot_boxes(self.collision_model, self.ik_chain)
 
     def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> bool:
         q = np.asarray(q)
