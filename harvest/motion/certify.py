@@ -9,8 +9,8 @@ cannot call free is checked exactly. The answers are the exact check's, bit for 
 
 - **Robot** (:class:`RobotBoxes`, once per robot): each collision geometry cut along its
   principal axis into slabs at most ``SLAB`` long; each slab's box, in its joint's frame, holds
-  the geometry's part within the slab (the vertices there and every vertex-to-vertex segment's
-  crossing of the slab's planes: the convex hull's section lies in their span). Posed, a box's
+  the geometry's part within the slab (the vertices there and the hull edges' crossings of the
+  slab's planes span it). Posed, a box's
   world AABB is its centre +- |R A| 1.
 - **Scene** (:class:`OccupancyGrid`, once per scene): every obstacle's world AABB (coal's, or
   the octrees' cells one by one, the margin-keeping cloud's grown by its margin) marks the cells
@@ -23,7 +23,7 @@ cannot call free is checked exactly. The answers are the exact check's, bit for 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import coal
@@ -62,34 +62,49 @@ def _geometry_points(geom: coal.CollisionGeometry) -> np.ndarray:
     return np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * h
 
 
-def slab_boxes(points: np.ndarray, slab: float = SLAB) -> list[tuple[np.ndarray, np.ndarray]]:
+def _geometry_edges(geom: coal.CollisionGeometry, n: int, triangles: np.ndarray | None = None) -> np.ndarray:
+    """(E, 2) index pairs of ``_geometry_points`` that include every edge of their convex hull:
+    a convex mesh's triangle edges (``triangles`` (T, 3) where known: reading them from coal
+    costs ~1.5 ms a mesh), else all pairs."""
+    if triangles is None and isinstance(geom, coal.Convex) and geom.num_polygons:
+        triangles = np.array([[t[0], t[1], t[2]] for t in (geom.polygons(i) for i in range(geom.num_polygons))])
+    if triangles is not None:
+        e = np.sort(np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]]), axis=1)
+        code = np.unique(e[:, 0] * n + e[:, 1])  # each edge once (two triangles share it)
+        return np.stack([code // n, code % n], axis=1)
+    return np.stack(np.triu_indices(n, 1), axis=1)
+
+
+def slab_boxes(points: np.ndarray, edges: np.ndarray, slab: float = SLAB) -> list[tuple[np.ndarray, np.ndarray]]:
     """Boxes covering the convex hull of ``points`` (M, 3), slab by slab along its principal
     axis: [(centre (3,), half axes (3, 3): the box's axes as columns, scaled by its half
-    extents)], in the points' frame."""
+    extents)], in the points' frame. ``edges`` (E, 2) must include the hull's edges: a slab's
+    part of the hull is spanned by the vertices in it and the edges' crossings of its planes."""
     c0 = points.mean(0)
     _, _, vt = np.linalg.svd(points - c0)
     R = vt.T
     p = (points - c0) @ R
     lo, hi = p.min(0), p.max(0)
     n = max(1, int(np.ceil((hi[0] - lo[0]) / slab)))
-    edges = np.linspace(lo[0], hi[0], n + 1)
-    i, j = np.triu_indices(len(p), 1)
-    a, b = p[i], p[j]
-    out = []
-    for k in range(n):
-        e0, e1 = edges[k], edges[k + 1]
-        parts = [p[(p[:, 0] >= e0) & (p[:, 0] <= e1)]]
-        for e in (e0, e1):  # where the hull's edges (a subset of these segments) cross the plane
-            m = (a[:, 0] - e) * (b[:, 0] - e) <= 0
-            aa, bb = a[m], b[m]
-            den = bb[:, 0] - aa[:, 0]
-            t = np.divide(e - aa[:, 0], den, out=np.zeros(len(den)), where=np.abs(den) > 1e-12)
-            parts.append(aa + t[:, None] * (bb - aa))
-        q = np.concatenate(parts)
-        qlo, qhi = q.min(0), q.max(0)
-        qlo[0], qhi[0] = e0, e1
-        out.append((c0 + R @ ((qlo + qhi) / 2), R * ((qhi - qlo) / 2 + PAD)))
-    return out
+    cuts = np.linspace(lo[0], hi[0], n + 1)
+    # every (edge, plane) crossing, as a point of both slabs beside the plane
+    a, b = p[edges[:, 0]], p[edges[:, 1]]
+    ei, ki = np.nonzero((a[:, None, 0] - cuts) * (b[:, None, 0] - cuts) <= 0)
+    den = b[ei, 0] - a[ei, 0]
+    t = np.divide(cuts[ki] - a[ei, 0], den, out=np.zeros(len(den)), where=np.abs(den) > 1e-12)
+    cross = a[ei] + t[:, None] * (b[ei] - a[ei])
+    # and every vertex, in each slab that holds it (both, on a plane)
+    vi, si = np.nonzero((p[:, None, 0] >= cuts[:-1]) & (p[:, None, 0] <= cuts[1:]))
+    q = np.concatenate([cross, cross, p[vi]])
+    slab_of = np.concatenate([ki - 1, ki, si])
+    keep = (slab_of >= 0) & (slab_of < n)
+    q, slab_of = q[keep], slab_of[keep]
+    qlo, qhi = np.full((n, 3), np.inf), np.full((n, 3), -np.inf)
+    np.minimum.at(qlo, slab_of, q)
+    np.maximum.at(qhi, slab_of, q)
+    qlo[:, 0], qhi[:, 0] = cuts[:-1], cuts[1:]
+    centres = c0 + ((qlo + qhi) / 2) @ R.T
+    return [(c, R * ((h - l) / 2 + PAD)) for c, l, h in zip(centres, qlo, qhi)]
 
 
 def principal_capsule(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -123,19 +138,23 @@ class RobotBoxes:
     """[m] no point of the robot is farther than this from the base origin, in any configuration."""
 
 
-def robot_boxes(geometry_model, chain: SerialChain, slab: float = SLAB) -> RobotBoxes:
-    """Boxes and capsules of every geometry of ``geometry_model`` (Pinocchio), for ``chain``'s joints."""
+def robot_boxes(geometry_model, chain: SerialChain, triangles: Mapping[int, np.ndarray] | None = None,
+                slab: float = SLAB) -> RobotBoxes:
+    """Boxes and capsules of every geometry of ``geometry_model`` (Pinocchio), for ``chain``'s
+    joints; ``triangles``: geometry index -> its convex mesh's triangles, where known."""
+    triangles = triangles or {}
     joint, centre, axes, first, cjoint, caps, reach = [], [], [], [0], [], [], 0.0
     to_joint = np.concatenate([[0.0], np.cumsum(np.linalg.norm(chain.M[:, :3, 3], axis=1))])
-    for g in geometry_model.geometryObjects:
+    for i, g in enumerate(geometry_model.geometryObjects):
         T = g.placement.homogeneous
-        pts = _geometry_points(g.geometry) @ T[:3, :3].T + T[:3, 3]
+        local = _geometry_points(g.geometry)
+        pts = local @ T[:3, :3].T + T[:3, 3]
         sweep = float(g.geometry.getSweptSphereRadius())
         a, b, r = principal_capsule(pts)
         cjoint.append(g.parentJoint)
         caps.append(np.concatenate([a, b, [r + sweep + PAD]]))
         reach = max(reach, to_joint[g.parentJoint] + float(np.linalg.norm(pts, axis=1).max()) + sweep)
-        for c, A in slab_boxes(pts, slab):
+        for c, A in slab_boxes(pts, _geometry_edges(g.geometry, len(local), triangles.get(i)), slab):
             joint.append(g.parentJoint)
             centre.append(c)
             axes.append(A + _swept(A, sweep))

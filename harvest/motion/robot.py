@@ -36,8 +36,9 @@ WRIST_CAMERA_GEOMETRY = "wrist_camera"
 TCP_FRAME = "harvest_tcp"
 
 
-def _convex_hull(geom: coal.BVHModelBase) -> coal.Convex:
-    """Convex hull of a mesh (coal here lacks qhull: ``harvest.motion.hulls``)."""
+def _convex_hull(geom: coal.BVHModelBase) -> tuple[coal.Convex, np.ndarray]:
+    """Convex hull of a mesh (coal here lacks qhull: ``harvest.motion.hulls``) and its triangles
+    (T, 3) as indices into the hull's points."""
     v = np.asarray(geom.vertices(), dtype=float)
     hull_vertices, simplices = convex_hull(v)
     index = {int(k): i for i, k in enumerate(hull_vertices)}
@@ -45,9 +46,10 @@ def _convex_hull(geom: coal.BVHModelBase) -> coal.Convex:
     for p in v[hull_vertices]:
         pts.append(p)
     tris = coal.StdVec_Triangle()
-    for a, b, c in simplices:
-        tris.append(coal.Triangle(index[int(a)], index[int(b)], index[int(c)]))
-    return coal.Convex(pts, tris)
+    local = np.array([[index[int(k)] for k in t] for t in simplices], np.int64).reshape(-1, 3)
+    for a, b, c in local:
+        tris.append(coal.Triangle(int(a), int(b), int(c)))
+    return coal.Convex(pts, tris), local
 
 
 def cutter_shape(prim: CutterPrimitive) -> coal.CollisionGeometry:
@@ -98,6 +100,8 @@ class Robot:
         self.tcp_id = model.addFrame(pin.Frame(TCP_FRAME, flange.parentJoint, self.flange_id, tcp_placement, pin.FrameType.OP_FRAME))
         self.data = model.createData()
 
+        self.hull_triangles: dict[int, np.ndarray] = {}
+        """Collision geometry index -> its convex hull's triangles (T, 3), indices into its points."""
         self.collision_model = self._collision_model(cmodel, tcp_placement, flange.parentJoint, srdf, source)
         self.tool_geometry_ids = tuple(
             i for i, g in enumerate(self.collision_model.geometryObjects)
@@ -158,7 +162,9 @@ class Robot:
     ) -> pin.GeometryModel:
         out = pin.GeometryModel()
         for g in cmodel.geometryObjects:
-            geom = _convex_hull(g.geometry) if isinstance(g.geometry, coal.BVHModelBase) else g.geometry
+            geom = g.geometry
+            if isinstance(geom, coal.BVHModelBase):
+                geom, self.hull_triangles[out.ngeoms] = _convex_hull(geom)
             out.addGeometryObject(pin.GeometryObject(g.name, g.parentJoint, g.parentFrame, g.placement, geom))
         link = self.config.cutter_link or self.config.flange_frame
         if not self.model.existFrame(link):
@@ -206,7 +212,7 @@ class Robot:
     def collision_boxes(self) -> RobotBoxes | None:
         """The collision model as joint-frame boxes for batched certificates
         (``harvest.motion.certify``; built on first use, ~10 ms), or None without a serial chain."""
-        return None if self.ik_chain is None else robot_boxes(self.collision_model, self.ik_chain)
+        return None if self.ik_chain is None else robot_boxes(self.collision_model, self.ik_chain, self.hull_triangles)
 
     def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> bool:
         q = np.asarray(q)
