@@ -563,50 +563,61 @@ def occupancy_table(lo: np.ndarray, hi: np.ndarray, dims: np.ndarray) -> np.ndar
     return S
 
 
-# 8 parameters: a numba kernel: flat arrays and scalars only
-@kernel("b1[:](f8[:, :, :, :], i8[:], f8[:, :], f8[:, :, :], i4[:, :, :], f8[:], f8, f8)")
-def boxes_free(frames: np.ndarray, joint: np.ndarray, centre: np.ndarray, half_axes: np.ndarray,
-               S: np.ndarray, origin: np.ndarray, cell: float, floor_z: float) -> np.ndarray:
-    """(N,) for joint frames (N, J, 4, 4): whether every box k (``centre[k]``, ``half_axes[k]``
-    in joint ``joint[k]``'s frame), posed, has a world AABB above ``floor_z`` that touches no
-    occupied cell of the summed-volume table ``S`` (:func:`occupancy_table`, cells of ``cell``
-    [m] from ``origin``)."""
-    n = frames.shape[0]
-    mx, my, mz = S.shape[0] - 1, S.shape[1] - 1, S.shape[2] - 1
-    out = np.ones(n, np.bool_)
-    lo = np.empty(3, np.int64)
-    hi = np.empty(3, np.int64)
-    top = np.array([mx, my, mz])
-    for i in range(n):
-        for k in range(joint.shape[0]):
-            if joint[k] == 0:  # the base's geometry never moves: not in the scene test
-                continue
-            T = frames[i, joint[k]]
-            empty = True
-            for a in range(3):
-                c = T[a, 3]
-                h = 0.0
-                for b in range(3):
-                    c += T[a, b] * centre[k, b]
-                    r = 0.0
-                    for d in range(3):
-                        r += T[a, d] * half_axes[k, d, b]
-                    h += abs(r)
-                if a == 2 and c - h <= floor_z:
-                    empty = False
-                lo[a] = max(int(np.floor((c - h - origin[a]) / cell)), 0)
-                hi[a] = min(int(np.floor((c + h - origin[a]) / cell)) + 1, top[a])
-                if hi[a] <= lo[a]:
-                    lo[a] = -1  # outside the grid on this axis: no obstacle cell
-            if empty and lo[0] >= 0 and lo[1] >= 0 and lo[2] >= 0:
-                x0, y0, z0, x1, y1, z1 = lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]
-                count = (S[x1, y1, z1] - S[x0, y1, z1] - S[x1, y0, z1] - S[x1, y1, z0]
-                         + S[x0, y0, z1] + S[x0, y1, z0] + S[x1, y0, z0] - S[x0, y0, z0])
-                empty = count == 0
-            if not empty:
-                out[i] = False
-                break
-    return out
+@kernel(None)
+def chain_frames(q: np.ndarray, M: np.ndarray, axes: np.ndarray, F: np.ndarray) -> None:
+    """Writes every joint frame of a serial chain of revolute joints (placements ``M`` (n, 4, 4)
+    in the parent's frame, axis 0/1/2 each) at ``q`` (n,) into ``F`` (n + 1, 4, 4); F[0] is the
+    base (identity). Pinocchio's FK, to rounding (``harvest.motion.batch_ik.SerialChain.frames``)."""
+    F[0] = 0.0
+    for x in range(4):
+        F[0, x, x] = 1.0
+    for j in range(q.shape[0]):
+        for r in range(4):
+            for c in range(4):
+                F[j + 1, r, c] = F[j, r, 0] * M[j, 0, c] + F[j, r, 1] * M[j, 1, c] + F[j, r, 2] * M[j, 2, c] + F[j, r, 3] * M[j, 3, c]
+        a = axes[j]
+        u, v = (a + 1) % 3, (a + 2) % 3
+        cq, sq = np.cos(q[j]), np.sin(q[j])
+        for r in range(3):
+            fu, fv = F[j + 1, r, u], F[j + 1, r, v]
+            F[j + 1, r, u] = fu * cq + fv * sq
+            F[j + 1, r, v] = fv * cq - fu * sq
+
+
+# 9 parameters: a numba kernel: flat arrays and scalars only
+@kernel(None)
+def boxes_free(F: np.ndarray, joint: np.ndarray, centre: np.ndarray, half_axes: np.ndarray,
+               S: np.ndarray, origin: np.ndarray, cell: float, floor_z: float, lo: np.ndarray) -> bool:
+    """Whether every moving box k (``centre[k]``, ``half_axes[k]`` in joint ``joint[k]``'s frame
+    ``F[joint[k]]``), posed, has a world AABB above ``floor_z`` that touches no occupied cell of
+    the summed-volume table ``S`` (:func:`occupancy_table`, cells of ``cell`` [m] from
+    ``origin``). ``lo``: (6,) int64 scratch."""
+    top0, top1, top2 = S.shape[0] - 1, S.shape[1] - 1, S.shape[2] - 1
+    for k in range(joint.shape[0]):
+        if joint[k] == 0:  # the base's geometry never moves: not in the scene test
+            continue
+        T = F[joint[k]]
+        inside = True
+        for a in range(3):
+            c = T[a, 3]
+            h = 0.0
+            for b in range(3):
+                c += T[a, b] * centre[k, b]
+                h += abs(T[a, 0] * half_axes[k, 0, b] + T[a, 1] * half_axes[k, 1, b] + T[a, 2] * half_axes[k, 2, b])
+            if a == 2 and c - h <= floor_z:
+                return False
+            top = top0 if a == 0 else (top1 if a == 1 else top2)
+            lo[a] = max(int(np.floor((c - h - origin[a]) / cell)), 0)
+            lo[3 + a] = min(int(np.floor((c + h - origin[a]) / cell)) + 1, top)
+            if lo[3 + a] <= lo[a]:
+                inside = False  # beyond the grid on this axis: no obstacle cell
+        if inside:
+            x0, y0, z0, x1, y1, z1 = lo[0], lo[1], lo[2], lo[3], lo[4], lo[5]
+            count = (S[x1, y1, z1] - S[x0, y1, z1] - S[x1, y0, z1] - S[x1, y1, z0]
+                     + S[x0, y0, z1] + S[x0, y1, z0] + S[x1, y0, z0] - S[x0, y0, z0])
+            if count != 0:
+                return False
+    return True
 
 
 @kernel(None)
@@ -681,50 +692,63 @@ def boxes_meet(C: np.ndarray, W: np.ndarray, u: int, v: int) -> bool:
     return True
 
 
-# 9 parameters: a numba kernel: flat arrays and scalars only
-@kernel("b1[:](f8[:, :, :, :], i8[:], f8[:, :], i8[:], f8[:, :], f8[:, :, :], i8[:], i8[:], i8[:])")
-def geometries_apart(frames: np.ndarray, joint: np.ndarray, caps: np.ndarray, box_joint: np.ndarray,
+# 13 parameters: a numba kernel: flat arrays and scalars only
+@kernel(None)
+def geometries_apart(F: np.ndarray, joint: np.ndarray, caps: np.ndarray, box_joint: np.ndarray,
                      centre: np.ndarray, half_axes: np.ndarray, first_box: np.ndarray, first: np.ndarray,
-                     second: np.ndarray) -> np.ndarray:
-    """(N,) for joint frames (N, J, 4, 4): whether every geometry pair (``first[p]``,
-    ``second[p]``) is apart: its capsules ``caps`` (rows a (3), b (3), radius in joint
-    ``joint[g]``'s frame) are, or else no box of one overlaps a box of the other (boxes
-    ``first_box[g]`` to ``first_box[g + 1]`` of geometry g)."""
-    n, m, k = frames.shape[0], joint.shape[0], box_joint.shape[0]
-    out = np.ones(n, np.bool_)
-    P = np.empty((m, 7))
+                     second: np.ndarray, P: np.ndarray, C: np.ndarray, W: np.ndarray, posed: np.ndarray) -> bool:
+    """Whether every geometry pair (``first[p]``, ``second[p]``) is apart at joint frames ``F``:
+    its capsules ``caps`` (rows a (3), b (3), radius in joint ``joint[g]``'s frame) are, or else
+    no box of one overlaps a box of the other (boxes ``first_box[g]`` to ``first_box[g + 1]`` of
+    geometry g). P, C, W, posed: scratch of (G, 7), (K, 3), (K, 3, 3), (K,)."""
+    for g in range(joint.shape[0]):
+        T = F[joint[g]]
+        for x in range(3):
+            P[g, x] = T[x, 3] + T[x, 0] * caps[g, 0] + T[x, 1] * caps[g, 1] + T[x, 2] * caps[g, 2]
+            P[g, 3 + x] = T[x, 3] + T[x, 0] * caps[g, 3] + T[x, 1] * caps[g, 4] + T[x, 2] * caps[g, 5]
+        P[g, 6] = caps[g, 6]
+    posed[:] = False
+    for p in range(first.shape[0]):
+        u, v = first[p], second[p]
+        if segments_distance2(P, u, v) > (P[u, 6] + P[v, 6]) ** 2:
+            continue
+        for g in (u, v):
+            for b in range(first_box[g], first_box[g + 1]):
+                if not posed[b]:
+                    pose_box(F[box_joint[b]], centre[b], half_axes[b], C, W, b)
+                    posed[b] = True
+        for bu in range(first_box[u], first_box[u + 1]):
+            for bv in range(first_box[v], first_box[v + 1]):
+                if boxes_meet(C, W, bu, bv):
+                    return False
+    return True
+
+
+# 15 parameters: a numba kernel: flat arrays and scalars only
+@kernel("b1[:, :](f8[:, :], f8[:, :, :], i8[:], i8[:], f8[:, :], f8[:, :, :], i4[:, :, :], f8[:], f8, f8, "
+        "i8[:], f8[:, :], i8[:], i8[:], i8[:])")
+def certify(Q: np.ndarray, M: np.ndarray, axes: np.ndarray, joint: np.ndarray, centre: np.ndarray,
+            half_axes: np.ndarray, S: np.ndarray, origin: np.ndarray, cell: float, floor_z: float,
+            capsule_joint: np.ndarray, caps: np.ndarray, first_box: np.ndarray, first: np.ndarray,
+            second: np.ndarray) -> np.ndarray:
+    """(N, 2) for configurations ``Q`` (N, n) of a serial chain (:func:`chain_frames`): whether
+    the robot's boxes are clear of the scene (:func:`boxes_free`) and, where they are, whether
+    its SRDF pairs are apart (:func:`geometries_apart`; False where not tested)."""
+    n, k = Q.shape[0], joint.shape[0]
+    out = np.zeros((n, 2), np.bool_)
+    F = np.empty((Q.shape[1] + 1, 4, 4))
+    lo = np.empty(6, np.int64)
+    P = np.empty((capsule_joint.shape[0], 7))
     C = np.empty((k, 3))
     W = np.empty((k, 3, 3))
     posed = np.zeros(k, np.bool_)
     for i in range(n):
-        for g in range(m):
-            T = frames[i, joint[g]]
-            for x in range(3):
-                P[g, x] = T[x, 3] + T[x, 0] * caps[g, 0] + T[x, 1] * caps[g, 1] + T[x, 2] * caps[g, 2]
-                P[g, 3 + x] = T[x, 3] + T[x, 0] * caps[g, 3] + T[x, 1] * caps[g, 4] + T[x, 2] * caps[g, 5]
-            P[g, 6] = caps[g, 6]
-        posed[:] = False
-        for p in range(first.shape[0]):
-            u, v = first[p], second[p]
-            if segments_distance2(P, u, v) > (P[u, 6] + P[v, 6]) ** 2:
-                continue
-            for b in range(first_box[u], first_box[u + 1]):
-                if not posed[b]:
-                    pose_box(frames[i, box_joint[b]], centre[b], half_axes[b], C, W, b)
-                    posed[b] = True
-            for b in range(first_box[v], first_box[v + 1]):
-                if not posed[b]:
-                    pose_box(frames[i, box_joint[b]], centre[b], half_axes[b], C, W, b)
-                    posed[b] = True
-            for bu in range(first_box[u], first_box[u + 1]):
-                for bv in range(first_box[v], first_box[v + 1]):
-                    if boxes_meet(C, W, bu, bv):
-                        out[i] = False
-                        break
-                if not out[i]:
-                    break
-            if not out[i]:
-                break
+        chain_frames(Q[i], M, axes, F)
+        if not boxes_free(F, joint, centre, half_axes, S, origin, cell, floor_z, lo):
+            continue
+        out[i, 0] = True
+        out[i, 1] = geometries_apart(F, capsule_joint, caps, joint, centre, half_axes, first_box, first, second,
+                                     P, C, W, posed)
     return out
 
 

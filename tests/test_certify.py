@@ -9,6 +9,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from harvest import kernels
+from harvest.errors import HarvestError
 from harvest.motion import collision
 from harvest.motion.certify import _geometry_points, primitive_boxes
 from harvest.motion.collision import build_scene
@@ -31,14 +33,20 @@ def _inside_boxes(p: np.ndarray, C: np.ndarray, W: np.ndarray) -> np.ndarray:
     return out
 
 
+def _frames(robot, q: np.ndarray) -> np.ndarray:
+    """(n + 1, 4, 4) the certificates' joint frames at ``q`` (``kernels.chain_frames``)."""
+    F = np.empty((robot.nq + 1, 4, 4))
+    kernels.chain_frames(q, robot.ik_chain.M, np.asarray(robot.ik_chain.axes, np.int64), F)
+    return F
+
+
 @pytest.mark.parametrize("name", ROBOTS)
-def test_batched_joint_frames_match_pinocchio(name):
+def test_the_certificates_joint_frames_match_pinocchio(name):
     robot = load_robot(name)
     rng = np.random.default_rng(0)
-    qs = rng.uniform(robot.lower, robot.upper, (20, robot.nq))
-    frames = robot.ik_chain.frames(qs)
     data = robot.model.createData()
-    for q, F in zip(qs, frames):
+    for q in rng.uniform(robot.lower, robot.upper, (20, robot.nq)):
+        F = _frames(robot, q)
         pin.forwardKinematics(robot.model, data, q)
         for j in range(robot.model.njoints):
             np.testing.assert_allclose(F[j], data.oMi[j].homogeneous, atol=1e-12)
@@ -54,7 +62,7 @@ def test_every_geometry_lies_in_its_boxes_and_its_capsule(name):
     gd = pin.GeometryData(gm)
     rng = np.random.default_rng(1)
     for q in rng.uniform(robot.lower, robot.upper, (5, robot.nq)):
-        frames = robot.ik_chain.frames(q[None])[0]
+        frames = _frames(robot, q)
         pin.forwardKinematics(robot.model, robot.data, q)
         pin.updateGeometryPlacements(robot.model, robot.data, gm, gd)
         for g, obj in enumerate(gm.geometryObjects):
@@ -153,3 +161,22 @@ def test_first_collision_is_the_exact_answer(name, monkeypatch):
         assert got[:2] == got[2:]
         answers.append(got[0][0])
     assert -1 in answers and any(i > 0 for i in answers)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_single_checks_after_the_grid_answer_as_the_exact_check(name):
+    """Once a scene has its grid, ``collides`` certifies single configurations first: the same
+    answers as coal's exact check, in every mode, and an unknown mode still raises."""
+    robot = load_robot(name)
+    sc = _cloudy_scene(robot)
+    rng = np.random.default_rng(7)
+    qs = np.vstack([rng.uniform(robot.lower, robot.upper, (100, robot.nq)),
+                    robot.q_home + rng.normal(0.0, 0.5, (100, robot.nq))])
+    sc.certificates(qs[:1])  # builds the grid
+    for q in qs:
+        for mode in collision.MODES:
+            n0 = sc.n_checks
+            assert sc.collides(q, mode) == sc._exact(q, mode), mode
+            assert sc.n_checks == n0 + 1
+    with pytest.raises(HarvestError, match="unknown collision mode"):
+        sc.collides(robot.q_home, "sideways")

@@ -15,15 +15,6 @@ import numpy as np
 _AXES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2}
 
 
-def _turn(T: np.ndarray, a: int, c: np.ndarray, s: np.ndarray) -> None:
-    """Right-multiply (N, 4, 4) ``T`` in place by rotations about axis ``a`` with cosines ``c``
-    and sines ``s`` (N,): mixes the other two columns."""
-    u, v = (a + 1) % 3, (a + 2) % 3
-    cu, cv = T[:, :3, u].copy(), T[:, :3, v].copy()
-    T[:, :3, u] = cu * c[:, None] + cv * s[:, None]
-    T[:, :3, v] = cv * c[:, None] - cu * s[:, None]
-
-
 class SerialChain:
     """T_base_tcp(q) = M_1 R(q_1) M_2 R(q_2) ... M_n R(q_n) M_tcp with R about one principal axis each."""
 
@@ -51,20 +42,6 @@ class SerialChain:
         M = np.stack([model.jointPlacements[j].homogeneous for j in range(1, n + 1)])
         return cls(M, np.array(axes), model.frames[tcp_id].placement.homogeneous.copy())
 
-    def frames(self, Q: np.ndarray) -> np.ndarray:
-        """(N, n + 1, 4, 4) every joint's frame in the base frame for (N, n) configurations;
-        index 0 is the base itself (the identity), index j joint j."""
-        N, n = Q.shape
-        out = np.empty((N, n + 1, 4, 4))
-        out[:, 0] = np.eye(4)
-        T = out[:, 0].copy()
-        c, s = np.cos(Q), np.sin(Q)
-        for j in range(n):
-            T = T @ self.M[j]
-            _turn(T, int(self.axes[j]), c[:, j], s[:, j])
-            out[:, j + 1] = T
-        return out
-
     def fk(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """For (N, n) configurations: T_base_tcp (N, 4, 4), joint origins (N, n, 3) and joint
         axes (N, n, 3), both in the base frame."""
@@ -76,8 +53,13 @@ class SerialChain:
         for j in range(n):
             T = T @ self.M[j]
             origins[:, j] = T[:, :3, 3]
-            axes[:, j] = T[:, :3, self.axes[j]]
-            _turn(T, int(self.axes[j]), c[:, j], s[:, j])
+            a = self.axes[j]
+            axes[:, j] = T[:, :3, a]
+            # right-multiply by the rotation about axis a: mixes the other two columns
+            u, v = (a + 1) % 3, (a + 2) % 3
+            cu, cv = T[:, :3, u].copy(), T[:, :3, v].copy()
+            T[:, :3, u] = cu * c[:, j, None] + cv * s[:, j, None]
+            T[:, :3, v] = cv * c[:, j, None] - cu * s[:, j, None]
         return T @ self.M_tcp, origins, axes
 
 

@@ -1,21 +1,21 @@
-"""Certificates that many configurations are collision-free at once, so that only the rest get
-coal's exact check.
+"""Certificates that configurations are collision-free, so that only the rest get coal's exact
+check (``CollisionScene.collides`` and ``first_collision``).
 
-A dense validation checks hundreds of configurations 0.01 rad apart, and one exact check (FK,
-the robot tree's refit, tree against tree, the cloud's octrees) costs 30-90 us. Most of them are
-centimetres from every obstacle. Here the robot is boxes and the scene an occupancy grid, both
-conservative, so a configuration they call free is free under every collision mode; one they
-cannot call free is checked exactly. The answers are the exact check's, bit for bit.
+A dense validation checks hundreds of configurations 0.01 rad apart and an OMPL search
+thousands, and one exact check (FK, the robot tree's refit, tree against tree, the cloud's
+octrees) costs 30-90 us. Most of them are centimetres from every obstacle. Here the robot is
+boxes and the scene an occupancy grid, both conservative, so a configuration they call free is
+free under every collision mode; one they cannot call free is checked exactly. The answers are
+the exact check's, bit for bit. One compiled kernel (``harvest.kernels.certify``) does it all.
 
 - **Robot** (:class:`RobotBoxes`, once per robot): each collision geometry cut along its
   principal axis into slabs at most ``SLAB`` long; each slab's box, in its joint's frame, holds
   the geometry's part within the slab (the vertices there and the hull edges' crossings of the
-  slab's planes span it). Posed, a box's
-  world AABB is its centre +- |R A| 1.
-- **Scene** (:class:`OccupancyGrid`, once per scene): every obstacle's world AABB (coal's, or
-  the octrees' cells one by one, the margin-keeping cloud's grown by its margin) marks the cells
-  of a ``CELL`` grid it touches; a summed-volume table answers "is this box of cells empty" in
-  eight lookups. The floor is a plane test.
+  slab's planes span it). Posed, a box's world AABB is its centre +- |R A| 1.
+- **Scene** (:class:`OccupancyGrid`, once per scene): every obstacle's world AABB (primitives,
+  long ones in pieces; the octrees' cells one by one, the margin-keeping cloud's grown by its
+  margin) marks the cells of a ``CELL`` grid it touches; a summed-volume table answers "is this
+  box of cells empty" in eight lookups. The floor is a plane test.
 - **Self-collision**: each geometry is also one capsule along its principal axis (the
   vertices' span along it, their farthest distance from it); an SRDF pair is certified apart
   when its capsules are, or else when no box of one meets a box of the other (separating axes).
@@ -182,13 +182,6 @@ class OccupancyGrid:
     floor_z: float | None
     """[m] the floor's top (a plane test, not cells); None: no floor."""
 
-    def free(self, boxes: RobotBoxes, frames: np.ndarray) -> np.ndarray:
-        """(N,) whether every box of ``boxes``, posed by joint frames (N, n + 1, 4, 4), touches no
-        obstacle cell and stays above the floor."""
-        floor = -np.inf if self.floor_z is None else self.floor_z + PAD
-        return kernels.boxes_free(frames, boxes.joint, boxes.centre, boxes.half_axes, self.table,
-                                  self.origin, self.cell, floor)
-
 
 PIECE = 0.04
 """[m] capsules and cylinders are cut into pieces this long, each with its own AABB (a long
@@ -246,10 +239,13 @@ def occupancy_grid(lo: np.ndarray, hi: np.ndarray, reach: float, floor_z: float 
     return OccupancyGrid(origin, cell, kernels.occupancy_table(a, b, dims), floor_z)
 
 
-def geometries_apart(boxes: RobotBoxes, frames: np.ndarray, first: np.ndarray, second: np.ndarray) -> np.ndarray:
-    """(N,) whether every geometry pair (``first[p]``, ``second[p]``) is apart, posed by joint
-    frames (N, n + 1, 4, 4): its capsules are, or its boxes pair by pair."""
-    if not len(first):
-        return np.ones(len(frames), bool)
-    return kernels.geometries_apart(frames, boxes.capsule_joint, boxes.capsules, boxes.joint, boxes.centre,
-                                    boxes.half_axes, boxes.first_box, first, second)
+def certify(boxes: RobotBoxes, chain: SerialChain, grid: OccupancyGrid, pairs: np.ndarray, qs: np.ndarray) -> np.ndarray:
+    """(N, 2) bools for configurations ``qs`` (N, n): the robot is certified clear of every
+    obstacle of ``grid`` and, where it is, of self-collision over the geometry ``pairs``
+    (2, P) (its capsules apart, or its boxes pair by pair; False where not tested). A False is
+    no certificate, not a collision."""
+    floor = -np.inf if grid.floor_z is None else grid.floor_z + PAD
+    return kernels.certify(np.ascontiguousarray(qs, float).reshape(-1, chain.M.shape[0]), chain.M,
+                           np.asarray(chain.axes, np.int64), boxes.joint, boxes.centre, boxes.half_axes, grid.table,
+                           grid.origin, grid.cell, floor, boxes.capsule_joint, boxes.capsules, boxes.first_box,
+                           pairs[0], pairs[1])

@@ -31,7 +31,7 @@ from harvest.errors import HarvestError
 from harvest.geometry import closest_on_segment, cross3, segment_pose  # noqa: F401  (re-exported)
 from harvest.motion.certify import (
     OccupancyGrid,
-    geometries_apart,
+    certify,
     occupancy_grid,
     octree_boxes,
     primitive_boxes,
@@ -53,7 +53,10 @@ from harvest.types import BunchSkeleton, Primitive
 
 MODES = ("transit", "approach", "escape")
 CERTIFY_BATCH = 16
-"""``first_collision`` certifies batches at least this long (a certificate costs ~0.3 ms a batch)."""
+"""``first_collision`` certifies batches at least this long at once."""
+CERTIFY_AFTER = 200
+"""``collides`` certifies single configurations once a scene has run this many checks (the
+grid costs 2-8 ms to build; a certificate ~5 us, an exact check 30-90 us)."""
 SOFT_START_PARTS = ("leaf", "fruit", "subpeduncle")
 """Parts of non-target bunches (and leaves) that may overlap the robot at q_start: soft or
 perceived, so the robot may move out of them (see ``CollisionScene.set_escape``)."""
@@ -197,8 +200,19 @@ class CollisionScene:
         return pin.computeCollisions(self._self_manager, True)
 
     def collides(self, q: np.ndarray, mode: str = "transit") -> bool:
-        """True if configuration ``q`` touches the (inflated) scene or itself."""
+        """True if configuration ``q`` touches the (inflated) scene or itself. Once the scene
+        has its certificates' grid (a batch built it, or ``CERTIFY_AFTER`` checks have run), a
+        configuration certified free skips the exact check: the answer is the same."""
         self.n_checks += 1
+        if self._grid is not None or self.n_checks > CERTIFY_AFTER:
+            self._mode(mode)
+            cert = self.certificates(q)
+            if cert is not None and cert[0][0]:
+                return not cert[1][0] and self._self_collides(q)
+        return self._exact(q, mode)
+
+    def _exact(self, q: np.ndarray, mode: str) -> bool:
+        """Coal's check of ``q`` (self-collision, then the scene in ``mode``), uncounted."""
         if self._self_collides(q):
             return True
         self._movers.update()
@@ -264,19 +278,23 @@ class CollisionScene:
         self._mode(mode)
         cert = self.certificates(qs) if len(qs) >= CERTIFY_BATCH else None
         for i, q in enumerate(qs):
-            if cert is not None and cert[0][i]:
-                self.n_checks += 1
-                if cert[1][i] or not self._self_collides(q):
-                    continue
-                return i
-            if self.collides(q, mode):
+            if cert is None:
+                if self.collides(q, mode):
+                    return i
+                continue
+            self.n_checks += 1
+            if cert[0][i]:
+                if not cert[1][i] and self._self_collides(q):
+                    return i
+            elif self._exact(q, mode):
                 return i
         return -1
 
     def certificates(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """(N,) bools for configurations ``qs`` (N, nq): certified free of every obstacle in
-        every mode, and certified free of self-collision (``harvest.motion.certify``); a False is
-        not a collision, only no certificate. None where the robot has no boxes."""
+        """(N,) bools for configurations ``qs`` (N, nq) (or one, (nq,)): certified free of every obstacle in
+        every mode, and (where that holds) certified free of self-collision
+        (``harvest.motion.certify``); a False is not a collision, only no certificate. None
+        where the robot has no boxes."""
         boxes, chain = self.robot.collision_boxes, self.robot.ik_chain
         if boxes is None or chain is None:
             return None
@@ -288,8 +306,8 @@ class CollisionScene:
             gm = self.robot.collision_model
             pairs = [(cp.first, cp.second) for k, cp in enumerate(gm.collisionPairs) if self._gd.activeCollisionPairs[k]]
             self._self_pairs = np.array(pairs, np.int64).reshape(-1, 2).T.copy()
-        frames = chain.frames(np.asarray(qs, float))
-        return self._grid.free(boxes, frames), geometries_apart(boxes, frames, *self._self_pairs)
+        out = certify(boxes, chain, self._grid, self._self_pairs, qs)
+        return out[:, 0], out[:, 1]
 
     # --- diagnostics (slow path: one pinocchio pair per robot geometry and obstacle) ---------
     def _pin(self) -> tuple[pin.GeometryModel, dict[str, pin.GeometryData]]:
