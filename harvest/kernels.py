@@ -563,6 +563,50 @@ def occupancy_table(lo: np.ndarray, hi: np.ndarray, dims: np.ndarray) -> np.ndar
     return S
 
 
+@kernel("f8[:, :](f8[:, :], f8)")
+def checkpoints(qs: np.ndarray, resolution: float) -> np.ndarray:
+    """``harvest.motion.planning.checkpoints`` of a motion ``qs`` (N >= 1, n): its Python loop
+    took half of a dense validation. The same operations in the same order, so the same bits."""
+    N, m = qs.shape
+    bound = 2
+    for i in range(1, N):  # at most the sample before and ceil(|dq| / resolution) fill-ins each
+        d = 0.0
+        for j in range(m):
+            d = max(d, abs(qs[i, j] - qs[i - 1, j]))
+        bound += 2 + int(np.ceil(d / resolution))
+    out = np.empty((bound, m))
+    out[0] = qs[0]
+    k, last, prev = 1, 0, -1
+    for i in range(1, N):
+        d = 0.0
+        for j in range(m):
+            d = max(d, abs(qs[i, j] - qs[last, j]))
+        if d <= resolution:
+            prev = i
+            continue
+        if prev >= 0:  # keep the farthest sample still within reach, then move on
+            out[k] = qs[prev]
+            k += 1
+            last, prev = prev, -1
+            d = 0.0
+            for j in range(m):
+                d = max(d, abs(qs[i, j] - qs[last, j]))
+        if d > resolution:  # planning.densify's linear fill-ins, last -> i
+            n = max(1, int(np.ceil(d / resolution - 1e-9)))
+            for s in range(1, n + 1):
+                t = s / n
+                for j in range(m):
+                    out[k, j] = qs[last, j] + t * (qs[i, j] - qs[last, j])
+                k += 1
+            last = i
+        else:
+            prev = i
+    if prev >= 0:
+        out[k] = qs[prev]
+        k += 1
+    return out[:k].copy()
+
+
 @kernel(None)
 def chain_frames(q: np.ndarray, M: np.ndarray, axes: np.ndarray, F: np.ndarray) -> None:
     """Writes every joint frame of a serial chain of revolute joints (placements ``M`` (n, 4, 4)

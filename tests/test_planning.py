@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from harvest.errors import HarvestError
 from harvest.motion.collision import build_scene
 from harvest.motion.motion_config import PlannerConfig, SceneConfig
 from harvest.motion.planning import (
@@ -37,6 +38,45 @@ def test_checkpoints_cover_every_sample():
     assert np.abs(np.diff(cp, axis=0)).max() <= 0.01 + 1e-12
     for q in qs:  # every sample lies within 0.01 rad of a checked configuration
         assert np.abs(cp - q).max(1).min() <= 0.01 + 1e-12
+
+
+def _checkpoints_reference(qs, resolution):
+    """The Python loop ``checkpoints`` was until its kernel (the fourteenth session's)."""
+    out, last, prev = [qs[0]], qs[0], None
+    for q in qs[1:]:
+        if np.abs(q - last).max() <= resolution:
+            prev = q
+            continue
+        if prev is not None:
+            out.append(prev)
+            last, prev = prev, None
+        if np.abs(q - last).max() > resolution:
+            out.extend(densify(np.stack([last, q]), resolution)[1:])
+            last = q
+        else:
+            prev = q
+    if prev is not None:
+        out.append(prev)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_checkpoints_kernel_gives_the_python_loops_bits(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 400))
+    qs = np.cumsum(rng.normal(0, rng.choice([0.002, 0.01, 0.05]), (n, 7)), axis=0)
+    if n > 50:
+        qs[20:40] = qs[20]  # a rest
+        qs[45:] += 0.3  # a jump: linear fill-ins
+    for res in (0.01, 0.003):
+        got, want = checkpoints(qs, res), _checkpoints_reference(qs, res)
+        assert got.shape == want.shape
+        assert got.tobytes() == want.tobytes()
+
+
+def test_checkpoints_refuses_an_empty_motion():
+    with pytest.raises(HarvestError, match="checkpoints"):
+        checkpoints(np.zeros((0, 6)), 0.01)
 
 
 def _blocked_problem(robot):

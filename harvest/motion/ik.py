@@ -178,9 +178,10 @@ def uses_batch(robot: Robot) -> bool:
 
 
 def analytic_solutions(robot: Robot, T_target: np.ndarray, near: np.ndarray,
-                       tol_pos: float = 1e-5, tol_rot: float = 1e-4) -> list[np.ndarray]:
+                       tol_pos: float = 1e-5, tol_rot: float = 1e-4, limit: int | None = None) -> list[np.ndarray]:
     """Every closed-form solution for the TCP pose ``T_target`` inside the joint limits, checked
-    with Pinocchio FK, nearest to ``near`` first (max |dq|), as the seeded search would find them."""
+    with Pinocchio FK, nearest to ``near`` first (max |dq|), as the seeded search would find them;
+    the first ``limit`` only, where given (the rest are not FK-checked)."""
     assert robot.analytic_ik is not None
     raw = robot.analytic_ik.flange_solutions(np.asarray(T_target, float) @ np.linalg.inv(robot.T_flange_tcp))
     Q = wrap_into_limits(robot, raw)  # elementwise: every solution at once
@@ -193,6 +194,8 @@ def analytic_solutions(robot: Robot, T_target: np.ndarray, near: np.ndarray,
         pe, re = pose_error(robot.fk_tcp(q), T_target)
         if pe <= tol_pos and re <= tol_rot:
             out.append(q)
+            if len(out) == limit:
+                break
     return out
 
 
@@ -213,7 +216,7 @@ def cartesian_path(
         T = T_to.copy()
         T[:3, 3] = (1 - s) * T_from[:3, 3] + s * T_to[:3, 3]
         if robot.analytic_ik is not None:
-            sols = analytic_solutions(robot, T, out[-1])
+            sols = analytic_solutions(robot, T, out[-1], limit=1)  # the nearest is the one taken
             if not sols or np.abs(sols[0] - out[-1]).max() > max_joint_step:
                 return None
             out.append(sols[0])

@@ -19,6 +19,8 @@ from ompl import base as ob
 from ompl import geometric as og
 from ompl import util as ou
 
+from harvest import kernels
+from harvest.errors import HarvestError
 from harvest.motion.collision import CollisionScene
 from harvest.motion.motion_config import PLANNERS, PlannerConfig
 
@@ -59,28 +61,13 @@ def densify(path: np.ndarray, resolution: float) -> np.ndarray:
 def checkpoints(qs: np.ndarray, resolution: float) -> np.ndarray:
     """Configurations to collision-check along a finely sampled motion ``qs`` (N, n): a
     subsequence (first and last included) in which every skipped sample lies within
-    ``resolution`` (max |dq|) of the last kept one, plus linear fill-ins where two samples are
-    farther apart than that. Near rest, most samples are skipped."""
-    qs = np.asarray(qs, float)
-    out = [qs[0]]
-    last = qs[0]
-    prev = None
-    for q in qs[1:]:
-        if np.abs(q - last).max() <= resolution:
-            prev = q
-            continue
-        if prev is not None:  # keep the farthest sample still within reach, then move on
-            out.append(prev)
-            last, prev = prev, None
-        if np.abs(q - last).max() > resolution:
-            seg = densify(np.stack([last, q]), resolution)[1:]
-            out.extend(seg)
-            last = q
-        else:
-            prev = q
-    if prev is not None:
-        out.append(prev)
-    return np.array(out)
+    ``resolution`` (max |dq|) of the last kept one, plus linear fill-ins (as :func:`densify`'s)
+    where two samples are farther apart than that. Near rest, most samples are skipped. One
+    compiled loop (``harvest.kernels.checkpoints``)."""
+    qs = np.ascontiguousarray(qs, float)
+    if qs.ndim != 2 or len(qs) == 0:
+        raise HarvestError(f"checkpoints needs a (N >= 1, n) motion, got shape {qs.shape}")
+    return kernels.checkpoints(qs, float(resolution))
 
 
 def path_first_collision(scene: CollisionScene, path: np.ndarray, resolution: float, mode: str = "transit") -> int:
