@@ -126,3 +126,32 @@ def test_pedicel_rule(robot):
     assert "collision" in verify_trajectory(robot, tr, stalk("cutter_arm", bunch=1), 2, cut, brush_diameter=0.006).failures
     assert "collision" in verify_trajectory(robot, tr, stalk("cutter_arm", r=0.004), 2, cut, brush_diameter=0.006).failures
     assert "collision" in verify_trajectory(robot, tr, stalk("cutter_blade_a"), 2, cut, brush_diameter=0.006).failures
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_clearance_is_every_pairs_minimum(name):
+    """The clearance prunes pairs by their boxes' distance: its minimum must be the one over
+    every active pair (``pin.computeDistances``), within coal's tolerance (its GJK is
+    warm-started: the same pair varies by ~1e-6 m with history), near and far from a plant."""
+    import pinocchio as pin
+
+    from harvest.motion.verify import _AabbBounds, _scene_model
+    from harvest.scene.dataset import make_scene
+
+    robot = load_robot(name)
+    plant, _ = make_scene(100001, split="heldout")
+    prims = tuple(p for p in plant.scene.primitives if p.part != "leaf")[:300]
+    gm, (n_self, n_robot) = _scene_model(robot, SceneGeometry(prims), 0.0)
+    bounds = _AabbBounds(gm, n_robot)
+    model, data = robot.model, robot.model.createData()
+    rng = np.random.default_rng(7)
+    gd, full = pin.GeometryData(gm), pin.GeometryData(gm)
+    for k in range(0, len(gm.collisionPairs), 3):  # some pairs off, as the pedicel rule turns them off
+        gd.deactivateCollisionPair(k)
+        full.deactivateCollisionPair(k)
+    for _ in range(12):
+        q = rng.uniform(robot.lower, robot.upper)
+        pin.computeDistances(model, data, gm, full, q)
+        want = min((full.distanceResults[i].min_distance for i in range(n_self, len(gm.collisionPairs))
+                    if full.activeCollisionPairs[i]), default=float("inf"))
+        assert abs(bounds.min_distance(model, data, gd, q, n_self) - want) < 1e-5

@@ -64,6 +64,64 @@ def _scene_model(robot: Robot, scene: SceneGeometry, margin: float) -> tuple[pin
     return gm, [n_self, n_robot]
 
 
+PRUNE_SLACK = 1e-3
+"""[m] a robot-scene pair is skipped in the clearance only when its boxes are this much farther
+apart than the closest pair found: far above coal's distance tolerance (its GJK is warm-started,
+so one pair's distance varies by ~1e-6 m with what was computed before), so the minimum is the
+one over every pair."""
+
+
+class _AabbBounds:
+    """Lower bounds on every robot-scene pair's distance (their world AABBs' distance), so that
+    the clearance computes exact distances only for the few pairs that can be the closest: the
+    same minimum as every pair's, at a fraction of the cost (hundreds of scene primitives)."""
+
+    def __init__(self, gm: pin.GeometryModel, n_robot: int):
+        self.gm = gm
+        c, h = [], []
+        for g in gm.geometryObjects:
+            g.geometry.computeLocalAABB()
+            lo, hi = np.asarray(g.geometry.aabb_local.min_, float), np.asarray(g.geometry.aabb_local.max_, float)
+            c.append((lo + hi) / 2)
+            h.append((hi - lo) / 2 + float(g.geometry.getSweptSphereRadius()))
+        self.centre, self.half = np.array(c), np.array(h)
+        self.pairs = np.array([(cp.first, cp.second) for cp in gm.collisionPairs], np.int64).reshape(-1, 2)
+        off = np.array([g.disableCollision for g in gm.geometryObjects], bool)
+        self.enabled = ~(off[self.pairs[:, 0]] | off[self.pairs[:, 1]]) if len(self.pairs) else np.zeros(0, bool)
+        self.n_robot = n_robot
+        self._world: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # per GeometryData
+
+    def _boxes(self, gd: pin.GeometryData, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World AABBs (centres, half extents) of geometries ``ids`` at ``gd``'s placements."""
+        R = np.array([gd.oMg[int(i)].rotation for i in ids])
+        t = np.array([gd.oMg[int(i)].translation for i in ids])
+        return np.einsum("kij,kj->ki", R, self.centre[ids]) + t, np.einsum("kij,kj->ki", np.abs(R), self.half[ids])
+
+    def min_distance(self, model: pin.Model, data: pin.Data, gd: pin.GeometryData, q: np.ndarray, n_self: int) -> float:
+        """The smallest distance over ``gd``'s active robot-scene pairs (those from ``n_self``
+        on) at configuration ``q``: what ``pin.computeDistances`` would give (within coal's
+        tolerance), computing only the pairs whose boxes could be the closest."""
+        pin.updateGeometryPlacements(model, data, self.gm, gd, q)
+        if id(gd) not in self._world:  # what does not move: the active pairs, the scene's boxes
+            mask = np.array(gd.activeCollisionPairs, bool)[n_self:] & self.enabled[n_self:]
+            self._world[id(gd)] = (np.flatnonzero(mask) + n_self, *self._boxes(gd, np.arange(self.n_robot, self.gm.ngeoms)))
+        active, sc, sh = self._world[id(gd)]
+        if not len(active):
+            return float("inf")
+        first, second = self.pairs[active, 0], self.pairs[active, 1]
+        robot = np.unique(first)
+        rc, rh = self._boxes(gd, robot)
+        at = np.searchsorted(robot, first)
+        gap = np.maximum(np.abs(rc[at] - sc[second - self.n_robot]) - rh[at] - sh[second - self.n_robot], 0.0)
+        bound = np.sqrt((gap * gap).sum(1))
+        best = float("inf")
+        for j in np.argsort(bound, kind="stable"):
+            if bound[j] > best + PRUNE_SLACK:
+                break
+            best = min(best, pin.computeDistance(self.gm, gd, int(active[j])).min_distance)
+        return best
+
+
 # 10 parameters: the trajectory, the ground truth and each check's tolerance, all keyword options
 def verify_trajectory(
     robot: Robot,
@@ -169,13 +227,10 @@ def verify_trajectory(
 
     # clearance at evenly spaced samples (distance queries are ~10x dearer than yes/no checks)
     min_d = float("inf")
-    if len(scene.primitives):
+    if len(scene.primitives) and distance_samples > 0:
+        boxes = _AabbBounds(gm, n_robot)
         for k in np.unique(np.linspace(0, len(dense) - 1, distance_samples).astype(int)):
-            gd = lenient if near[k] else strict
-            pin.computeDistances(model, data, gm, gd, dense[k])
-            for i in range(n_self, len(gm.collisionPairs)):
-                if gd.activeCollisionPairs[i]:
-                    min_d = min(min_d, gd.distanceResults[i].min_distance)
+            min_d = min(min_d, boxes.min_distance(model, data, lenient if near[k] else strict, dense[k], n_self))
     order = [f for f in FAILURES if f in failures]
     return VerifyReport(
         ok=not order, failures=tuple(order), min_distance=float(min_d), cut_error=cut_error,

@@ -214,7 +214,7 @@ def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: floa
     rigid = SceneGeometry(tuple(p for p in plant.scene.primitives if p.part not in SOFT_PARTS))
     look_bad: list[str] = []
     for lt, q_from in look_trajs:
-        look_rep = verify_trajectory(robot, lt, rigid, -10**6, None, q_start=q_from)
+        look_rep = verify_trajectory(robot, lt, rigid, -10**6, None, q_start=q_from, distance_samples=0)  # contacts only
         if "collision" in look_rep.failures or "self_collision" in look_rep.failures:
             look_bad.extend(f"look:{c}" for c in look_rep.collisions)
     row["look_collisions"] = look_bad
@@ -231,7 +231,7 @@ def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: floa
     if true_idx is None:
         # aimed at no true bunch: the robot would still execute it, so it must touch nothing rigid
         # (a contact is a collision, worse than a wrong target)
-        rep = verify_trajectory(robot, traj, rigid, -10**6, None, q_start=plan.q_start)
+        rep = verify_trajectory(robot, traj, rigid, -10**6, None, q_start=plan.q_start, distance_samples=0)
         row["wrong_target"] = True
         row["collisions"] = list(rep.collisions) + look_bad
         if look_bad:
@@ -247,11 +247,11 @@ def _pick(seed: int, robot, cfg, use_labels: bool, plant, frame, render_ms: floa
     rep = verify_trajectory(robot, traj, rigid, true_idx, cut_true, q_start=plan.q_start, brush_diameter=brush)
     if look_bad:  # the whole executed motion: the look moves touch nothing at all
         rep = replace(rep, ok=False, failures=tuple(rep.failures) + ("collision",), collisions=tuple(rep.collisions) + tuple(look_bad))
-    leaf = verify_trajectory(robot, traj, leaves, true_idx, None) if leaves.primitives else None
+    leaf = verify_trajectory(robot, traj, leaves, true_idx, None, distance_samples=0) if leaves.primitives else None
     row["leaf_contact"] = bool(leaf is not None and "collision" in leaf.failures)
     # the pedicel rule: the tool's back may brush the target's thin stalks (recorded, no failure)
     stalks = SceneGeometry(tuple(p for p in rigid.primitives if p.bunch == true_idx and p.part == "subpeduncle"))
-    brushed = verify_trajectory(robot, traj, stalks, true_idx, None) if brush > 0 and stalks.primitives else None
+    brushed = verify_trajectory(robot, traj, stalks, true_idx, None, distance_samples=0) if brush > 0 and stalks.primitives else None
     row["pedicel_brush"] = bool(brushed is not None and "collision" in brushed.failures)
     row.update(
         duration_s=round(traj.duration, 4),
