@@ -8,7 +8,7 @@ solutions are dropped and the next seed is tried.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -228,21 +228,35 @@ def cartesian_path(
     return np.array(out)
 
 
+def _line_samples(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p1: np.ndarray, R: np.ndarray,
+                  n: int) -> Iterator[tuple[float, float]]:
+    """(distance [m] from the segment p0-p1, rotation [rad] from R) of the TCP at the ``n``
+    inner points of the joint-space line q_a -> q_b, the middle ones first (they stray most)."""
+    d = p1 - p0
+    L2 = max(float(d @ d), 1e-12)
+    s_all = np.linspace(0.0, 1.0, n + 2)[1:-1]
+    for k in np.argsort(np.abs(s_all - 0.5), kind="stable"):
+        T = robot.fk_tcp(q_a + s_all[k] * (q_b - q_a))
+        p = T[:3, 3]
+        t = np.clip((p - p0) @ d / L2, 0.0, 1.0)
+        # pose_error's rotation angle against R, without building a (4, 4) pose for it
+        c = (np.trace(T[:3, :3].T @ R) - 1.0) / 2.0
+        yield float(np.linalg.norm(p - (p0 + t * d))), float(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
 def line_error(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p1: np.ndarray, R: np.ndarray, n: int = 6) -> tuple[float, float]:
     """Worst (distance [m] from the segment p0-p1, rotation [rad] from R) of the TCP along the
     joint-space line q_a -> q_b, sampled at ``n`` inner points."""
-    d = p1 - p0
-    L2 = max(float(d @ d), 1e-12)
     worst_p = worst_r = 0.0
-    for s in np.linspace(0.0, 1.0, n + 2)[1:-1]:
-        T = robot.fk_tcp(q_a + s * (q_b - q_a))
-        p = T[:3, 3]
-        t = np.clip((p - p0) @ d / L2, 0.0, 1.0)
-        worst_p = max(worst_p, float(np.linalg.norm(p - (p0 + t * d))))
-        # pose_error's rotation angle against R, without building a (4, 4) pose for it
-        c = (np.trace(T[:3, :3].T @ R) - 1.0) / 2.0
-        worst_r = max(worst_r, float(np.arccos(np.clip(c, -1.0, 1.0))))
+    for pe, re in _line_samples(robot, q_a, q_b, p0, p1, R, n):
+        worst_p, worst_r = max(worst_p, pe), max(worst_r, re)
     return worst_p, worst_r
+
+
+def _line_within(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p1: np.ndarray, R: np.ndarray,
+                 tol: float, tol_rot: float) -> bool:
+    """Whether :func:`line_error` is within (``tol``, ``tol_rot``); stops at the first sample that is not."""
+    return all(pe <= tol and re <= tol_rot for pe, re in _line_samples(robot, q_a, q_b, p0, p1, R, 6))
 
 
 def simplify_chain(
@@ -257,8 +271,7 @@ def simplify_chain(
     while i < len(chain) - 1:
         j = len(chain) - 1
         while j > i + 1:
-            pe, re = line_error(robot, chain[i], chain[j], p0, p1, R)
-            if pe <= tol and re <= tol_rot:
+            if _line_within(robot, chain[i], chain[j], p0, p1, R, tol, tol_rot):
                 break
             j -= 1
         keep.append(j)

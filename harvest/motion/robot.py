@@ -189,13 +189,17 @@ class Robot:
     # --- kinematics ---------------------------------------------------------------------
     def fk_tcp(self, q: np.ndarray) -> np.ndarray:
         """(4, 4) T_base_tcp at configuration ``q``."""
-        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        return self.data.oMf[self.tcp_id].homogeneous.copy()
+        return self._fk_frame(q, self.tcp_id)
 
     def fk_flange(self, q: np.ndarray) -> np.ndarray:
         """(4, 4) T_base_flange at configuration ``q``."""
-        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        return self.data.oMf[self.flange_id].homogeneous.copy()
+        return self._fk_frame(q, self.flange_id)
+
+    def _fk_frame(self, q: np.ndarray, frame_id: int) -> np.ndarray:
+        # the joints, then one frame: the same numbers as framesForwardKinematics, which
+        # places all ~25 frames (4 us a call against 6)
+        pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return pin.updateFramePlacement(self.model, self.data, frame_id).homogeneous.copy()
 
     def fk_camera(self, q: np.ndarray) -> np.ndarray:
         """(4, 4) T_base_camera of the wrist camera at ``q`` (FK flange @ T_flange_camera)."""
