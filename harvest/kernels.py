@@ -607,6 +607,47 @@ def checkpoints(qs: np.ndarray, resolution: float) -> np.ndarray:
     return out[:k].copy()
 
 
+# 9 parameters: a numba kernel: flat arrays and scalars only
+@kernel("f8[:](f8[:, :], f8[:, :], f8[:, :], f8[:, :], f8[:, :], f8[:], f8[:, :, :], f8[:, :], f8[:, :])")
+def tool_penetration(D: np.ndarray, A: np.ndarray, X: np.ndarray, Y: np.ndarray, C: np.ndarray, r: np.ndarray,
+                     swept: np.ndarray, hull: np.ndarray, E: np.ndarray) -> np.ndarray:
+    """(B,) how deep [m] the swept tool of candidate b reaches into the spheres (centres ``C``
+    (N, 3), relative to the candidates' mean cut point; radii ``r``): 0 where it clears every
+    one (``harvest.motion.cut_pose._penetration``, whose numpy passes this fuses). Candidate b's
+    TCP axes are ``X[b]``, ``Y[b]``, ``A[b]`` at the mean cut point shifted by ``D[b]``; the
+    tool is the boxes ``swept`` (M, 2, 3) in the TCP frame, their union box ``hull`` (2, 3);
+    ``E`` (B, 3): scratch."""
+    B, N, M = A.shape[0], C.shape[0], swept.shape[0]
+    pen = np.zeros(B)
+    for b in range(B):  # each candidate's own origin shift along its axes
+        E[b, 0] = D[b, 0] * X[b, 0] + D[b, 1] * X[b, 1] + D[b, 2] * X[b, 2]
+        E[b, 1] = D[b, 0] * Y[b, 0] + D[b, 1] * Y[b, 1] + D[b, 2] * Y[b, 2]
+        E[b, 2] = D[b, 0] * A[b, 0] + D[b, 1] * A[b, 1] + D[b, 2] * A[b, 2]
+    for n in range(N):
+        c0, c1, c2, rn = C[n, 0], C[n, 1], C[n, 2], r[n]
+        r2 = rn * rn
+        for b in range(B):
+            x = c0 * X[b, 0] + c1 * X[b, 1] + c2 * X[b, 2] - E[b, 0]
+            y = c0 * Y[b, 0] + c1 * Y[b, 1] + c2 * Y[b, 2] - E[b, 1]
+            z = c0 * A[b, 0] + c1 * A[b, 1] + c2 * A[b, 2] - E[b, 2]
+            gx = max(max(hull[0, 0] - x, x - hull[1, 0]), 0.0)
+            gy = max(max(hull[0, 1] - y, y - hull[1, 1]), 0.0)
+            gz = max(max(hull[0, 2] - z, z - hull[1, 2]), 0.0)
+            if gx * gx + gy * gy + gz * gz >= r2:
+                continue  # clear of the union box: of every piece
+            depth = -1.0
+            for m in range(M):
+                gx = max(max(swept[m, 0, 0] - x, x - swept[m, 1, 0]), 0.0)
+                gy = max(max(swept[m, 0, 1] - y, y - swept[m, 1, 1]), 0.0)
+                gz = max(max(swept[m, 0, 2] - z, z - swept[m, 1, 2]), 0.0)
+                d2 = gx * gx + gy * gy + gz * gz
+                if d2 < r2:
+                    depth = max(depth, rn - np.sqrt(d2))
+            if depth >= 0.0:
+                pen[b] = max(pen[b], max(depth, 1e-12))  # a hit is > 0 however shallow
+    return pen
+
+
 @kernel(None)
 def chain_frames(q: np.ndarray, M: np.ndarray, axes: np.ndarray, F: np.ndarray) -> None:
     """Writes every joint frame of a serial chain of revolute joints (placements ``M`` (n, 4, 4)

@@ -334,3 +334,56 @@ def test_refinement_finds_a_pocket_between_grid_points():
                     coal.collide(box, coal.Transform3s(T[:3, :3], T[:3, 3]), coal_shape(w),
                                  coal.Transform3s(w.T_base_prim[:3, :3], w.T_base_prim[:3, 3]), coal.CollisionRequest(), res)
                     assert not res.isCollision()
+
+
+def _penetration_numpy(P, A, X, Y, centres, radii, swept, hull, reach):
+    """The numpy passes ``_penetration`` ran until its kernel (the fourteenth session's)."""
+    P = np.asarray(P, float)
+    p = P if P.ndim == 1 else P.mean(axis=0)
+    spread = 0.0 if P.ndim == 1 else float(np.linalg.norm(P - p, axis=1).max())
+    near = np.einsum("ij,ij->i", centres - p, centres - p) < (reach + spread + radii) ** 2
+    c0, r = centres[near] - p, radii[near]
+    pen = np.zeros(len(A))
+    if not len(r):
+        return pen
+    x, y, z = c0 @ X.T, c0 @ Y.T, c0 @ A.T
+    if P.ndim == 2:
+        d = P - p
+        x, y, z = (x - np.einsum("ij,ij->i", d, X), y - np.einsum("ij,ij->i", d, Y), z - np.einsum("ij,ij->i", d, A))
+    lo, hi = hull
+    d2 = (np.maximum(np.maximum(lo[0] - x, x - hi[0]), 0.0) ** 2 + np.maximum(np.maximum(lo[1] - y, y - hi[1]), 0.0) ** 2
+          + np.maximum(np.maximum(lo[2] - z, z - hi[2]), 0.0) ** 2)
+    n, b = np.nonzero(d2 < (r**2)[:, None])
+    c = np.stack([x[n, b], y[n, b], z[n, b]], axis=1)[:, None, :]
+    d2p = sum(np.maximum(np.maximum(swept[None, :, 0, i] - c[..., i], c[..., i] - swept[None, :, 1, i]), 0.0) ** 2
+              for i in range(3))
+    hit = d2p < (r[n] ** 2)[:, None]
+    rows = hit.any(axis=1)
+    depth = np.where(hit, r[n][:, None] - np.sqrt(d2p), 0.0).max(axis=1)
+    np.maximum.at(pen, b[rows], np.maximum(depth[rows], 1e-12))
+    return pen
+
+
+@pytest.mark.parametrize("shared_point", [True, False])
+def test_penetration_kernel_matches_the_numpy_passes(shared_point):
+    """The compiled corridor test finds the same blocked candidates, as deep, as numpy did, on
+    random tools and crowds of spheres around the cut point (one for all, or one each)."""
+    from harvest.motion.cut_pose import _penetration, _swept
+
+    rng = np.random.default_rng(3)
+    boxes = tool_boxes(load_robot("ur5"))
+    swept, hull = _swept(boxes, 0.1)
+    B = 300
+    A = rng.normal(size=(B, 3))
+    A /= np.linalg.norm(A, axis=1, keepdims=True)
+    X = np.cross(A, rng.normal(size=3))
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
+    Y = np.cross(A, X)
+    P = np.array([0.5, 0.1, 0.4]) if shared_point else np.array([0.5, 0.1, 0.4]) + rng.normal(0, 0.01, (B, 3))
+    centres = np.array([0.5, 0.1, 0.4]) + rng.normal(0, 0.15, (60, 3))
+    radii = rng.uniform(0.002, 0.02, 60)
+    got = _penetration(P, A, X, Y, centres, radii, swept, hull, 0.3)
+    want = _penetration_numpy(P, A, X, Y, centres, radii, swept, hull, 0.3)
+    assert 0 < (want > 0).sum() < B  # some blocked, some free: the test can tell
+    np.testing.assert_array_equal(got > 0, want > 0)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from harvest import kernels
 from harvest.motion.collision_shapes import brushable
 from harvest.motion.motion_config import CutPoseConfig
 from harvest.motion.robot import Robot
@@ -51,17 +52,6 @@ def tool_boxes(robot: Robot) -> np.ndarray:
         c = corners @ T[:3, :3].T + T[:3, 3]
         out.append([c.min(0), c.max(0)])
     return np.array(out)
-
-
-def _box_distance2(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Squared distance from points (..., 3) to the boxes [lo, hi] (0 inside); axis by axis, so
-    broadcasting builds (...) arrays, not (..., 3) ones (8x faster on the cut-pose batches)."""
-    out = np.zeros(np.broadcast_shapes(p.shape[:-1], lo.shape[:-1]))
-    for i in range(3):
-        pi = p[..., i]
-        d = np.maximum(np.maximum(lo[..., i] - pi, pi - hi[..., i]), 0.0)
-        out = out + d * d
-    return out
 
 
 def _axis_form(p: Primitive) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -167,27 +157,15 @@ def _penetration(P, A, X, Y, centres, radii, swept, hull, reach) -> np.ndarray:
     near = np.einsum("ij,ij->i", centres - p, centres - p) < (reach + spread + radii) ** 2
     c0, r = centres[near] - p, radii[near]
     B = len(A)
-    pen = np.zeros(B)
     if not len(r):
-        return pen
-    # obstacle centres in every candidate's TCP frame, one (N, B) matrix per axis (BLAS)
-    x, y, z = c0 @ X.T, c0 @ Y.T, c0 @ A.T
-    if P.ndim == 2:  # each candidate's own cut point: shift its frame's origin
-        d = P - p
-        x, y, z = (x - np.einsum("ij,ij->i", d, X), y - np.einsum("ij,ij->i", d, Y), z - np.einsum("ij,ij->i", d, A))
-    lo, hi = hull
-    d2 = (np.maximum(np.maximum(lo[0] - x, x - hi[0]), 0.0) ** 2 + np.maximum(np.maximum(lo[1] - y, y - hi[1]), 0.0) ** 2
-          + np.maximum(np.maximum(lo[2] - z, z - hi[2]), 0.0) ** 2)
-    n, b = np.nonzero(d2 < (r**2)[:, None])  # touching the union box
-    if not len(b):
-        return pen
-    c = np.stack([x[n, b], y[n, b], z[n, b]], axis=1)
-    d2p = _box_distance2(c[:, None, :], swept[None, :, 0], swept[None, :, 1])
-    hit = d2p < (r[n] ** 2)[:, None]
-    rows = hit.any(axis=1)
-    depth = np.where(hit, r[n][:, None] - np.sqrt(d2p), 0.0).max(axis=1)
-    np.maximum.at(pen, b[rows], np.maximum(depth[rows], 1e-12))  # a hit is > 0 however shallow
-    return pen
+        return np.zeros(B)
+    # every (sphere, candidate): the sphere's centre in the candidate's TCP frame against the
+    # tools' union box, then piece by piece where it touches; one compiled pass (numpy's
+    # (N, B) temporaries were 60 % of the search)
+    D = np.zeros((B, 3)) if P.ndim == 1 else P - p  # each candidate's own cut point: its frame's origin
+    f8 = np.ascontiguousarray
+    return kernels.tool_penetration(f8(D, float), f8(A, float), f8(X, float), f8(Y, float), f8(c0, float), f8(r, float),
+                                    f8(swept, float), f8(np.array(hull, float)), np.empty((B, 3)))
 
 
 GROUPS_ENOUGH = 3
