@@ -253,6 +253,7 @@ def line_error(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p
     return worst_p, worst_r
 
 
+# 8 parameters: line_error's, and the two tolerances it is held to
 def _line_within(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p1: np.ndarray, R: np.ndarray,
                  tol: float, tol_rot: float) -> bool:
     """Whether :func:`line_error` is within (``tol``, ``tol_rot``); stops at the first sample that is not."""
