@@ -370,9 +370,10 @@ def cut_candidates(
         for i, f in enumerate(found):
             if len(spread) < need and all(float(f[3] @ found[j][3]) < cos_sep for j in spread):
                 spread.append(i)
-        found = [found[i] for i in spread] + [f for i, f in enumerate(found) if i not in set(spread)]
+        taken = set(spread)
+        found = [found[i] for i in spread] + [f for i, f in enumerate(found) if i not in taken]
     out: list[CutPose] = []
-    for _, _, p, a, R in found:
+    for _, _, p, a, R in found[: (max_candidates + 1) // 2]:  # two poses each; the rest are never returned
         # the tool is symmetric under a half turn about the approach (checked as a union above):
         # x = +-tangent share the corridor, and both go to IK (different wrist configurations)
         for sign in (1.0, -1.0):
