@@ -146,3 +146,20 @@ def test_the_iteration_limit_ends_a_search_the_same_way_under_any_load():
     assert b.path is None and b.reason == a.reason
     timed = plan_path(sc, robot.q_home, goals, PlannerConfig(planner_time=1e-6, planner_iterations=0, seed=1))
     assert timed.path is None and "0.00 s" in timed.reason
+
+
+def test_batched_segment_checks_give_ompls_own_answers(monkeypatch):
+    """RRTConnect's motion checks go through one batch per segment: the same path, and the
+    same number of validity checks, as OMPL's own validator calling once per state."""
+    import harvest.motion.planning as planning
+
+    robot = load_robot("ur5")
+    runs = []
+    for batched in (("RRTConnect",), ()):
+        monkeypatch.setattr(planning, "BATCHED_MOTIONS", batched)
+        sc, goals = _blocked_problem(robot)
+        out = plan_path(sc, robot.q_home, goals, PlannerConfig(seed=3), try_straight=False)
+        assert out.path is not None
+        runs.append((out.path.tobytes(), sc.n_checks))
+    assert runs[0] == runs[1]
+    assert runs[0][1] > 100  # OMPL did search (checks counted through both validators)

@@ -9,6 +9,7 @@ finer motion resolution (the repair), and a failing path is never returned.
 
 from __future__ import annotations
 
+import collections
 import functools
 import time
 from collections.abc import Callable, Sequence
@@ -113,6 +114,48 @@ def _termination(iterations: int, seconds: float) -> tuple[ob.PlannerTermination
                                             ob.timedPlannerTerminationCondition(seconds)), spent
 
 
+@functools.lru_cache(maxsize=256)
+def _bisection(nd: int) -> np.ndarray:
+    """The inner states 1 .. nd-1 of a segment in OMPL's DiscreteMotionValidator order: the
+    middle, then the middles of each half, breadth first."""
+    out, queue = [], collections.deque([(1, nd - 1)] if nd >= 2 else [])
+    while queue:
+        lo, hi = queue.popleft()
+        mid = (lo + hi) // 2
+        out.append(mid)
+        if lo < mid:
+            queue.append((lo, mid - 1))
+        if hi > mid:
+            queue.append((mid + 1, hi))
+    return np.array(out, float)
+
+
+BATCHED_MOTIONS = ("RRTConnect",)
+"""Planners whose motion checks go through :class:`_SegmentValidator` (they, and the path
+simplifier, only ask whether a whole segment is free; KPIECE and others also ask where a
+segment stops being free, which that validator does not answer)."""
+
+
+class _SegmentValidator(ob.MotionValidator):
+    """OMPL's DiscreteMotionValidator with each segment's states checked as one batch
+    (``CollisionScene.first_collision``, which certifies them at once): the end first, then the
+    inner states in the same bisection order, stopping at the first collision, so the answers,
+    the exact checks and their count are the ones one validity call per state would give."""
+
+    def __init__(self, si, space, scene: CollisionScene, n: int):
+        super().__init__(si)
+        self._space, self._scene, self._n = space, scene, n
+
+    def checkMotion(self, s1, s2) -> bool:  # noqa: N802 - OMPL's name
+        n = self._n
+        a = np.fromiter((s1[i] for i in range(n)), float, n)
+        b = np.fromiter((s2[i] for i in range(n)), float, n)
+        t = _bisection(int(self._space.validSegmentCount(s1, s2)))
+        nd = len(t) + 1
+        qs = np.concatenate([b[None], a + (b - a) * (t / nd)[:, None]]) if len(t) else b[None]
+        return self._scene.first_collision(qs, "transit") < 0
+
+
 def _make_setup(scene: CollisionScene, lower: np.ndarray, upper: np.ndarray, resolution: float, planner: str, rng_range: float):
     n = len(lower)
     space = ob.RealVectorStateSpace(n)
@@ -132,6 +175,8 @@ def _make_setup(scene: CollisionScene, lower: np.ndarray, upper: np.ndarray, res
     ss.setStateValidityChecker(valid)
     si = ss.getSpaceInformation()
     si.setStateValidityCheckingResolution(resolution / space.getMaximumExtent())
+    if planner in BATCHED_MOTIONS:
+        si.setMotionValidator(_SegmentValidator(si, space, scene, n))
     if planner not in PLANNERS:
         raise ValueError(f"unknown planner {planner!r} (valid: {', '.join(PLANNERS)})")
     p = getattr(og, planner)(si)
