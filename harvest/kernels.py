@@ -607,18 +607,18 @@ def checkpoints(qs: np.ndarray, resolution: float) -> np.ndarray:
     return out[:k].copy()
 
 
-# 9 parameters: a numba kernel: flat arrays and scalars only
-@kernel("f8[:](f8[:, :], f8[:, :], f8[:, :], f8[:, :], f8[:, :], f8[:], f8[:, :, :], f8[:, :], f8[:, :])")
+# 8 parameters: a numba kernel: flat arrays and scalars only
+@kernel("f8[:](f8[:, :], f8[:, :], f8[:, :], f8[:, :], f8[:, :], f8[:], f8[:, :, :], f8[:, :])")
 def tool_penetration(D: np.ndarray, A: np.ndarray, X: np.ndarray, Y: np.ndarray, C: np.ndarray, r: np.ndarray,
-                     swept: np.ndarray, hull: np.ndarray, E: np.ndarray) -> np.ndarray:
+                     swept: np.ndarray, hull: np.ndarray) -> np.ndarray:
     """(B,) how deep [m] the swept tool of candidate b reaches into the spheres (centres ``C``
     (N, 3), relative to the candidates' mean cut point; radii ``r``): 0 where it clears every
     one (``harvest.motion.cut_pose._penetration``, whose numpy passes this fuses). Candidate b's
     TCP axes are ``X[b]``, ``Y[b]``, ``A[b]`` at the mean cut point shifted by ``D[b]``; the
-    tool is the boxes ``swept`` (M, 2, 3) in the TCP frame, their union box ``hull`` (2, 3);
-    ``E`` (B, 3): scratch."""
+    tool is the boxes ``swept`` (M, 2, 3) in the TCP frame, their union box ``hull`` (2, 3)."""
     B, N, M = A.shape[0], C.shape[0], swept.shape[0]
     pen = np.zeros(B)
+    E = np.empty((B, 3))
     for b in range(B):  # each candidate's own origin shift along its axes
         E[b, 0] = D[b, 0] * X[b, 0] + D[b, 1] * X[b, 1] + D[b, 2] * X[b, 2]
         E[b, 1] = D[b, 0] * Y[b, 0] + D[b, 1] * Y[b, 1] + D[b, 2] * Y[b, 2]

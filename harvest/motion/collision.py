@@ -207,8 +207,15 @@ class CollisionScene:
         if self._grid is not None or self.n_checks > CERTIFY_AFTER:
             self._mode(mode)
             cert = self.certificates(q)
-            if cert is not None and cert[0][0]:
-                return not cert[1][0] and self._self_collides(q)
+            if cert is not None:
+                return self._settle(q, mode, cert[0][0], cert[1][0])
+        return self._exact(q, mode)
+
+    def _settle(self, q: np.ndarray, mode: str, free: bool, self_free: bool) -> bool:
+        """Whether ``q`` collides, given its certificates (``certificates``): one certified free
+        of obstacles needs at most the self-collision check, any other coal's exact check."""
+        if free:
+            return not self_free and self._self_collides(q)
         return self._exact(q, mode)
 
     def _exact(self, q: np.ndarray, mode: str) -> bool:
@@ -283,10 +290,7 @@ class CollisionScene:
                     return i
                 continue
             self.n_checks += 1
-            if cert[0][i]:
-                if not cert[1][i] and self._self_collides(q):
-                    return i
-            elif self._exact(q, mode):
+            if self._settle(q, mode, cert[0][i], cert[1][i]):
                 return i
         return -1
 

@@ -165,7 +165,7 @@ def _penetration(P, A, X, Y, centres, radii, swept, hull, reach) -> np.ndarray:
     D = np.zeros((B, 3)) if P.ndim == 1 else P - p  # each candidate's own cut point: its frame's origin
     f8 = np.ascontiguousarray
     return kernels.tool_penetration(f8(D, float), f8(A, float), f8(X, float), f8(Y, float), f8(c0, float), f8(r, float),
-                                    f8(swept, float), f8(np.array(hull, float)), np.empty((B, 3)))
+                                    f8(swept, float), f8(np.array(hull, float)))
 
 
 GROUPS_ENOUGH = 3

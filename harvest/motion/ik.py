@@ -244,7 +244,12 @@ def _line_samples(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray
         yield float(np.linalg.norm(p - (p0 + t * d))), float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
-def line_error(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p1: np.ndarray, R: np.ndarray, n: int = 6) -> tuple[float, float]:
+LINE_SAMPLES = 6
+"""Inner points at which a joint-space line's TCP is held to the Cartesian line."""
+
+
+def line_error(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p1: np.ndarray, R: np.ndarray,
+               n: int = LINE_SAMPLES) -> tuple[float, float]:
     """Worst (distance [m] from the segment p0-p1, rotation [rad] from R) of the TCP along the
     joint-space line q_a -> q_b, sampled at ``n`` inner points."""
     worst_p = worst_r = 0.0
@@ -257,7 +262,7 @@ def line_error(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p
 def _line_within(robot: Robot, q_a: np.ndarray, q_b: np.ndarray, p0: np.ndarray, p1: np.ndarray, R: np.ndarray,
                  tol: float, tol_rot: float) -> bool:
     """Whether :func:`line_error` is within (``tol``, ``tol_rot``); stops at the first sample that is not."""
-    return all(pe <= tol and re <= tol_rot for pe, re in _line_samples(robot, q_a, q_b, p0, p1, R, 6))
+    return all(pe <= tol and re <= tol_rot for pe, re in _line_samples(robot, q_a, q_b, p0, p1, R, LINE_SAMPLES))
 
 
 def simplify_chain(

@@ -150,10 +150,9 @@ class _SegmentValidator(ob.MotionValidator):
         n = self._n
         a = np.fromiter((s1[i] for i in range(n)), float, n)
         b = np.fromiter((s2[i] for i in range(n)), float, n)
-        t = _bisection(int(self._space.validSegmentCount(s1, s2)))
-        nd = len(t) + 1
-        qs = np.concatenate([b[None], a + (b - a) * (t / nd)[:, None]]) if len(t) else b[None]
-        return self._scene.first_collision(qs, "transit") < 0
+        nd = int(self._space.validSegmentCount(s1, s2))
+        inner = a + (b - a) * (_bisection(nd) / nd)[:, None]  # OMPL's interpolate, at mid / nd
+        return self._scene.first_collision(np.concatenate([b[None], inner]), "transit") < 0
 
 
 def _make_setup(scene: CollisionScene, lower: np.ndarray, upper: np.ndarray, resolution: float, planner: str, rng_range: float):

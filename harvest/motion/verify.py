@@ -89,7 +89,7 @@ class _AabbBounds:
         off = np.array([g.disableCollision for g in gm.geometryObjects], bool)
         self.enabled = ~(off[self.pairs[:, 0]] | off[self.pairs[:, 1]]) if len(self.pairs) else np.zeros(0, bool)
         self.n_robot = n_robot
-        self._world: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # per GeometryData
+        self._fixed: dict[int, tuple[np.ndarray, ...]] = {}  # per GeometryData
 
     def _boxes(self, gd: pin.GeometryData, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World AABBs (centres, half extents) of geometries ``ids`` at ``gd``'s placements."""
@@ -102,17 +102,19 @@ class _AabbBounds:
         on) at configuration ``q``: what ``pin.computeDistances`` would give (within coal's
         tolerance), computing only the pairs whose boxes could be the closest."""
         pin.updateGeometryPlacements(model, data, self.gm, gd, q)
-        if id(gd) not in self._world:  # what does not move: the active pairs, the scene's boxes
+        if id(gd) not in self._fixed:  # what does not move: the active pairs, their scene side's boxes
             mask = np.array(gd.activeCollisionPairs, bool)[n_self:] & self.enabled[n_self:]
-            self._world[id(gd)] = (np.flatnonzero(mask) + n_self, *self._boxes(gd, np.arange(self.n_robot, self.gm.ngeoms)))
-        active, sc, sh = self._world[id(gd)]
+            active = np.flatnonzero(mask) + n_self
+            first, second = self.pairs[active, 0], self.pairs[active, 1]
+            robot = np.unique(first)
+            sc, sh = self._boxes(gd, np.arange(self.n_robot, self.gm.ngeoms))  # each scene geometry once
+            self._fixed[id(gd)] = (active, robot, np.searchsorted(robot, first), sc[second - self.n_robot],
+                                   sh[second - self.n_robot])
+        active, robot, at, sc, sh = self._fixed[id(gd)]
         if not len(active):
             return float("inf")
-        first, second = self.pairs[active, 0], self.pairs[active, 1]
-        robot = np.unique(first)
         rc, rh = self._boxes(gd, robot)
-        at = np.searchsorted(robot, first)
-        gap = np.maximum(np.abs(rc[at] - sc[second - self.n_robot]) - rh[at] - sh[second - self.n_robot], 0.0)
+        gap = np.maximum(np.abs(rc[at] - sc) - rh[at] - sh, 0.0)
         bound = np.sqrt((gap * gap).sum(1))
         best = float("inf")
         for j in np.argsort(bound, kind="stable"):
