@@ -220,14 +220,23 @@ def ball_pairs(points: np.ndarray, queries: np.ndarray, radius: float | np.ndarr
     return qi[srt], pi[srt]
 
 
+KNN_CELL = 3.0
+"""Grid cell of :func:`knn_distances`, in point spacings (any size gives the same answer)."""
+
+
 def knn_distances(points: np.ndarray, k: int) -> np.ndarray:
     """(N, k) ascending distances [m] from each point to its ``k`` nearest points, itself
-    included (N >= k): scipy's ``cKDTree(points).query(points, k)[0]``, by brute force in a
-    compiled kernel (the clouds it cleans hold a few hundred points: as fast as the tree there)."""
+    included (N >= k): scipy's ``cKDTree(points).query(points, k)[0]``, in a compiled kernel
+    on a grid (``kernels.knn_grid``: brute force's values, 1.8x faster on a fruit's few hundred
+    surface points), its cells ``KNN_CELL`` spacings of N points spread over the cloud's
+    longest side (a surface's spacing)."""
     P = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     if len(P) < k:
         raise ValueError(f"need at least k={k} points, got {len(P)}")
-    return kernels.knn_brute(P, int(k))
+    extent = float(np.ptp(P, axis=0).max()) if len(P) else 0.0
+    if not (extent > 0 and np.isfinite(P).all()):  # no grid to build (one spot, or a NaN)
+        return kernels.knn_brute(P, int(k))
+    return kernels.knn_grid(P, int(k), KNN_CELL * extent / np.sqrt(len(P)))
 
 
 def shape_eigenvalues(pts: np.ndarray, radius: float, min_neighbours: int, query: np.ndarray | None = None) -> np.ndarray:

@@ -477,6 +477,129 @@ def knn_brute(points: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
+@kernel("f8[:, :](f8[:, :], i8, f8)")
+def knn_grid(points: np.ndarray, k: int, cell: float) -> np.ndarray:
+    """:func:`knn_brute`'s answer, bit for bit, on a grid of ``cell`` [m]: each point scans the
+    cells in rings about its own until its k-th distance is no farther than the scanned cube's
+    nearest face (every point not scanned lies beyond it). The same pairs' distances by the same
+    arithmetic, so the k smallest are the same values."""
+    n = points.shape[0]
+    out = np.empty((n, k))
+    lo, ext = np.empty(3), np.empty(3)
+    for a in range(3):
+        lo[a] = points[:, a].min()
+        ext[a] = points[:, a].max() - lo[a]
+    # at most a few cells a point (a far outlier would make a fine grid huge): coarser cells
+    while (ext[0] // cell + 1) * (ext[1] // cell + 1) * (ext[2] // cell + 1) > 4 * n + 64:
+        cell *= 2.0
+    kp = np.empty((n, 3), np.int64)
+    dims = np.zeros(3, np.int64)
+    for i in range(n):
+        for a in range(3):
+            kp[i, a] = int(np.floor((points[i, a] - lo[a]) / cell))
+            dims[a] = max(dims[a], kp[i, a] + 1)
+    code = (kp[:, 0] * dims[1] + kp[:, 1]) * dims[2] + kp[:, 2]
+    order = np.argsort(code, kind="mergesort")
+    sorted_code = code[order]
+    n_cells = dims[0] * dims[1] * dims[2]
+    start = np.searchsorted(sorted_code, np.arange(n_cells + 1))
+    far = max(dims[0], max(dims[1], dims[2]))
+    for i in range(n):
+        best = out[i]
+        m = 0
+        for r in range(far + 1):
+            for cx in range(kp[i, 0] - r, kp[i, 0] + r + 1):
+                if cx < 0 or cx >= dims[0]:
+                    continue
+                for cy in range(kp[i, 1] - r, kp[i, 1] + r + 1):
+                    if cy < 0 or cy >= dims[1]:
+                        continue
+                    for cz in range(kp[i, 2] - r, kp[i, 2] + r + 1):
+                        if cz < 0 or cz >= dims[2]:
+                            continue
+                        if max(abs(cx - kp[i, 0]), max(abs(cy - kp[i, 1]), abs(cz - kp[i, 2]))) != r:
+                            continue  # an inner ring's cell: already scanned
+                        c = (cx * dims[1] + cy) * dims[2] + cz
+                        for s in range(start[c], start[c + 1]):
+                            j = order[s]
+                            dx, dy, dz = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
+                            d = np.sqrt(dx**2 + dy**2 + dz**2)
+                            if m == k and d >= best[k - 1]:
+                                continue
+                            pos = m if m < k else k - 1
+                            while pos > 0 and best[pos - 1] > d:
+                                best[pos] = best[pos - 1]
+                                pos -= 1
+                            best[pos] = d
+                            if m < k:
+                                m += 1
+            if m == k:
+                # every point not yet scanned lies outside the scanned cells' cube
+                reach = np.inf
+                for a in range(3):
+                    p = points[i, a] - lo[a]
+                    reach = min(reach, min(p - (kp[i, a] - r) * cell, (kp[i, a] + r + 1) * cell - p))
+                if best[k - 1] <= reach - 1e-9 * cell:  # rounding in the cell indices
+                    break
+    return out
+
+
+@kernel("Tuple((u1[:, :, :], f4[:, :]))(u1[:, :, :], f8[:, :])")
+def half_images(rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """2x2 bins of an (H, W, C) uint8 image (the integer mean, sum >> 2) and of an (H, W) depth
+    (the nearest value > 0 of each block, 0 where none): ``perception.common.half_resolution``."""
+    H2, W2, C = depth.shape[0] // 2, depth.shape[1] // 2, rgb.shape[2]
+    out = np.empty((H2, W2, C), np.uint8)
+    d2 = np.empty((H2, W2), np.float32)
+    for v in range(H2):
+        for u in range(W2):
+            for c in range(C):
+                s = (np.uint16(rgb[2 * v, 2 * u, c]) + np.uint16(rgb[2 * v + 1, 2 * u, c])
+                     + np.uint16(rgb[2 * v, 2 * u + 1, c]) + np.uint16(rgb[2 * v + 1, 2 * u + 1, c]))
+                out[v, u, c] = np.uint8(s >> 2)
+            m = np.inf
+            for dv in range(2):
+                for du in range(2):
+                    x = depth[2 * v + dv, 2 * u + du]
+                    if x > 0 and x < m:
+                        m = x
+            d2[v, u] = np.float32(m) if m < np.inf else np.float32(0.0)
+    return out, d2
+
+
+@kernel(None)
+def _median(x: np.ndarray) -> float:
+    """numpy's median of a 1-D array: the middle value, or the mean of the two middle ones."""
+    s = np.sort(x)
+    h = len(s) // 2
+    return s[h] if len(s) % 2 else (s[h - 1] + s[h]) / 2.0
+
+
+@kernel("f8[:, :](i8[:], i8[:], i8[:], i8[:], f8[:, :], f8[:], i8)")
+def vote_clusters(neighbours: np.ndarray, ends: np.ndarray, counts: np.ndarray, order: np.ndarray,
+                  centres: np.ndarray, radii: np.ndarray, min_votes: int) -> np.ndarray:
+    """(M, 5) clusters (median centre x, y, z, median radius, votes) of the greedy vote
+    (``harvest.perception.fruits.vote``): in ``order``, each unused candidate takes its unused
+    ``neighbours[ends - counts : ends]`` when they are at least ``min_votes``."""
+    used = np.zeros(len(radii), np.bool_)
+    out = np.empty((len(order), 5))
+    m = 0
+    for i in order:
+        if used[i]:
+            continue
+        idx = neighbours[ends[i] - counts[i] : ends[i]]
+        idx = idx[~used[idx]]
+        if len(idx) < min_votes:
+            continue
+        used[idx] = True
+        for a in range(3):
+            out[m, a] = _median(centres[idx, a])
+        out[m, 3] = _median(radii[idx])
+        out[m, 4] = len(idx)
+        m += 1
+    return out[:m]
+
+
 @kernel("Tuple((i8[:], i8[:]))(f8[:, :], f8[:, :], i8[:], f8[:], f8)")
 def grid_ball_pairs(points: np.ndarray, queries: np.ndarray, which: np.ndarray, radii: np.ndarray,
                     cell: float) -> tuple[np.ndarray, np.ndarray]:

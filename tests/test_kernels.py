@@ -165,6 +165,98 @@ def test_min_cost_assignment_matches_scipy():
         min_cost_assignment(np.array([[1.0, np.inf]]))
 
 
+def test_knn_grid_is_brute_force_bit_for_bit():
+    """The grid k nearest neighbours give knn_brute's distances exactly, whatever the cell: a
+    fruit-like cap on a voxel grid, a uniform cloud, repeated points, far outliers, and cells
+    from far below the spacing to wider than the cloud."""
+    from harvest import kernels
+
+    rng = np.random.default_rng(11)
+    for t in range(60):
+        n = int(rng.integers(16, 900))
+        if t % 3 == 0:  # a cap of a 3 cm sphere, one point per 3 mm voxel, with noise
+            th, ph = rng.uniform(0, np.pi / 2, n), rng.uniform(0, 2 * np.pi, n)
+            P = 0.03 * np.column_stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), -np.cos(th)])
+            _, first = np.unique(np.floor(P / 0.003), axis=0, return_index=True)
+            P = P[np.sort(first)] + rng.normal(0.0, 5e-4, (len(first), 3)) + [0.1, -0.05, 0.6]
+        else:
+            P = rng.random((n, 3)) * rng.random(3) * 0.2
+        if t % 4 == 1:
+            P = np.vstack([P, P[: len(P) // 3], rng.uniform(-1, 1, (3, 3))])  # repeats, outliers
+        P = np.ascontiguousarray(P)
+        k = min(len(P), int(rng.integers(1, 20)))
+        want = kernels.knn_brute(P, k)
+        for cell in (1e-4, 0.002, 0.01, 0.05, 3.0):
+            np.testing.assert_array_equal(kernels.knn_grid(P, k, cell), want)
+
+
+def test_half_resolution_is_numpys_binning():
+    """The compiled 2x2 binning gives the numpy expressions' images: the uint8 mean (sum >> 2)
+    and each block's nearest depth > 0 (no data: 0; NaN, inf and negative are no data), odd
+    sizes cropped, float32 and float64 depth alike."""
+    from harvest.perception.common import half_resolution
+    from harvest.types import CameraIntrinsics
+
+    rng = np.random.default_rng(8)
+    for H, W in ((6, 8), (7, 9), (1, 5), (48, 64)):
+        rgb = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+        depth = rng.uniform(0.2, 2.0, (H, W))
+        depth[rng.random((H, W)) < 0.3] = 0.0
+        depth[rng.random((H, W)) < 0.05] = np.nan
+        depth[rng.random((H, W)) < 0.05] = -1.0
+        depth[rng.random((H, W)) < 0.02] = np.inf
+        cam = CameraIntrinsics(W, H, 500.0, 500.0, W / 2, H / 2)
+        H2, W2 = H // 2, W // 2
+        x = rgb[: 2 * H2, : 2 * W2].astype(np.uint16)
+        want_rgb = ((x[0::2, 0::2] + x[1::2, 0::2] + x[0::2, 1::2] + x[1::2, 1::2]) >> 2).astype(np.uint8)
+        for dt in (np.float32, np.float64):
+            dd = depth.astype(dt)
+            with np.errstate(invalid="ignore"):
+                d = np.where(dd[: 2 * H2, : 2 * W2] > 0, dd[: 2 * H2, : 2 * W2], np.inf)
+            d2 = np.minimum(np.minimum(d[0::2, 0::2], d[1::2, 0::2]), np.minimum(d[0::2, 1::2], d[1::2, 1::2]))
+            want_d = np.where(np.isfinite(d2), d2, 0.0).astype(np.float32)
+            rgb2, got_d, cam2 = half_resolution(rgb, dd, cam)
+            assert np.array_equal(rgb2, want_rgb) and np.array_equal(got_d, want_d) and got_d.dtype == np.float32
+            assert (cam2.width, cam2.height, cam2.fx, cam2.cx) == (W2, H2, 250.0, W / 4)
+
+
+def test_vote_is_the_numpy_loops_answer():
+    """The compiled greedy vote (fruit centre clustering) gives the numpy loop's clusters bit
+    for bit: numpy's medians (odd and even counts), the same order and vote counts."""
+    from harvest.geometry import ball_pairs
+    from harvest.perception.fruits import vote
+    from harvest.perception.geometric_config import load_geometric_config
+
+    cfg = load_geometric_config()
+
+    def reference(centres, radii):
+        qi, pi = ball_pairs(centres, centres, cfg.vote_radius)
+        counts = np.bincount(qi, minlength=len(centres))
+        ends = np.cumsum(counts)
+        order = np.argsort(-counts, kind="stable")
+        used, out = np.zeros(len(centres), bool), []
+        for i in order[counts[order] >= cfg.min_votes]:
+            idx = pi[ends[i] - counts[i] : ends[i]]
+            idx = idx[~used[idx]]
+            if used[i] or len(idx) < cfg.min_votes:
+                continue
+            used[idx] = True
+            out.append((np.median(centres[idx], axis=0), float(np.median(radii[idx])), len(idx)))
+        return out
+
+    rng = np.random.default_rng(5)
+    for _ in range(25):
+        k = int(rng.integers(1, 8))
+        blobs = rng.uniform(-0.2, 0.2, (k, 3)) + [0, 0, 0.7]
+        n = int(rng.integers(0, 400))
+        centres = blobs[rng.integers(0, k, n)] + rng.normal(0, 0.004, (n, 3))
+        radii = rng.uniform(0.015, 0.04, n)
+        got, want = vote(centres, radii, cfg), reference(centres, radii)
+        assert len(got) == len(want)
+        for (c, r, v), (c2, r2, v2) in zip(got, want):
+            assert np.array_equal(c, c2) and r == r2 and v == v2
+
+
 def test_ball_pairs_and_knn_distances_match_scipys_kd_tree():
     """The grid ball query and the compiled k nearest neighbours that replace cKDTree on the
     plan path find exactly its neighbours and distances (per-query radii, queries off the grid)."""

@@ -11,6 +11,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from harvest import kernels
 from harvest.types import CameraIntrinsics
 
 
@@ -152,11 +153,10 @@ def half_resolution(
 
     H, W = depth.shape
     H2, W2 = H // 2, W // 2
-    x = np.asarray(rgb)[: 2 * H2, : 2 * W2].astype(np.uint16)
-    rgb2 = ((x[0::2, 0::2] + x[1::2, 0::2] + x[0::2, 1::2] + x[1::2, 1::2]) >> 2).astype(np.uint8)
-    d = np.where(depth[: 2 * H2, : 2 * W2] > 0, depth[: 2 * H2, : 2 * W2], np.inf)
-    d2 = np.minimum(np.minimum(d[0::2, 0::2], d[1::2, 0::2]), np.minimum(d[0::2, 1::2], d[1::2, 1::2]))
-    d2 = np.where(np.isfinite(d2), d2, 0.0).astype(np.float32)
+    # one compiled pass (numpy's strided temporaries were 5 ms a frame), the same values
+    rgb2, d2 = kernels.half_images(np.asarray(rgb, np.uint8).reshape(H, W, -1), np.asarray(depth, np.float64))
+    if np.ndim(rgb) == 2:
+        rgb2 = rgb2[:, :, 0]
     cam2 = dataclasses.replace(
         camera, width=W2, height=H2, fx=camera.fx / 2, fy=camera.fy / 2, cx=camera.cx / 2, cy=camera.cy / 2
     )

@@ -122,18 +122,10 @@ def vote(centres: np.ndarray, radii: np.ndarray, cfg: GeometricConfig) -> list[t
     ends = np.cumsum(counts)
     order = np.argsort(-counts, kind="stable")
     order = order[counts[order] >= cfg.min_votes]
-    used = np.zeros(len(centres), bool)
-    out = []
-    for i in order:
-        if used[i]:
-            continue
-        idx = pi[ends[i] - counts[i] : ends[i]]
-        idx = idx[~used[idx]]
-        if len(idx) < cfg.min_votes:
-            continue
-        used[idx] = True
-        out.append((np.median(centres[idx], axis=0), float(np.median(radii[idx])), len(idx)))
-    return out
+    f8, i8 = np.float64, np.int64
+    clusters = kernels.vote_clusters(np.ascontiguousarray(pi, i8), ends.astype(i8), counts.astype(i8), order.astype(i8),
+                                     np.ascontiguousarray(centres, f8), np.ascontiguousarray(radii, f8), int(cfg.min_votes))
+    return [(c[:3].copy(), float(c[3]), int(c[4])) for c in clusters]
 
 
 def disc_pixels(
@@ -184,9 +176,11 @@ def find_fruits(
     fruits: list[Fruit] = []
     lo, hi = cfg.fruit_radius
     rng = np.random.default_rng(0)
+    found_c, found_r = np.zeros((len(voted), 3)), np.zeros(len(voted))  # the fruits' centres and radii so far
     for c0, r0, _votes in voted:
         r0 = float(np.clip(r0, lo, hi))
-        if any(np.linalg.norm(c0 - f.centre) < 0.7 * (f.radius + r0) for f in fruits):
+        k = len(fruits)
+        if k and (np.linalg.norm(found_c[:k] - c0, axis=1) < 0.7 * (found_r[:k] + r0)).any():
             continue  # overlaps a fruit already found (clusters come in order of votes): solids do not interpenetrate
         uu, vv, _, _ = disc_pixels(c0, r0, camera, depth.shape, scale=1.15)
         if len(uu) < 8:
@@ -216,6 +210,7 @@ def find_fruits(
         if support < cfg.min_support or len(on_px) < cfg.min_fruit_pixels or embedded > cfg.max_embedded:
             continue
         noise = surface_noise(depth, on_px)
+        found_c[len(fruits)], found_r[len(fruits)] = c, r
         fruits.append(Fruit(c, r, camera.project(c), support, on_px, fit.rms, coverage, embedded, noise))
     return [_final_fit(f, cloud, camera, cfg) for f in _suppress(fruits)]
 

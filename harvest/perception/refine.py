@@ -35,6 +35,8 @@ MAX_INLIER = 0.008
 MAX_TILT_DEG = 35.0
 """Max angle between the fitted line and the detected P3 -> P4 direction."""
 MIN_INLIERS = 12
+RANSAC_ITERATIONS = 200
+"""Line samples of the cut-zone fit."""
 KNEE_EXTEND = 0.1
 """The tube runs this share of P3 -> P4 past P4 (the rachis turns down at the knee)."""
 TUBE_PX = 12.0
@@ -167,14 +169,19 @@ def fit_cut_zone(det: Detection, depth: np.ndarray, cam: CameraIntrinsics, pedun
         px = cam.project(pts)
         d2 = uv[1] - uv[0]
         d2 = d2 / max(float(np.linalg.norm(d2)), 1e-9)
-    for _ in range(200):
-        i, j = rng.integers(n, size=2)
-        d = pts[j] - pts[i]
+    # all 200 samples' pairs in one draw: the same stream as 200 draws of two (numpy's bounded
+    # integers take 32-bit words from one buffered stream), and their differences at once
+    pairs = rng.integers(n, size=(RANSAC_ITERATIONS, 2))
+    diffs = pts[pairs[:, 1]] - pts[pairs[:, 0]]
+    if uv is not None:
+        px_diffs = px[pairs[:, 1]] - px[pairs[:, 0]]
+    for s in range(RANSAC_ITERATIONS):
+        i, d = pairs[s, 0], diffs[s]
         nd = np.linalg.norm(d)
         if nd < 0.005:
             continue
         if uv is not None:  # the line's image must run along the 2D P3 -> P4
-            e2 = px[j] - px[i]
+            e2 = px_diffs[s]
             if abs(e2 @ d2) < cos_tilt * max(float(np.linalg.norm(e2)), 1e-9):
                 continue
         elif abs(d @ prior) / nd < cos_tilt:
