@@ -139,6 +139,29 @@ def test_lost_target_answers_a_reason_not_a_cut(ur5, scene, look_plan):
     assert "not found again in the look frame" in plan.reason
 
 
+def test_a_second_look_that_loses_the_target_leaves_the_first_looks_measurement(ur5, scene, look_plan):
+    """Two looks at one target, the second not finding it again: the first look's close view
+    still decides the cut zone (not the far frame), and the cut holds against ground truth."""
+    cfg = load_pipeline_config()
+    cfg = dataclasses.replace(cfg, look=dataclasses.replace(cfg.look, next_after_lost=False))
+    plant, rf = scene
+    f2 = render_look_frame(plant, ur5, look_plan.look.q, 1).frame
+    lost = _lost_look(ur5, scene, look_plan)
+    alone = plan_pick([rf.frame, lost], ur5, look_plan.look.q, cfg, use_labels=True, look_frame=True)
+    assert alone.status == PlanStatus.NO_DETECTION  # the lost look alone: no cut
+    plan = plan_pick([rf.frame, f2, lost], ur5, look_plan.look.q, cfg, use_labels=True, look_frame=True)
+    assert plan.status == PlanStatus.OK, plan.reason
+    assert "found again in look frame 1 of 2, not in the last" in plan.attempts[0]["reason"]
+    det = plan.detections[plan.target]
+    true_idx = int(np.argmin([np.linalg.norm(b.kpts3d["P3"] - det.kpts3d["P3"]) for b in rf.frame.labels.bunches]))
+    from harvest.geometry import closest_on_segment
+
+    truth = plant.bunches[true_idx].keypoints
+    cut_true = closest_on_segment(plan.motion.cut.point, truth["P3"], truth["P4"])
+    rep = verify_trajectory(ur5, plan.motion.trajectory, _rigid(plant), true_idx, cut_true, q_start=look_plan.look.q)
+    assert rep.ok, rep.failures
+
+
 def test_a_target_the_far_model_leaves_no_way_in_to_is_looked_at(ur5):
     """Held-out 100020 (UR5, from frames): IK finds no collision-free arm pose for any target
     in the far frame's model, whose fruits stand centimetres off; the close view then frees

@@ -780,6 +780,12 @@ def plan_pick(
                         idx, why = len(results[v].detections) - 1, ""
             if idx is not None:
                 drop[v] = idx
+        # the close view that decides: the latest look that found the target (a second look that
+        # loses it leaves the first one's measurement, still a close view's, never the far one's)
+        v_close = max(drop)
+        if idx is None and v_close > 0:
+            why = f"found again in look frame {v_close} of {looks_taken}, not in the last ({why})"
+            idx = drop[v_close]
         attempts.append({"index": far_target, "status": "look_frame", "reason": why or "found again in the look frame",
                          "cut_sigma_far": round(lk.cut_sigma(sc.dets[far_target]), 4)})
         if idx is None and (looks_taken >= lcfg.max_looks or not lcfg.next_after_lost):
@@ -794,12 +800,12 @@ def plan_pick(
             with_look = False
         else:
             # the close view decides the cut zone; every view's evidence is the obstacle model
-            close_det = results[-1].detections[idx]
+            close_det = results[v_close].detections[idx]
             if not use_labels:  # a close, aimed view: its fitted cut zone is known far better than a far one
                 from harvest.perception.refine import look_view_sigma
 
                 close_det = look_view_sigma(close_det)
-            close_ref = _in_reference(close_det, frames[-1].T_base_camera, frame)  # the reference camera's coordinates
+            close_ref = _in_reference(close_det, frames[v_close].T_base_camera, frame)  # the reference camera's coordinates
             matched = _close_fruit_matches(sc.dets[far_target], close_ref, cfg)
             target_det = _with_cut_zone(sc.dets[far_target], close_ref, matched)
             if far_target in unsure:  # a look to read the ripeness: the close view's reading is the harvest rule's
@@ -842,7 +848,7 @@ def plan_pick(
             # and what the close view measured of the fruit surfaces around the cut zone stays hard
             # there: the planner clears cloud points near the cut (leaves are pushed aside), but a
             # fruit 1-2 cm from where the frames put it would meet the jaws
-            sc.extra.extend(_fruit_surface(frames[-1], sc.skeletons[target_i], sc.extra, t_b, cfg))
+            sc.extra.extend(_fruit_surface(frames[v_close], sc.skeletons[target_i], sc.extra, t_b, cfg))
             order = [target_i] + [i for i in rank_targets(sc.dets, sc.skeletons, cfg)
                                   if i != target_i and not _was_picked(sc.skeletons[i], picked)]
     timings["scene_build"] = (time.perf_counter() - t1) * 1e3
