@@ -18,7 +18,6 @@ unseen_space: false          # all of that space is an obstacle (behind surfaces
 unseen_outside_view: true    #   cells outside every frame's picture are unknown too (false: only behind what a frame saw)
 push_leaves: true            # no way in with every cloud point hard: plan again with the non-line-like points (leaves) pushed aside
 leaf_speed: 0.5              # fraction of the velocity/acceleration limits while pushing through leaves
-push_leaf_stalks: true       # ... and the leaves' stalks (line-like, leaning > 40 deg from vertical, no fruit-like surface near)
 labels_points_dilation: vertical  # --use-labels: only sparse cloud voxels on vertical lines (twine, stems) keep whole-voxel clearance; frames: motion.yaml points_dilation
 perception_margin: 0.01      # [m] fallback extra motion margin from perception when detections carry no sigma3d
 margin_k: 1.0                # with sigma3d: extra margin = clip(margin_k * sigma(P3, P4 of the target; median of the rest), margin_lo, margin_hi)

@@ -258,23 +258,6 @@ def shape_eigenvalues(pts: np.ndarray, radius: float, min_neighbours: int, query
     return out
 
 
-def principal_axes(pts: np.ndarray, radius: float, min_neighbours: int, query: np.ndarray) -> np.ndarray:
-    """(M, 3) unit principal axis (the largest covariance eigenvalue's eigenvector, sign
-    arbitrary) of the neighbourhood within ``radius`` [m] of each row ``query`` of ``pts``, as
-    :func:`shape_eigenvalues` takes it; NaN rows where it has fewer than ``min_neighbours``."""
-    out = np.full((len(query), 3), np.nan)
-    if len(pts) < min_neighbours or not len(query):
-        return out
-    qi, pi = ball_pairs(pts, pts[query], radius)
-    count = np.bincount(qi, minlength=len(query))
-    ends = np.cumsum(count)
-    for i in np.flatnonzero(count >= min_neighbours):
-        nb = pi[ends[i] - count[i] : ends[i]]
-        x = pts[nb] - pts[nb].mean(0)
-        out[i] = np.linalg.eigh(x.T @ x)[1][:, 2]
-    return out
-
-
 def line_like(ev: np.ndarray, linearity: float) -> np.ndarray:
     """(N,) (l1 - l2) / l1 >= ``linearity`` for rows of ascending eigenvalues (False for NaN rows)."""
     with np.errstate(invalid="ignore"):

@@ -241,38 +241,3 @@ def test_leaf_mask_lets_flat_leaves_go_and_keeps_fruits_stems_and_unknowns_hard(
     assert m[n1:n2].mean() > 0.8
     assert not m[n2:n3].any()
     assert not m[-1]
-
-
-def test_leaf_stalks_go_with_the_leaves_but_stems_and_peduncles_stay_hard():
-    """With ``stalks``, a leaf's stalk (a line leaning 70 deg from vertical, no fruit or stem
-    near its middle) may be pushed aside with its leaf; a stem leaning 20 deg stays hard, and so
-    does an undetected truss's peduncle, as leaning, from its stem to a fruit. Without
-    ``stalks`` the leaf's stalk is hard too."""
-    from harvest.pick.cloud import LEAF_STALK_TILT_DEG, leaf_mask
-
-    rng = np.random.default_rng(2)
-
-    def line(start, tilt_deg, length):
-        t = np.radians(tilt_deg)
-        d = np.array([np.sin(t), 0.3 * np.sin(t), np.cos(t)])
-        s = np.arange(0.0, length, 0.02)[:, None]
-        return np.asarray(start) + s * d / np.linalg.norm(d) + rng.normal(0, 0.002, (len(s), 3))
-
-    stalk = line([0.5, 0.5, 0.4], 70.0, 0.3)
-    stem = line([0.5, -0.5, 0.0], 20.0, 0.3)
-    truss_stem = line([0.9, 0.0, 0.3], 5.0, 0.4)
-    peduncle = line(truss_stem[10], 70.0, 0.15)
-    d = rng.normal(size=(4000, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    cap = peduncle[-1] + [0.01, 0.0, -0.035] + 0.025 * d[d[:, 0] < 0]
-    fruit = np.unique(np.floor(cap / 0.02), axis=0) * 0.02 + 0.01
-    parts = [stalk, stem, truss_stem, peduncle, fruit]
-    ends = np.cumsum([len(p) for p in parts])
-    m, plain = leaf_mask(np.vstack(parts), stalks=True), leaf_mask(np.vstack(parts))
-    assert 20.0 < LEAF_STALK_TILT_DEG < 70.0
-    assert m[2 : ends[0] - 2].all()  # a line's last two points have too few neighbours: hard
-    assert not plain[: ends[0]].any()
-    # the stalk rule adds none of the stems, the peduncle or the fruit (a stem-peduncle junction
-    # is a flat sheet at this scale either way: a detected truss's skeleton covers its own)
-    assert not (m & ~plain)[ends[0] :].any()
-    assert not m[ends[0] : ends[1]].any() and not m[ends[3] :].any()

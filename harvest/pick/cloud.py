@@ -26,11 +26,9 @@ import numpy as np
 
 from harvest.geometry import (
     LEAF_FLATNESS,
-    ball_pairs,
     capsule_between,
     flat_sheet,
     line_like,
-    principal_axes,
     segment_distance,
     shape_eigenvalues,
     unique_voxels,
@@ -271,40 +269,11 @@ def linear_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 
     return np.isnan(ev[:, 0]) | line_like(ev, linearity)
 
 
-LEAF_STALK_TILT_DEG = 40.0
-"""[deg] a line-like stretch of cloud that leans more than this from vertical, with no curved
-surface (a fruit) and no standing line (a stem) near, is a leaf's stalk
-(petiole or midrib) with ``leaf_mask(stalks=True)``: stems and twine stand, and a truss's
-peduncle runs from its stem to its fruits."""
-
-
-# 6 parameters: the points, the neighbourhood's shape tests and the stalk rule
 def leaf_mask(points: np.ndarray, radius: float = 0.05, min_neighbours: int = 5, linearity: float = 0.8,
-              flatness: float = LEAF_FLATNESS, stalks: bool = False) -> np.ndarray:
+              flatness: float = LEAF_FLATNESS) -> np.ndarray:
     """(N,) True for cloud points that may be pushed aside like a leaf: neither line-like
     (stems, twine, wires: :func:`linear_mask`) nor curved (fruits, which are rigid whether or
     not perception found them), but a flat sheet, l3 / l2 < ``flatness``. Too few neighbours:
-    False (unknown stays hard). ``stalks``: also the leaves' own stalks, line-like points whose
-    line leans more than ``LEAF_STALK_TILT_DEG`` from vertical with no curved point and no
-    standing line-like point within twice ``radius`` (a leaf's petiole is as line-like as a stem:
-    hard, it closed the way in to trusses behind leaves from labels)."""
-    pts = np.asarray(points, float).reshape(-1, 3)
-    ev = shape_eigenvalues(pts, radius, min_neighbours)
-    known, line, flat = ~np.isnan(ev[:, 0]), line_like(ev, linearity), flat_sheet(ev, flatness)
-    sheet = known & ~line & flat
-    cand = np.flatnonzero(known & line)
-    if not stalks or not len(cand):
-        return sheet
-    axis = principal_axes(pts, radius, min_neighbours, cand)
-    with np.errstate(invalid="ignore"):
-        leaning = np.abs(axis[:, 2]) < np.cos(np.radians(LEAF_STALK_TILT_DEG))
-    # hard near a fruit-like surface or a standing line: a truss's peduncle runs from its stem
-    # to its fruits (an undetected truss's too), a leaf's stalk starts at the stem
-    anchors = np.flatnonzero(known & ~line & ~flat)  # curved
-    anchors = np.concatenate([anchors, cand[~leaning & ~np.isnan(axis[:, 0])]])
-    anchored = np.zeros(len(cand), bool)
-    if len(anchors):
-        anchored[np.unique(ball_pairs(pts[anchors], pts[cand], 2 * radius)[0])] = True  # a junction's own points lean
-    out = sheet.copy()
-    out[cand[leaning & ~anchored]] = True
-    return out
+    False (unknown stays hard)."""
+    ev = shape_eigenvalues(np.asarray(points, float).reshape(-1, 3), radius, min_neighbours)
+    return ~np.isnan(ev[:, 0]) & ~line_like(ev, linearity) & flat_sheet(ev, flatness)

@@ -607,17 +607,15 @@ def _plan_cut(robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tc
 
     motion = plan_motion(robot, sks, t_i, q0, tcfg, obstacles=sc.extra, points=sc.points, unseen=sc.unseen)
     if motion.status in (PlanStatus.IK_FAILED, PlanStatus.PLANNER_FAILED) and cfg.push_leaves and sc.points is not None:
-        motion = _through_leaves(motion, robot, sks, t_i, q0, tcfg.with_(speed_scale=cfg.leaf_speed), sc, attempts, target,
-                                 cfg.push_leaf_stalks)
+        motion = _through_leaves(motion, robot, sks, t_i, q0, tcfg.with_(speed_scale=cfg.leaf_speed), sc, attempts, target)
     return motion
 
 
-# 10 parameters: plan_pick's per-target state (scene, target, start, attempts) and the stalk rule
+# 9 parameters: plan_pick's per-target state (scene, target, start, attempts)
 def _through_leaves(failed: MotionResult, robot: Any, sks: list[BunchSkeleton], t_i: int, q0: np.ndarray, tcfg: Any,
-                    sc: _Scene, attempts: list[dict[str, Any]], target: int, stalks: bool = False) -> MotionResult:
+                    sc: _Scene, attempts: list[dict[str, Any]], target: int) -> MotionResult:
     """The pick planned again with the cloud's leaves (its points on flat sheets, neither
-    line-like nor curved, and with ``stalks`` the leaves' leaning stalks: ``cloud.leaf_mask``)
-    pushed aside, timed at ``tcfg.speed_scale``;
+    line-like nor curved: ``cloud.leaf_mask``) pushed aside, timed at ``tcfg.speed_scale``;
     ``failed`` when that fails too. The plan's info says how many leaf voxels it was allowed
     through and whether its trajectory touches them. Curved points stay hard: a fruit no
     detection names is still rigid (with every non-line-like point soft, a Panda's wrist camera
@@ -627,7 +625,7 @@ def _through_leaves(failed: MotionResult, robot: Any, sks: list[BunchSkeleton], 
     from harvest.pick.cloud import leaf_mask
 
     assert sc.points is not None
-    hard = ~leaf_mask(sc.points, stalks=stalks)
+    hard = ~leaf_mask(sc.points)
     if hard.all():
         return failed
     attempts.append({"index": target, "status": failed.status.value, "reason": failed.reason, "leaves": "hard"})

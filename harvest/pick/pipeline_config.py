@@ -80,9 +80,6 @@ class PipelineConfig:
     at ``leaf_speed``; the plan says so (``motion.info['pushes_leaves']``)."""
     leaf_speed: float = 0.5
     """Fraction of the velocity and acceleration limits when pushing through leaves."""
-    push_leaf_stalks: bool = True
-    """The leaves pushed aside include their stalks: line-like cloud stretches that lean far
-    from vertical with no fruit-like surface near (``cloud.leaf_mask(stalks=True)``)."""
     labels_points_dilation: str = "vertical"
     """The motion scene's ``points_dilation`` when planning from labels (the motion config's
     from frames): the labelled skeletons explain the cloud's points away exactly, so only
