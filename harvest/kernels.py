@@ -453,6 +453,20 @@ def sheared_column_means(band: np.ndarray, u0: int, u1: int, shift: np.ndarray) 
     return out / n_rows
 
 
+@kernel(None)
+def _keep_smallest(best: np.ndarray, m: int, k: int, d: float) -> int:
+    """``best[:m]`` holds the ascending smallest of the distances seen (at most k): take ``d``
+    in by insertion (the slot to fill, then sifted down into order); the new count."""
+    if m == k and d >= best[k - 1]:
+        return m
+    pos = m if m < k else k - 1
+    while pos > 0 and best[pos - 1] > d:
+        best[pos] = best[pos - 1]
+        pos -= 1
+    best[pos] = d
+    return m + 1 if m < k else m
+
+
 @kernel("f8[:, :](f8[:, :], i8)")
 def knn_brute(points: np.ndarray, k: int) -> np.ndarray:
     """(N, k) ascending distances from each point to its k nearest points (itself included):
@@ -465,16 +479,25 @@ def knn_brute(points: np.ndarray, k: int) -> np.ndarray:
         for j in range(n):
             dx, dy, dz = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
             d = np.sqrt(dx**2 + dy**2 + dz**2)
-            if m == k and d >= best[k - 1]:
-                continue
-            pos = m if m < k else k - 1  # the slot to fill, then sift it down into order
-            while pos > 0 and best[pos - 1] > d:
-                best[pos] = best[pos - 1]
-                pos -= 1
-            best[pos] = d
-            if m < k:
-                m += 1
+            m = _keep_smallest(best, m, k, d)
     return out
+
+
+@kernel(None)
+def _grid_cells(points: np.ndarray, lo: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each point's cell (N, 3) on a ``cell`` grid from ``lo``, the grid's dims (3,), the points
+    in cell order (a stable sort of the cell codes) and their sorted codes."""
+    n = points.shape[0]
+    kp = np.empty((n, 3), np.int64)
+    dims = np.zeros(3, np.int64)
+    for i in range(n):
+        for a in range(3):
+            kp[i, a] = int(np.floor((points[i, a] - lo[a]) / cell))
+            dims[a] = max(dims[a], kp[i, a] + 1)
+    code = (kp[:, 0] * dims[1] + kp[:, 1]) * dims[2] + kp[:, 2]
+    order = np.argsort(code, kind="mergesort")
+    sorted_code = code[order]
+    return kp, dims, order, sorted_code
 
 
 @kernel("f8[:, :](f8[:, :], i8, f8)")
@@ -492,15 +515,7 @@ def knn_grid(points: np.ndarray, k: int, cell: float) -> np.ndarray:
     # at most a few cells a point (a far outlier would make a fine grid huge): coarser cells
     while (ext[0] // cell + 1) * (ext[1] // cell + 1) * (ext[2] // cell + 1) > 4 * n + 64:
         cell *= 2.0
-    kp = np.empty((n, 3), np.int64)
-    dims = np.zeros(3, np.int64)
-    for i in range(n):
-        for a in range(3):
-            kp[i, a] = int(np.floor((points[i, a] - lo[a]) / cell))
-            dims[a] = max(dims[a], kp[i, a] + 1)
-    code = (kp[:, 0] * dims[1] + kp[:, 1]) * dims[2] + kp[:, 2]
-    order = np.argsort(code, kind="mergesort")
-    sorted_code = code[order]
+    kp, dims, order, sorted_code = _grid_cells(points, lo, cell)
     n_cells = dims[0] * dims[1] * dims[2]
     start = np.searchsorted(sorted_code, np.arange(n_cells + 1))
     far = max(dims[0], max(dims[1], dims[2]))
@@ -524,15 +539,7 @@ def knn_grid(points: np.ndarray, k: int, cell: float) -> np.ndarray:
                             j = order[s]
                             dx, dy, dz = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
                             d = np.sqrt(dx**2 + dy**2 + dz**2)
-                            if m == k and d >= best[k - 1]:
-                                continue
-                            pos = m if m < k else k - 1
-                            while pos > 0 and best[pos - 1] > d:
-                                best[pos] = best[pos - 1]
-                                pos -= 1
-                            best[pos] = d
-                            if m < k:
-                                m += 1
+                            m = _keep_smallest(best, m, k, d)
             if m == k:
                 # every point not yet scanned lies outside the scanned cells' cube
                 reach = np.inf
@@ -610,15 +617,7 @@ def grid_ball_pairs(points: np.ndarray, queries: np.ndarray, which: np.ndarray, 
     lo = np.empty(3)
     for a in range(3):
         lo[a] = points[:, a].min()
-    kp = np.empty((n, 3), np.int64)
-    dims = np.zeros(3, np.int64)
-    for i in range(n):
-        for a in range(3):
-            kp[i, a] = int(np.floor((points[i, a] - lo[a]) / cell))
-            dims[a] = max(dims[a], kp[i, a] + 1)
-    code = (kp[:, 0] * dims[1] + kp[:, 1]) * dims[2] + kp[:, 2]
-    order = np.argsort(code, kind="mergesort")
-    sorted_code = code[order]
+    kp, dims, order, sorted_code = _grid_cells(points, lo, cell)
     cap = 64 * len(which) + 64
     qi = np.empty(cap, np.int64)
     pi = np.empty(cap, np.int64)
