@@ -45,7 +45,7 @@ class BuildPyWithResources(build_py):
 
 
 def kernel_extensions() -> list:
-    os.environ["HARVEST_KERNELS"] = "jit"  # the build compiles the kernels' Python, not a stale extension
+    os.environ["HARVEST_KERNELS"] = "build"  # the kernels' Python, not a stale extension, and no numba disk cache
     try:
         spec = importlib.util.spec_from_file_location("harvest.kernels", ROOT / "harvest" / "kernels.py")
         mod = importlib.util.module_from_spec(spec)

@@ -30,8 +30,13 @@ SIGNATURES: dict[str, str] = {}
 SOURCE_HASH = int(hashlib.sha1(Path(__file__).read_bytes()).hexdigest()[:15], 16)
 """This file's version, compiled into the extension: a stale build is not used."""
 
-JIT_ONLY = os.environ.get("HARVEST_KERNELS") == "jit"
-"""Set by the ahead-of-time build itself, and by tests that compare the two."""
+JIT_ONLY = os.environ.get("HARVEST_KERNELS") in ("jit", "build")
+"""Set by the ahead-of-time build itself ("build"), and by tests that compare the two ("jit")."""
+
+DISK_CACHE = os.environ.get("HARVEST_KERNELS") != "build"
+"""numba's disk cache for jitted kernels; never in the ahead-of-time build, whose isolated
+environment cannot import harvest to unpickle a cached helper (a helper compiled for a second
+argument type is looked up there)."""
 
 
 def _load_aot() -> Any:
@@ -66,7 +71,7 @@ def kernel(signature: str | None) -> Callable[[Callable[..., Any]], Any]:
         from numba import njit
 
         # eager, with the same signature as the extension: the two accept the same arguments
-        return njit(signature, cache=True)(fn) if signature is not None else njit(cache=True)(fn)
+        return njit(signature, cache=DISK_CACHE)(fn) if signature is not None else njit(cache=DISK_CACHE)(fn)
 
     return wrap
 
