@@ -36,7 +36,7 @@ JIT_ONLY = os.environ.get("HARVEST_KERNELS") in ("jit", "build")
 DISK_CACHE = os.environ.get("HARVEST_KERNELS") != "build"
 """numba's disk cache for jitted kernels; never in the ahead-of-time build, whose isolated
 environment cannot import harvest to unpickle a cached helper (a helper compiled for a second
-argument type is looked up there)."""
+argument type is looked up there), and which compiles each kernel once, ahead of time only."""
 
 
 def _load_aot() -> Any:
@@ -70,8 +70,12 @@ def kernel(signature: str | None) -> Callable[[Callable[..., Any]], Any]:
             return getattr(AOT, fn.__name__) if signature is not None else fn
         from numba import njit
 
+        if signature is None:  # compiled into its callers, as each needs it
+            return njit(cache=DISK_CACHE)(fn)
+        if not DISK_CACHE:  # the ahead-of-time build compiles it (build()); jitted lazily, for a kernel that calls it
+            return njit(cache=False)(fn)
         # eager, with the same signature as the extension: the two accept the same arguments
-        return njit(signature, cache=DISK_CACHE)(fn) if signature is not None else njit(cache=DISK_CACHE)(fn)
+        return njit(signature, cache=True)(fn)
 
     return wrap
 
@@ -972,7 +976,8 @@ def build(output_dir: str) -> Any:
     cc.output_dir = output_dir
     cc.verbose = False
     for name, sig in SIGNATURES.items():
-        cc.export(name, sig)(globals()[name].py_func)
+        fn = globals()[name]
+        cc.export(name, sig)(getattr(fn, "py_func", fn))
     h = SOURCE_HASH
 
     def source_hash() -> int:
